@@ -1,0 +1,59 @@
+"""The spacecraft description (what ``spacecraft.toml`` holds), SI units."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+ModeType = Literal["uncontrolled", "orbital", "solar", "generic"]
+FOTON_NOMINAL = ("+X1", "+X3", "-X2")
+
+
+@dataclass(frozen=True)
+class Point:
+    """A point P of the body where the microacceleration (1) is wanted; ``d`` in m, body frame."""
+
+    name: str
+    d: np.ndarray
+
+
+@dataclass(frozen=True)
+class AtmosphereIndices:
+    """Solar and geomagnetic indices for NRLMSIS, constant over a segment."""
+
+    f107: float = 150.0
+    f107a: float = 150.0
+    ap: float = 12.0
+
+
+@dataclass(frozen=True)
+class Mode:
+    """Attitude-control mode: ``xi`` (s⁻¹) for the controlled ones, ``nominal`` for orbital."""
+
+    type: ModeType = "uncontrolled"
+    xi: float | None = None
+    nominal: tuple[str, str, str] = FOTON_NOMINAL
+
+
+@dataclass(frozen=True)
+class Spacecraft:
+    """Inertia ratios λ = I1/I3, μ = (I2 − I3)/I1; ballistic coefficient c (m²/kg) of (1)."""
+
+    name: str
+    lam: float
+    mu: float
+    ballistic_coefficient: float
+    mode: Mode = field(default_factory=Mode)
+    atmosphere: AtmosphereIndices = field(default_factory=AtmosphereIndices)
+    points: tuple[Point, ...] = ()
+    inertia: np.ndarray | None = None
+    sensor_to_body: np.ndarray = field(default_factory=lambda: np.eye(3))
+    mag_units: str = "nT"
+
+
+def inertia_ratios(inertia) -> tuple[float, float]:
+    """(λ, μ) from principal moments [I1, I2, I3]."""
+    i1, i2, i3 = (float(x) for x in inertia)
+    return i1 / i3, (i2 - i3) / i1
