@@ -1,0 +1,31 @@
+"""The ``replay`` command line (typer). Each subcommand lives in the module named after it."""
+
+from __future__ import annotations
+
+import typer
+
+from . import __version__
+
+app = typer.Typer(
+    help="Replay a spacecraft flight segment: telemetry → MCAP → attitude estimate → Rerun.",
+    no_args_is_help=True,
+    add_completion=False,
+)
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"replay {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def main(
+    version: bool = typer.Option(
+        False, "--version", callback=_version, is_eager=True, help="Print the version and exit."
+    ),
+) -> None:
+    """Replay a spacecraft flight segment."""
+
+
+# Subcommands: one line each, ``app.command("name")(module.function)``.
