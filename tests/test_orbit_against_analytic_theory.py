@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from estimator import gravity, orbit
+from estimator.atmosphere import density
 from estimator.constants import MU_EARTH, OMEGA_EARTH, WGS84_A
 from estimator.frames import argument_of_latitude, greenwich_to_teme, inertial_velocity
 from estimator.geodesy import geodetic
@@ -99,3 +100,17 @@ def test_section7_initial_state():
     assert abs(np.degrees(np.arctan2(h[0], -h[1])) - 90.0) < 1e-9
     a = 1.0 / (2.0 / np.linalg.norm(r_i) - v_i @ v_i / MU_EARTH)
     assert abs(2 * a - np.linalg.norm(r_i) - (WGS84_A + 1000e3)) < 1.0  # apogee radius
+
+
+def test_drag_dissipates_the_jacobi_integral_at_the_rate_c_rho_v3():
+    # d/dt (½|v|² − ½|ωe × r|² − U) = v · a_drag = −c ρa |v|³ (hand derivation, rotating frame)
+    c = 0.01
+    r0, v0 = orbit.elements_to_state(T0, WGS84_A + 350e3, 0.0, np.radians(51.6), 0.0, 0.0, 0.0)
+    t = add_seconds(T0, np.arange(0.0, 5500.0, 10.0))
+    r, v = orbit.propagate(T0, r0, v0, t, c, AtmosphereIndices()).state(t)
+    rot = OMEGA_EARTH**2 * np.sum(r[:, :2] ** 2, axis=1)
+    jacobi = 0.5 * np.sum(v**2, axis=1) - 0.5 * rot - gravity.potential(r)
+    power = -c * density(t, r, AtmosphereIndices()) * np.linalg.norm(v, axis=1) ** 3
+    expected = np.sum(0.5 * (power[1:] + power[:-1]) * 10.0)
+    assert expected < -10.0  # m²/s², a measurable loss
+    assert abs((jacobi[-1] - jacobi[0]) / expected - 1) < 0.01
