@@ -1,0 +1,393 @@
+"""Everything the Rerun replay shows, as numpy arrays (the estimate MCAP layout → one dataclass).
+
+The scene keeps the physical quantities of the estimate in the project's frames (Greenwich
+position and Earth-relative velocity, attitude quaternion g body → Greenwich, vectors in the
+body frame, SI units); ``replay.rerunlog`` does the presentation (inertial frame, km, degrees).
+Built from a read flight MCAP by :func:`scene_from_flight` (topics of docs/ARCHITECTURE.md).
+"""
+
+from __future__ import annotations
+
+import csv
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.interpolate import CubicSpline
+
+from estimator.constants import MU_EARTH, OMEGA_EARTH
+from estimator.frames import (
+    angles_from_matrix,
+    argument_of_latitude,
+    matrix_to_quat,
+    orbital_frame,
+    quat_to_matrix,
+    rotation_z,
+    rotvec_to_matrix,
+)
+from estimator.microaccel import drag_term, microacceleration, moving_mean, radial_unit
+from estimator.sun import sun_direction_greenwich
+from estimator.timescale import NS, add_seconds, gmst, parse_iso, unix_ns
+
+ESTIMATE_TOPICS = (
+    "/estimate/pseudo",
+    "/estimate/smoothed",
+    "/estimate/model_field",
+    "/estimate/residuals",
+)
+MICROACCEL_PREFIX = "/estimate/microaccel/"
+
+
+@dataclass
+class Truth:
+    """Reference motion (``truth.csv`` of ``replay simulate``): quaternion g, ω, ω̇, b per point."""
+
+    t: np.ndarray
+    q: np.ndarray
+    omega: np.ndarray
+    omega_dot: np.ndarray
+    microaccel: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+@dataclass
+class ReplayScene:
+    """The arrays of one replayed segment on the estimate grid t_n (N points).
+
+    Frames: ``r`` (m) and ``v`` (m/s, Earth-relative) in the Greenwich frame; ``q`` scalar-first,
+    body → Greenwich (the matrix g); every other vector in body axes. ``k`` is p (m/kg) of
+    model (3) or ε (s⁻²) of (4)/(5), named by ``k_name``; ``bias`` is Δ (nT) of (7).
+    """
+
+    t: np.ndarray
+    r: np.ndarray
+    v: np.ndarray
+    q: np.ndarray
+    omega: np.ndarray
+    k: np.ndarray
+    bias: np.ndarray
+    sig_theta: np.ndarray
+    sig_omega: np.ndarray
+    sig_k: np.ndarray
+    sig_bias: np.ndarray
+    angles: np.ndarray
+    """(N,4) γ, δ, δ′, β (rad) of method.md §3."""
+    pseudo: np.ndarray
+    """h⁽ⁿ⁾ of (6), nT."""
+    model_field: np.ndarray
+    """ĥ(t_n) of (7), nT."""
+    residuals: np.ndarray
+    """h − ĥ − Δ, nT."""
+    omega_dot: np.ndarray
+    e: np.ndarray
+    ba: np.ndarray
+    sun_body: np.ndarray
+    sun_g: np.ndarray
+    """Unit Earth → Sun, Greenwich frame."""
+    gmst: np.ndarray
+    microaccel: dict[str, np.ndarray] = field(default_factory=dict)
+    k_name: str = "p"
+    gyro_t: np.ndarray | None = None
+    gyro: np.ndarray | None = None
+    mag_t: np.ndarray | None = None
+    mag_body: np.ndarray | None = None
+    """Raw magnetometer samples in body axes (nT)."""
+    truth: Truth | None = None
+    name: str = "flight"
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def check(self) -> None:
+        """Raise ValueError naming the first array whose shape does not match the grid."""
+        n = len(self.t)
+        for name in (
+            "r v q omega k bias sig_theta sig_omega sig_k sig_bias angles pseudo model_field "
+            "residuals omega_dot e ba sun_body sun_g gmst"
+        ).split():
+            arr = getattr(self, name)
+            if arr.shape[:1] != (n,):
+                raise ValueError(f"scene.{name}: expected {n} rows (the grid), got {arr.shape}")
+        for point, b in self.microaccel.items():
+            if b.shape != (n, 3):
+                raise ValueError(f"scene.microaccel[{point!r}]: expected ({n}, 3), got {b.shape}")
+
+
+def _columns(flight: Any, topic: str, names: list[str]) -> tuple[np.ndarray, np.ndarray]:
+    tables = flight.tables
+    if topic not in tables:
+        raise ValueError(f"the MCAP has no topic {topic} (run `replay estimate` first)")
+    table = tables[topic]
+    missing = [c for c in names if c not in table.columns]
+    if missing:
+        raise ValueError(f"topic {topic}: missing fields {missing}, expected {names}")
+    t = np.asarray(table.t, dtype=NS)
+    return t, np.stack([np.asarray(table.columns[c], dtype=float) for c in names], axis=-1)
+
+
+def _on_grid(flight: Any, topic: str, names: list[str], grid: np.ndarray) -> np.ndarray:
+    t, x = _columns(flight, topic, names)
+    if t.shape != grid.shape or np.any(t != grid):
+        raise ValueError(
+            f"topic {topic}: {len(t)} time stamps that differ from the "
+            f"{len(grid)} of /estimate/smoothed (expected the same grid t_n)"
+        )
+    return x
+
+
+def has_estimate(flight: Any) -> bool:
+    """True when the flight holds the /estimate/* tables the scene needs."""
+    return all(topic in flight.tables for topic in ESTIMATE_TOPICS)
+
+
+def interpolate(t_from: np.ndarray, x: np.ndarray, t_to: np.ndarray) -> np.ndarray:
+    """Cubic-spline interpolation of samples x(t_from) at t_to (datetime64[ns])."""
+    t0 = unix_ns(t_from[0])
+    s_from = (unix_ns(t_from) - t0) * 1e-9
+    s_to = (unix_ns(t_to) - t0) * 1e-9
+    if s_to[0] < s_from[0] - 1e-6 or s_to[-1] > s_from[-1] + 1e-6:
+        raise ValueError("interpolation outside the span of the samples")
+    return CubicSpline(s_from, x, axis=0)(s_to)
+
+
+def _vector(obj: Any) -> tuple[np.ndarray, np.ndarray] | None:
+    """(t, xyz) of a flight series (object with .t and .xyz, or a 2-tuple), None if absent."""
+    if obj is None:
+        return None
+    if isinstance(obj, tuple):
+        t, x = obj
+    else:
+        t, x = obj.t, obj.xyz
+    t = np.asarray(t, dtype=NS)
+    return (t, np.asarray(x, dtype=float)) if len(t) else None
+
+
+def scene_from_flight(
+    flight: Any, truth: Truth | None = None, smoothed: bool = True
+) -> ReplayScene:
+    """Build the scene from a read estimate MCAP (``replay.mcapio.read_flight``).
+
+    ``smoothed`` picks /estimate/smoothed (13) or /estimate/filtered (12) for the state.
+    """
+    state_topic = "/estimate/smoothed" if smoothed else "/estimate/filtered"
+    names = "qw qx qy qz wx wy wz k1 k2 k3 d1 d2 d3".split()
+    sig = [f"sig_{a}{i}" for a in ("th", "w", "k", "d") for i in (1, 2, 3)]
+    t, state = _columns(flight, state_topic, names + sig)
+    q = state[:, 0:4] / np.linalg.norm(state[:, 0:4], axis=1, keepdims=True)
+
+    orbit = flight.orbit
+    orbit_t = np.asarray(orbit.t, dtype=NS)
+    r = interpolate(orbit_t, np.asarray(orbit.r, dtype=float), t)
+    v = interpolate(orbit_t, np.asarray(orbit.v, dtype=float), t)
+
+    if "/estimate/angles" in flight.tables:
+        angles = _on_grid(flight, "/estimate/angles", ["gamma", "delta", "delta_prime", "beta"], t)
+    else:
+        a = orbital_frame(r, v) @ quat_to_matrix(q)
+        gamma, delta, beta = angles_from_matrix(a)
+        angles = np.stack([gamma, delta, delta + argument_of_latitude(r, v), beta], axis=-1)
+
+    env = _on_grid(
+        flight, "/estimate/environment", [f"{x}{i}" for x in "e ba s".split() for i in (1, 2, 3)], t
+    )
+    microaccel = {
+        topic[len(MICROACCEL_PREFIX) :]: _on_grid(flight, topic, ["b1", "b2", "b3"], t)
+        for topic in sorted(flight.tables)
+        if topic.startswith(MICROACCEL_PREFIX)
+    }
+
+    gyro = _vector(getattr(flight, "gyro", None))
+    mag = _vector(getattr(flight, "mag", None))
+    mag_body = None
+    if mag is not None:
+        sensor_to_body = np.asarray(
+            getattr(getattr(flight, "spacecraft", None), "sensor_to_body", np.eye(3)), dtype=float
+        )
+        mag_body = mag[1] @ sensor_to_body.T
+
+    summary = getattr(flight, "metadata", {}).get("estimate_summary", {}) or {}
+    model = str(summary.get("model", "uncontrolled"))
+    scene = ReplayScene(
+        t=t,
+        r=r,
+        v=v,
+        q=q,
+        omega=state[:, 4:7],
+        k=state[:, 7:10],
+        bias=state[:, 10:13],
+        sig_theta=state[:, 13:16],
+        sig_omega=state[:, 16:19],
+        sig_k=state[:, 19:22],
+        sig_bias=state[:, 22:25],
+        angles=angles,
+        pseudo=_on_grid(flight, "/estimate/pseudo", ["h1", "h2", "h3"], t),
+        model_field=_on_grid(flight, "/estimate/model_field", ["h1", "h2", "h3"], t),
+        residuals=_on_grid(flight, "/estimate/residuals", ["r1", "r2", "r3"], t),
+        omega_dot=_on_grid(flight, "/estimate/omega_dot", ["x", "y", "z"], t),
+        e=env[:, 0:3],
+        ba=env[:, 3:6],
+        sun_body=env[:, 6:9],
+        sun_g=sun_direction_greenwich(t),
+        gmst=gmst(t),
+        microaccel=microaccel,
+        k_name="p" if model == "uncontrolled" else "ε",
+        gyro_t=None if gyro is None else gyro[0],
+        gyro=None if gyro is None else gyro[1],
+        mag_t=None if mag is None else mag[0],
+        mag_body=mag_body,
+        truth=truth,
+        name=str(getattr(getattr(flight, "spacecraft", None), "name", "flight")),
+    )
+    scene.check()
+    return scene
+
+
+_TRUTH_REQUIRED = "time qw qx qy qz wx wy wz wdx wdy wdz".split()
+_POINT_COLUMN = re.compile(r"^(?P<point>.+?)_?b(?P<axis>[123])$")
+
+
+def read_truth(path: str | Path) -> Truth:
+    """Read ``truth.csv`` (time, qw..qz, wx..wz, wdx..wdz, then ``<point>_b1..b3`` columns).
+
+    Raises ValueError naming the file, line and field on a missing column or a bad value.
+    """
+    path = Path(path)
+    with path.open(newline="") as f:
+        rows = [row for row in csv.reader(f) if row and not row[0].startswith("#")]
+    if not rows:
+        raise ValueError(f"{path}: empty file, expected a header {','.join(_TRUTH_REQUIRED)},...")
+    header = [h.strip() for h in rows[0]]
+    missing = [c for c in _TRUTH_REQUIRED if c not in header]
+    if missing:
+        raise ValueError(f"{path}: line 1: missing columns {missing}")
+    body = rows[1:]
+    cols: dict[str, np.ndarray] = {}
+    t = parse_iso([row[header.index("time")] for row in body])
+    for j, name in enumerate(header):
+        if name == "time":
+            continue
+        values = np.empty(len(body))
+        for i, row in enumerate(body):
+            try:
+                values[i] = float(row[j])
+            except (ValueError, IndexError) as exc:
+                raise ValueError(
+                    f"{path}: line {i + 2}: field {name!r}: expected a number"
+                ) from exc
+        cols[name] = values
+    points: dict[str, dict[str, np.ndarray]] = {}
+    for name, values in cols.items():
+        match = _POINT_COLUMN.match(name)
+        if match and name not in _TRUTH_REQUIRED:
+            points.setdefault(match["point"], {})[match["axis"]] = values
+    microaccel = {
+        p: np.stack([axes[a] for a in "123"], axis=-1)
+        for p, axes in points.items()
+        if set(axes) == {"1", "2", "3"}
+    }
+    q = np.stack([cols[c] for c in ("qw", "qx", "qy", "qz")], axis=-1)
+    return Truth(
+        t=t,
+        q=q / np.linalg.norm(q, axis=1, keepdims=True),
+        omega=np.stack([cols[c] for c in ("wx", "wy", "wz")], axis=-1),
+        omega_dot=np.stack([cols[c] for c in ("wdx", "wdy", "wdz")], axis=-1),
+        microaccel=microaccel,
+    )
+
+
+def quasi_static(truth: Truth, window_s: float = 200.0) -> dict[str, np.ndarray]:
+    """The truth's microacceleration smoothed by the moving mean (the quasi-static value, §1)."""
+    return {p: moving_mean(truth.t, b, window_s) for p, b in truth.microaccel.items()}
+
+
+def example_scene(
+    n_points: int = 181,
+    step_s: float = 60.0,
+    n_mag: int = 0,
+    t0: str = "2007-03-21T12:00:00Z",
+    seed: int = 0,
+) -> ReplayScene:
+    """A self-consistent synthetic scene for tests and benchmarks (no estimator involved).
+
+    Circular orbit (7000 km, inclination 60°), a body spinning uniformly in inertial space,
+    an axial dipole field, Gaussian noise on the pseudo-measurements; the other quantities are
+    computed from these with the project's formulas ((1), §3 frames), ``n_mag`` raw samples.
+    """
+
+    rng = np.random.default_rng(seed)
+    start = parse_iso(t0)
+    s = np.arange(n_points) * step_s
+    t = add_seconds(start, s)
+    theta = gmst(t)
+    radius, incl = 7.0e6, np.radians(60.0)
+    n0 = np.sqrt(MU_EARTH / radius**3)
+    u = n0 * s
+    r_i = radius * np.stack([np.cos(u), np.sin(u) * np.cos(incl), np.sin(u) * np.sin(incl)], -1)
+    v_i = (
+        radius * n0 * np.stack([-np.sin(u), np.cos(u) * np.cos(incl), np.cos(u) * np.sin(incl)], -1)
+    )
+    to_g = rotation_z(theta)
+    r = np.einsum("nij,nj->ni", to_g, r_i)
+    v = np.einsum("nij,nj->ni", to_g, v_i) - np.cross([0.0, 0.0, OMEGA_EARTH], r)
+    spin = np.array([1.0e-3, -2.0e-3, 1.5e-3])
+    g = to_g @ rotvec_to_matrix(np.array([0.3, -0.2, 0.5])) @ rotvec_to_matrix(s[:, None] * spin)
+    q = matrix_to_quat(g)
+    gt = np.swapaxes(g, -1, -2)
+
+    def body(x: np.ndarray) -> np.ndarray:
+        return np.einsum("nij,nj->ni", gt, x)
+
+    rhat = r / np.linalg.norm(r, axis=1, keepdims=True)
+    m = np.array([0.0, 0.0, -1.0])
+    dipole = 3.0e4 * (radius / 7.0e6) ** -3 * (3 * (rhat @ m)[:, None] * rhat - m)
+    model_field = body(dipole)
+    bias = np.tile([120.0, -80.0, 40.0], (n_points, 1))
+    noise = rng.normal(0.0, 200.0, (n_points, 3))
+    pseudo = model_field + bias + noise
+    rho = np.full(n_points, 5.0e-12)
+    c = 0.01
+    omega = np.tile(spin, (n_points, 1))
+    omega_dot = np.zeros((n_points, 3))
+    r_b, v_b = body(r), body(v)
+    a = orbital_frame(r, v) @ g
+    gamma, delta, beta = angles_from_matrix(a)
+    sun_g = sun_direction_greenwich(t)
+    sigma = np.ones((n_points, 3))
+    mag_t = mag_body = None
+    if n_mag:
+        s_mag = np.sort(rng.uniform(0.0, s[-1], n_mag))
+        mag_t = add_seconds(start, s_mag)
+        mag_body = interpolate(t, pseudo, mag_t) + rng.normal(0.0, 200.0, (n_mag, 3))
+    return ReplayScene(
+        t=t,
+        r=r,
+        v=v,
+        q=q,
+        omega=omega,
+        k=np.tile([-0.023, -0.034, -0.026], (n_points, 1)) * 1e-2,
+        bias=bias,
+        sig_theta=sigma * np.radians(0.1),
+        sig_omega=sigma * 1e-5,
+        sig_k=sigma * 1e-5,
+        sig_bias=sigma * 40.0,
+        angles=np.stack([gamma, delta, delta + argument_of_latitude(r, v), beta], axis=-1),
+        pseudo=pseudo,
+        model_field=model_field,
+        residuals=pseudo - model_field - bias,
+        omega_dot=omega_dot,
+        e=radial_unit(r_b),
+        ba=drag_term(v_b, rho, c),
+        sun_body=body(sun_g),
+        sun_g=sun_g,
+        gmst=theta,
+        microaccel={
+            "P1": microacceleration(
+                np.array([-0.06, 0.0, -0.29]), omega, omega_dot, r_b, v_b, rho, c
+            )
+        },
+        k_name="p",
+        mag_t=mag_t,
+        mag_body=mag_body,
+        name="synthetic",
+    )

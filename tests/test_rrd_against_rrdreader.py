@@ -1,0 +1,202 @@
+"""The .rrd written by replay.rerunlog, read back with Rerun's own RrdReader.
+
+References: RrdReader (Rerun's decoder), scipy's Rotation for the inertial attitude
+R_z(−GMST)·g, `rerun rrd compare` for the determinism of two runs.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+from rerun.chunk import RrdReader
+from scipy.spatial.transform import Rotation
+
+from estimator.timescale import add_seconds
+from replay.rerunlog import write_rrd
+from replay.scene import Truth, example_scene
+
+N = 121
+N_MAG = 400
+
+
+def _truth(scene) -> Truth:
+    """A truth slightly off the estimate: rotated by 0.2° about body x1, on a 30 s grid."""
+    s = np.arange(0, 120 * 60 + 1, 30.0)
+    t = add_seconds(scene.t[0], s)
+    s_grid = (scene.t - scene.t[0]).astype("int64") * 1e-9
+    est = Rotation.from_quat(scene.q, scalar_first=True)
+    idx = np.searchsorted(s_grid, s)
+    offset = Rotation.from_rotvec([np.radians(0.2), 0.0, 0.0])
+    q = (est[np.minimum(idx, N - 1)] * offset).as_quat(scalar_first=True)
+    omega = np.tile(scene.omega[0], (len(s), 1))
+    return Truth(
+        t=t, q=q, omega=omega, omega_dot=np.zeros_like(omega), microaccel={"P1": omega * 0}
+    )
+
+
+@pytest.fixture(scope="module")
+def written(tmp_path_factory):
+    scene = example_scene(N, 60.0, N_MAG)
+    scene.truth = _truth(scene)
+    path = write_rrd(scene, tmp_path_factory.mktemp("rrd") / "flight.rrd")
+    chunks: dict[str, list] = {}
+    for chunk in RrdReader(path).stream():
+        key = ("static:" if chunk.is_static else "") + chunk.entity_path
+        chunks.setdefault(key, []).append(chunk.to_record_batch())
+    return scene, path, chunks
+
+
+def _column(chunks, entity: str, component: str) -> np.ndarray:
+    batches = [b for b in chunks[entity] if component in b.schema.names]
+    assert batches, f"{entity} has no {component}"
+    values = [np.asarray(v, dtype=float) for b in batches for v in b.column(component).to_pylist()]
+    values = np.array(values)
+    return values.reshape(len(values), -1)  # one instance per row
+
+
+def _times(chunks, entity: str) -> np.ndarray:
+    return np.concatenate(
+        [b.column("timestamp").to_numpy().astype("datetime64[ns]") for b in chunks[entity]]
+    )
+
+
+def test_entity_paths_and_row_counts(written):
+    scene, _, chunks = written
+    expected_rows = {
+        "/world/earth": N,
+        "/world/spacecraft": N,
+        "/world/spacecraft/field/measured": N,
+        "/world/spacecraft/field/model": N,
+        "/world/sun": N,
+        "/world/velocity": N,
+        "/world/truth": len(scene.truth.t),
+        "/plots/angles/estimate": N,
+        "/plots/omega/estimate": N,
+        "/plots/omega/plus_sigma": N,
+        "/plots/omega/minus_sigma": N,
+        "/plots/omega/truth": len(scene.truth.t),
+        "/plots/attitude_error/truth": N,
+        "/plots/field/measured": N,
+        "/plots/field/model": N,
+        "/plots/field/samples": N_MAG,
+        "/plots/residuals": N,
+        "/plots/parameters/estimate": N,
+        "/plots/bias/estimate": N,
+        "/plots/omega_dot/estimate": N,
+        "/plots/environment/e": N,
+        "/plots/environment/ba": N,
+        "/plots/environment/sun": N,
+        "/plots/microaccel/P1/estimate": N,
+        "/plots/microaccel/P1/truth_mean": len(scene.truth.t),
+    }
+    for entity, rows in expected_rows.items():
+        assert entity in chunks, entity
+        assert sum(b.num_rows for b in chunks[entity]) == rows, entity
+    for static in (
+        "/world/earth/globe",
+        "/world/earth/equator",
+        "/world/orbit",
+        "/world/spacecraft/box",
+    ):
+        assert "static:" + static in chunks, static
+    # Time-varying data only on the UTC timestamp timeline, never on log_time.
+    for entity, batches in chunks.items():
+        if not entity.startswith("static:"):
+            for b in batches:
+                assert "log_time" not in b.schema.names, entity
+                assert "timestamp" in b.schema.names, entity
+
+
+def test_timestamps_exact(written):
+    scene, _, chunks = written
+    np.testing.assert_array_equal(_times(chunks, "/world/spacecraft"), scene.t)
+    np.testing.assert_array_equal(_times(chunks, "/plots/field/samples"), scene.mag_t)
+
+
+def test_attitude_quaternion_to_float32(written):
+    scene, _, chunks = written
+    stored = _column(chunks, "/world/spacecraft", "Transform3D:quaternion")
+    expected = (
+        Rotation.from_rotvec(np.outer(scene.gmst, [0.0, 0.0, 1.0]))
+        * Rotation.from_quat(scene.q, scalar_first=True)
+    ).as_quat()  # xyzw, body → inertial of date
+    same_sign = np.sign(np.sum(stored * expected, axis=1))[:, None]
+    np.testing.assert_allclose(stored, expected * same_sign, rtol=0, atol=np.finfo(np.float32).eps)
+    translation = _column(chunks, "/world/spacecraft", "Transform3D:translation")
+    r_inertial = Rotation.from_rotvec(np.outer(scene.gmst, [0.0, 0.0, 1.0])).apply(scene.r) / 1e3
+    np.testing.assert_allclose(translation, r_inertial, rtol=2e-7, atol=0.0)
+
+
+def test_earth_turns_with_gmst(written):
+    scene, _, chunks = written
+    q = _column(chunks, "/world/earth", "Transform3D:quaternion")
+    meridian = Rotation.from_quat(q).apply([1.0, 0.0, 0.0])
+    expected = np.stack([np.cos(scene.gmst), np.sin(scene.gmst), 0 * scene.gmst], axis=-1)
+    np.testing.assert_allclose(meridian, expected, atol=1e-6)
+
+
+def test_scalar_values(written):
+    scene, _, chunks = written
+    np.testing.assert_array_equal(
+        _column(chunks, "/plots/omega/estimate", "Scalars:scalars"), scene.omega
+    )
+    np.testing.assert_array_equal(
+        _column(chunks, "/plots/field/measured", "Scalars:scalars"), scene.pseudo - scene.bias
+    )
+    np.testing.assert_array_equal(
+        _column(chunks, "/plots/omega/plus_sigma", "Scalars:scalars"), scene.omega + scene.sig_omega
+    )
+    # The truth is the estimate turned by 0.2° about x1: the logged error says so.
+    error = _column(chunks, "/plots/attitude_error/truth", "Scalars:scalars")
+    np.testing.assert_allclose(error[:, 0], 0.2, atol=1e-6)
+    np.testing.assert_allclose(error[:, 1:], 0.0, atol=1e-6)
+
+
+def test_blueprint_present(written):
+    _, path, _ = written
+    reader = RrdReader(path)
+    (blueprint,) = reader.blueprints()
+    origins = set()
+    for chunk in reader.stream(store=blueprint):
+        batch = chunk.to_record_batch()
+        if "ViewBlueprint:space_origin" in batch.schema.names:
+            origins.update(
+                str(x[0]) for x in batch.column("ViewBlueprint:space_origin").to_pylist()
+            )
+    for origin in (
+        "world",
+        "plots/angles",
+        "plots/omega",
+        "plots/field",
+        "plots/residuals",
+        "plots/parameters",
+        "plots/bias",
+        "plots/omega_dot",
+        "plots/microaccel/P1",
+        "plots/environment/e",
+        "plots/environment/ba",
+        "plots/attitude_error",
+    ):
+        assert origin in origins, origin
+
+
+def _compare(a: Path, b: Path) -> int:
+    rerun = Path(sys.executable).with_name("rerun")
+    return subprocess.run(
+        [str(rerun), "rrd", "compare", str(a), str(b)], capture_output=True
+    ).returncode
+
+
+def test_two_runs_equal_and_a_change_is_seen(written, tmp_path):
+    scene, path, _ = written
+    again = write_rrd(scene, tmp_path / "again.rrd")
+    assert _compare(path, again) == 0
+    changed = replace(scene, omega=scene.omega + 1e-9)
+    other = write_rrd(changed, tmp_path / "changed.rrd")
+    assert _compare(path, other) != 0
+    assert not list(tmp_path.glob(".*.tmp"))
