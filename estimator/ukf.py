@@ -1,0 +1,152 @@
+"""Comparison method: filterpy's UnscentedKalmanFilter and its ``rts_smoother`` (issue 4).
+
+Same model (:func:`estimator.models.flow`, without the variational equations), same
+measurement model G_n(x) = gᵀH(t_n) + Δ, same K_n, L_n and NIS gate as :mod:`estimator.kalman`.
+
+filterpy works on a 12-vector; here it is the tangent state (δθ, ω, k, Δ) about a reference
+attitude R_n kept outside filterpy (g = R_n exp(δθ)), scaled componentwise by the prior
+standard deviations so that the covariance handed to its Cholesky factorization is O(1).
+After each update the attitude part is reset into R_n (δθ = 0). The process function maps
+node n to node n + 1 and re-expresses the attitude about R_{n+1}: the predicted reference
+while filtering, the updated one in the smoother (so the smoother's residuals are taken in the
+frame of the stored states). filterpy's ``dt`` argument carries the node index n.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+
+from .frames import matrix_to_rotvec, rotvec_to_matrix, skew
+from .kalman import N_STATE, KalmanResult, NoiseSettings, _check_inputs, _residuals, field_at_grid
+from .models import flow
+
+
+class _TangentModel:
+    """fx/hx of filterpy on the scaled tangent state about the references R_n."""
+
+    def __init__(self, model, env, t_grid, field, scale):
+        self.model, self.env, self.t, self.field, self.scale = model, env, t_grid, field, scale
+        self.refs = np.empty((len(t_grid), 3, 3))  # R_n: attitude of the δθ = 0 state
+        self.targets = self.refs  # frame of the propagated sigma points at n + 1
+        self.node = 0  # node of the measurement being processed by hx
+
+    def unscale(self, z):
+        return z * self.scale
+
+    def fx(self, z, n):
+        n = int(n)
+        x = self.unscale(z)
+        g = self.refs[n] @ rotvec_to_matrix(x[0:3])
+        g1, w1, _ = flow(
+            self.model, self.env, self.t[n], self.t[n + 1], g, x[3:6], x[6:9], jacobian=False
+        )
+        out = np.concatenate([matrix_to_rotvec(self.targets[n + 1].T @ g1), w1, x[6:12]])
+        return out / self.scale
+
+    def hx(self, z):
+        x = self.unscale(z)
+        g = self.targets[self.node] @ rotvec_to_matrix(x[0:3])
+        return g.T @ self.field[self.node] + x[9:12]
+
+
+def ukf_smoother(
+    model,
+    env,
+    t_grid,
+    h,
+    g0,
+    omega0,
+    params0,
+    bias0,
+    P0,
+    noise: NoiseSettings,
+    alpha: float = 1.0,
+    beta: float = 2.0,
+    kappa: float = 0.0,
+) -> tuple[KalmanResult, KalmanResult]:
+    """UKF forwards and filterpy's unscented RTS smoother backwards: (filtered, smoothed).
+
+    Arguments as :func:`estimator.kalman.ekf`; ``alpha``, ``beta``, ``kappa`` are those of
+    filterpy's ``MerweScaledSigmaPoints`` (the defaults keep every weight of the covariance
+    non-negative). Measurements with NIS above ``noise.nis_gate`` are rejected.
+    """
+    t_grid, h = _check_inputs(model, t_grid, h, g0, omega0, params0, bias0, P0)
+    field = field_at_grid(env, t_grid)
+    p0 = 0.5 * (np.asarray(P0, dtype=float) + np.asarray(P0, dtype=float).T)
+    scale = np.sqrt(np.diag(p0))
+    if not np.all(scale > 0):
+        raise ValueError("P0 must have a positive diagonal")
+    inv_s = 1.0 / scale
+    k_n = len(t_grid)
+    tm = _TangentModel(model, env, t_grid, field, scale)
+    tm.targets = np.empty_like(tm.refs)
+    points = MerweScaledSigmaPoints(N_STATE, alpha=alpha, beta=beta, kappa=kappa)
+    ukf = UnscentedKalmanFilter(N_STATE, 3, 1.0, tm.hx, tm.fx, points)
+    ukf.Q = noise.process_noise() * np.outer(inv_s, inv_s)
+    ukf.R = noise.measurement_noise()
+    ukf.x = np.concatenate([np.zeros(3), omega0, params0, bias0]) * inv_s
+    ukf.P = p0 * np.outer(inv_s, inv_s)
+
+    xs = np.empty((k_n, N_STATE))
+    ps = np.empty((k_n, N_STATE, N_STATE))
+    nis = np.full(k_n, np.nan)
+    rejected = np.zeros(k_n, dtype=bool)
+    innov = np.full((k_n, 3), np.nan)
+    tm.refs[0] = tm.targets[0] = np.asarray(g0, dtype=float)
+    for n in range(k_n):
+        if n > 0:
+            x = ukf.x * scale
+            tm.targets[n], _, _ = flow(
+                model, env, t_grid[n - 1], t_grid[n], tm.refs[n - 1], x[3:6], x[6:9], False
+            )
+            ukf.predict(dt=n - 1)
+        else:
+            ukf.sigmas_f = points.sigma_points(ukf.x, ukf.P)  # predict() does this for n > 0
+        tm.node = n
+        if np.all(np.isfinite(h[n])):
+            x_prior, p_prior = ukf.x.copy(), ukf.P.copy()
+            ukf.update(h[n])
+            innov[n] = ukf.y
+            nis[n] = float(ukf.y @ ukf.SI @ ukf.y)
+            if nis[n] > noise.nis_gate:
+                rejected[n] = True
+                ukf.x, ukf.P = x_prior, p_prior
+        x = ukf.x * scale
+        tm.refs[n] = tm.targets[n] @ rotvec_to_matrix(x[0:3])
+        reset = np.eye(N_STATE)
+        reset[0:3, 0:3] -= 0.5 * skew(x[0:3])
+        reset = reset * np.outer(inv_s, scale)  # in scaled coordinates
+        ukf.x[0:3] = 0.0
+        ukf.P = reset @ ukf.P @ reset.T
+        ukf.P = 0.5 * (ukf.P + ukf.P.T)
+        xs[n], ps[n] = ukf.x, ukf.P
+
+    filtered = _result(env, t_grid, h, tm.refs, xs, ps, scale, nis, rejected, innov)
+    tm.targets = tm.refs
+    sx, sp, _ = ukf.rts_smoother(xs, ps, dts=np.arange(k_n))
+    sp = 0.5 * (sp + np.swapaxes(sp, 1, 2))
+    smoothed = _result(env, t_grid, h, tm.refs, sx, sp, scale, nis, rejected, innov)
+    return filtered, smoothed
+
+
+def _result(env, t, h, refs, xs, ps, scale, nis, rejected, innov) -> KalmanResult:
+    x = xs * scale
+    g = refs @ rotvec_to_matrix(x[:, 0:3])
+    reset = np.tile(np.eye(N_STATE), (len(t), 1, 1))
+    reset[:, 0:3, 0:3] -= 0.5 * skew(x[:, 0:3])
+    cov = ps * np.outer(scale, scale)
+    cov = reset @ cov @ np.swapaxes(reset, 1, 2)
+    return KalmanResult(
+        t=t.copy(),
+        g=g,
+        omega=x[:, 3:6].copy(),
+        params=x[:, 6:9].copy(),
+        bias=x[:, 9:12].copy(),
+        cov=0.5 * (cov + np.swapaxes(cov, 1, 2)),
+        nis=nis.copy(),
+        rejected=rejected.copy(),
+        innovations=innov.copy(),
+        residuals=_residuals(env, t, h, g, x[:, 9:12]),
+        measurements=h,
+    )
