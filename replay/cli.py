@@ -29,3 +29,7 @@ def main(
 
 
 # Subcommands: one line each, ``app.command("name")(module.function)``.
+from replay import view  # noqa: E402
+
+app.command("rrd")(view.rrd)
+app.command("view")(view.view)

@@ -200,3 +200,77 @@ def test_two_runs_equal_and_a_change_is_seen(written, tmp_path):
     other = write_rrd(changed, tmp_path / "changed.rrd")
     assert _compare(path, other) != 0
     assert not list(tmp_path.glob(".*.tmp"))
+
+
+def _write_estimate_mcap(scene, path: Path) -> Path:
+    """The estimate layout of docs/ARCHITECTURE.md, written with replay.mcapio's writer."""
+    from replay.mcapio import FlightWriter, OrbitSamples, orbit_columns
+
+    def cols(names, x):
+        return {n: x[:, i] for i, n in enumerate(names.split())}
+
+    state = np.column_stack(
+        [scene.q, scene.omega, scene.k, scene.bias]
+        + [scene.sig_theta, scene.sig_omega, scene.sig_k, scene.sig_bias]
+    )
+    state_names = "qw qx qy qz wx wy wz k1 k2 k3 d1 d2 d3 " + " ".join(
+        f"sig_{a}{i}" for a in ("th", "w", "k", "d") for i in (1, 2, 3)
+    )
+    t = scene.t
+    with FlightWriter(path) as w:
+        w.add_vectors("/mag", scene.mag_t, scene.mag_body)
+        w.add_table("/orbit", t, orbit_columns(OrbitSamples(t, scene.r, scene.v)))
+        w.add_table("/estimate/pseudo", t, cols("h1 h2 h3", scene.pseudo))
+        w.add_table("/estimate/smoothed", t, cols(state_names, state))
+        w.add_table("/estimate/filtered", t, cols(state_names, state))
+        w.add_frame_transforms("/estimate/attitude", t, scene.q, "greenwich", "body")
+        w.add_table("/estimate/angles", t, cols("gamma delta delta_prime beta", scene.angles))
+        w.add_table("/estimate/model_field", t, cols("h1 h2 h3", scene.model_field))
+        w.add_table("/estimate/residuals", t, cols("r1 r2 r3", scene.residuals))
+        w.add_table("/estimate/omega_dot", t, cols("x y z", scene.omega_dot))
+        for point, b in scene.microaccel.items():
+            w.add_table(f"/estimate/microaccel/{point}", t, cols("b1 b2 b3", b))
+        env = np.column_stack([scene.e, scene.ba, scene.sun_body])
+        w.add_table("/estimate/environment", t, cols("e1 e2 e3 ba1 ba2 ba3 s1 s2 s3", env))
+        w.add_metadata("estimate_summary", {"model": "uncontrolled"})
+    return path
+
+
+def test_scene_from_estimate_mcap_and_rrd_command(tmp_path):
+    from typer.testing import CliRunner
+
+    from replay.cli import app
+    from replay.mcapio import read_flight
+    from replay.scene import scene_from_flight
+
+    scene = example_scene(61, 60.0, 200)
+    mcap = _write_estimate_mcap(scene, tmp_path / "estimate.mcap")
+    back = scene_from_flight(read_flight(mcap))
+    for name in (
+        "q",
+        "omega",
+        "bias",
+        "pseudo",
+        "model_field",
+        "residuals",
+        "angles",
+        "e",
+        "sun_body",
+    ):
+        np.testing.assert_allclose(getattr(back, name), getattr(scene, name), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(back.r, scene.r, rtol=0, atol=1e-6)
+    np.testing.assert_array_equal(back.t, scene.t)
+    np.testing.assert_allclose(back.microaccel["P1"], scene.microaccel["P1"], rtol=1e-12)
+    np.testing.assert_allclose(back.mag_body, scene.mag_body, rtol=1e-12)
+
+    out = tmp_path / "flight.rrd"
+    result = CliRunner().invoke(app, ["rrd", str(mcap), "-o", str(out)])
+    assert result.exit_code == 0, result.output
+    rows = sum(
+        c.to_record_batch().num_rows
+        for c in RrdReader(out).stream()
+        if c.entity_path == "/world/spacecraft" and not c.is_static
+    )
+    assert rows == 61
+    again = CliRunner().invoke(app, ["rrd", str(mcap), "-o", str(out)])
+    assert again.exit_code != 0 and "exists" in again.output

@@ -1,0 +1,161 @@
+"""``replay rrd`` (headless .rrd file) and ``replay view`` (native viewer, web viewer, or a
+running viewer), both from an estimate MCAP.
+
+When the MCAP holds no /estimate/* topics yet, the estimator runs first (``replay estimate``
+with its defaults from spacecraft.toml) and the command says so.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from urllib.parse import quote
+
+import typer
+from rich.console import Console
+
+from .blueprint import default_blueprint
+from .mcapio import Flight, read_flight
+from .rerunlog import log_scene, new_recording, write_rrd
+from .scene import ReplayScene, has_estimate, read_truth, scene_from_flight
+
+console = Console(stderr=True)
+
+
+def _estimated_flight(mcap: Path) -> Flight:
+    flight = read_flight(mcap)
+    if has_estimate(flight):
+        return flight
+    raise typer.BadParameter(
+        f"{mcap}: no /estimate/* topics; run `replay estimate {mcap} -o estimate.mcap` first",
+        param_hint="MCAP",
+    )
+
+
+def load_scene(mcap: Path, truth: Path | None = None, filtered: bool = False) -> ReplayScene:
+    """Read ``mcap`` (estimating first if needed) and build the scene, with the truth if given."""
+    if not mcap.is_file():
+        raise typer.BadParameter(f"{mcap}: no such file", param_hint="MCAP")
+    flight = _estimated_flight(mcap)
+    try:
+        return scene_from_flight(
+            flight, truth=read_truth(truth) if truth else None, smoothed=not filtered
+        )
+    except ValueError as exc:
+        raise typer.BadParameter(f"{mcap}: {exc}", param_hint="MCAP") from exc
+
+
+_MCAP = typer.Argument(..., help="Estimate MCAP (`replay estimate` output).", show_default=False)
+_OUTPUT = typer.Option(..., "-o", "--output", help="The .rrd file to write.")
+_TRUTH = typer.Option(None, "--truth", help="truth.csv of a simulated segment, to overlay.")
+_FILTERED = typer.Option(
+    False, "--filtered", help="Show the forward filter (12), not the smoother (13)."
+)
+
+
+def rrd(
+    mcap: Path = _MCAP,
+    output: Path = _OUTPUT,
+    truth: Path | None = _TRUTH,
+    filtered: bool = _FILTERED,
+    force: bool = typer.Option(False, "--force", help="Overwrite an existing output."),
+) -> None:
+    """Write the Rerun recording (with its default layout) to a .rrd file, headless.
+
+    Deterministic: the recording id comes from the content and there is no log_time timeline,
+    so two runs on the same MCAP give files that `rerun rrd compare` finds equal.
+    """
+    if output.exists() and not force:
+        raise typer.BadParameter(f"{output} exists (use --force to overwrite)", param_hint="-o")
+    start = time.perf_counter()
+    scene = load_scene(mcap, truth, filtered)
+    write_rrd(scene, output)
+    console.print(
+        f"wrote {output} ({len(scene)} grid points, {time.perf_counter() - start:.2f} s); "
+        f"open it with `rerun {output}`"
+    )
+
+
+def _has_display() -> bool:
+    if sys.platform in ("darwin", "win32"):
+        return True
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def _rerun_executable() -> str:
+    return str(Path(sys.executable).with_name("rerun"))
+
+
+def _serve_web(scene: ReplayScene, grpc_port: int, web_port: int) -> None:
+    """Serve the web viewer and the recording on 127.0.0.1 until Ctrl-C."""
+    with tempfile.TemporaryDirectory(prefix="replay-view-") as tmp:
+        path = write_rrd(scene, Path(tmp) / "flight.rrd")
+        command = [
+            _rerun_executable(),
+            "--bind",
+            "127.0.0.1",
+            "--serve-web",
+            "--port",
+            str(grpc_port),
+            "--web-viewer-port",
+            str(web_port),
+            str(path),
+        ]
+        proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        source = quote(f"rerun+http://127.0.0.1:{grpc_port}/proxy", safe="")
+        typer.echo(f"http://127.0.0.1:{web_port}/?url={source}")
+        console.print("serving the web viewer on 127.0.0.1 (Ctrl-C to stop)")
+        try:
+            code = proc.wait()
+        except KeyboardInterrupt:
+            proc.terminate()
+            proc.wait()
+            return
+        if code:
+            error = proc.stderr.read().decode(errors="replace") if proc.stderr else ""
+            raise typer.BadParameter(f"the web viewer exited with code {code}: {error[-500:]}")
+
+
+def view(
+    mcap: Path = _MCAP,
+    web: bool = typer.Option(
+        False, "--web", help="Serve the web viewer on 127.0.0.1 and print its URL."
+    ),
+    connect: str | None = typer.Option(
+        None,
+        "--connect",
+        help="Stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy.",
+    ),
+    truth: Path | None = _TRUTH,
+    filtered: bool = _FILTERED,
+    port: int = typer.Option(9876, "--port", help="gRPC port of the --web server."),
+    web_port: int = typer.Option(9090, "--web-port", help="HTTP port of the --web viewer."),
+) -> None:
+    """Open the replay in the Rerun viewer: native (needs a display), --web, or --connect."""
+    if web and connect:
+        raise typer.BadParameter("use either --web or --connect, not both")
+    if not (web or connect or _has_display()):
+        raise typer.BadParameter(
+            "no display found: use --web (web viewer on 127.0.0.1), --connect URL, "
+            "or `replay rrd MCAP -o flight.rrd` and open the file elsewhere"
+        )
+    scene = load_scene(mcap, truth, filtered)
+    if web:
+        _serve_web(scene, port, web_port)
+        return
+    rec = new_recording(scene)
+    if connect:
+        rec.connect_grpc(connect, default_blueprint=default_blueprint(scene))
+    else:
+        os.environ["PATH"] = (
+            str(Path(sys.executable).parent) + os.pathsep + os.environ.get("PATH", "")
+        )
+        rec.spawn(default_blueprint=default_blueprint(scene))
+    log_scene(rec, scene)
+    rec.flush()
+    console.print(f"sent {len(scene)} grid points to the viewer")
+    rec.disconnect()
