@@ -8,6 +8,7 @@ with its defaults from spacecraft.toml) and the command says so.
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -49,7 +50,9 @@ def load_scene(mcap: Path, truth: Path | None = None, filtered: bool = False) ->
         raise typer.BadParameter(f"{mcap}: {exc}", param_hint="MCAP") from exc
 
 
-_MCAP = typer.Argument(..., help="Estimate MCAP (`replay estimate` output).", show_default=False)
+_MCAP = typer.Argument(
+    ..., help="Estimate MCAP (`replay estimate` output).", metavar="MCAP", show_default=False
+)
 _OUTPUT = typer.Option(..., "-o", "--output", help="The .rrd file to write.")
 _TRUTH = typer.Option(None, "--truth", help="truth.csv of a simulated segment, to overlay.")
 _FILTERED = typer.Option(
@@ -105,19 +108,29 @@ def _serve_web(scene: ReplayScene, grpc_port: int, web_port: int) -> None:
             str(web_port),
             str(path),
         ]
-        proc = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        proc = subprocess.Popen(
+            command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True
+        )
         source = quote(f"rerun+http://127.0.0.1:{grpc_port}/proxy", safe="")
         typer.echo(f"http://127.0.0.1:{web_port}/?url={source}")
         console.print("serving the web viewer on 127.0.0.1 (Ctrl-C to stop)")
+        previous = signal.signal(signal.SIGTERM, _interrupt)
         try:
             code = proc.wait()
         except KeyboardInterrupt:
-            proc.terminate()
-            proc.wait()
-            return
+            code = 0
+        finally:
+            signal.signal(signal.SIGTERM, previous)
+            if proc.poll() is None:
+                os.killpg(proc.pid, signal.SIGTERM)
+                proc.wait()
         if code:
             error = proc.stderr.read().decode(errors="replace") if proc.stderr else ""
             raise typer.BadParameter(f"the web viewer exited with code {code}: {error[-500:]}")
+
+
+def _interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
 
 
 def view(
