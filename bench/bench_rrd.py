@@ -1,0 +1,103 @@
+"""Benchmark: a 24 h segment to .rrd (target ≤ 2 s), against per-row logging in the same run.
+
+The segment is ``replay.scene.example_scene``: 8640 grid points at 10 s and 17,280 raw
+magnetometer samples (one every 5 s). The baseline logs the same kinds of entities one row
+at a time (``set_time`` + ``log``) on a subset of the grid and is extrapolated linearly.
+
+Run: ``.venv/bin/python -m bench.bench_rrd`` (or ``make bench``).
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+
+from replay.rerunlog import TIMELINE, new_recording, write_rrd
+from replay.scene import ReplayScene, example_scene
+
+GRID_POINTS = 8640
+STEP_S = 10.0
+MAG_SAMPLES = 17_280
+BASELINE_ROWS = 200
+TARGET_S = 2.0
+
+
+def _per_row(scene: ReplayScene, path: Path, rows: int) -> float:
+    """Log the first ``rows`` grid points row by row; seconds taken."""
+    vectors = [
+        scene.omega,
+        scene.pseudo,
+        scene.model_field,
+        scene.residuals,
+        scene.k,
+        scene.bias,
+        scene.omega_dot,
+        scene.e,
+        scene.ba,
+        scene.sun_body,
+        *scene.microaccel.values(),
+    ]
+    rec = new_recording(scene)
+    rr.set_log_time_enabled(False, recording=rec)
+    start = time.perf_counter()
+    rec.save(path)
+    q_xyzw = np.roll(scene.q, -1, axis=1)
+    r_km = scene.r * 1e-3
+    for i in range(rows):
+        rec.set_time(TIMELINE, timestamp=scene.t[i])
+        rec.log("world/earth", rr.Transform3D(quaternion=q_xyzw[i]))
+        rec.log("world/spacecraft", rr.Transform3D(translation=r_km[i], quaternion=q_xyzw[i]))
+        for name, x in (("measured", scene.pseudo), ("model", scene.model_field)):
+            rec.log(f"world/spacecraft/field/{name}", rr.Arrows3D(vectors=[x[i]]))
+        for name, x in (("sun", scene.sun_g), ("velocity", scene.v)):
+            rec.log(f"world/{name}", rr.Arrows3D(vectors=[x[i]], origins=[r_km[i]]))
+        for j, x in enumerate(vectors):
+            rec.log(f"plots/p{j}", rr.Scalars(x[i]))
+            rec.log(f"plots/p{j}/plus_sigma", rr.Scalars(x[i] + 1.0))
+    rec.flush()
+    rec.disconnect()
+    return time.perf_counter() - start
+
+
+def main() -> dict[str, float]:
+    """Run the benchmark, print the figures and return them."""
+    with tempfile.TemporaryDirectory(prefix="bench-rrd-") as tmp:
+        tmp = Path(tmp)
+        write_rrd(example_scene(10, STEP_S, 10), tmp / "warmup.rrd")
+        start = time.perf_counter()
+        scene = example_scene(GRID_POINTS, STEP_S, MAG_SAMPLES)
+        build_s = time.perf_counter() - start
+        start = time.perf_counter()
+        path = write_rrd(scene, tmp / "flight.rrd")
+        columnar_s = time.perf_counter() - start
+        size_mb = path.stat().st_size / 1e6
+        baseline_s = _per_row(scene, tmp / "per_row.rrd", BASELINE_ROWS)
+    baseline_full_s = baseline_s * GRID_POINTS / BASELINE_ROWS
+    figures = {
+        "scene_build_s": build_s,
+        "columnar_rrd_s": columnar_s,
+        "rrd_size_mb": size_mb,
+        "per_row_subset_s": baseline_s,
+        "per_row_extrapolated_s": baseline_full_s,
+        "speedup": baseline_full_s / columnar_s,
+    }
+    print(f"24 h segment: {GRID_POINTS} grid points at {STEP_S:g} s, {MAG_SAMPLES} mag samples")
+    print(f"  synthetic scene built          {build_s:7.3f} s")
+    print(
+        f"  scene → .rrd (send_columns)    {columnar_s:7.3f} s   target ≤ {TARGET_S:g} s "
+        f"({'met' if columnar_s <= TARGET_S else 'MISSED'}), {size_mb:.1f} MB"
+    )
+    print(
+        f"  per-row log, {BASELINE_ROWS} rows          {baseline_s:7.3f} s   "
+        f"→ {baseline_full_s:.1f} s for {GRID_POINTS} rows (extrapolated)"
+    )
+    print(f"  columnar is {figures['speedup']:.0f}× faster than per-row logging")
+    return figures
+
+
+if __name__ == "__main__":
+    main()
