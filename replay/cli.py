@@ -33,3 +33,6 @@ from replay import view  # noqa: E402
 
 app.command("rrd")(view.rrd)
 app.command("view")(view.view)
+from replay import simulation  # noqa: E402
+
+app.command("simulate")(simulation.simulate)
