@@ -26,7 +26,7 @@ from estimator.frames import (
 )
 
 from .blueprint import default_blueprint
-from .scene import ReplayScene, quasi_static
+from .scene import ReplayScene
 
 TIMELINE = "timestamp"
 APPLICATION_ID = "flight-replay"
@@ -337,7 +337,17 @@ def _log_truth(rec: rr.RecordingStream, scene: ReplayScene) -> None:
         [f"δθ{i}" for i in AXES],
         RGB,
     )
-    for point, b in quasi_static(truth).items():
+    for point, b in truth.microaccel.items():
+        _scalars(
+            rec,
+            f"plots/microaccel/{point}/truth",
+            truth.t,
+            b,
+            [f"true b{i}" for i in AXES],
+            LIGHT,
+            width=0.8,
+        )
+    for point, b in truth.microaccel_mean.items():
         _scalars(
             rec,
             f"plots/microaccel/{point}/truth_mean",

@@ -49,6 +49,8 @@ class Truth:
     omega: np.ndarray
     omega_dot: np.ndarray
     microaccel: dict[str, np.ndarray] = field(default_factory=dict)
+    microaccel_mean: dict[str, np.ndarray] = field(default_factory=dict)
+    """The quasi-static value: 200 s moving mean of ``microaccel`` (method.md §1)."""
 
 
 @dataclass
@@ -244,13 +246,16 @@ def scene_from_flight(
 
 
 _TRUTH_REQUIRED = "time qw qx qy qz wx wy wz wdx wdy wdz".split()
-_POINT_COLUMN = re.compile(r"^(?P<point>.+?)_?b(?P<axis>[123])$")
+_POINT_COLUMN = re.compile(r"^(?P<point>.+)_(?P<kind>[bm])(?P<axis>[123])$")
 
 
 def read_truth(path: str | Path) -> Truth:
-    """Read ``truth.csv`` (time, qw..qz, wx..wz, wdx..wdz, then ``<point>_b1..b3`` columns).
+    """Read ``truth.csv`` of ``replay simulate``.
 
-    Raises ValueError naming the file, line and field on a missing column or a bad value.
+    Columns: time, qw..qz (body → Greenwich), wx..wz, wdx..wdz, then per point ``<point>_b1..3``
+    (formula (1)) and optionally ``<point>_m1..3`` (its 200 s moving mean; computed with
+    ``estimator.microaccel.moving_mean`` when absent). Raises ValueError naming the file,
+    line and field on a missing column or a bad value.
     """
     path = Path(path)
     with path.open(newline="") as f:
@@ -262,8 +267,13 @@ def read_truth(path: str | Path) -> Truth:
     if missing:
         raise ValueError(f"{path}: line 1: missing columns {missing}")
     body = rows[1:]
+    if not body:
+        raise ValueError(f"{path}: no data rows after the header")
+    try:
+        t = parse_iso([row[header.index("time")] for row in body])
+    except ValueError as exc:
+        raise ValueError(f"{path}: field 'time': {exc}") from exc
     cols: dict[str, np.ndarray] = {}
-    t = parse_iso([row[header.index("time")] for row in body])
     for j, name in enumerate(header):
         if name == "time":
             continue
@@ -279,13 +289,16 @@ def read_truth(path: str | Path) -> Truth:
     points: dict[str, dict[str, np.ndarray]] = {}
     for name, values in cols.items():
         match = _POINT_COLUMN.match(name)
-        if match and name not in _TRUTH_REQUIRED:
-            points.setdefault(match["point"], {})[match["axis"]] = values
-    microaccel = {
-        p: np.stack([axes[a] for a in "123"], axis=-1)
-        for p, axes in points.items()
-        if set(axes) == {"1", "2", "3"}
-    }
+        if match:
+            points.setdefault(match["point"], {})[match["kind"] + match["axis"]] = values
+    microaccel, mean = {}, {}
+    for point, axes in points.items():
+        if all(f"b{a}" in axes for a in "123"):
+            microaccel[point] = np.stack([axes[f"b{a}"] for a in "123"], axis=-1)
+            if all(f"m{a}" in axes for a in "123"):
+                mean[point] = np.stack([axes[f"m{a}"] for a in "123"], axis=-1)
+            else:
+                mean[point] = moving_mean(t, microaccel[point], 200.0)
     q = np.stack([cols[c] for c in ("qw", "qx", "qy", "qz")], axis=-1)
     return Truth(
         t=t,
@@ -293,12 +306,8 @@ def read_truth(path: str | Path) -> Truth:
         omega=np.stack([cols[c] for c in ("wx", "wy", "wz")], axis=-1),
         omega_dot=np.stack([cols[c] for c in ("wdx", "wdy", "wdz")], axis=-1),
         microaccel=microaccel,
+        microaccel_mean=mean,
     )
-
-
-def quasi_static(truth: Truth, window_s: float = 200.0) -> dict[str, np.ndarray]:
-    """The truth's microacceleration smoothed by the moving mean (the quasi-static value, §1)."""
-    return {p: moving_mean(truth.t, b, window_s) for p, b in truth.microaccel.items()}
 
 
 def example_scene(

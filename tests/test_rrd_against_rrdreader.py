@@ -34,9 +34,8 @@ def _truth(scene) -> Truth:
     offset = Rotation.from_rotvec([np.radians(0.2), 0.0, 0.0])
     q = (est[np.minimum(idx, N - 1)] * offset).as_quat(scalar_first=True)
     omega = np.tile(scene.omega[0], (len(s), 1))
-    return Truth(
-        t=t, q=q, omega=omega, omega_dot=np.zeros_like(omega), microaccel={"P1": omega * 0}
-    )
+    zero = np.zeros_like(omega)
+    return Truth(t, q, omega, zero, microaccel={"P1": zero}, microaccel_mean={"P1": zero})
 
 
 @pytest.fixture(scope="module")
@@ -92,6 +91,7 @@ def test_entity_paths_and_row_counts(written):
         "/plots/environment/ba": N,
         "/plots/environment/sun": N,
         "/plots/microaccel/P1/estimate": N,
+        "/plots/microaccel/P1/truth": len(scene.truth.t),
         "/plots/microaccel/P1/truth_mean": len(scene.truth.t),
     }
     for entity, rows in expected_rows.items():
@@ -274,3 +274,23 @@ def test_scene_from_estimate_mcap_and_rrd_command(tmp_path):
     assert rows == 61
     again = CliRunner().invoke(app, ["rrd", str(mcap), "-o", str(out)])
     assert again.exit_code != 0 and "exists" in again.output
+
+
+def test_read_truth_csv(tmp_path):
+    from replay.scene import read_truth
+
+    header = "time,qw,qx,qy,qz,wx,wy,wz,wdx,wdy,wdz,P1_b1,P1_b2,P1_b3,P1_m1,P1_m2,P1_m3"
+    rows = [
+        "2007-03-21T12:00:00.000Z,1,0,0,0,1e-3,2e-3,3e-3,0,0,0,1e-6,2e-6,3e-6,4e-6,5e-6,6e-6",
+        "2007-03-21T12:00:10.000Z,0,0,0,2,1e-3,2e-3,3e-3,0,0,0,1e-6,2e-6,3e-6,4e-6,5e-6,6e-6",
+    ]
+    path = tmp_path / "truth.csv"
+    path.write_text("\n".join([header, *rows]) + "\n")
+    truth = read_truth(path)
+    assert truth.t[1] - truth.t[0] == np.timedelta64(10, "s")
+    np.testing.assert_array_equal(truth.q[1], [0, 0, 0, 1])
+    np.testing.assert_array_equal(truth.microaccel["P1"][0], [1e-6, 2e-6, 3e-6])
+    np.testing.assert_array_equal(truth.microaccel_mean["P1"][1], [4e-6, 5e-6, 6e-6])
+    path.write_text("\n".join([header, rows[0], rows[1].replace("2e-3", "x", 1)]) + "\n")
+    with pytest.raises(ValueError, match=r"line 3: field 'wy'"):
+        read_truth(path)
