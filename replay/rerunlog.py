@@ -20,13 +20,13 @@ from estimator.constants import R_EARTH
 from estimator.frames import (
     inertial_velocity,
     matrix_to_quat,
-    matrix_to_rotvec,
     quat_to_matrix,
     rotation_z,
 )
+from estimator.timescale import gmst
 
 from .blueprint import default_blueprint
-from .scene import ReplayScene
+from .scene import ReplayScene, truth_on_grid
 
 TIMELINE = "timestamp"
 APPLICATION_ID = "flight-replay"
@@ -180,8 +180,7 @@ def _log_world(rec: rr.RecordingStream, scene: ReplayScene) -> None:
         truth = scene.truth
         g_truth = quat_to_matrix(truth.q)
         r_truth = interpolate_grid(scene, truth.t)
-        gmst_truth = np.interp(_seconds(truth.t, t[0]), _seconds(t, t[0]), np.unwrap(scene.gmst))
-        q_truth_i = matrix_to_quat(rotation_z(-gmst_truth) @ g_truth)
+        q_truth_i = matrix_to_quat(rotation_z(-gmst(truth.t)) @ g_truth)
         rec.send_columns(
             "world/truth",
             indexes=_time(truth.t),
@@ -196,13 +195,6 @@ def _log_world(rec: rr.RecordingStream, scene: ReplayScene) -> None:
             ),
             static=True,
         )
-
-
-def _continuous(q: np.ndarray) -> np.ndarray:
-    """Flip quaternion signs so that consecutive ones lie in the same hemisphere."""
-    dots = np.einsum("ni,ni->n", q[1:], q[:-1])
-    signs = np.concatenate([[1.0], np.cumprod(np.where(dots < 0, -1.0, 1.0))])
-    return q * signs[:, None]
 
 
 def _seconds(t: np.ndarray, t0: np.datetime64) -> np.ndarray:
@@ -304,7 +296,6 @@ def _log_truth(rec: rr.RecordingStream, scene: ReplayScene) -> None:
     truth = scene.truth
     assert truth is not None
     t = scene.t
-    s_grid, s_truth = _seconds(t, t[0]), _seconds(truth.t, t[0])
     _scalars(
         rec,
         "plots/omega/truth",
@@ -323,17 +314,12 @@ def _log_truth(rec: rr.RecordingStream, scene: ReplayScene) -> None:
         DARK,
         width=1.0,
     )
-    # Attitude error δθ with g_true = g_est · exp([δθ]×), on the grid points the truth covers.
-    inside = (s_grid >= s_truth[0]) & (s_grid <= s_truth[-1])
-    q_cont = _continuous(truth.q)
-    q_truth = np.stack([np.interp(s_grid[inside], s_truth, q_cont[:, j]) for j in range(4)], -1)
-    g_est = quat_to_matrix(scene.q[inside])
-    error = matrix_to_rotvec(np.swapaxes(g_est, -1, -2) @ quat_to_matrix(q_truth))
+    on_grid = truth_on_grid(scene)
     _scalars(
         rec,
         "plots/attitude_error/truth",
-        t[inside],
-        np.degrees(error),
+        t[on_grid.inside],
+        np.degrees(on_grid.attitude_error),
         [f"δθ{i}" for i in AXES],
         RGB,
     )

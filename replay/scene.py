@@ -22,6 +22,7 @@ from estimator.frames import (
     angles_from_matrix,
     argument_of_latitude,
     matrix_to_quat,
+    matrix_to_rotvec,
     orbital_frame,
     quat_to_matrix,
     rotation_z,
@@ -400,3 +401,77 @@ def example_scene(
         mag_body=mag_body,
         name="synthetic",
     )
+
+
+def _continuous(q: np.ndarray) -> np.ndarray:
+    """Flip quaternion signs so that consecutive ones lie in the same hemisphere."""
+    dots = np.einsum("ni,ni->n", q[1:], q[:-1])
+    signs = np.concatenate([[1.0], np.cumprod(np.where(dots < 0, -1.0, 1.0))])
+    return q * signs[:, None]
+
+
+@dataclass
+class TruthOnGrid:
+    """The truth at the grid points it covers (``inside``), linearly interpolated."""
+
+    inside: np.ndarray
+    q: np.ndarray
+    omega: np.ndarray
+    microaccel_mean: dict[str, np.ndarray]
+    attitude_error: np.ndarray
+    """δθ (rad, body axes) with g_true = g_est · exp([δθ]×), the project's error convention."""
+
+
+def truth_on_grid(scene: ReplayScene) -> TruthOnGrid:
+    """Interpolate ``scene.truth`` to the grid t_n and form the attitude error."""
+    truth = scene.truth
+    if truth is None:
+        raise ValueError("the scene has no truth")
+    s_grid = (unix_ns(scene.t) - unix_ns(scene.t[0])) * 1e-9
+    s_truth = (unix_ns(truth.t) - unix_ns(scene.t[0])) * 1e-9
+    inside = (s_grid >= s_truth[0]) & (s_grid <= s_truth[-1])
+    s = s_grid[inside]
+
+    def at(x: np.ndarray) -> np.ndarray:
+        return np.stack([np.interp(s, s_truth, x[:, j]) for j in range(x.shape[1])], axis=-1)
+
+    q = at(_continuous(truth.q))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    g_est = quat_to_matrix(scene.q[inside])
+    error = matrix_to_rotvec(np.swapaxes(g_est, -1, -2) @ quat_to_matrix(q))
+    return TruthOnGrid(
+        inside=inside,
+        q=q,
+        omega=at(truth.omega),
+        microaccel_mean={p: at(b) for p, b in truth.microaccel_mean.items()},
+        attitude_error=error,
+    )
+
+
+def accuracy(scene: ReplayScene, margin_s: float = 600.0) -> dict[str, float]:
+    """Errors against the truth, leaving out ``margin_s`` at each end of the segment.
+
+    Attitude error RMS (deg), share of points with |δθ_i| ≤ 3σ_i on every axis, ω error RMS
+    (rad/s), and per point the RMS of b − b_true(200 s mean) and the truth's RMS (m/s²).
+    """
+    on_grid = truth_on_grid(scene)
+    s = (unix_ns(scene.t) - unix_ns(scene.t[0])) * 1e-9
+    s_in = s[on_grid.inside]
+    keep = (s_in >= s[0] + margin_s) & (s_in <= s[-1] - margin_s)
+    if not keep.any():
+        raise ValueError("the truth does not cover the segment away from its ends")
+    error = on_grid.attitude_error[keep]
+    sigma = scene.sig_theta[on_grid.inside][keep]
+    omega_error = scene.omega[on_grid.inside][keep] - on_grid.omega[keep]
+    out = {
+        "attitude_rms_deg": float(np.degrees(np.sqrt(np.mean(np.sum(error**2, axis=1))))),
+        "attitude_within_3sigma": float(np.mean(np.all(np.abs(error) <= 3 * sigma, axis=1))),
+        "omega_rms": float(np.sqrt(np.mean(np.sum(omega_error**2, axis=1)))),
+    }
+    for point, b in scene.microaccel.items():
+        if point in on_grid.microaccel_mean:
+            ref = on_grid.microaccel_mean[point][keep]
+            diff = b[on_grid.inside][keep] - ref
+            out[f"microaccel_rms_{point}"] = float(np.sqrt(np.mean(np.sum(diff**2, axis=1))))
+            out[f"microaccel_truth_rms_{point}"] = float(np.sqrt(np.mean(np.sum(ref**2, axis=1))))
+    return out

@@ -294,3 +294,21 @@ def test_read_truth_csv(tmp_path):
     path.write_text("\n".join([header, rows[0], rows[1].replace("2e-3", "x", 1)]) + "\n")
     with pytest.raises(ValueError, match=r"line 3: field 'wy'"):
         read_truth(path)
+
+
+def test_accuracy_against_a_known_offset(written):
+    from replay.scene import accuracy
+
+    scene, _, _ = written
+    acc = accuracy(scene)
+    assert abs(acc["attitude_rms_deg"] - 0.2) < 1e-6
+    assert acc["attitude_within_3sigma"] == 1.0  # σ = 0.1° per axis
+    assert acc["omega_rms"] < 1e-15
+    assert acc["microaccel_truth_rms_P1"] == 0.0
+    assert (
+        abs(
+            acc["microaccel_rms_P1"]
+            - np.sqrt(np.mean(np.sum(scene.microaccel["P1"][10:-10] ** 2, 1)))
+        )
+        < 1e-12
+    )
