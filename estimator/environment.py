@@ -65,6 +65,16 @@ class Environment:
         """Seconds from the first to the last node."""
         return (self.n_nodes - 1) * self.dt
 
+    def index(self, t_s: float, what: str = "t") -> int:
+        """Node j with t0 + j·dt = t0 + ``t_s`` seconds; ValueError off the grid or outside it."""
+        q = float(t_s) / self.dt
+        j = round(q)
+        if abs(q - j) > 1e-6:
+            raise ValueError(f"{what} = {t_s!r} s is not a multiple of env.dt = {self.dt!r} s")
+        if not 0 <= j < len(self.r):
+            raise ValueError(f"{what} = {t_s!r} s is outside the grid [0, {self.duration!r}] s")
+        return j
+
     def times(self) -> np.ndarray:
         """The node times ``t0 + j * dt`` as ``datetime64[ns]``."""
         return add_seconds(self.t0, np.arange(self.n_nodes) * self.dt)

@@ -31,6 +31,7 @@ perturbation g = ĝ exp([δθ]×); it is the exact derivative of the discrete st
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -443,18 +444,6 @@ def _accelerations(code, lam, mu, xi, w_orb, u, er, ev, erho, esun, eorb, nodes,
 # ---------------------------------------------------------------------------------------------
 
 
-def _node(env: Environment, t: float, what: str) -> int:
-    q = float(t) / env.dt
-    j = round(q)
-    if abs(q - j) > 1e-6:
-        raise ValueError(f"{what} = {t!r} s is not a multiple of env.dt = {env.dt!r} s")
-    if not 0 <= j < env.n_nodes:
-        raise ValueError(
-            f"{what} = {t!r} s is outside the environment grid [0, {env.duration!r}] s"
-        )
-    return j
-
-
 def _params(model: MotionModel, params) -> np.ndarray:
     p = np.ascontiguousarray(params, dtype=float)
     if p.shape != (model.n_params,):
@@ -480,14 +469,13 @@ def _env_args(model: MotionModel, env: Environment) -> tuple:
     )
 
 
-def _run(model, env, nodes, g0, omega0, params, jacobian):
-    nodes = np.asarray(nodes, dtype=np.int64)
-    diffs = np.diff(nodes)
-    if np.any(diffs % 2):
+def _run(model, env, nodes: list[int], g0, omega0, params, jacobian):
+    diffs = [b - a for a, b in itertools.pairwise(nodes)]
+    if any(d % 2 for d in diffs):
         raise ValueError("time steps must be multiples of 2 * env.dt (one RK4 step)")
-    if np.all(diffs >= 0):
+    if all(d >= 0 for d in diffs):
         dirn = 1
-    elif np.all(diffs <= 0):
+    elif all(d <= 0 for d in diffs):
         dirn = -1
     else:
         raise ValueError("the time grid must be monotonic (all increasing or all decreasing)")
@@ -495,7 +483,7 @@ def _run(model, env, nodes, g0, omega0, params, jacobian):
     w0 = np.ascontiguousarray(omega0, dtype=float)
     if g0.shape != (3, 3) or w0.shape != (3,):
         raise ValueError(f"g0 {g0.shape}, omega0 {w0.shape}: expected (3, 3) and (3,)")
-    counts = np.abs(diffs) // 2
+    counts = np.array([abs(d) // 2 for d in diffs], dtype=np.int64)
     return _integrate(
         *_env_args(model, env),
         int(nodes[0]),
@@ -543,7 +531,7 @@ def flow(
     δθ the body-frame right perturbation g = ĝ @ rotvec_to_matrix(δθ); Φ is None if not
     ``jacobian``.
     """
-    nodes = [_node(env, t_from, "t_from"), _node(env, t_to, "t_to")]
+    nodes = [env.index(t_from, "t_from"), env.index(t_to, "t_to")]
     out_g, out_w, out_phi = _run(model, env, nodes, g0, omega0, params, jacobian)
     return out_g[1], out_w[1], (out_phi[0] if jacobian else None)
 
@@ -556,7 +544,7 @@ def propagate(
     Returns g (K,3,3), ω (K,3) and Phis (K−1, n, n), Phis[k] the Jacobian of the step
     t_grid[k] → t_grid[k+1] (convention of :func:`flow`).
     """
-    nodes = [_node(env, t, "t_grid") for t in np.atleast_1d(t_grid)]
+    nodes = [env.index(t, "t_grid") for t in np.atleast_1d(t_grid)]
     return _run(model, env, nodes, g0, omega0, params, True)
 
 
