@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .frames import quat_to_matrix
 from .orbit import circular_like_state, propagate, section7_orbit, tle_from_state
 from .simulate import Controller, RigidBody, Wheels
 from .spacecraft import AtmosphereIndices, Mode, Point, Spacecraft, inertia_ratios
@@ -115,7 +116,7 @@ class Scenario:
             atmosphere=self.atmosphere,
             points=self.points,
             inertia=np.asarray(self.body.inertia, dtype=float) if self.inertia_in_toml else None,
-            sensor_to_body=np.asarray(self.magnetometer.sensor_to_body, dtype=float),
+            sensor_to_body=quat_to_matrix(self.magnetometer.sensor_to_body),
         )
 
 
