@@ -1,0 +1,50 @@
+"""filterpy's UKF + unscented RTS smoother and the EKF (12) + smoother (13) on the same case."""
+
+import dataclasses
+
+import numpy as np
+from test_kalman_against_synthetic_truth import P0_DIAG, attitude_error, run, synthetic_case
+
+from estimator.frames import rotation_angle_between
+from estimator.ukf import ukf_smoother
+
+CASE = synthetic_case(11, hours=1.0, step=60.0, p0_diag=P0_DIAG * 0.1)
+
+
+def run_ukf(case):
+    return ukf_smoother(case.model, case.env, case.t, case.h, *case.prior, case.noise)
+
+
+UKF = run_ukf(CASE)
+
+
+def test_ukf_and_ekf_agree_on_the_synthetic_case():
+    ekf_f, ekf_s = run(CASE)
+    ukf_f, ukf_s = UKF
+    sig = ekf_s.sigma
+    # smoothed states agree far inside the error bars
+    assert np.all(rotation_angle_between(ukf_s.g, ekf_s.g) < 0.15 * sig[:, 0:3].min(axis=1))
+    assert np.all(np.abs(ukf_s.omega - ekf_s.omega) < 0.15 * sig[:, 3:6])
+    assert np.all(np.abs(ukf_s.params - ekf_s.params) < 0.15 * sig[:, 6:9])
+    assert np.all(np.abs(ukf_s.bias - ekf_s.bias) < 0.15 * sig[:, 9:12])
+    # and so do the standard deviations, filtered and smoothed
+    np.testing.assert_allclose(ukf_s.sigma, ekf_s.sigma, rtol=0.1)
+    np.testing.assert_allclose(ukf_f.sigma, ekf_f.sigma, rtol=0.1)
+    # the UKF is as honest as the EKF against the truth
+    z = np.abs(attitude_error(ukf_s, CASE)) / ukf_s.sigma[:, 0:3]
+    assert np.mean(np.all(z < 3.0, axis=1)) >= 0.95
+
+
+def test_ukf_and_ekf_are_equally_accurate_from_a_wide_prior():
+    case = synthetic_case(12, hours=1.0, step=60.0)
+    (_, ekf_s), (_, ukf_s) = run(case), run_ukf(case)
+    rms = [np.sqrt(np.mean(rotation_angle_between(r.g, case.g) ** 2)) for r in (ekf_s, ukf_s)]
+    assert abs(rms[1] / rms[0] - 1) < 0.2
+
+
+def test_ukf_rejects_a_spike():
+    spiked = dataclasses.replace(CASE, h=CASE.h.copy())
+    spiked.h[30, 0] -= 5000.0
+    ukf_f, ukf_s = run_ukf(spiked)
+    assert ukf_f.n_rejected == 1 and ukf_f.rejected[30] and ukf_s.n_rejected == 1
+    assert UKF[0].n_rejected == 0
