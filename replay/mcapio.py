@@ -568,11 +568,19 @@ class FlightWriter:
         self, name: str, data: bytes, media_type: str = "application/octet-stream", log_time_ns=0
     ) -> None:
         """An MCAP attachment (e.g. an original input file, byte for byte)."""
+        assert self._f is not None, "use FlightWriter as a context manager"
         log_time = int(_as_ns(np.asarray(log_time_ns)))
-        record = McapAttachment(
-            create_time=log_time, log_time=log_time, name=name, media_type=media_type, data=data
-        )
-        offset, length = self._write_record(record)
+        head = struct.pack("<QQ", log_time, log_time)
+        for text in (name, media_type):
+            raw = text.encode()
+            head += struct.pack("<I", len(raw)) + raw
+        head += struct.pack("<Q", len(data))
+        crc = zlib.crc32(data, zlib.crc32(head))
+        offset = self._f.tell()
+        self._f.write(_HDR.pack(OP_ATTACHMENT, len(head) + len(data) + 4) + head)
+        self._f.write(data)
+        self._f.write(struct.pack("<I", crc))
+        length = self._f.tell() - offset
         self._attachment_indexes.append(
             AttachmentIndex(
                 offset=offset,

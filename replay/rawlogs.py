@@ -29,7 +29,7 @@ import pyarrow.csv as pacsv
 from estimator import orbit as orbit_mod
 from estimator.frames import nominal_matrix, quat_to_matrix, teme_to_greenwich
 from estimator.spacecraft import AtmosphereIndices, Mode, Point, Spacecraft, inertia_ratios
-from estimator.timescale import NS, format_iso, from_julian_date, parse_iso
+from estimator.timescale import NS, from_julian_date, parse_iso
 
 MAG_UNITS: dict[str, float] = {"nT": 1.0, "uT": 1e3, "µT": 1e3, "G": 1e5, "T": 1e9}
 TIME_FORMATS = ("iso", "unix", "epoch", "gps")
@@ -125,10 +125,10 @@ def _seconds_column_ns(col: pa.Array) -> np.ndarray | None:
     if pc.any(pc.invert(pc.match_substring_regex(col, _DECIMAL_RE))).as_py():
         return None
     parts = pc.extract_regex(col, _DECIMAL_RE)
-    whole = pc.cast(parts.field("int"), pa.int64()).to_numpy(zero_copy_only=False)
+    whole = _numpy(pc.cast(parts.field("int"), pa.int64()), np.int64)
     frac = pc.utf8_rpad(parts.field("frac"), width=9, padding="0")
-    frac = pc.cast(frac, pa.int64()).to_numpy(zero_copy_only=False)
-    sign = np.where(pc.equal(parts.field("sign"), "-").to_numpy(zero_copy_only=False), -1, 1)
+    frac = _numpy(pc.cast(frac, pa.int64()), np.int64)
+    sign = np.where(_numpy(pc.cast(pc.equal(parts.field("sign"), "-"), pa.int8()), np.int8), -1, 1)
     return sign * (whole * _SEC + frac)
 
 
@@ -143,6 +143,11 @@ def format_times(t, digits: int | None = None) -> np.ndarray:
     base = np.datetime_as_string(ns.view(NS), unit="ns")  # ...T12:00:02.500000000
     width = 19 + (digits + 1 if digits else 0)  # YYYY-MM-DDTHH:MM:SS[.fff...]
     return np.char.add(base.astype(f"U{width}"), "Z")
+
+
+def iso_text(t) -> str:
+    """One time stamp as ISO-8601 ``...Z`` with just the sub-second digits it needs."""
+    return str(format_times(np.atleast_1d(t))[0])
 
 
 # --------------------------------------------------------------------------------------
@@ -197,19 +202,31 @@ def _delimiter(header: str) -> str:
     return best if counts[best] else ","
 
 
-def _data_lines(path: Path, text: str) -> tuple[int, list[str], np.ndarray | None, str]:
-    """(header line number, header fields, line numbers of data rows or None if they simply
-    follow the header, the data text)."""
-    comments = re.search(r"^[ \t]*(#|$)", text, flags=re.M) is not None
-    if not comments:
-        head, _, body = text.partition("\n")
-        return 1, [head.rstrip("\r")], None, body
-    lines = text.splitlines()
+def _data_lines(
+    path: Path, raw: bytes, filtered: bool = False
+) -> tuple[int, str, np.ndarray | None, bytes]:
+    """(header line number, header, line numbers of the data rows or None when they simply
+    follow the header, the data rows as bytes). Comment and blank lines are dropped."""
+    if raw.startswith(b"\xef\xbb\xbf"):
+        raw = raw[3:]
+    data = raw.rstrip(b"\r\n")
+    simple = not filtered and b"#" not in data and b"\n\n" not in data and b"\n\r\n" not in data
+    if simple and data[:1] not in (b"\n", b"\r", b" ", b"\t"):
+        head, _, body = data.partition(b"\n")
+        return 1, _decode(path, head).rstrip("\r"), None, body + b"\n" if body else b""
+    lines = _decode(path, raw).splitlines()
     kept = [(k, s) for k, s in enumerate(lines, 1) if s.strip() and not s.lstrip().startswith("#")]
     if not kept:
-        return 0, [], np.empty(0, np.int64), ""
+        return 0, "", np.empty(0, np.int64), b""
     numbers = np.array([k for k, _ in kept[1:]], dtype=np.int64)
-    return kept[0][0], [kept[0][1]], numbers, "\n".join(s for _, s in kept[1:])
+    return kept[0][0], kept[0][1], numbers, "\n".join(s for _, s in kept[1:]).encode()
+
+
+def _decode(path: Path, data: bytes) -> str:
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise RawLogError(path, f"not UTF-8 text (byte {exc.start})") from None
 
 
 def read_timeseries(
@@ -241,13 +258,9 @@ def read_timeseries(
         raw = path.read_bytes()
     except OSError as exc:
         raise RawLogError(path, f"cannot read file ({exc.strerror})") from exc
-    try:
-        text = raw.decode("utf-8-sig")
-    except UnicodeDecodeError as exc:
-        raise RawLogError(path, f"not UTF-8 text (byte {exc.start})") from exc
-    if not text.strip():
+    if not raw.strip():
         raise RawLogError(path, "empty file: expected a header line and data rows")
-    header_line, (header,), numbers, body = _data_lines(path, text)
+    header_line, header, numbers, body = _data_lines(path, raw)
     if not header:
         raise RawLogError(path, "empty file: only comments, no header line")
     delim = _delimiter(header)
@@ -283,13 +296,15 @@ def read_timeseries(
     if not body.strip():
         raise RawLogError(path, "no data rows after the header", line=header_line)
     if numbers is None:
-        n_rows = body.count("\n") + (0 if body.endswith("\n") else 1)
+        n_rows = body.count(b"\n")
         numbers = np.arange(header_line + 1, header_line + 1 + n_rows, dtype=np.int64)
     ctx = _Ctx(path, names, numbers, index, delim, time_format, time_epoch)
     try:
         t_ns, values, digits = _fast_parse(ctx, body, value_names)
     except _FallbackError:
-        t_ns, values, digits = _slow_parse(ctx, body, value_names)
+        _, _, ctx.numbers, body = _data_lines(path, raw, filtered=True)
+        t_ns, values, digits = _slow_parse(ctx, _decode(path, body), value_names)
+    numbers = ctx.numbers
     ts = TimeSeries(path, t_ns.view(NS), value_names, values, numbers, time_format, digits)
     _check_values(ts, ctx)
     if kind == "mag":
@@ -341,7 +356,7 @@ def _finish_times(ctx: _Ctx, ns: np.ndarray) -> np.ndarray:
 
 
 def _fast_parse(
-    ctx: _Ctx, body: str, value_names: tuple[str, ...]
+    ctx: _Ctx, body: bytes, value_names: tuple[str, ...]
 ) -> tuple[np.ndarray, np.ndarray, int | None]:
     cols = {ctx.names[ctx.index[c]]: c for c in ("time", *value_names)}
     if len(cols) != 1 + len(value_names) or len(set(ctx.names)) != len(ctx.names):
@@ -350,7 +365,7 @@ def _fast_parse(
     types[ctx.field_name("time")] = pa.string()
     try:
         table = pacsv.read_csv(
-            io.BytesIO(body.encode()),
+            io.BytesIO(body),
             read_options=pacsv.ReadOptions(column_names=ctx.names, block_size=1 << 24),
             parse_options=pacsv.ParseOptions(delimiter=ctx.delim),
             convert_options=pacsv.ConvertOptions(
@@ -367,26 +382,51 @@ def _fast_parse(
     tcol = table.column(ctx.field_name("time")).combine_chunks()
     digits = None
     if ctx.time_format == "iso":
-        try:
-            if pc.all(pc.match_substring_regex(tcol, r"([Zz]|[+-]\d\d:?\d\d)$")).as_py():
-                ts = pc.cast(tcol, pa.timestamp("ns", tz="UTC"))
-            else:
-                ts = pc.cast(tcol, pa.timestamp("ns"))
-        except (pa.ArrowInvalid, pa.ArrowNotImplementedError) as exc:
-            raise _FallbackError from exc
-        t_ns = ts.cast(pa.int64()).to_numpy(zero_copy_only=False)
-        frac = pc.extract_regex(tcol, r"T\d\d:\d\d:\d\d(?P<f>\.\d*)?")
-        lengths = pc.utf8_length(frac.field("f")).to_numpy(zero_copy_only=False)
-        digits = max(int(lengths.max()) - 1, 0) if len(lengths) else 0
+        ts = None
+        for unit in (pa.timestamp("ns", tz="UTC"), pa.timestamp("ns")):
+            try:
+                ts = pc.cast(tcol, unit)
+                break
+            except (pa.ArrowInvalid, pa.ArrowNotImplementedError):
+                continue
+        if ts is None:
+            raise _FallbackError
+        t_ns = _numpy(ts.view(pa.int64()), np.int64)
+        digits = _iso_digits(tcol)
     else:
         ns = _seconds_column_ns(tcol)
         if ns is None:
             raise _FallbackError
         t_ns = _finish_times(ctx, ns)
     values = np.column_stack(
-        [table.column(ctx.field_name(c)).to_numpy() for c in value_names]
+        [_numpy(table.column(ctx.field_name(c)).combine_chunks(), float) for c in value_names]
     ).astype(float)
     return t_ns, values, digits
+
+
+def _numpy(arr: pa.Array, dtype) -> np.ndarray:
+    """A null-free fixed-width arrow array as numpy, without going through pandas."""
+    if arr.null_count:
+        raise _FallbackError
+    dtype = np.dtype(dtype)
+    return np.frombuffer(
+        arr.buffers()[1], dtype=dtype, count=len(arr), offset=arr.offset * dtype.itemsize
+    )
+
+
+_FRACTION = re.compile(r"T\d\d:\d\d:\d\d(?:\.(\d*))?")
+
+
+def _iso_digits(tcol: pa.Array) -> int:
+    """Most sub-second digits among the ISO strings (one string per (length, '.' position))."""
+    lengths = _numpy(pc.utf8_length(tcol), np.int32)
+    dots = _numpy(pc.find_substring(tcol, "."), np.int32)
+    _, first = np.unique(lengths.astype(np.int64) * 1024 + dots + 1, return_index=True)
+    digits = 0
+    for k in first.tolist():
+        m = _FRACTION.search(tcol[k].as_py())
+        digits = max(digits, len(m.group(1) or "") if m else 0)
+    return digits
 
 
 def _slow_parse(
@@ -476,8 +516,8 @@ def _check_times(ts: TimeSeries, ctx: _Ctx, sort: bool, dedupe: bool) -> None:
             k = int(back[0]) + 1
             raise RawLogError(
                 ts.path,
-                f"time goes backwards: {format_iso(ts.t[k], 'ns')[()]} after "
-                f"{format_iso(ts.t[k - 1], 'ns')[()]} (line {ts.lines[k - 1]}); "
+                f"time goes backwards: {iso_text(ts.t[k])} after "
+                f"{iso_text(ts.t[k - 1])} (line {ts.lines[k - 1]}); "
                 f"{len(back)} such steps (use --sort)",
                 int(ts.lines[k]),
                 name,
@@ -493,7 +533,7 @@ def _check_times(ts: TimeSeries, ctx: _Ctx, sort: bool, dedupe: bool) -> None:
             k = int(dup[0]) + 1
             raise RawLogError(
                 ts.path,
-                f"duplicated time {format_iso(ts.t[k], 'ns')[()]} (also on line "
+                f"duplicated time {iso_text(ts.t[k])} (also on line "
                 f"{ts.lines[k - 1]}); {len(dup)} duplicates (use --dedupe)",
                 int(ts.lines[k]),
                 name,
@@ -753,7 +793,7 @@ def tle_epoch_warnings(orbit: OrbitInput, start, end, days: float = 7.0) -> list
         if gap > limit:
             out.append(
                 f"{orbit.path}: the nearest TLE epoch is {gap / np.timedelta64(1, 'D'):.1f} days "
-                f"from the data {label} ({format_iso(t)[()]}); SGP4 errors grow quickly"
+                f"from the data {label} ({iso_text(t)}); SGP4 errors grow quickly"
             )
     return out
 
