@@ -36,3 +36,7 @@ app.command("view")(view.view)
 from replay import simulation  # noqa: E402
 
 app.command("simulate")(simulation.simulate)
+from replay import convert, export  # noqa: E402
+
+app.command("convert")(convert.convert)
+app.command("export")(export.export)
