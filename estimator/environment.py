@@ -21,7 +21,7 @@ from .constants import MU_EARTH
 from .timescale import add_seconds
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Environment:
     """Orbit-dependent quantities at ``t_j = t0 + j * dt``, j = 0..M−1 (Greenwich frame, SI)."""
 

@@ -46,7 +46,7 @@ Kind = Literal["gyrostat", "uncontrolled", "orbital", "solar", "generic"]
 _KIND_CODE = {"gyrostat": 0, "uncontrolled": 1, "orbital": 2, "solar": 3, "generic": 4}
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class MotionModel:
     """One of the rotational models: λ = I1/I3, μ = (I2 − I3)/I1, ξ (s⁻¹) for (4) and (5).
 
@@ -172,10 +172,14 @@ def _so3(phi):
         b = (1.0 - cs) / s
         cc = (th - sn) / (s * th)
     if s < 0.25:
+        c5 = 1382.0 / 2615348736000.0
         c = 1.0 / 12.0 + s * (
-            1.0 / 720.0 + s * (1.0 / 30240.0 + s * (1.0 / 1209600.0 + s / 47900160.0))
+            1.0 / 720.0
+            + s * (1.0 / 30240.0 + s * (1.0 / 1209600.0 + s * (1.0 / 47900160.0 + s * c5)))
         )
-        dc = 1.0 / 720.0 + s * (2.0 / 30240.0 + s * (3.0 / 1209600.0 + s * 4.0 / 47900160.0))
+        dc = 1.0 / 720.0 + s * (
+            2.0 / 30240.0 + s * (3.0 / 1209600.0 + s * (4.0 / 47900160.0 + s * 5.0 * c5))
+        )
     else:
         th = np.sqrt(s)
         half = 0.5 * th

@@ -65,6 +65,27 @@ def test_flow_jacobian(kind, span):
 
 
 @pytest.mark.parametrize("span", SPANS[:2])
+def test_flow_jacobian_fast_spin(span):
+    """0.8 rad per RK step: the closed-form branches of exp, Jr and Jr⁻¹."""
+    model, prm = _model("uncontrolled"), PARAMS["uncontrolled"]
+    w0 = np.array([1e-2, -5e-3, 8e-3])
+    g1, w1, phi = flow(model, ENV, *span, G0, w0, prm)
+    steps = np.r_[np.full(3, 1e-6), np.full(3, 1e-9), 1e-4 * np.abs(prm)]
+    numeric = np.empty_like(phi)
+    for k in range(9):
+        outs = []
+        for sign in (1.0, -1.0):
+            d = np.zeros(9)
+            d[k] = sign * steps[k]
+            g, w, _ = flow(
+                model, ENV, *span, G0 @ rotvec_to_matrix(d[:3]), w0 + d[3:6], prm + d[6:], False
+            )
+            outs.append(np.r_[matrix_to_rotvec(g1.T @ g), w - w1, d[6:]])
+        numeric[:, k] = (outs[0] - outs[1]) / (2 * steps[k])
+    assert _column_errors(numeric, phi).max() < 1e-5
+
+
+@pytest.mark.parametrize("span", SPANS[:2])
 @pytest.mark.parametrize("kind", list(PARAMS))
 def test_phase_step_jacobian(kind, span):
     model, prm = _model(kind), PARAMS[kind]

@@ -6,6 +6,7 @@ import pytest
 from estimator.constants import MU_EARTH, OMEGA_EARTH
 from estimator.environment import Environment, circular_environment
 from estimator.frames import (
+    matrix_from_angles,
     matrix_to_rotvec,
     nominal_matrix,
     orbital_frame,
@@ -145,6 +146,13 @@ def test_solar_control_is_literal_system_5():
 
 
 NOMINALS = [("+X1", "+X3", "-X2"), ("+X2", "-X1", "+X3"), ("-X3", "+X2", "+X1")]
+
+
+def test_foton_nominal_is_the_papers_angles_and_rate():
+    """§6 of the paper: γ = 90°, δ = −90°, β = 0 and ω = (0, 0, −ω0) in the nominal orientation."""
+    a_nom = MotionModel("orbital", lam=0.16, mu=-0.45, xi=0.01).nominal
+    np.testing.assert_allclose(a_nom, matrix_from_angles(np.pi / 2, -np.pi / 2, 0.0), atol=1e-15)
+    np.testing.assert_array_equal(a_nom[1], [0.0, 0.0, -1.0])
 
 
 @pytest.mark.parametrize("nominal", NOMINALS)
