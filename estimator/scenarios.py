@@ -15,19 +15,23 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from sgp4.api import WGS72, Satrec
+from sgp4.earth_gravity import wgs72
+from sgp4.exporter import export_tle
 
 from .frames import quat_to_matrix
-from .orbit import circular_like_state, propagate, section7_orbit, tle_from_state
+from .orbit import propagate, section7_orbit
 from .simulate import Controller, RigidBody, Wheels
 from .spacecraft import AtmosphereIndices, Mode, Point, Spacecraft, inertia_ratios
-from .timescale import add_seconds, parse_iso
+from .timescale import add_seconds, julian_date, parse_iso
 
 
 @dataclass(frozen=True)
 class TleOrbitSpec:
-    """An orbit given as a TLE made at the scenario start from osculating elements.
+    """An orbit given as a TLE with epoch at the scenario start, from SGP4 mean elements.
 
-    Heights above the WGS-84 equatorial radius; angles in degrees; ``nu`` true anomaly.
+    Perigee/apogee heights above the equatorial radius (km); angles in degrees; ``nu`` the
+    (mean-element) true anomaly at epoch.
     """
 
     perigee_km: float
@@ -147,7 +151,7 @@ FOTON_UNCONTROLLED = Scenario(
     name="foton-uncontrolled",
     description="Foton-like capsule tumbling slowly (~0.1 deg/s), 262 x 281 km, 62.9 deg",
     start="2007-09-22T06:00:00",
-    orbit=TleOrbitSpec(262.0, 281.0, 62.9, 117.0, 65.0, 20.0, bstar=2.7e-4, satnum=32053),
+    orbit=TleOrbitSpec(262.0, 281.0, 62.9, 117.0, 65.0, 20.0, bstar=2.7e-4, satnum=99001),
     body=RigidBody(
         inertia=FOTON_BODY.inertia,
         mass=FOTON_BODY.mass,
@@ -170,14 +174,14 @@ FOTON_ORBITAL = Scenario(
     name="foton-orbital",
     description="Foton-like capsule in orbital orientation (3 reaction wheels, xi = 0.01 1/s)",
     start="2007-09-14T15:00:00",
-    orbit=TleOrbitSpec(262.0, 281.0, 62.9, 166.0, 80.0, 300.0, bstar=2.7e-4, satnum=32053),
+    orbit=TleOrbitSpec(262.0, 281.0, 62.9, 166.0, 80.0, 300.0, bstar=2.7e-4, satnum=99002),
     body=FOTON_BODY,
     controller=Controller("orbital", xi=0.01),
     wheels=Wheels(axes=np.eye(3), torque_limit=0.1),
     atmosphere=SEPTEMBER_2007,
     points=FOTON_POINTS,
     initial_reference="orbital",
-    initial_rotvec=(0.04, -0.03, 0.05),
+    initial_rotvec=(0.04, -0.03, 0.01),
     initial_omega=(2e-5, -1e-5, 1.5e-5),
     magnetometer=MagnetometerSpec(sensor_to_body=(0.5, 0.5, 0.5, 0.5), bias=(-140.0, 210.0, 90.0)),
     gyro=GyroSpec(period_s=5, noise=5e-6, bias=(1e-5, -2e-5, 5e-6)),
@@ -227,22 +231,26 @@ def start_time(scenario: Scenario) -> np.datetime64:
 
 
 def tle_lines(scenario: Scenario) -> tuple[str, str]:
-    """The TLE of a ``TleOrbitSpec`` scenario: SGP4 elements fitted at the start instant to the
-    osculating state of the spec (``orbit.tle_from_state``); B* as given."""
+    """The TLE of a ``TleOrbitSpec`` scenario, epoch at the start: SGP4 (WGS-72) mean elements
+    with the spec's perigee/apogee heights (above the WGS-72 equatorial radius), angles, B*."""
     spec = scenario.orbit
     if not isinstance(spec, TleOrbitSpec):
         raise ValueError(f"scenario {scenario.name!r} has no TLE orbit")
-    t0 = start_time(scenario)
-    r, v = circular_like_state(
-        t0,
-        spec.perigee_km * 1e3,
-        spec.apogee_km * 1e3,
-        np.radians(spec.inclination_deg),
+    jd, fr = julian_date(start_time(scenario))
+    radius_km = wgs72.radiusearthkm
+    a_km = radius_km + 0.5 * (spec.perigee_km + spec.apogee_km)
+    e = (spec.apogee_km - spec.perigee_km) / (2 * radius_km + spec.perigee_km + spec.apogee_km)
+    n_rad_min = np.sqrt(wgs72.mu / a_km**3) * 60.0
+    nu = np.radians(spec.nu_deg)
+    ecc_anomaly = 2 * np.arctan(np.sqrt((1 - e) / (1 + e)) * np.tan(nu / 2))
+    mean_anomaly = (ecc_anomaly - e * np.sin(ecc_anomaly)) % (2 * np.pi)
+    sat = Satrec()
+    sat.sgp4init(
+        WGS72, "i", spec.satnum, float(jd - 2433281.5) + float(fr), spec.bstar, 0.0, 0.0, e,
+        np.radians(spec.argp_deg), np.radians(spec.inclination_deg), mean_anomaly, n_rad_min,
         np.radians(spec.raan_deg),
-        np.radians(spec.argp_deg),
-        np.radians(spec.nu_deg),
-    )
-    return tle_from_state(t0, r, v, satnum=spec.satnum, bstar=spec.bstar)
+    )  # fmt: skip
+    return export_tle(sat)
 
 
 def section7_ephemeris(

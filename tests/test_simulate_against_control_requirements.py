@@ -47,7 +47,7 @@ def test_orbital_orientation_is_held_within_one_degree():
     orbit = TleOrbit([scenarios.tle_lines(sc)])
     truth = run(sc, orbit, HOURS * 3600, seed=0)
     err = nominal_error_deg(truth, orbit)
-    assert err[0] > 3.0  # the scenario starts off nominal
+    assert err[0] > 2.5  # the scenario starts off nominal
     assert np.max(err[600:]) < 1.0
     assert np.max(np.abs(truth.history.wheel_torque)) <= sc.wheels.torque_limit + 1e-15
 

@@ -82,3 +82,20 @@ def test_samples_are_regenerated_identically(tmp_path):
             assert content == bundled[file], f"samples/{name}/{file} differs"
             assert len(content) < 1_000_000
         assert sum(map(len, fresh.values())) <= 1_000_000
+
+
+def test_existing_output_is_refused_without_force(tmp_path):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "keep.txt").write_text("x")
+    args = ["simulate", "solar-flywheel", "-o", str(out), "--hours", "0.02"]
+    result = runner.invoke(app, args)
+    assert result.exit_code != 0 and "--force" in result.output
+    assert (out / "keep.txt").exists()
+    assert runner.invoke(app, [*args, "--force"]).exit_code == 0
+    assert sorted(p.name for p in out.iterdir()) == [
+        "mag.csv", "orbit.csv", "spacecraft.toml", "truth.csv"
+    ]  # fmt: skip
+    assert not list(tmp_path.glob(".run.*"))  # no temporary directory left behind
+    bad = runner.invoke(app, ["simulate", "no-such", "-o", str(tmp_path / "x")])
+    assert bad.exit_code != 0 and "foton-orbital" in bad.output
