@@ -40,3 +40,6 @@ from replay import convert, export  # noqa: E402
 
 app.command("convert")(convert.convert)
 app.command("export")(export.export)
+from replay import demo  # noqa: E402
+
+app.command("demo")(demo.demo)

@@ -166,6 +166,38 @@ def _vector(obj: Any) -> tuple[np.ndarray, np.ndarray] | None:
     return (t, np.asarray(x, dtype=float)) if len(t) else None
 
 
+def _from_flight(flight: Any, t: np.ndarray) -> dict[str, Any]:
+    """The scene fields that come from the flight itself: orbit on the grid, raw samples."""
+    orbit = flight.orbit
+    if orbit is None:
+        raise ValueError("the MCAP has no /orbit topic")
+    orbit_t = np.asarray(orbit.t, dtype=NS)
+    gyro = _vector(getattr(flight, "gyro", None))
+    mag = _vector(getattr(flight, "mag", None))
+    spacecraft = getattr(flight, "spacecraft", None)
+    mag_body = None
+    if mag is not None:
+        sensor_to_body = np.asarray(getattr(spacecraft, "sensor_to_body", np.eye(3)), dtype=float)
+        mag_body = mag[1] @ sensor_to_body.T
+    return {
+        "t": t,
+        "r": interpolate(orbit_t, np.asarray(orbit.r, dtype=float), t),
+        "v": interpolate(orbit_t, np.asarray(orbit.v, dtype=float), t),
+        "sun_g": sun_direction_greenwich(t),
+        "gmst": gmst(t),
+        "gyro_t": None if gyro is None else gyro[0],
+        "gyro": None if gyro is None else gyro[1],
+        "mag_t": None if mag is None else mag[0],
+        "mag_body": mag_body,
+        "name": str(getattr(spacecraft, "name", "flight")),
+    }
+
+
+def _k_name(model: str) -> str:
+    """p (m/kg) for the uncontrolled model (3), ε (s⁻²) for the controlled ones."""
+    return "p" if model == "uncontrolled" else "ε"
+
+
 def scene_from_flight(
     flight: Any, truth: Truth | None = None, smoothed: bool = True
 ) -> ReplayScene:
@@ -178,11 +210,8 @@ def scene_from_flight(
     sig = [f"sig_{a}{i}" for a in ("th", "w", "k", "d") for i in (1, 2, 3)]
     t, state = _columns(flight, state_topic, names + sig)
     q = state[:, 0:4] / np.linalg.norm(state[:, 0:4], axis=1, keepdims=True)
-
-    orbit = flight.orbit
-    orbit_t = np.asarray(orbit.t, dtype=NS)
-    r = interpolate(orbit_t, np.asarray(orbit.r, dtype=float), t)
-    v = interpolate(orbit_t, np.asarray(orbit.v, dtype=float), t)
+    context = _from_flight(flight, t)
+    r, v = context["r"], context["v"]
 
     if "/estimate/angles" in flight.tables:
         angles = _on_grid(flight, "/estimate/angles", ["gamma", "delta", "delta_prime", "beta"], t)
@@ -199,22 +228,9 @@ def scene_from_flight(
         for topic in sorted(flight.tables)
         if topic.startswith(MICROACCEL_PREFIX)
     }
-
-    gyro = _vector(getattr(flight, "gyro", None))
-    mag = _vector(getattr(flight, "mag", None))
-    mag_body = None
-    if mag is not None:
-        sensor_to_body = np.asarray(
-            getattr(getattr(flight, "spacecraft", None), "sensor_to_body", np.eye(3)), dtype=float
-        )
-        mag_body = mag[1] @ sensor_to_body.T
-
     summary = getattr(flight, "metadata", {}).get("estimate_summary", {}) or {}
-    model = str(summary.get("model", "uncontrolled"))
     scene = ReplayScene(
-        t=t,
-        r=r,
-        v=v,
+        **context,
         q=q,
         omega=state[:, 4:7],
         k=state[:, 7:10],
@@ -231,16 +247,44 @@ def scene_from_flight(
         e=env[:, 0:3],
         ba=env[:, 3:6],
         sun_body=env[:, 6:9],
-        sun_g=sun_direction_greenwich(t),
-        gmst=gmst(t),
         microaccel=microaccel,
-        k_name="p" if model == "uncontrolled" else "ε",
-        gyro_t=None if gyro is None else gyro[0],
-        gyro=None if gyro is None else gyro[1],
-        mag_t=None if mag is None else mag[0],
-        mag_body=mag_body,
+        k_name=_k_name(str(summary.get("model", "uncontrolled"))),
         truth=truth,
-        name=str(getattr(getattr(flight, "spacecraft", None), "name", "flight")),
+    )
+    scene.check()
+    return scene
+
+
+def scene_from_reconstruction(
+    reconstruction: Any, flight: Any, truth: Truth | None = None, smoothed: bool = True
+) -> ReplayScene:
+    """Build the scene from an in-memory ``estimator.reconstruct.Reconstruction`` of ``flight``
+    (what ``replay estimate`` would write, without the round trip through a file)."""
+    rec = reconstruction
+    state = rec.smoothed if smoothed else rec.filtered
+    t = np.asarray(rec.t, dtype=NS)
+    angles = np.asarray(rec.angles)  # γ, δ, β, δ′, γg, δg, βg
+    scene = ReplayScene(
+        **_from_flight(flight, t),
+        q=state.q / np.linalg.norm(state.q, axis=1, keepdims=True),
+        omega=state.omega,
+        k=state.k,
+        bias=state.bias,
+        sig_theta=state.std[:, 0:3],
+        sig_omega=state.std[:, 3:6],
+        sig_k=state.std[:, 6:9],
+        sig_bias=state.std[:, 9:12],
+        angles=angles[:, [0, 1, 3, 2]],
+        pseudo=rec.pseudo.h,
+        model_field=rec.model_field,
+        residuals=rec.residuals,
+        omega_dot=rec.omega_dot,
+        e=rec.e,
+        ba=rec.ba,
+        sun_body=rec.sun,
+        microaccel=dict(rec.microaccel),
+        k_name=_k_name(str(rec.model.kind)),
+        truth=truth,
     )
     scene.check()
     return scene

@@ -19,32 +19,53 @@ from urllib.parse import quote
 import typer
 from rich.console import Console
 
+from estimator.orbit import EphemerisOrbit
+from estimator.reconstruct import Reconstruction, reconstruct
+
 from .blueprint import default_blueprint
 from .mcapio import Flight, read_flight
 from .rerunlog import log_scene, new_recording, write_rrd
-from .scene import ReplayScene, has_estimate, read_truth, scene_from_flight
+from .scene import (
+    ReplayScene,
+    has_estimate,
+    read_truth,
+    scene_from_flight,
+    scene_from_reconstruction,
+)
 
 console = Console(stderr=True)
 
 
-def _estimated_flight(mcap: Path) -> Flight:
-    flight = read_flight(mcap)
-    if has_estimate(flight):
-        return flight
-    raise typer.BadParameter(
-        f"{mcap}: no /estimate/* topics; run `replay estimate {mcap} -o estimate.mcap` first",
-        param_hint="MCAP",
-    )
+def reconstruct_flight(flight: Flight) -> Reconstruction:
+    """Run the estimator (defaults from spacecraft.toml) on a converted flight, in memory."""
+    if flight.spacecraft is None or flight.mag is None or flight.orbit is None:
+        raise ValueError("the MCAP needs /mag, /orbit and the spacecraft metadata to be estimated")
+    orbit = EphemerisOrbit(flight.orbit.t, flight.orbit.r, flight.orbit.v)
+    with console.status("estimating") as status:
+        return reconstruct(
+            flight.spacecraft,
+            orbit,
+            flight.mag.t,
+            flight.mag.xyz,
+            progress=lambda stage: status.update(f"estimating: {stage}"),
+        )
 
 
 def load_scene(mcap: Path, truth: Path | None = None, filtered: bool = False) -> ReplayScene:
-    """Read ``mcap`` (estimating first if needed) and build the scene, with the truth if given."""
+    """Read ``mcap`` (estimating first if it has no /estimate/* topics) and build the scene."""
     if not mcap.is_file():
         raise typer.BadParameter(f"{mcap}: no such file", param_hint="MCAP")
-    flight = _estimated_flight(mcap)
     try:
-        return scene_from_flight(
-            flight, truth=read_truth(truth) if truth else None, smoothed=not filtered
+        flight = read_flight(mcap)
+        reference = read_truth(truth) if truth else None
+        if has_estimate(flight):
+            return scene_from_flight(flight, truth=reference, smoothed=not filtered)
+        console.print(
+            f"{mcap} has no /estimate/* topics: running the estimator first "
+            "(as `replay estimate` would, with the defaults from spacecraft.toml)"
+        )
+        return scene_from_reconstruction(
+            reconstruct_flight(flight), flight, truth=reference, smoothed=not filtered
         )
     except ValueError as exc:
         raise typer.BadParameter(f"{mcap}: {exc}", param_hint="MCAP") from exc

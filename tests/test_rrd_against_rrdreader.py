@@ -312,3 +312,20 @@ def test_accuracy_against_a_known_offset(written):
         )
         < 1e-12
     )
+
+
+@pytest.mark.slow
+def test_demo_end_to_end(tmp_path):
+    """Bundled sample → convert → estimate → .rrd; the accuracy table and the path printed."""
+    from typer.testing import CliRunner
+
+    from replay.cli import app
+
+    result = CliRunner().invoke(app, ["demo", "--out", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    assert "attitude error RMS" in result.output
+    rrd = tmp_path / "flight.rrd"
+    assert f"rerun {rrd}" in result.output
+    entities = {c.entity_path for c in RrdReader(rrd).stream()}
+    assert {"/world/spacecraft", "/plots/microaccel/P1/truth_mean", "/world/truth"} <= entities
+    assert len(RrdReader(rrd).blueprints()) == 1
