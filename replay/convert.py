@@ -67,6 +67,10 @@ def sample_orbit(
     return OrbitSamples(t, np.asarray(r).reshape(-1, 3), np.asarray(v).reshape(-1, 3))
 
 
+def _opt(value: int | None) -> str:
+    return "" if value is None else str(value)
+
+
 def _sha256(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
@@ -156,7 +160,8 @@ def run_convert(
             **{f"{role}.file": p.name for role, p in inputs.items()},
             **{f"{role}.sha256": _sha256(b) for role, b in blobs.items()},
             "mag.time_format": time_format,
-            "mag.time_digits": "" if mag_ts.time_digits is None else str(mag_ts.time_digits),
+            "mag.time_digits": _opt(mag_ts.time_digits),
+            "mag.value_format": mag_ts.value_format or "",
             "mag.units_in": units or config.spacecraft.mag_units,
             "mag.rows": str(len(mag_ts)),
             "mag.sorted": str(mag_ts.sorted_count),
@@ -169,9 +174,8 @@ def run_convert(
             provenance["time_epoch"] = time_epoch
         if gyro_ts is not None:
             provenance["gyro.rows"] = str(len(gyro_ts))
-            provenance["gyro.time_digits"] = (
-                "" if gyro_ts.time_digits is None else str(gyro_ts.time_digits)
-            )
+            provenance["gyro.time_digits"] = _opt(gyro_ts.time_digits)
+            provenance["gyro.value_format"] = gyro_ts.value_format or ""
         attachments = [
             AttachmentData(
                 f"{role}/{p.name}",

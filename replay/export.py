@@ -23,43 +23,53 @@ from .rawlogs import write_csv
 FORMATS = ("csv", "parquet")
 
 
-def _digits(flight: Flight, role: str) -> int | None:
-    text = flight.metadata.get("provenance", {}).get(f"{role}.time_digits", "")
-    return int(text) if text.isdigit() else None
+def _format(flight: Flight, role: str) -> tuple[int | None, str | None]:
+    """(sub-second digits, value format spec) of the input file, from the provenance."""
+    prov = flight.metadata.get("provenance", {})
+    digits = prov.get(f"{role}.time_digits", "")
+    return (int(digits) if digits.isdigit() else None), prov.get(f"{role}.value_format") or None
 
 
-def export_tables(flight: Flight) -> dict[str, tuple[Table, dict[str, list[str]], int | None]]:
-    """Output file stem → (table, extra string columns, time digits) for everything exported."""
-    out: dict[str, tuple[Table, dict[str, list[str]], int | None]] = {}
+Exported = tuple[Table, dict[str, list[str]], int | None, str | None]
+
+
+def export_tables(flight: Flight) -> dict[str, Exported]:
+    """Output file stem → (table, extra string columns, time digits, value format)."""
+    out: dict[str, Exported] = {}
     if flight.mag is not None:
         xyz = flight.mag.xyz
         out["mag"] = (
             Table(flight.mag.t, dict(zip(("bx", "by", "bz"), xyz.T, strict=True))),
             {},
-            _digits(flight, "mag"),
+            *_format(flight, "mag"),
         )
     if flight.gyro is not None:
         w = flight.gyro.xyz
         out["gyro"] = (
             Table(flight.gyro.t, dict(zip(("wx", "wy", "wz"), w.T, strict=True))),
             {},
-            _digits(flight, "gyro"),
+            *_format(flight, "gyro"),
         )
     if flight.orbit is not None:
         km = np.hstack([flight.orbit.r, flight.orbit.v]) * 1e-3
         cols = dict(zip(("x", "y", "z", "vx", "vy", "vz"), km.T, strict=True))
-        out["orbit"] = (Table(flight.orbit.t, cols), {}, None)
+        out["orbit"] = (Table(flight.orbit.t, cols), {}, None, None)
     smoothed = flight.tables.get("/estimate/smoothed")
     if smoothed is not None:
         att = [c for c in ("qw", "qx", "qy", "qz", "wx", "wy", "wz") if c in smoothed.columns]
         att += [c for c in smoothed.columns if c.startswith(("sig_th", "sig_w"))]
-        out["attitude"] = (Table(smoothed.t, {c: smoothed.columns[c] for c in att}), {}, None)
+        out["attitude"] = (Table(smoothed.t, {c: smoothed.columns[c] for c in att}), {}, None, None)
         par = [c for c in smoothed.columns if c[:1] in "kd" and c[1:].isdigit()]
         par += [c for c in smoothed.columns if c.startswith(("sig_k", "sig_d"))]
-        out["parameters"] = (Table(smoothed.t, {c: smoothed.columns[c] for c in par}), {}, None)
+        out["parameters"] = (
+            Table(smoothed.t, {c: smoothed.columns[c] for c in par}),
+            {},
+            None,
+            None,
+        )
     residuals = flight.tables.get("/estimate/residuals")
     if residuals is not None:
-        out["residuals"] = (residuals, {}, None)
+        out["residuals"] = (residuals, {}, None, None)
     micro = {k: v for k, v in flight.tables.items() if k.startswith("/estimate/microaccel/")}
     if micro:
         ts, points, cols = [], [], {"b1": [], "b2": [], "b3": []}
@@ -71,14 +81,14 @@ def export_tables(flight: Flight) -> dict[str, tuple[Table, dict[str, list[str]]
         t = np.concatenate(ts)
         order = np.argsort(t, kind="stable")
         table = Table(t[order], {c: np.concatenate(v)[order] for c, v in cols.items()})
-        out["microaccel"] = (table, {"point": [points[k] for k in order]}, None)
+        out["microaccel"] = (table, {"point": [points[k] for k in order]}, None, None)
     for topic, table in flight.tables.items():
         if topic.startswith("/estimate/"):
-            out[topic.strip("/").replace("/", "_")] = (table, {}, None)
+            out[topic.strip("/").replace("/", "_")] = (table, {}, None, None)
     for topic, tr in flight.transforms.items():
         cols = dict(zip(("qw", "qx", "qy", "qz"), tr.q_wxyz.T, strict=True))
         cols.update(zip(("tx", "ty", "tz"), tr.translation.T, strict=True))
-        out[topic.strip("/").replace("/", "_")] = (Table(tr.t, cols), {}, None)
+        out[topic.strip("/").replace("/", "_")] = (Table(tr.t, cols), {}, None, None)
     return out
 
 
@@ -99,10 +109,10 @@ def run_export(
             raise FileExistsError(f"{existing[0]} exists (use --force to overwrite)")
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []
-    for stem, (table, extra, digits) in tables.items():
+    for stem, (table, extra, digits, value_format) in tables.items():
         path = out_dir / f"{stem}.{fmt}"
         if fmt == "csv":
-            write_csv(path, table.t, table.columns, digits, extra)
+            write_csv(path, table.t, table.columns, digits, extra, value_format)
         else:
             _write_parquet(path, table, extra)
         written.append(path)

@@ -160,7 +160,8 @@ class TimeSeries:
     """A parsed CSV time series; ``values`` columns in the order of ``names``.
 
     ``lines`` holds each row's line number in the file; ``time_digits`` the sub-second digits
-    of ISO time stamps (used to write them back identically); ``sorted_count`` and
+    of ISO time stamps and ``value_format`` the common format of the values (``.3f``, ``.9e``)
+    if they share one (both used to write the file back identically); ``sorted_count`` and
     ``duplicates_removed`` say what ``sort`` / ``dedupe`` changed.
     """
 
@@ -171,6 +172,7 @@ class TimeSeries:
     lines: np.ndarray
     time_format: str = "iso"
     time_digits: int | None = None
+    value_format: str | None = None
     units: str = ""
     sorted_count: int = 0
     duplicates_removed: int = 0
@@ -306,6 +308,7 @@ def read_timeseries(
         t_ns, values, digits = _slow_parse(ctx, _decode(path, body), value_names)
     numbers = ctx.numbers
     ts = TimeSeries(path, t_ns.view(NS), value_names, values, numbers, time_format, digits)
+    ts.value_format = _value_format(body, ctx, value_names)
     _check_values(ts, ctx)
     if kind == "mag":
         unit = units or "nT"
@@ -319,6 +322,34 @@ def read_timeseries(
         ts.units = "rad/s"
     _check_times(ts, ctx, sort, dedupe)
     return ts
+
+
+_FORMATS = (
+    (re.compile(r"^[+-]?\d+\.(\d+)$"), "f"),
+    (re.compile(r"^[+-]?\d\.(\d+)e[+-]\d\d+$"), "e"),
+)
+
+
+def _value_format(body: bytes, ctx: _Ctx, value_names: tuple[str, ...]) -> str | None:
+    """The common ``format`` spec of the value cells (``.3f``, ``.9e``), judged on the first
+    1000 rows; None when they differ or are free-form."""
+    found = set()
+    cols = [ctx.index[c] for c in value_names]
+    head = body[: 1 << 17]
+    if len(head) < len(body):
+        head = head[: head.rfind(b"\n")]
+    for row in head.decode("utf-8", "replace").splitlines()[:1000]:
+        cells = row.split(ctx.delim)
+        for k in cols:
+            cell = cells[k].strip() if k < len(cells) else ""
+            spec = next(
+                (f".{len(m.group(1))}{kind}" for rx, kind in _FORMATS if (m := rx.match(cell))),
+                None,
+            )
+            found.add(spec)
+            if spec is None or len(found) > 1:
+                return None
+    return found.pop() if found else None
 
 
 class _FallbackError(Exception):
@@ -1148,9 +1179,16 @@ def read_spacecraft(path: str | Path) -> SpacecraftConfig:
 # --------------------------------------------------------------------------------------
 
 
-def format_floats(x: np.ndarray) -> list[str]:
-    """Shortest round-trip text of each float64 (``repr``): parsing it back is bit-exact."""
-    return list(map(repr, np.asarray(x, dtype=float).tolist()))
+def format_floats(x: np.ndarray, spec: str | None = None) -> list[str]:
+    """Text of each float64 that parses back to the same bits: ``format(v, spec)`` when that
+    round-trips for every value (how the input was written), else ``repr``."""
+    values = np.asarray(x, dtype=float).tolist()
+    if spec:
+        fmt = f"{{:{spec}}}".format
+        text = list(map(fmt, values))
+        if np.array_equal(np.array(text, dtype=float), np.asarray(x, dtype=float)):
+            return text
+    return list(map(repr, values))
 
 
 def write_csv(
@@ -1159,8 +1197,10 @@ def write_csv(
     columns: dict[str, np.ndarray],
     time_digits: int | None = None,
     extra: dict[str, list[str]] | None = None,
+    value_format: str | None = None,
 ) -> Path:
-    """A CSV ``time,<columns>`` with ISO ``...Z`` times and ``repr`` floats (atomic rename)."""
+    """A CSV ``time,<columns>`` with ISO ``...Z`` times and exactly round-tripping floats
+    (:func:`format_floats`), written to a temporary name and renamed."""
     path = Path(path)
     cols = [format_times(t, time_digits).tolist()]
     header = ["time"]
@@ -1169,7 +1209,7 @@ def write_csv(
         cols.append(list(values))
     for name, values in columns.items():
         header.append(name)
-        cols.append(format_floats(values))
+        cols.append(format_floats(values, value_format))
     tmp = path.with_name(f".{path.name}.tmp")
     try:
         with open(tmp, "w", newline="") as f:
