@@ -14,13 +14,11 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 from urllib.parse import quote
 
 import typer
 from rich.console import Console
-
-from estimator.orbit import EphemerisOrbit
-from estimator.reconstruct import Reconstruction, reconstruct
 
 from .blueprint import default_blueprint
 from .mcapio import Flight, read_flight
@@ -33,11 +31,17 @@ from .scene import (
     scene_from_reconstruction,
 )
 
+if TYPE_CHECKING:
+    from estimator.reconstruct import Reconstruction
+
 console = Console(stderr=True)
 
 
 def reconstruct_flight(flight: Flight) -> Reconstruction:
     """Run the estimator (defaults from spacecraft.toml) on a converted flight, in memory."""
+    from estimator.orbit import EphemerisOrbit  # the estimator stack loads only when needed
+    from estimator.reconstruct import reconstruct
+
     if flight.spacecraft is None or flight.mag is None or flight.orbit is None:
         raise ValueError("the MCAP needs /mag, /orbit and the spacecraft metadata to be estimated")
     orbit = EphemerisOrbit(flight.orbit.t, flight.orbit.r, flight.orbit.v)
