@@ -278,6 +278,27 @@ def _log_plots(rec: rr.RecordingStream, scene: ReplayScene) -> None:
         rec, "plots/parameters/estimate", t, scene.k, [f"{k}{i}" for i in AXES], RGB, step=True
     )
     _band(rec, "plots/parameters", t, scene.k, scene.sig_k, k, step=True)
+    ends = t[[0, -1]]
+    if scene.k_lsq is not None:
+        _scalars(
+            rec,
+            "plots/parameters/lsq",
+            ends,
+            np.tile(scene.k_lsq, (2, 1)),
+            [f"{k}{i} (7)" for i in AXES],
+            DARK,
+            width=1.0,
+        )
+    if scene.bias_lsq is not None:
+        _scalars(
+            rec,
+            "plots/bias/lsq",
+            ends,
+            np.tile(scene.bias_lsq, (2, 1)),
+            [f"Δ{i} (7)" for i in AXES],
+            DARK,
+            width=1.0,
+        )
     _scalars(rec, "plots/bias/estimate", t, scene.bias, [f"Δ{i}" for i in AXES], RGB, step=True)
     _band(rec, "plots/bias", t, scene.bias, scene.sig_bias, "Δ", step=True)
 

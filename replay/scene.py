@@ -9,6 +9,7 @@ Built from a read flight MCAP by :func:`scene_from_flight` (topics of docs/ARCHI
 from __future__ import annotations
 
 import csv
+import json
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -98,6 +99,10 @@ class ReplayScene:
     """Raw magnetometer samples in body axes (nT)."""
     truth: Truth | None = None
     name: str = "flight"
+    k_lsq: np.ndarray | None = None
+    """p* of the least-squares fit (7) that started the filter (uncontrolled model), (3,)."""
+    bias_lsq: np.ndarray | None = None
+    """Δ* of the least-squares fit (7), (3,) nT."""
 
     def __len__(self) -> int:
         return len(self.t)
@@ -193,6 +198,19 @@ def _from_flight(flight: Any, t: np.ndarray) -> dict[str, Any]:
     }
 
 
+def _summary_vector(summary: dict[str, Any], key: str) -> np.ndarray | None:
+    """The first three numbers of a summary entry (a list, or its JSON text in MCAP metadata)."""
+    value = summary.get(key)
+    if isinstance(value, str):
+        try:
+            value = json.loads(value)
+        except json.JSONDecodeError:
+            return None
+    if not isinstance(value, list | tuple) or len(value) < 3:
+        return None
+    return np.asarray(value[:3], dtype=float)
+
+
 def _k_name(model: str) -> str:
     """p (m/kg) for the uncontrolled model (3), ε (s⁻²) for the controlled ones."""
     return "p" if model == "uncontrolled" else "ε"
@@ -250,6 +268,8 @@ def scene_from_flight(
         microaccel=microaccel,
         k_name=_k_name(str(summary.get("model", "uncontrolled"))),
         truth=truth,
+        k_lsq=_summary_vector(summary, "lsq_params"),
+        bias_lsq=_summary_vector(summary, "lsq_bias_nT"),
     )
     scene.check()
     return scene
@@ -285,6 +305,8 @@ def scene_from_reconstruction(
         microaccel=dict(rec.microaccel),
         k_name=_k_name(str(rec.model.kind)),
         truth=truth,
+        k_lsq=None if rec.lsq is None else np.asarray(rec.lsq.params[:3], dtype=float),
+        bias_lsq=None if rec.lsq is None else np.asarray(rec.lsq.bias, dtype=float),
     )
     scene.check()
     return scene
@@ -370,6 +392,7 @@ def example_scene(
     """
 
     rng = np.random.default_rng(seed)
+    k_lsq = np.array([-0.023, -0.034, -0.026]) * 1e-2  # the paper's Foton M-3 p, cm/kg → m/kg
     start = parse_iso(t0)
     s = np.arange(n_points) * step_s
     t = add_seconds(start, s)
@@ -419,7 +442,7 @@ def example_scene(
         v=v,
         q=q,
         omega=omega,
-        k=np.tile([-0.023, -0.034, -0.026], (n_points, 1)) * 1e-2,
+        k=np.tile(k_lsq, (n_points, 1)),
         bias=bias,
         sig_theta=sigma * np.radians(0.1),
         sig_omega=sigma * 1e-5,
@@ -444,6 +467,8 @@ def example_scene(
         mag_t=mag_t,
         mag_body=mag_body,
         name="synthetic",
+        k_lsq=k_lsq,
+        bias_lsq=bias[0],
     )
 
 

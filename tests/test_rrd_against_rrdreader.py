@@ -6,6 +6,7 @@ R_z(−GMST)·g, `rerun rrd compare` for the determinism of two runs.
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 from dataclasses import replace
@@ -86,6 +87,8 @@ def test_entity_paths_and_row_counts(written):
         "/plots/residuals": N,
         "/plots/parameters/estimate": N,
         "/plots/bias/estimate": N,
+        "/plots/parameters/lsq": 2,
+        "/plots/bias/lsq": 2,
         "/plots/omega_dot/estimate": N,
         "/plots/environment/e": N,
         "/plots/environment/ba": N,
@@ -151,6 +154,8 @@ def test_scalar_values(written):
     np.testing.assert_array_equal(
         _column(chunks, "/plots/omega/plus_sigma", "Scalars:scalars"), scene.omega + scene.sig_omega
     )
+    lsq = _column(chunks, "/plots/parameters/lsq", "Scalars:scalars")
+    np.testing.assert_array_equal(lsq, np.tile(scene.k_lsq, (2, 1)))
     # The truth is the estimate turned by 0.2° about x1: the logged error says so.
     error = _column(chunks, "/plots/attitude_error/truth", "Scalars:scalars")
     np.testing.assert_allclose(error[:, 0], 0.2, atol=1e-6)
@@ -232,7 +237,8 @@ def _write_estimate_mcap(scene, path: Path) -> Path:
             w.add_table(f"/estimate/microaccel/{point}", t, cols("b1 b2 b3", b))
         env = np.column_stack([scene.e, scene.ba, scene.sun_body])
         w.add_table("/estimate/environment", t, cols("e1 e2 e3 ba1 ba2 ba3 s1 s2 s3", env))
-        w.add_metadata("estimate_summary", {"model": "uncontrolled"})
+        summary = {"model": "uncontrolled", "lsq_params": json.dumps(scene.k_lsq.tolist())}
+        w.add_metadata("estimate_summary", summary)
     return path
 
 
@@ -260,6 +266,8 @@ def test_scene_from_estimate_mcap_and_rrd_command(tmp_path):
         np.testing.assert_allclose(getattr(back, name), getattr(scene, name), rtol=0, atol=1e-12)
     np.testing.assert_allclose(back.r, scene.r, rtol=0, atol=1e-6)
     np.testing.assert_array_equal(back.t, scene.t)
+    np.testing.assert_array_equal(back.k_lsq, scene.k_lsq)
+    assert back.bias_lsq is None and back.k_name == "p"
     np.testing.assert_allclose(back.microaccel["P1"], scene.microaccel["P1"], rtol=1e-12)
     np.testing.assert_allclose(back.mag_body, scene.mag_body, rtol=1e-12)
 
