@@ -337,3 +337,42 @@ def test_demo_end_to_end(tmp_path):
     entities = {c.entity_path for c in RrdReader(rrd).stream()}
     assert {"/world/spacecraft", "/plots/microaccel/P1/truth_mean", "/world/truth"} <= entities
     assert len(RrdReader(rrd).blueprints()) == 1
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.slow
+def test_view_web_serves_on_localhost_and_stops(tmp_path):
+    import signal
+    import time
+    import urllib.request
+
+    mcap = _write_estimate_mcap(example_scene(31, 60.0, 50), tmp_path / "estimate.mcap")
+    grpc_port, web_port = _free_port(), _free_port()
+    command = [sys.executable, "-m", "replay", "view", str(mcap), "--web"]
+    command += ["--port", str(grpc_port), "--web-port", str(web_port)]
+    proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        url = proc.stdout.readline().strip()
+        assert url.startswith(f"http://127.0.0.1:{web_port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1")
+        deadline = time.monotonic() + 30
+        while True:
+            try:
+                with urllib.request.urlopen(url, timeout=2) as response:
+                    assert response.status == 200
+                break
+            except OSError:
+                assert time.monotonic() < deadline, "the web viewer did not come up"
+                time.sleep(0.3)
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=20) == 0
+    time.sleep(0.5)
+    with pytest.raises(OSError):  # the server went away with the command
+        urllib.request.urlopen(f"http://127.0.0.1:{web_port}/", timeout=2)
