@@ -20,6 +20,7 @@ def _plot(origin: str, name: str) -> rrb.TimeSeriesView:
 def default_blueprint(scene: ReplayScene) -> rrb.Blueprint:
     """The layout for ``scene`` (one microacceleration plot per configured point)."""
     k = scene.k_name
+    delta = "δ" if scene.model == "orbital" else "δ′"
     k_title = "p (m/kg)" if k == "p" else "ε (s⁻²)"
     micro = [
         _plot(f"plots/microaccel/{point}", f"Microacceleration b at {point} (m/s²)")
@@ -29,13 +30,14 @@ def default_blueprint(scene: ReplayScene) -> rrb.Blueprint:
         rrb.Horizontal(
             rrb.Vertical(
                 rrb.Spatial3DView(origin="world", name="Orbit and attitude (inertial, km)"),
-                _plot("plots/angles", "Angles γ, δ, δ′, β (deg)"),
+                _plot("plots/angles", f"Angles γ − trend, {delta}, β (deg)"),
                 row_shares=[3, 2],
             ),
             rrb.Tabs(
                 rrb.Vertical(
                     _plot("plots/omega", "ω (rad/s): estimate ±1σ, gyro, truth"),
                     _plot("plots/attitude_error", "Attitude error δθ (deg), ±1σ"),
+                    _plot("plots/angles_unwrapped", "γ, δ, δ′ unwrapped (deg)"),
                     name="Attitude",
                 ),
                 rrb.Vertical(

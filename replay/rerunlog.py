@@ -211,21 +211,27 @@ def interpolate_grid(scene: ReplayScene, t: np.ndarray) -> np.ndarray:
 def _log_plots(rec: rr.RecordingStream, scene: ReplayScene) -> None:
     t = scene.t
     deg = np.degrees
-    angles = deg(np.unwrap(scene.angles, axis=0))
-    angle_names = ["γ", "δ", "δ′", "β"]
-    angle_colors = np.array(
-        [[230, 60, 60], [60, 180, 75], [150, 60, 200], [70, 110, 230]], np.uint8
-    )
-    _scalars(rec, "plots/angles/estimate", t, angles, angle_names, angle_colors)
+    # γ, δ, δ′, β unwrapped; the paper's figure: γ without its linear trend, δ′ (δ for the
+    # orbital orientation, where δ′ = δ + u grows with the orbit), β.
+    gamma, delta, delta_prime, beta = deg(np.unwrap(scene.angles, axis=0)).T
     s = _seconds(t, t[0])
-    trend = np.polyval(np.polyfit(s, angles[:, 0], 1), s) if len(t) > 1 else angles[:, 0]
+    trend = np.polyval(np.polyfit(s, gamma, 1), s) if len(t) > 1 else gamma
+    second = (delta, "δ") if scene.model == "orbital" else (delta_prime, "δ′")
     _scalars(
         rec,
-        "plots/angles/gamma_detrended",
+        "plots/angles/estimate",
         t,
-        angles[:, 0] - trend,
-        ["γ − trend"],
-        [[240, 140, 60]],
+        np.stack([gamma - trend, second[0], beta], axis=-1),
+        ["γ − trend", second[1], "β"],
+        RGB,
+    )
+    _scalars(
+        rec,
+        "plots/angles_unwrapped/estimate",
+        t,
+        np.stack([gamma, delta, delta_prime], axis=-1),
+        ["γ", "δ", "δ′"],
+        np.array([[230, 60, 60], [60, 180, 75], [150, 60, 200]], np.uint8),
     )
 
     # Attitude uncertainty (body-frame rotation vector, deg) and the error against the truth.

@@ -91,7 +91,8 @@ class ReplayScene:
     """Unit Earth → Sun, Greenwich frame."""
     gmst: np.ndarray
     microaccel: dict[str, np.ndarray] = field(default_factory=dict)
-    k_name: str = "p"
+    model: str = "uncontrolled"
+    """The motion model of the estimate: uncontrolled (3), orbital (4), solar (5), generic."""
     gyro_t: np.ndarray | None = None
     gyro: np.ndarray | None = None
     mag_t: np.ndarray | None = None
@@ -103,6 +104,11 @@ class ReplayScene:
     """p* of the least-squares fit (7) that started the filter (uncontrolled model), (3,)."""
     bias_lsq: np.ndarray | None = None
     """Δ* of the least-squares fit (7), (3,) nT."""
+
+    @property
+    def k_name(self) -> str:
+        """p (m/kg) for the uncontrolled model (3), ε (s⁻²) for the controlled ones."""
+        return "p" if self.model == "uncontrolled" else "ε"
 
     def __len__(self) -> int:
         return len(self.t)
@@ -211,11 +217,6 @@ def _summary_vector(summary: dict[str, Any], key: str) -> np.ndarray | None:
     return np.asarray(value[:3], dtype=float)
 
 
-def _k_name(model: str) -> str:
-    """p (m/kg) for the uncontrolled model (3), ε (s⁻²) for the controlled ones."""
-    return "p" if model == "uncontrolled" else "ε"
-
-
 def scene_from_flight(
     flight: Any, truth: Truth | None = None, smoothed: bool = True
 ) -> ReplayScene:
@@ -266,7 +267,7 @@ def scene_from_flight(
         ba=env[:, 3:6],
         sun_body=env[:, 6:9],
         microaccel=microaccel,
-        k_name=_k_name(str(summary.get("model", "uncontrolled"))),
+        model=str(summary.get("model", "uncontrolled")),
         truth=truth,
         k_lsq=_summary_vector(summary, "lsq_params"),
         bias_lsq=_summary_vector(summary, "lsq_bias_nT"),
@@ -303,7 +304,7 @@ def scene_from_reconstruction(
         ba=rec.ba,
         sun_body=rec.sun,
         microaccel=dict(rec.microaccel),
-        k_name=_k_name(str(rec.model.kind)),
+        model=str(rec.model.kind),
         truth=truth,
         k_lsq=None if rec.lsq is None else np.asarray(rec.lsq.params[:3], dtype=float),
         bias_lsq=None if rec.lsq is None else np.asarray(rec.lsq.bias, dtype=float),
@@ -463,7 +464,7 @@ def example_scene(
                 np.array([-0.06, 0.0, -0.29]), omega, omega_dot, r_b, v_b, rho, c
             )
         },
-        k_name="p",
+        model="uncontrolled",
         mag_t=mag_t,
         mag_body=mag_body,
         name="synthetic",

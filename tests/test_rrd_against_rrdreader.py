@@ -267,7 +267,7 @@ def test_scene_from_estimate_mcap_and_rrd_command(tmp_path):
     np.testing.assert_allclose(back.r, scene.r, rtol=0, atol=1e-6)
     np.testing.assert_array_equal(back.t, scene.t)
     np.testing.assert_array_equal(back.k_lsq, scene.k_lsq)
-    assert back.bias_lsq is None and back.k_name == "p"
+    assert back.bias_lsq is None and back.k_name == "p" and back.model == "uncontrolled"
     np.testing.assert_allclose(back.microaccel["P1"], scene.microaccel["P1"], rtol=1e-12)
     np.testing.assert_allclose(back.mag_body, scene.mag_body, rtol=1e-12)
 
