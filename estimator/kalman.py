@@ -46,7 +46,10 @@ class NoiseSettings:
     uncontrolled-flight values (§5): L_n = diag(10⁻⁵ ×9, σ2² ×3), σ2 = 11 nT, the first nine in
     the squares of the integration units ([ω] = 10⁻³ s⁻¹, [p] = 10⁻² m/kg), so
     q_omega = 10⁻⁵·(10⁻³)² s⁻², q_params = 10⁻⁵·(10⁻²)² (m/kg)². ``nis_gate``: a measurement
-    whose normalized innovation squared exceeds it is rejected (χ²(3) at 99.99 %).
+    whose normalized innovation squared exceeds it is rejected (χ²(3) at 99.99 %), unless
+    the ``max_rejected_run`` measurements before it were all rejected: outliers are isolated,
+    a run of large innovations means the filter is off (e.g. a large initial error) and
+    locking it out would make that permanent.
     """
 
     sigma_meas: float = 224.0
@@ -55,6 +58,7 @@ class NoiseSettings:
     q_params: tuple[float, float, float] = (1e-5 * _UNIT_P**2,) * 3
     q_bias: float = 11.0**2
     nis_gate: float = CHI2_3_9999
+    max_rejected_run: int = 2
 
     @classmethod
     def paper_uncontrolled(cls) -> NoiseSettings:
@@ -222,7 +226,8 @@ def ekf(
     (g0, omega0, params0, bias0) and P0 (12, 12, tangent state) are the prior at t_grid[0]
     before its measurement; every row of ``h`` (K, 3, body-frame pseudo-measurements (6), nT)
     is then processed (rows with NaN are skipped). A measurement whose NIS exceeds
-    ``noise.nis_gate`` is rejected: x̂_n = x'_n, P_n = P'_n.
+    ``noise.nis_gate`` is rejected, x̂_n = x'_n, P_n = P'_n, unless it would be the
+    (``noise.max_rejected_run`` + 1)-th rejection in a row.
     """
     t_grid, h = _check_inputs(model, t_grid, h, g0, omega0, params0, bias0, P0)
     field = field_at_grid(env, t_grid)
@@ -240,6 +245,7 @@ def ekf(
     g = np.array(g0, dtype=float)
     x = np.concatenate([omega0, params0, bias0]).astype(float)
     P = _symmetrize(np.array(P0, dtype=float))
+    run = 0  # consecutive rejections
     for n in range(k_n):
         if n > 0:
             g, omega, phi = flow(model, env, t_grid[n - 1], t_grid[n], g, x[0:3], x[3:6])
@@ -255,9 +261,11 @@ def ekf(
             s_inv_nu = np.linalg.solve(s, nu)
             innov[n] = nu
             nis[n] = float(nu @ s_inv_nu)
-            if nis[n] > noise.nis_gate:
+            if nis[n] > noise.nis_gate and run < noise.max_rejected_run:
                 rejected[n] = True
+                run += 1
             else:
+                run = 0
                 gain = np.linalg.solve(s, pbt.T).T
                 dx = gain @ nu
                 ikh = _I12 - gain @ b

@@ -69,7 +69,8 @@ def ukf_smoother(
 
     Arguments as :func:`estimator.kalman.ekf`; ``alpha``, ``beta``, ``kappa`` are those of
     filterpy's ``MerweScaledSigmaPoints`` (the defaults keep every weight of the covariance
-    non-negative). Measurements with NIS above ``noise.nis_gate`` are rejected.
+    non-negative). Measurements with NIS above ``noise.nis_gate`` are rejected as in
+    :func:`estimator.kalman.ekf` (at most ``noise.max_rejected_run`` in a row).
     """
     t_grid, h = _check_inputs(model, t_grid, h, g0, omega0, params0, bias0, P0)
     field = field_at_grid(env, t_grid)
@@ -94,6 +95,7 @@ def ukf_smoother(
     rejected = np.zeros(k_n, dtype=bool)
     innov = np.full((k_n, 3), np.nan)
     tm.refs[0] = tm.targets[0] = np.asarray(g0, dtype=float)
+    run = 0  # consecutive rejections
     for n in range(k_n):
         if n > 0:
             x = ukf.x * scale
@@ -109,9 +111,12 @@ def ukf_smoother(
             ukf.update(h[n])
             innov[n] = ukf.y
             nis[n] = float(ukf.y @ ukf.SI @ ukf.y)
-            if nis[n] > noise.nis_gate:
+            if nis[n] > noise.nis_gate and run < noise.max_rejected_run:
                 rejected[n] = True
+                run += 1
                 ukf.x, ukf.P = x_prior, p_prior
+            else:
+                run = 0
         x = ukf.x * scale
         tm.refs[n] = tm.targets[n] @ rotvec_to_matrix(x[0:3])
         reset = np.eye(N_STATE)
