@@ -275,7 +275,8 @@ def read_timeseries(
         if k is None:
             if canon in optional:
                 continue
-            hint = difflib.get_close_matches(wanted, names, n=1)
+            close = difflib.get_close_matches(wanted.lower(), list(lower), n=1)
+            hint = [names[lower[close[0]]]] if close else []
             raise RawLogError(
                 path,
                 f"missing column {wanted!r} (header has {', '.join(names)})"
@@ -671,6 +672,7 @@ def read_oem(path: str | Path) -> OrbitInput:
                     path, f"expected KEY = VALUE in the metadata, got {line!r}", number
                 )
             meta[key.strip()] = value.strip()
+            meta[f"_line {key.strip()}"] = str(number)
             continue
         if "=" in line:
             if seg is None:
@@ -714,19 +716,24 @@ def read_oem(path: str | Path) -> OrbitInput:
             if key not in m:
                 raise RawLogError(path, f"missing {key} in the metadata block", mline, key)
         if m["CENTER_NAME"].upper() != "EARTH":
-            raise RawLogError(path, f"CENTER_NAME {m['CENTER_NAME']!r}: only EARTH", mline)
+            raise RawLogError(
+                path,
+                f"CENTER_NAME {m['CENTER_NAME']!r}: only EARTH is supported",
+                int(m["_line CENTER_NAME"]),
+                "CENTER_NAME",
+            )
         system = m["TIME_SYSTEM"].upper()
         if system not in _OEM_TIME_SYSTEMS:
             raise RawLogError(
                 path,
                 f"TIME_SYSTEM {system!r} not supported: expected {', '.join(_OEM_TIME_SYSTEMS)}",
-                mline,
+                int(m["_line TIME_SYSTEM"]),
                 "TIME_SYSTEM",
             )
         t = _to_utc(np.array(s["t"], dtype=np.int64), system)
         rv = np.array(s["rv"]) * 1e3
         frame = m["REF_FRAME"].upper()
-        r, v = _to_greenwich(path, mline, frame, t, rv[:, :3], rv[:, 3:])
+        r, v = _to_greenwich(path, int(m["_line REF_FRAME"]), frame, t, rv[:, :3], rv[:, 3:])
         ts.append(t)
         rs.append(r)
         vs.append(v)
@@ -926,7 +933,9 @@ def parse_spacecraft_toml(text: str, source: str = "spacecraft.toml") -> Spacecr
 
     def err(message: str, table: str | None, key: str | None, nth: int = 0) -> RawLogError:
         line = None
-        if key is not None:
+        if key is not None and table is None:
+            line = _table_line(text, key)
+        elif key is not None:
             line = _key_line(text, table, key, nth)
         if line is None and table is not None:
             line = _table_line(text, table)
