@@ -314,6 +314,8 @@ def _log_plots(rec: rr.RecordingStream, scene: ReplayScene) -> None:
     _scalars(rec, "plots/environment/sun", t, scene.sun_body, [f"s{i}" for i in AXES], RGB)
     for point, b in scene.microaccel.items():
         _scalars(rec, f"plots/microaccel/{point}/estimate", t, b, [f"b{i}" for i in AXES], RGB)
+        if point in scene.sig_microaccel:
+            _band(rec, f"plots/microaccel/{point}", t, b, scene.sig_microaccel[point], "b")
 
     if scene.truth is not None:
         _log_truth(rec, scene)

@@ -91,6 +91,9 @@ class ReplayScene:
     """Unit Earth → Sun, Greenwich frame."""
     gmst: np.ndarray
     microaccel: dict[str, np.ndarray] = field(default_factory=dict)
+    """b of formula (1) at each configured point, m/s²."""
+    sig_microaccel: dict[str, np.ndarray] = field(default_factory=dict)
+    """Standard deviations of ``microaccel`` where the estimate gives them."""
     model: str = "uncontrolled"
     """The motion model of the estimate: uncontrolled (3), orbital (4), solar (5), generic."""
     gyro_t: np.ndarray | None = None
@@ -123,9 +126,10 @@ class ReplayScene:
             arr = getattr(self, name)
             if arr.shape[:1] != (n,):
                 raise ValueError(f"scene.{name}: expected {n} rows (the grid), got {arr.shape}")
-        for point, b in self.microaccel.items():
-            if b.shape != (n, 3):
-                raise ValueError(f"scene.microaccel[{point!r}]: expected ({n}, 3), got {b.shape}")
+        for name in ("microaccel", "sig_microaccel"):
+            for point, b in getattr(self, name).items():
+                if b.shape != (n, 3):
+                    raise ValueError(f"scene.{name}[{point!r}]: expected ({n}, 3), got {b.shape}")
 
 
 def _columns(flight: Any, topic: str, names: list[str]) -> tuple[np.ndarray, np.ndarray]:
@@ -242,11 +246,14 @@ def scene_from_flight(
     env = _on_grid(
         flight, "/estimate/environment", [f"{x}{i}" for x in "e ba s".split() for i in (1, 2, 3)], t
     )
-    microaccel = {
-        topic[len(MICROACCEL_PREFIX) :]: _on_grid(flight, topic, ["b1", "b2", "b3"], t)
-        for topic in sorted(flight.tables)
-        if topic.startswith(MICROACCEL_PREFIX)
-    }
+    microaccel, sig_microaccel = {}, {}
+    for topic in sorted(flight.tables):
+        if topic.startswith(MICROACCEL_PREFIX):
+            point = topic[len(MICROACCEL_PREFIX) :]
+            microaccel[point] = _on_grid(flight, topic, ["b1", "b2", "b3"], t)
+            sig = ["sig_b1", "sig_b2", "sig_b3"]
+            if all(c in flight.tables[topic].columns for c in sig):
+                sig_microaccel[point] = _on_grid(flight, topic, sig, t)
     summary = getattr(flight, "metadata", {}).get("estimate_summary", {}) or {}
     scene = ReplayScene(
         **context,
@@ -267,6 +274,7 @@ def scene_from_flight(
         ba=env[:, 3:6],
         sun_body=env[:, 6:9],
         microaccel=microaccel,
+        sig_microaccel=sig_microaccel,
         model=str(summary.get("model", "uncontrolled")),
         truth=truth,
         k_lsq=_summary_vector(summary, "lsq_params"),
@@ -304,6 +312,7 @@ def scene_from_reconstruction(
         ba=rec.ba,
         sun_body=rec.sun,
         microaccel=dict(rec.microaccel),
+        sig_microaccel=dict(rec.microaccel_std),
         model=str(rec.model.kind),
         truth=truth,
         k_lsq=None if rec.lsq is None else np.asarray(rec.lsq.params[:3], dtype=float),

@@ -234,7 +234,8 @@ def _write_estimate_mcap(scene, path: Path) -> Path:
         w.add_table("/estimate/residuals", t, cols("r1 r2 r3", scene.residuals))
         w.add_table("/estimate/omega_dot", t, cols("x y z", scene.omega_dot))
         for point, b in scene.microaccel.items():
-            w.add_table(f"/estimate/microaccel/{point}", t, cols("b1 b2 b3", b))
+            columns = cols("b1 b2 b3 sig_b1 sig_b2 sig_b3", np.hstack([b, 0.1 * np.abs(b)]))
+            w.add_table(f"/estimate/microaccel/{point}", t, columns)
         env = np.column_stack([scene.e, scene.ba, scene.sun_body])
         w.add_table("/estimate/environment", t, cols("e1 e2 e3 ba1 ba2 ba3 s1 s2 s3", env))
         summary = {"model": "uncontrolled", "lsq_params": json.dumps(scene.k_lsq.tolist())}
@@ -269,6 +270,7 @@ def test_scene_from_estimate_mcap_and_rrd_command(tmp_path):
     np.testing.assert_array_equal(back.k_lsq, scene.k_lsq)
     assert back.bias_lsq is None and back.k_name == "p" and back.model == "uncontrolled"
     np.testing.assert_allclose(back.microaccel["P1"], scene.microaccel["P1"], rtol=1e-12)
+    np.testing.assert_allclose(back.sig_microaccel["P1"], 0.1 * np.abs(scene.microaccel["P1"]))
     np.testing.assert_allclose(back.mag_body, scene.mag_body, rtol=1e-12)
 
     out = tmp_path / "flight.rrd"
@@ -335,7 +337,12 @@ def test_demo_end_to_end(tmp_path):
     rrd = tmp_path / "flight.rrd"
     assert f"rerun {rrd}" in result.output
     entities = {c.entity_path for c in RrdReader(rrd).stream()}
-    assert {"/world/spacecraft", "/plots/microaccel/P1/truth_mean", "/world/truth"} <= entities
+    assert {
+        "/world/spacecraft",
+        "/world/truth",
+        "/plots/microaccel/P1/truth_mean",
+        "/plots/microaccel/P1/plus_sigma",
+    } <= entities
     assert len(RrdReader(rrd).blueprints()) == 1
 
 
