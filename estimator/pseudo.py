@@ -21,11 +21,13 @@ within one contiguous segment (``contiguous_segments`` lists them).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 
-from .timescale import NS, add_seconds, format_iso, seconds_since
+from .timescale import NS, add_seconds, format_iso, from_unix_ns, seconds_since, unix_ns
 
+Criterion = Literal["bic", "aic"]
 MIN_DEGREE = 2
 MAX_DEGREE = 8
 
@@ -140,6 +142,7 @@ def fit_fourier(
     period_s: float,
     max_harmonics: int,
     clip: float = 5.0,
+    criterion: Criterion = "bic",
 ) -> FourierFit:
     """Fit the series of (6) to samples h (M,3) at t (M,) ⊂ [t0, t0 + period_s].
 
@@ -150,7 +153,9 @@ def fit_fourier(
     tau = seconds_since(np.asarray(t, dtype=NS), t0) / period_s
     keep = np.ones(tau.size, dtype=bool)
     for round_ in range(3):
-        degrees, harmonics, coefficients, rms = _fit_bic(tau[keep], h[keep], max_harmonics)
+        degrees, harmonics, coefficients, rms = _fit_ic(
+            tau[keep], h[keep], max_harmonics, criterion
+        )
         resid = np.abs(h - _evaluate(degrees, harmonics, coefficients, tau))
         new_keep = np.all(resid <= clip * np.maximum(rms, 1e-9), axis=1)
         if np.array_equal(new_keep, keep) or round_ == 2:
@@ -168,7 +173,7 @@ def fit_fourier(
     )
 
 
-def _fit_bic(tau: np.ndarray, y: np.ndarray, max_harmonics: int):
+def _fit_ic(tau: np.ndarray, y: np.ndarray, max_harmonics: int, criterion: Criterion):
     """Nested least squares by one QR per trend degree: RSS for every K, BIC choice."""
     n = tau.size
     best = [(np.inf, 0, 0, None, 0.0)] * 3  # (bic, degree, K, coefficients, rms)
@@ -183,7 +188,8 @@ def _fit_bic(tau: np.ndarray, y: np.ndarray, max_harmonics: int):
             tail = np.cumsum((c**2)[::-1], axis=0)[::-1]
             m = n_trend + 2 * np.arange(cap + 1)
             rss = rss_full + np.vstack([tail[m[:-1]], np.zeros((1, 3))])
-            bic = n * np.log(np.maximum(rss, 1e-300) / n) + m[:, None] * np.log(n)
+            penalty = np.log(n) if criterion == "bic" else 2.0
+            bic = n * np.log(np.maximum(rss, 1e-300) / n) + m[:, None] * penalty
             k_best = np.argmin(bic, axis=0)
             limit = min(max_harmonics, (n - n_trend) // 2 - 1)
             if cap >= limit or k_best.max() < 0.75 * cap:
@@ -208,11 +214,13 @@ def pseudo_measurements(
     step_s: float = 60.0,
     max_gap_s: float = 600.0,
     clip: float = 5.0,
+    criterion: Criterion = "bic",
 ) -> PseudoMeasurements:
     """Pseudo-measurements (6) from magnetometer samples already rotated to the body frame.
 
     t (M,) ``datetime64[ns]``, h_body (M,3) nT. The interval starts at ``start`` (default: the
-    first sample) and has N = ⌊(end − start)/step⌋ steps (``end`` default: the last sample), so
+    first whole multiple of ``step_s`` since 1970 at or after the first sample, so grids are
+    round UTC times) and has N = ⌊(end − start)/step⌋ steps (``end`` default: the last sample), so
     T = N·step. Raises ``DataGapError`` for a gap longer than ``max_gap_s`` inside [t0, t0 + T]
     (including before the first and after the last sample), ``ValueError`` for bad input.
     """
@@ -229,7 +237,11 @@ def pseudo_measurements(
         raise ValueError(f"step must be positive, got {step_s}")
     if t.size < 10:
         raise ValueError(f"need at least 10 magnetometer samples, got {t.size}")
-    t0 = t[0] if start is None else np.datetime64(start, "ns")
+    if start is None:  # the first whole multiple of the step (UTC) at or after the first sample
+        step_ns = round(step_s * 1e9)
+        t0 = from_unix_ns(-(-int(unix_ns(t[0])) // step_ns) * step_ns)
+    else:
+        t0 = np.datetime64(start, "ns")
     t_end = t[-1] if end is None else np.datetime64(end, "ns")
     n_steps = int(np.floor(seconds_since(t_end, t0) / step_s + 1e-9))
     if n_steps < 4:
@@ -243,6 +255,6 @@ def pseudo_measurements(
     _check_gaps(t[inside], t0, t1, max_gap_s)
     n_inside = int(inside.sum())
     max_harmonics = max(0, min(int(period // (2 * step_s)), (n_inside - 3) // 4))
-    fit = fit_fourier(t[inside], h[inside], t0, period, max_harmonics, clip)
+    fit = fit_fourier(t[inside], h[inside], t0, period, max_harmonics, clip, criterion)
     grid = add_seconds(t0, step_s * np.arange(n_steps + 1))
     return PseudoMeasurements(t=grid, h=fit(grid), step_s=float(step_s), fit=fit)
