@@ -1,7 +1,8 @@
 """The three simulated flight scenarios (``replay simulate SCENARIO``), see docs/simulator.md.
 
 * ``foton-uncontrolled``: a Foton-M-like capsule tumbling slowly (≈ 0.1°/s) in a
-  262 × 281 km, 62.9° orbit (TLE), with constant internal rotor momentum (the q of (2));
+  262 × 281 km, 62.9° orbit (TLE), no internal rotor momentum (q = 0: the paper's filter
+  model (3) assumes it; ``RigidBody.rotor_momentum`` simulates the q of (2));
 * ``foton-orbital``: the same spacecraft holding the Foton nominal orbital orientation
   (Ox1, Ox2, Ox3 along OX1, OX3, −OX2) with three reaction wheels, ξ = 0.01 s⁻¹, a gyro and a
   rotated magnetometer mounting;
@@ -152,13 +153,7 @@ FOTON_UNCONTROLLED = Scenario(
     description="Foton-like capsule tumbling slowly (~0.1 deg/s), 262 x 281 km, 62.9 deg",
     start="2007-09-22T06:00:00",
     orbit=TleOrbitSpec(262.0, 281.0, 62.9, 117.0, 65.0, 20.0, bstar=2.7e-4, satnum=99001),
-    body=RigidBody(
-        inertia=FOTON_BODY.inertia,
-        mass=FOTON_BODY.mass,
-        ballistic_coefficient=FOTON_BODY.ballistic_coefficient,
-        cp_offset=FOTON_BODY.cp_offset,
-        rotor_momentum=np.array([0.5, 0.6, -0.3]),
-    ),
+    body=FOTON_BODY,
     controller=Controller("uncontrolled"),
     wheels=None,
     atmosphere=SEPTEMBER_2007,

@@ -7,6 +7,8 @@
   (no wheel gyroscopic terms, no saturation), so it stays near, but not on, the truth.
 """
 
+import dataclasses
+
 import numpy as np
 
 from estimator import models, scenarios
@@ -32,7 +34,9 @@ def compare(sc, orbit, duration, start, span, params, kind=None):
 
 def test_uncontrolled_truth_is_the_gyrostat_model():
     sc = scenarios.get("foton-uncontrolled")
-    body = sc.body
+    # internal rotors of the size found for Foton M-3 (q ≈ (0.18, 0.22, −0.11)·10⁻³ s⁻¹)
+    body = dataclasses.replace(sc.body, rotor_momentum=np.array([0.5, 0.6, -0.3]))
+    sc = dataclasses.replace(sc, body=body)
     p = body.mass * body.ballistic_coefficient * body.cp_offset / body.inertia[0]
     q = body.rotor_momentum / body.inertia[0]
     angle, dw = compare(
