@@ -328,7 +328,7 @@ def reconstruct(
         params_series = smooth.params
         summary.update(_kalman_summary(filt, noise))
         if lsq_res is not None:
-            summary.update({f"initial_lsq_{k}": v for k, v in _lsq_summary(lsq_res).items()})
+            summary.update(_lsq_summary(lsq_res))
 
     stage("derived quantities (1)")
     nodes = np.rint(t_grid / env.dt).astype(np.int64)
@@ -436,17 +436,19 @@ def _kalman_summary(filt: kalman.KalmanResult, noise: kalman.NoiseSettings) -> d
 
 
 def _lsq_summary(res: lsq.LsqResult) -> dict[str, object]:
+    """The least-squares figures (the solution itself, or the filter's starting point)."""
     std = np.sqrt(np.diag(res.cov))
     return {
-        "dim_z": res.dim,
-        "iterations": res.iterations,
-        "converged": res.converged,
-        "sigma_lsq_nT": res.sigma,
-        "angles0_deg": np.degrees(res.angles0).tolist(),
-        "angles0_std_deg": np.degrees(res.angles0_std).tolist(),
-        "omega0": res.omega0.tolist(),
-        "omega0_std": std[3:6].tolist(),
-        "params": res.params.tolist(),
-        "params_std": std[6:].tolist(),
-        "bias_nT": res.bias.tolist(),
+        "lsq_dim_z": res.dim,
+        "lsq_iterations": res.iterations,
+        "lsq_converged": res.converged,
+        "lsq_sigma_nT": res.sigma,
+        "lsq_angles0_deg": np.degrees(res.angles0).tolist(),
+        "lsq_angles0_std_deg": np.degrees(res.angles0_std).tolist(),
+        "lsq_omega0": res.omega0.tolist(),
+        "lsq_omega0_std": std[3:6].tolist(),
+        "lsq_params": res.params.tolist(),
+        "lsq_params_std": std[6:].tolist(),
+        "lsq_bias_nT": res.bias.tolist(),
+        "lsq_bias_std_nT": np.sqrt(np.diag(res.cov_bias))[res.dim :].tolist(),
     }

@@ -43,3 +43,6 @@ app.command("export")(export.export)
 from replay import demo  # noqa: E402
 
 app.command("demo")(demo.demo)
+from replay import estimate  # noqa: E402
+
+app.command("estimate")(estimate.estimate)
