@@ -45,6 +45,9 @@ class LsqResult:
     ``cov_bias`` the joint covariance of (z, Δ); ``sigma`` (nT); ``phi`` = Φ(z*) (nT²).
     Along the grid: ``g`` (K,3,3), ``omega`` (K,3), ``model_field`` ĥ (K,3),
     ``residuals`` h − ĥ − Δ (K,3), ``jacobians`` ∂(δθ_n, ω_n, params)/∂z (K,D,D).
+    ``inflation`` ≥ 1: the variance factor 1 + 2 Σ_k w_k ρ_k (Bartlett weights, lags ≤ 20) of
+    the residuals' autocorrelation ρ_k, since the pseudo-measurements (6) are smoothed and so
+    correlated; K_z itself is the paper's σ² C⁻¹ (white errors), ``inflation``·K_z is honest.
     """
 
     t: np.ndarray
@@ -65,6 +68,7 @@ class LsqResult:
     model_field: np.ndarray
     residuals: np.ndarray
     jacobians: np.ndarray
+    inflation: float
 
     @property
     def dim(self) -> int:
@@ -226,7 +230,21 @@ def _result(t_grid, h, g0, omega0, params, state, phi, iterations, converged, n_
         model_field=hhat,
         residuals=r - bias,
         jacobians=jac,
+        inflation=correlation_inflation(r - bias),
     )
+
+
+def correlation_inflation(residuals: np.ndarray, max_lag: int = 20) -> float:
+    """Variance inflation 1 + 2 Σ_{k=1..L} (1 − k/(L+1)) ρ_k of correlated residuals (K,3),
+    averaged over the components, never below 1."""
+    r = residuals - residuals.mean(axis=0)
+    lags = min(max_lag, len(r) // 5)
+    if lags < 1:
+        return 1.0
+    denom = np.sum(r * r, axis=0)
+    rho = np.array([np.sum(r[:-k] * r[k:], axis=0) / denom for k in range(1, lags + 1)])
+    weights = 1.0 - np.arange(1, lags + 1) / (lags + 1)
+    return float(max(1.0, np.mean(1.0 + 2.0 * weights @ rho)))
 
 
 def _angle_jacobian(g0: np.ndarray, eps: float = 1e-6) -> np.ndarray:

@@ -189,12 +189,13 @@ def _series_from_kalman(res: kalman.KalmanResult) -> StateSeries:
 
 
 def _lsq_covariances(res: lsq.LsqResult) -> np.ndarray:
-    """(K, D+3, D+3) covariance of (δθ_n, ω_n, params, Δ) along the grid: J_n K J_nᵀ."""
+    """(K, D+3, D+3) covariance of (δθ_n, ω_n, params, Δ) along the grid: J_n K J_nᵀ, with K
+    the joint covariance of (z*, Δ*) times the residual-correlation ``inflation``."""
     k, d = res.jacobians.shape[:2]
     jac = np.zeros((k, d + 3, d + 3))
     jac[:, :d, :d] = res.jacobians
     jac[:, d:, d:] = np.eye(3)
-    return np.einsum("kij,jl,kml->kim", jac, res.cov_bias, jac)
+    return np.einsum("kij,jl,kml->kim", jac, res.inflation * res.cov_bias, jac)
 
 
 def _series_from_lsq(res: lsq.LsqResult) -> tuple[StateSeries, np.ndarray]:
@@ -443,6 +444,7 @@ def _lsq_summary(res: lsq.LsqResult) -> dict[str, object]:
         "lsq_iterations": res.iterations,
         "lsq_converged": res.converged,
         "lsq_sigma_nT": res.sigma,
+        "lsq_covariance_inflation": res.inflation,
         "lsq_angles0_deg": np.degrees(res.angles0).tolist(),
         "lsq_angles0_std_deg": np.degrees(res.angles0_std).tolist(),
         "lsq_omega0": res.omega0.tolist(),

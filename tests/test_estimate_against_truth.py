@@ -1,0 +1,113 @@
+"""`replay estimate` on the bundled samples against their truth.csv (issue 4's accuracy targets).
+
+Each sample goes through `replay convert` and `replay estimate` (files in a temporary
+directory); the estimate MCAP is read back and compared with the simulator's truth, leaving out
+the first and last 10 minutes. ``pytest tests/test_estimate_against_truth.py -s`` prints the
+figures of docs/estimate.md.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from estimator import frames
+from estimator.reconstruct import Options
+from estimator.timescale import seconds_since
+from replay.convert import run_convert
+from replay.estimate import run_estimate
+from replay.mcapio import read_flight
+from replay.scene import read_truth
+
+SAMPLES = Path(__file__).resolve().parent.parent / "samples"
+MARGIN_S = 600.0
+STATE = "qw qx qy qz wx wy wz".split()
+SIGMA = ["sig_th1", "sig_th2", "sig_th3"]
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def workdir(tmp_path_factory):
+    return tmp_path_factory.mktemp("estimate")
+
+
+def _flight(name: str, workdir: Path) -> Path:
+    out = workdir / f"{name}.mcap"
+    if not out.exists():
+        d = SAMPLES / name
+        orbit = next(p for p in sorted(d.iterdir()) if p.stem == "orbit")
+        gyro = d / "gyro.csv"
+        run_convert(
+            d / "mag.csv",
+            orbit,
+            d / "spacecraft.toml",
+            out,
+            gyro=gyro if gyro.exists() else None,
+        )
+    return out
+
+
+def _estimate(name: str, method: str, workdir: Path):
+    """Run `replay estimate`, read the result back: (figures dict, smoothed g on the grid)."""
+    out = workdir / f"{name}-{method}.mcap"
+    run_estimate(_flight(name, workdir), out, Options(method=method))
+    flight = read_flight(out)
+    smoothed = flight.tables["/estimate/smoothed"]
+    t = smoothed.t
+    q = smoothed.array(["qw", "qx", "qy", "qz"])
+    g = frames.quat_to_matrix(q)
+    truth = read_truth(SAMPLES / name / "truth.csv")
+    idx = np.searchsorted(truth.t, t)
+    assert np.all(truth.t[idx] == t), "the estimate grid must fall on truth samples"
+    g_true = frames.quat_to_matrix(truth.q[idx])
+    s = seconds_since(t, t[0])
+    keep = (s >= MARGIN_S) & (s <= s[-1] - MARGIN_S)
+    err = frames.rotation_angle_between(g, g_true)[keep]
+    dtheta = frames.matrix_to_rotvec(np.einsum("kji,kjl->kil", g, g_true))[keep]
+    sig = smoothed.array(SIGMA)[keep]
+    w_err = smoothed.array(["wx", "wy", "wz"])[keep] - truth.omega[idx][keep]
+    figures = {
+        "attitude_rms_deg": float(np.degrees(np.sqrt(np.mean(err**2)))),
+        "omega_rms": float(np.sqrt(np.mean(w_err**2))),
+        "within_3sigma": float(np.mean(np.all(np.abs(dtheta) <= 3 * sig, axis=1))),
+    }
+    for point, mean in truth.microaccel_mean.items():
+        b = flight.tables[f"/estimate/microaccel/{point}"].array(["b1", "b2", "b3"])[keep]
+        ref = mean[idx][keep]
+        rms_err = float(np.sqrt(np.mean((b - ref) ** 2)))
+        figures[f"microaccel_{point}_rms_err"] = rms_err
+        figures[f"microaccel_{point}_limit"] = max(0.05 * float(np.sqrt(np.mean(ref**2))), 1e-8)
+    print(f"\n{name} ({method}):", {k: f"{v:.4g}" for k, v in figures.items()})
+    return figures, g[keep]
+
+
+def _check(figures, attitude_limit_deg: float) -> None:
+    assert figures["attitude_rms_deg"] <= attitude_limit_deg
+    assert figures["omega_rms"] <= 1e-5
+    assert figures["within_3sigma"] >= 0.95
+    for key, value in figures.items():
+        if key.endswith("_rms_err"):
+            assert value <= figures[key.replace("_rms_err", "_limit")], key
+
+
+def test_solar_flywheel_ekf(workdir):
+    figures, _ = _estimate("solar-flywheel", "ekf", workdir)
+    _check(figures, 0.15)
+
+
+def test_foton_orbital_ekf(workdir):
+    figures, _ = _estimate("foton-orbital", "ekf", workdir)
+    _check(figures, 0.2)
+
+
+def test_foton_uncontrolled_lsq_and_ekf_agree(workdir):
+    lsq_figures, g_lsq = _estimate("foton-uncontrolled", "lsq", workdir)
+    ekf_figures, g_ekf = _estimate("foton-uncontrolled", "ekf", workdir)
+    _check(lsq_figures, 0.1)
+    _check(ekf_figures, 0.1)
+    agree = np.degrees(np.sqrt(np.mean(frames.rotation_angle_between(g_lsq, g_ekf) ** 2)))
+    print(f"foton-uncontrolled: LSQ vs EKF + smoother RMS {agree:.4f} deg")
+    assert agree <= 0.1
