@@ -88,6 +88,7 @@ def main() -> dict[str, float]:
         read_s = _timed(read)
         assert flight is not None and flight.mag is not None
         assert np.array_equal(flight.mag.t, t) and np.array_equal(flight.mag.xyz, xyz)
+        read_all_s = _timed(lambda: read_flight(out))
 
         # baselines on a subset
         m = BASELINE
@@ -123,6 +124,7 @@ def main() -> dict[str, float]:
         "convert_samples_per_s": SAMPLES / convert_s,
         "write_samples_per_s": SAMPLES / write_s,
         "read_samples_per_s": SAMPLES / read_s,
+        "read_all_s": read_all_s,
         "naive_write_samples_per_s": m / naive_write_s,
         "naive_read_samples_per_s": m / naive_read_s,
         "file_bytes": float(size),
@@ -145,14 +147,15 @@ def main() -> dict[str, float]:
         f"({rates['read_samples_per_s'] / rates['naive_read_samples_per_s']:.0f}× "
         "mcap pure-Python iter_messages)"
     )
+    print(f"  read_flight(everything, attachments too): {read_all_s:6.2f} s")
     print(
         f"  baselines ({m:,}-sample subset): per-message write "
         f"{rates['naive_write_samples_per_s']:,.0f} samples/s, per-message read "
         f"{rates['naive_read_samples_per_s']:,.0f} samples/s"
     )
     print(
-        f"  file size: {size / 1e6:.1f} MB ({size / SAMPLES:.1f} bytes/sample; "
-        f"mag.csv {csv_size / 1e6:.1f} MB, kept inside as an attachment)"
+        f"  file size: {size / 1e6:.1f} MB, of which mag.csv {csv_size / 1e6:.1f} MB kept as an "
+        f"attachment; messages {(size - csv_size) / SAMPLES:.1f} bytes/sample"
     )
     ok = rates["convert_samples_per_s"] >= TARGET and rates["read_samples_per_s"] >= TARGET
     print(f"  target met: {'yes' if ok else 'NO'}")

@@ -14,7 +14,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from . import __version__
-from .mcapio import AttachmentData, FlightWriter, OrbitSamples, orbit_columns
+from .mcapio import AttachmentData, OrbitSamples, Vectors, write_flight
 from .rawlogs import (
     MAX_FIELD_NT,
     TIME_FORMATS,
@@ -185,15 +185,15 @@ def run_convert(
             )
             for role, p in inputs.items()
         ]
-        with FlightWriter(output, force=force) as w:
-            w.add_vectors("/mag", mag_ts.t, mag_ts.values)
-            if gyro_ts is not None:
-                w.add_vectors("/gyro", gyro_ts.t, gyro_ts.values)
-            w.add_table("/orbit", samples.t, orbit_columns(samples))
-            w.add_metadata("spacecraft", config.metadata())
-            w.add_metadata("provenance", provenance)
-            for a in attachments:
-                w.add_attachment(a.name, a.data, a.media_type, a.log_time_ns)
+        write_flight(
+            output,
+            mag=Vectors(mag_ts.t, mag_ts.values),
+            gyro=None if gyro_ts is None else Vectors(gyro_ts.t, gyro_ts.values),
+            orbit=samples,
+            metadata={"spacecraft": config.metadata(), "provenance": provenance},
+            attachments=attachments,
+            force=force,
+        )
     notes = mag_ts.notes + (gyro_ts.notes if gyro_ts is not None else []) + orbit_in.notes
     return ConvertResult(
         output,
