@@ -20,8 +20,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .environment import Environment
 from .frames import matrix_to_rotvec, rotvec_to_matrix, skew
-from .models import flow
+from .models import MotionModel, flow
 
 N_STATE = 12
 _TH, _OM, _PA, _BI = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
@@ -146,7 +147,7 @@ class KalmanResult:
         return int(np.count_nonzero(self.rejected))
 
 
-def field_at_grid(env, t_grid: np.ndarray) -> np.ndarray:
+def field_at_grid(env: Environment, t_grid: np.ndarray) -> np.ndarray:
     """H(t_n): rows of ``env.field`` (Greenwich, nT) at the grid nodes."""
     t_grid = np.asarray(t_grid, dtype=float)
     idx = np.rint(t_grid / env.dt).astype(np.int64)
@@ -193,7 +194,9 @@ def _solve_spd(m: np.ndarray, b: np.ndarray) -> np.ndarray:
     return sc[:, None] * np.linalg.solve(_symmetrize(m * np.outer(sc, sc)), sc[:, None] * b)
 
 
-def _check_inputs(model, t_grid, h, g0, omega0, params0, bias0, p0):
+def _check_inputs(
+    model: MotionModel, t_grid, h, g0, omega0, params0, bias0, p0
+) -> tuple[np.ndarray, np.ndarray]:
     if model.n_params != 3:
         raise ValueError(
             f"the {model.kind} model has {model.n_params} parameters; the filter (12) takes "
@@ -219,7 +222,16 @@ def _check_inputs(model, t_grid, h, g0, omega0, params0, bias0, p0):
 
 
 def ekf(
-    model, env, t_grid, h, g0, omega0, params0, bias0, P0, noise: NoiseSettings
+    model: MotionModel,
+    env: Environment,
+    t_grid: np.ndarray,
+    h: np.ndarray,
+    g0: np.ndarray,
+    omega0: np.ndarray,
+    params0: np.ndarray,
+    bias0: np.ndarray,
+    P0: np.ndarray,
+    noise: NoiseSettings,
 ) -> KalmanResult:
     """Multiplicative extended Kalman filter (12) with Joseph-form update and NIS gating.
 
@@ -294,7 +306,11 @@ def ekf(
 
 
 def smooth(
-    model, env, filtered: KalmanResult, noise: NoiseSettings, literal: bool = False
+    model: MotionModel,
+    env: Environment,
+    filtered: KalmanResult,
+    noise: NoiseSettings,
+    literal: bool = False,
 ) -> KalmanResult:
     """Smoother (13), backwards from x̃_N = x̂_N, Q_N = P_N.
 
@@ -360,13 +376,24 @@ def smooth(
     )
 
 
-def _residuals(env, t, h, g, bias) -> np.ndarray:
+def _residuals(
+    env: Environment, t: np.ndarray, h: np.ndarray, g: np.ndarray, bias: np.ndarray
+) -> np.ndarray:
     """h − G(x) = h − gᵀH − Δ at every node (nT)."""
     return h - np.einsum("kji,kj->ki", g, field_at_grid(env, t)) - bias
 
 
 def ekf_smoother(
-    model, env, t_grid, h, g0, omega0, params0, bias0, P0, noise: NoiseSettings
+    model: MotionModel,
+    env: Environment,
+    t_grid: np.ndarray,
+    h: np.ndarray,
+    g0: np.ndarray,
+    omega0: np.ndarray,
+    params0: np.ndarray,
+    bias0: np.ndarray,
+    P0: np.ndarray,
+    noise: NoiseSettings,
 ) -> tuple[KalmanResult, KalmanResult]:
     """Filter (12) forwards, then smoother (13) backwards: (filtered, smoothed)."""
     filtered = ekf(model, env, t_grid, h, g0, omega0, params0, bias0, P0, noise)

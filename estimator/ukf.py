@@ -17,24 +17,33 @@ from __future__ import annotations
 import numpy as np
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
+from .environment import Environment
 from .frames import matrix_to_rotvec, rotvec_to_matrix, skew
 from .kalman import N_STATE, KalmanResult, NoiseSettings, _check_inputs, _residuals, field_at_grid
-from .models import flow
+from .models import MotionModel, flow
 
 
 class _TangentModel:
     """fx/hx of filterpy on the scaled tangent state about the references R_n."""
 
-    def __init__(self, model, env, t_grid, field, scale):
+    def __init__(
+        self,
+        model: MotionModel,
+        env: Environment,
+        t_grid: np.ndarray,
+        field: np.ndarray,
+        scale: np.ndarray,
+    ) -> None:
         self.model, self.env, self.t, self.field, self.scale = model, env, t_grid, field, scale
         self.refs = np.empty((len(t_grid), 3, 3))  # R_n: attitude of the δθ = 0 state
-        self.targets = self.refs  # frame of the propagated sigma points at n + 1
+        self.targets = np.empty_like(self.refs)  # frame of the sigma points propagated to n
         self.node = 0  # node of the measurement being processed by hx
 
-    def unscale(self, z):
+    def unscale(self, z: np.ndarray) -> np.ndarray:
         return z * self.scale
 
-    def fx(self, z, n):
+    def fx(self, z: np.ndarray, n: float) -> np.ndarray:
+        """F_{n+1} of (11): the scaled state at node n about R_n → at n + 1 about targets[n+1]."""
         n = int(n)
         x = self.unscale(z)
         g = self.refs[n] @ rotvec_to_matrix(x[0:3])
@@ -44,22 +53,23 @@ class _TangentModel:
         out = np.concatenate([matrix_to_rotvec(self.targets[n + 1].T @ g1), w1, x[6:12]])
         return out / self.scale
 
-    def hx(self, z):
+    def hx(self, z: np.ndarray) -> np.ndarray:
+        """G_n(x) = gᵀH(t_n) + Δ at the current node, g = targets[n] exp(δθ)."""
         x = self.unscale(z)
         g = self.targets[self.node] @ rotvec_to_matrix(x[0:3])
         return g.T @ self.field[self.node] + x[9:12]
 
 
 def ukf_smoother(
-    model,
-    env,
-    t_grid,
-    h,
-    g0,
-    omega0,
-    params0,
-    bias0,
-    P0,
+    model: MotionModel,
+    env: Environment,
+    t_grid: np.ndarray,
+    h: np.ndarray,
+    g0: np.ndarray,
+    omega0: np.ndarray,
+    params0: np.ndarray,
+    bias0: np.ndarray,
+    P0: np.ndarray,
     noise: NoiseSettings,
     alpha: float = 1.0,
     beta: float = 2.0,
@@ -81,7 +91,6 @@ def ukf_smoother(
     inv_s = 1.0 / scale
     k_n = len(t_grid)
     tm = _TangentModel(model, env, t_grid, field, scale)
-    tm.targets = np.empty_like(tm.refs)
     points = MerweScaledSigmaPoints(N_STATE, alpha=alpha, beta=beta, kappa=kappa)
     ukf = UnscentedKalmanFilter(N_STATE, 3, 1.0, tm.hx, tm.fx, points)
     ukf.Q = noise.process_noise() * np.outer(inv_s, inv_s)
@@ -135,7 +144,19 @@ def ukf_smoother(
     return filtered, smoothed
 
 
-def _result(env, t, h, refs, xs, ps, scale, nis, rejected, innov) -> KalmanResult:
+def _result(
+    env: Environment,
+    t: np.ndarray,
+    h: np.ndarray,
+    refs: np.ndarray,
+    xs: np.ndarray,
+    ps: np.ndarray,
+    scale: np.ndarray,
+    nis: np.ndarray,
+    rejected: np.ndarray,
+    innov: np.ndarray,
+) -> KalmanResult:
+    """KalmanResult from filterpy's scaled tangent states about the references ``refs``."""
     x = xs * scale
     g = refs @ rotvec_to_matrix(x[:, 0:3])
     reset = np.tile(np.eye(N_STATE), (len(t), 1, 1))
