@@ -72,11 +72,14 @@ def export_tables(flight: Flight) -> dict[str, Exported]:
         out["residuals"] = (residuals, {}, None, None)
     micro = {k: v for k, v in flight.tables.items() if k.startswith("/estimate/microaccel/")}
     if micro:
-        ts, points, cols = [], [], {"b1": [], "b2": [], "b3": []}
+        names = list(next(iter(micro.values())).columns)
+        ts, points, cols = [], [], {c: [] for c in names}
         for topic, table in micro.items():
+            if list(table.columns) != names:
+                raise McapFileError(f"{flight.path}: {topic} columns differ from the other points")
             ts.append(table.t)
             points += [topic.rsplit("/", 1)[1]] * len(table)
-            for c in cols:
+            for c in names:
                 cols[c].append(table.columns[c])
         t = np.concatenate(ts)
         order = np.argsort(t, kind="stable")

@@ -688,7 +688,7 @@ def read_oem(path: str | Path) -> OrbitInput:
                 number,
             )
         try:
-            seg["t"].append(int(parse_iso(cells[0]).astype("int64")))
+            seg["t"].append(_ccsds_epoch_ns(cells[0]))
         except ValueError:
             raise RawLogError(path, f"bad epoch {cells[0]!r}", number, "EPOCH") from None
         row = []
@@ -746,6 +746,18 @@ def read_oem(path: str | Path) -> OrbitInput:
         raise RawLogError(path, "epochs must increase (segments must not overlap)", line, "EPOCH")
     orb = orbit_mod.EphemerisOrbit(t, np.concatenate(rs), np.concatenate(vs))
     return OrbitInput(path, "oem", orb, t[[0, -1]], "/".join(dict.fromkeys(frames)))
+
+
+def _ccsds_epoch_ns(text: str) -> int:
+    """CCSDS epoch ``YYYY-MM-DDThh:mm:ss[.d]`` or day-of-year ``YYYY-DDDThh:mm:ss[.d]`` → ns."""
+    m = re.fullmatch(r"(\d{4})-(\d{3})(T.*)?", text)
+    if m:
+        year, doy = np.datetime64(m.group(1), "D"), int(m.group(2))
+        days_in_year = int((np.datetime64(int(m.group(1)) + 1 - 1970, "Y") - year).astype(int))
+        if not 1 <= doy <= days_in_year:
+            raise ValueError(f"day of year {doy} out of range in {text!r}")
+        text = str(year + np.timedelta64(doy - 1, "D")) + (m.group(3) or "")
+    return int(parse_iso(text).astype("int64"))
 
 
 def _to_utc(ns: np.ndarray, system: str) -> np.ndarray:

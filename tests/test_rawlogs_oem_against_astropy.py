@@ -128,3 +128,15 @@ def test_oem_errors(tmp_path, trajectory):
             rawlogs.read_orbit(p)
         assert (info.value.line, info.value.field) == (line, field), (name, str(info.value))
         assert f"{p}, line {line}" in str(info.value)
+
+
+def test_day_of_year_epochs(tmp_path, trajectory):
+    t = trajectory["t"]
+    r, v = trajectory["ITRF-93"]
+    text = oem(t, r, v, "ITRF")
+    p = tmp_path / "orbit.oem"
+    # 2007-03-21 is day 31 + 28 + 21 = 80 of 2007
+    p.write_text(text.replace("2007-03-21T", "2007-080T"))
+    assert "2007-080T12:01:00.000" in p.read_text()
+    orbit = rawlogs.read_orbit(p)
+    assert orbit.epochs[0] == t[0] and orbit.epochs[-1] == t[-1]
