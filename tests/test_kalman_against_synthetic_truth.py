@@ -183,3 +183,20 @@ def test_bad_inputs_are_refused_with_the_field_named():
     gyrostat = MotionModel("gyrostat", lam=0.8, mu=-0.3)
     with pytest.raises(ValueError, match="6 parameters"):
         ekf_smoother(gyrostat, case.env, case.t, case.h, *case.prior, case.noise)
+
+
+def test_backward_jacobian_form_survives_a_poor_forward_linearization():
+    """From a wide prior (≈5°, 2e-4 rad/s) the stored P'_{n+1} with A⁻¹ at x̃_{n+1} (the
+    literal (13)) degrades the start of the smoothed run; M = P_n + A⁻¹ L A⁻ᵀ does not."""
+    wide = np.array([0.05**2] * 3 + [(2e-4) ** 2] * 3 + [(1e-4) ** 2] * 3 + [200.0**2] * 3)
+    ratios = []
+    for seed in range(1, 6):
+        case = synthetic_case(seed, hours=3.0, step=60.0, p0_diag=wide)
+        filtered, smoothed = run(case)
+        literal = smooth(case.model, case.env, filtered, case.noise, literal=True)
+        rms = [
+            np.sqrt(np.mean(rotation_angle_between(r.g, case.g) ** 2)) for r in (smoothed, literal)
+        ]
+        assert np.degrees(rms[0]) < 0.15
+        ratios.append(rms[1] / rms[0])
+    assert min(ratios) > 1.2 and max(ratios) > 10
