@@ -52,7 +52,7 @@ from mcap.records import (
 )
 
 from estimator.spacecraft import Spacecraft
-from estimator.timescale import NS
+from estimator.timescale import NS, parse_iso
 
 from . import __version__
 
@@ -79,6 +79,9 @@ _MSG_HEAD = [
     ("publish_time", "<u8"),
 ]
 _MSG_HEAD_SIZE = 31  # opcode + length + channel + sequence + log_time + publish_time
+
+
+_UNINDEXED = "no chunk index in the summary"
 
 
 class McapFileError(ValueError):
@@ -545,10 +548,10 @@ class FlightWriter:
             ).encode()
             for ns, a, b in zip(t_ns.tolist(), tr, q, strict=True)
         ]
-        self.add_raw_messages(ch, t_ns, payloads)
+        self._add_payloads(ch, t_ns, payloads)
 
-    def add_raw_messages(self, ch: _ChannelState, t_ns: np.ndarray, payloads: list[bytes]) -> None:
-        """Queue arbitrary payloads on an already registered channel (used by copies)."""
+    def _add_payloads(self, ch: _ChannelState, t_ns: np.ndarray, payloads: list[bytes]) -> None:
+        """Queue arbitrary payloads on a registered channel (transforms, foreign copies)."""
         head = struct.Struct("<BQHIQQ")
         parts = [
             head.pack(OP_MESSAGE, 22 + len(p), ch.id, (ch.count + i) & 0xFFFFFFFF, tn, tn) + p
@@ -632,7 +635,7 @@ class FlightWriter:
                 sizes = np.full(len(raw.t_ns), rec.dtype.itemsize, dtype=np.int64)
                 self._append(ch, raw.t_ns, rec.view("u1"), sizes)
             else:
-                self.add_raw_messages(ch, raw.t_ns, raw.payloads)
+                self._add_payloads(ch, raw.t_ns, raw.payloads)
         if metadata:
             for name, data in src.metadata().items():
                 if name not in excluded:
@@ -832,7 +835,9 @@ class _Source:
                 problem = self._read_summary(f)
         except FileNotFoundError as exc:
             raise McapFileError(f"{path}: no such file") from exc
-        if problem is not None:
+        if problem == _UNINDEXED:
+            self._scan_file()  # a complete file without chunk indexes: read it in order
+        elif problem is not None:
             if not recover:
                 raise McapFileError(
                     f"{path}: truncated or corrupt MCAP file ({problem}); "
@@ -872,16 +877,18 @@ class _Source:
             elif op == OP_METADATA_INDEX:
                 self.metadata_indexes.append(MetadataIndex.read(stream))
         if self.channels and not self.chunk_indexes:
-            return "no chunk index in the summary"
+            return _UNINDEXED
         return None
 
     # scanning (truncated files) ----------------------------------------------------
     def _scan_file(self) -> None:
         """Walk the records from the start, keeping complete ones and the readable part of a
         chunk that was cut."""
-        assert self._data is not None
+        if self._data is None:
+            self._data = self.path.read_bytes()
         mv = memoryview(self._data)
         chunks: list[bytes] = []
+        loose = bytearray()  # message records outside chunks (unchunked files)
         metadata: dict[str, dict[str, str]] = {}
         attachments: list[AttachmentData] = []
         pos = 8
@@ -897,6 +904,8 @@ class _Source:
                 self.channels[c.id] = c
             elif op == OP_CHUNK:
                 chunks.append(_decompress_chunk(bytes(body), self.path))
+            elif op == OP_MESSAGE:
+                loose += mv[start - 9 : start + length]
             elif op == OP_METADATA:
                 m = Metadata.read(stream)
                 metadata[m.name] = dict(m.metadata)
@@ -917,6 +926,8 @@ class _Source:
             for _, start, length in _parse_records(memoryview(partial)):
                 end = start + length
             chunks.append(partial[:end])
+        if loose:
+            chunks.append(bytes(loose))
         self._scan = {"chunks": chunks, "metadata": metadata, "attachments": attachments}
 
     # messages ----------------------------------------------------------------------
@@ -1100,6 +1111,8 @@ def _decode_transforms(schema: Schema, raw: _Raw, first_only: bool = False) -> T
 def _time_ns(t) -> int | None:
     if t is None:
         return None
+    if isinstance(t, str):
+        return int(parse_iso(t).astype("int64"))
     return int(np.datetime64(t, "ns").astype("int64"))
 
 

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from mcap.reader import NonSeekingReader, make_reader
 from mcap.stream_reader import StreamReader
+from mcap.writer import Writer as McapWriter
 from mcap_protobuf.decoder import DecoderFactory
 from mcap_protobuf.writer import Writer as ProtobufWriter
 
@@ -153,6 +154,20 @@ def test_files_of_another_writer(tmp_path, example):
         w.finish()
     flight = read_flight(other)
     assert np.array_equal(flight.mag.t, t) and np.array_equal(flight.mag.xyz, xyz)
+    # unchunked, unindexed (mcap's own writer without chunking)
+    plain = tmp_path / "plain.mcap"
+    with open(plain, "wb") as f:
+        w = McapWriter(f, use_chunking=False)
+        w.start()
+        sid = w.register_schema("foxglove.Vector3", "protobuf", _vector3_schema())
+        cid = w.register_channel("/mag", "protobuf", sid)
+        for ns, (x, y, z) in zip(t.view("i8").tolist(), xyz.tolist(), strict=True):
+            data = vec_cls(x=x, y=y, z=z).SerializeToString()
+            w.add_message(cid, log_time=ns, data=data, publish_time=ns)
+        w.finish()
+    flight = read_flight(plain, start=str(t[100]) + "Z")
+    assert np.array_equal(flight.mag.t, t[100:]) and np.array_equal(flight.mag.xyz, xyz[100:])
+    assert flight.recovered is None
 
 
 def _vector3_schema() -> bytes:
