@@ -7,7 +7,9 @@ with its defaults from spacecraft.toml) and the command says so.
 
 from __future__ import annotations
 
+import hashlib
 import os
+import shlex
 import signal
 import subprocess
 import sys
@@ -23,6 +25,7 @@ from rich.console import Console
 from .blueprint import default_blueprint
 from .mcapio import Flight, read_flight
 from .rerunlog import log_scene, new_recording, write_rrd
+from .samples import DEFAULT_DIR as SAMPLES_DIR
 from .scene import (
     ReplayScene,
     has_estimate,
@@ -55,12 +58,38 @@ def reconstruct_flight(flight: Flight) -> Reconstruction:
         )
 
 
+def find_truth(flight: Flight) -> Path | None:
+    """The truth.csv of a simulated flight: next to the magnetometer file the MCAP was converted
+    from (``replay simulate`` output or a bundled sample), if that file is still there with the
+    same sha256 (MCAP provenance)."""
+    provenance = flight.metadata.get("provenance", {})
+    digest, name = provenance.get("mag.sha256"), provenance.get("mag.file")
+    if not digest or not name:
+        return None
+    words = shlex.split(provenance.get("command", ""))
+    dirs = [Path(words[i + 1]).parent for i, w in enumerate(words[:-1]) if w == "--mag"]
+    dirs += sorted(p for p in SAMPLES_DIR.glob("*") if p.is_dir())
+    for folder in dirs:
+        mag, truth = folder / name, folder / "truth.csv"
+        if truth.is_file() and mag.is_file():
+            if hashlib.sha256(mag.read_bytes()).hexdigest() == digest:
+                return truth
+    return None
+
+
 def load_scene(mcap: Path, truth: Path | None = None, filtered: bool = False) -> ReplayScene:
-    """Read ``mcap`` (estimating first if it has no /estimate/* topics) and build the scene."""
+    """Read ``mcap`` (estimating first if it has no /estimate/* topics) and build the scene.
+
+    Without ``truth``, a simulated flight's truth.csv is looked for (:func:`find_truth`).
+    """
     if not mcap.is_file():
         raise typer.BadParameter(f"{mcap}: no such file", param_hint="MCAP")
     try:
         flight = read_flight(mcap)
+        if truth is None:
+            truth = find_truth(flight)
+            if truth is not None:
+                console.print(f"overlaying the simulated truth {truth}")
         reference = read_truth(truth) if truth else None
         if has_estimate(flight):
             return scene_from_flight(flight, truth=reference, smoothed=not filtered)
@@ -79,7 +108,12 @@ _MCAP = typer.Argument(
     ..., help="Estimate MCAP (`replay estimate` output).", metavar="MCAP", show_default=False
 )
 _OUTPUT = typer.Option(..., "-o", "--output", help="The .rrd file to write.")
-_TRUTH = typer.Option(None, "--truth", help="truth.csv of a simulated segment, to overlay.")
+_TRUTH = typer.Option(
+    None,
+    "--truth",
+    help="truth.csv of a simulated segment, to overlay (default: found next to the "
+    "converted mag.csv when its sha256 matches).",
+)
 _FILTERED = typer.Option(
     False, "--filtered", help="Show the forward filter (12), not the smoother (13)."
 )

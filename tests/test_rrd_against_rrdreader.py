@@ -383,3 +383,23 @@ def test_view_web_serves_on_localhost_and_stops(tmp_path):
     time.sleep(0.5)
     with pytest.raises(OSError):  # the server went away with the command
         urllib.request.urlopen(f"http://127.0.0.1:{web_port}/", timeout=2)
+
+
+def test_find_truth_by_sha256_of_the_converted_file(tmp_path):
+    import hashlib
+
+    from replay.mcapio import Flight
+    from replay.view import find_truth
+
+    (tmp_path / "mag.csv").write_text("time,bx,by,bz\n2007-03-21T12:00:00Z,1,2,3\n")
+    (tmp_path / "truth.csv").write_text("time,qw\n")
+    digest = hashlib.sha256((tmp_path / "mag.csv").read_bytes()).hexdigest()
+    provenance = {
+        "command": f"replay convert --mag '{tmp_path / 'mag.csv'}' --orbit o.tle -o f.mcap",
+        "mag.file": "mag.csv",
+        "mag.sha256": digest,
+    }
+    flight = Flight(path=tmp_path / "f.mcap", metadata={"provenance": provenance})
+    assert find_truth(flight) == tmp_path / "truth.csv"
+    (tmp_path / "mag.csv").write_text("time,bx,by,bz\n2007-03-21T12:00:00Z,1,2,4\n")
+    assert find_truth(flight) is None
