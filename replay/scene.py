@@ -3,7 +3,9 @@
 The scene keeps the physical quantities of the estimate in the project's frames (Greenwich
 position and Earth-relative velocity, attitude quaternion g body → Greenwich, vectors in the
 body frame, SI units); ``replay.rerunlog`` does the presentation (inertial frame, km, degrees).
-Built from a read flight MCAP by :func:`scene_from_flight` (topics of docs/ARCHITECTURE.md).
+Built from a read estimate MCAP by :func:`scene_from_flight` (topics of docs/ARCHITECTURE.md),
+from an in-memory reconstruction by :func:`scene_from_reconstruction`, or synthesized for tests
+and benchmarks by :func:`example_scene`.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ import json
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from scipy.interpolate import CubicSpline
@@ -32,6 +34,11 @@ from estimator.frames import (
 from estimator.microaccel import drag_term, microacceleration, moving_mean, radial_unit
 from estimator.sun import sun_direction_greenwich
 from estimator.timescale import NS, add_seconds, gmst, parse_iso, unix_ns
+
+from .mcapio import Flight, Vectors
+
+if TYPE_CHECKING:
+    from estimator.reconstruct import Reconstruction
 
 ESTIMATE_TOPICS = (
     "/estimate/pseudo",
@@ -132,7 +139,7 @@ class ReplayScene:
                     raise ValueError(f"scene.{name}[{point!r}]: expected ({n}, 3), got {b.shape}")
 
 
-def _columns(flight: Any, topic: str, names: list[str]) -> tuple[np.ndarray, np.ndarray]:
+def _columns(flight: Flight, topic: str, names: list[str]) -> tuple[np.ndarray, np.ndarray]:
     tables = flight.tables
     if topic not in tables:
         raise ValueError(f"the MCAP has no topic {topic} (run `replay estimate` first)")
@@ -144,7 +151,7 @@ def _columns(flight: Any, topic: str, names: list[str]) -> tuple[np.ndarray, np.
     return t, np.stack([np.asarray(table.columns[c], dtype=float) for c in names], axis=-1)
 
 
-def _on_grid(flight: Any, topic: str, names: list[str], grid: np.ndarray) -> np.ndarray:
+def _on_grid(flight: Flight, topic: str, names: list[str], grid: np.ndarray) -> np.ndarray:
     t, x = _columns(flight, topic, names)
     if t.shape != grid.shape or np.any(t != grid):
         raise ValueError(
@@ -154,7 +161,7 @@ def _on_grid(flight: Any, topic: str, names: list[str], grid: np.ndarray) -> np.
     return x
 
 
-def has_estimate(flight: Any) -> bool:
+def has_estimate(flight: Flight) -> bool:
     """True when the flight holds the /estimate/* tables the scene needs."""
     return all(topic in flight.tables for topic in ESTIMATE_TOPICS)
 
@@ -169,31 +176,25 @@ def interpolate(t_from: np.ndarray, x: np.ndarray, t_to: np.ndarray) -> np.ndarr
     return CubicSpline(s_from, x, axis=0)(s_to)
 
 
-def _vector(obj: Any) -> tuple[np.ndarray, np.ndarray] | None:
-    """(t, xyz) of a flight series (object with .t and .xyz, or a 2-tuple), None if absent."""
-    if obj is None:
+def _vector(series: Vectors | None) -> tuple[np.ndarray, np.ndarray] | None:
+    """(t, xyz) of a flight series, None if absent or empty."""
+    if series is None or not len(series.t):
         return None
-    if isinstance(obj, tuple):
-        t, x = obj
-    else:
-        t, x = obj.t, obj.xyz
-    t = np.asarray(t, dtype=NS)
-    return (t, np.asarray(x, dtype=float)) if len(t) else None
+    return np.asarray(series.t, dtype=NS), np.asarray(series.xyz, dtype=float)
 
 
-def _from_flight(flight: Any, t: np.ndarray) -> dict[str, Any]:
+def _from_flight(flight: Flight, t: np.ndarray) -> dict[str, Any]:
     """The scene fields that come from the flight itself: orbit on the grid, raw samples."""
     orbit = flight.orbit
     if orbit is None:
         raise ValueError("the MCAP has no /orbit topic")
     orbit_t = np.asarray(orbit.t, dtype=NS)
-    gyro = _vector(getattr(flight, "gyro", None))
-    mag = _vector(getattr(flight, "mag", None))
-    spacecraft = getattr(flight, "spacecraft", None)
+    gyro, mag = _vector(flight.gyro), _vector(flight.mag)
+    spacecraft = flight.spacecraft
     mag_body = None
     if mag is not None:
-        sensor_to_body = np.asarray(getattr(spacecraft, "sensor_to_body", np.eye(3)), dtype=float)
-        mag_body = mag[1] @ sensor_to_body.T
+        sensor_to_body = np.eye(3) if spacecraft is None else spacecraft.sensor_to_body
+        mag_body = mag[1] @ np.asarray(sensor_to_body, dtype=float).T
     return {
         "t": t,
         "r": interpolate(orbit_t, np.asarray(orbit.r, dtype=float), t),
@@ -204,7 +205,7 @@ def _from_flight(flight: Any, t: np.ndarray) -> dict[str, Any]:
         "gyro": None if gyro is None else gyro[1],
         "mag_t": None if mag is None else mag[0],
         "mag_body": mag_body,
-        "name": str(getattr(spacecraft, "name", "flight")),
+        "name": "flight" if spacecraft is None else spacecraft.name,
     }
 
 
@@ -222,7 +223,7 @@ def _summary_vector(summary: dict[str, Any], key: str) -> np.ndarray | None:
 
 
 def scene_from_flight(
-    flight: Any, truth: Truth | None = None, smoothed: bool = True
+    flight: Flight, truth: Truth | None = None, smoothed: bool = True
 ) -> ReplayScene:
     """Build the scene from a read estimate MCAP (``replay.mcapio.read_flight``).
 
@@ -254,7 +255,7 @@ def scene_from_flight(
             sig = ["sig_b1", "sig_b2", "sig_b3"]
             if all(c in flight.tables[topic].columns for c in sig):
                 sig_microaccel[point] = _on_grid(flight, topic, sig, t)
-    summary = getattr(flight, "metadata", {}).get("estimate_summary", {}) or {}
+    summary = flight.metadata.get("estimate_summary", {})
     scene = ReplayScene(
         **context,
         q=q,
@@ -285,7 +286,10 @@ def scene_from_flight(
 
 
 def scene_from_reconstruction(
-    reconstruction: Any, flight: Any, truth: Truth | None = None, smoothed: bool = True
+    reconstruction: Reconstruction,
+    flight: Flight,
+    truth: Truth | None = None,
+    smoothed: bool = True,
 ) -> ReplayScene:
     """Build the scene from an in-memory ``estimator.reconstruct.Reconstruction`` of ``flight``
     (what ``replay estimate`` would write, without the round trip through a file)."""
