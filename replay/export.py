@@ -175,4 +175,5 @@ def export(
         raise typer.Exit(2) from None
     for w in warnings:
         typer.echo(f"warning: {w}", err=True)
-    typer.echo(f"wrote {len(written)} files to {output}: " + ", ".join(p.name for p in written))
+    names = ", ".join(str(p.relative_to(output)) for p in written)
+    typer.echo(f"wrote {len(written)} files to {output}: {names}")
