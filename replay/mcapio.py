@@ -904,6 +904,7 @@ class _Source:
                 self.channels[c.id] = c
             elif op == OP_CHUNK:
                 chunks.append(_decompress_chunk(bytes(body), self.path))
+                self._register_inline(chunks[-1])
             elif op == OP_MESSAGE:
                 loose += mv[start - 9 : start + length]
             elif op == OP_METADATA:
@@ -921,6 +922,7 @@ class _Source:
             if op == OP_CHUNK:
                 partial = _partial_chunk(bytes(mv[pos + 9 :]))
         if partial:
+            self._register_inline(partial)
             # keep only complete message records of the cut chunk
             end = 0
             for _, start, length in _parse_records(memoryview(partial)):
@@ -929,6 +931,21 @@ class _Source:
         if loose:
             chunks.append(bytes(loose))
         self._scan = {"chunks": chunks, "metadata": metadata, "attachments": attachments}
+
+    def _register_inline(self, data: bytes) -> None:
+        """Schemas and channels written inside a chunk (other writers do that)."""
+        if len(data) < 9 or data[0] == OP_MESSAGE:
+            return
+        mv = memoryview(data)
+        for op, start, length in _parse_records(mv):
+            if op in (OP_SCHEMA, OP_CHANNEL):
+                stream = ReadDataStream(io.BytesIO(mv[start : start + length]))
+                if op == OP_SCHEMA:
+                    schema = Schema.read(stream)
+                    self.schemas[schema.id] = schema
+                else:
+                    channel = Channel.read(stream)
+                    self.channels[channel.id] = channel
 
     # messages ----------------------------------------------------------------------
     def topic_ids(self, topics: Iterable[str] | None) -> dict[str, int]:

@@ -270,3 +270,30 @@ def test_not_an_mcap(tmp_path):
         read_flight(p)
     with pytest.raises(McapFileError, match="no such file"):
         read_flight(tmp_path / "missing.mcap")
+
+
+def test_truncated_file_of_another_writer(tmp_path, example):
+    """mcap's writer puts schemas and channels inside the chunks; a cut file still recovers."""
+    _, ref = example
+    vec_cls = mcapio._message_class("foxglove.Vector3", _vector3_schema())
+    t, xyz = ref["t"][:40_000], ref["xyz"][:40_000]
+    other = tmp_path / "other.mcap"
+    with open(other, "wb") as f:
+        w = ProtobufWriter(f)
+        for ns, (x, y, z) in zip(t.view("i8").tolist(), xyz.tolist(), strict=True):
+            w.write_message("/mag", vec_cls(x=x, y=y, z=z), log_time=ns, publish_time=ns)
+        w.finish()
+    data = other.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    official = 0
+    with open(cut, "rb") as f:
+        try:
+            for _ in NonSeekingReader(f).iter_messages(log_time_order=False):
+                official += 1
+        except (struct.error, Exception):
+            pass
+    flight = read_flight(cut, recover=True)
+    n = len(flight.mag)
+    assert 0 < official <= n < len(t) and flight.recovered == n
+    assert np.array_equal(flight.mag.t, t[:n]) and np.array_equal(flight.mag.xyz, xyz[:n])
