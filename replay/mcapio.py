@@ -179,16 +179,6 @@ class Flight:
     recovered: int | None = None
     warnings: list[str] = field(default_factory=list)
 
-    @property
-    def start(self) -> np.datetime64 | None:
-        """First sample time of ``/mag`` (``None`` without magnetometer data)."""
-        return self.mag.t[0] if self.mag is not None and len(self.mag) else None
-
-    @property
-    def end(self) -> np.datetime64 | None:
-        """Last sample time of ``/mag``."""
-        return self.mag.t[-1] if self.mag is not None and len(self.mag) else None
-
 
 # --------------------------------------------------------------------------------------
 # Schemas and the fixed protobuf layout

@@ -29,7 +29,7 @@ import pyarrow.csv as pacsv
 from estimator import orbit as orbit_mod
 from estimator.frames import nominal_matrix, quat_to_matrix, teme_to_greenwich
 from estimator.spacecraft import AtmosphereIndices, Mode, Point, Spacecraft, inertia_ratios
-from estimator.timescale import NS, from_julian_date, parse_iso
+from estimator.timescale import NS, parse_iso
 
 MAG_UNITS: dict[str, float] = {"nT": 1.0, "uT": 1e3, "µT": 1e3, "G": 1e5, "T": 1e9}
 TIME_FORMATS = ("iso", "unix", "epoch", "gps")
@@ -180,9 +180,6 @@ class TimeSeries:
 
     def __len__(self) -> int:
         return len(self.t)
-
-    def column(self, name: str) -> np.ndarray:
-        return self.values[:, self.names.index(name)]
 
 
 def parse_columns_option(text: str | None) -> dict[str, str]:
@@ -846,16 +843,6 @@ def tle_epoch_warnings(orbit: OrbitInput, start, end, days: float = 7.0) -> list
                 f"from the data {label} ({iso_text(t)}); SGP4 errors grow quickly"
             )
     return out
-
-
-def tle_epochs_from_text(text: str) -> np.ndarray:
-    """Epochs of the TLEs in ``text`` (``datetime64[ns]``)."""
-    from sgp4.api import Satrec
-
-    sats = [Satrec.twoline2rv(a, b) for a, b in orbit_mod.parse_tle_text(text)]
-    return from_julian_date(
-        np.array([s.jdsatepoch for s in sats]), np.array([s.jdsatepochF for s in sats])
-    )
 
 
 # --------------------------------------------------------------------------------------
