@@ -55,6 +55,7 @@ from estimator.spacecraft import Spacecraft
 from estimator.timescale import NS, parse_iso
 
 from . import __version__
+from .rawlogs import parse_spacecraft_toml
 
 MAGIC = b"\x89MCAP0\r\n"
 LIBRARY = f"flight-replay/{__version__}"
@@ -1167,8 +1168,6 @@ def read_flight(
         )
     sc = flight.metadata.get("spacecraft")
     if sc is not None and "toml" in sc:
-        from .rawlogs import parse_spacecraft_toml
-
         flight.spacecraft_toml = sc["toml"]
         flight.spacecraft = parse_spacecraft_toml(
             sc["toml"], "spacecraft.toml (metadata)"
