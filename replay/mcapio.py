@@ -1163,6 +1163,9 @@ def read_flight(
     flight.gyro = flight.vectors.get("/gyro")
     orbit = flight.tables.get("/orbit")
     if orbit is not None:
+        missing = {"x", "y", "z", "vx", "vy", "vz"} - set(orbit.columns)
+        if missing:
+            raise McapFileError(f"{path}: /orbit lacks the fields {', '.join(sorted(missing))}")
         flight.orbit = OrbitSamples(
             orbit.t, orbit.array(["x", "y", "z"]), orbit.array(["vx", "vy", "vz"])
         )
