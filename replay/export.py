@@ -86,7 +86,7 @@ def export_tables(flight: Flight) -> dict[str, Exported]:
         table = Table(t[order], {c: np.concatenate(v)[order] for c, v in cols.items()})
         out["microaccel"] = (table, {"point": [points[k] for k in order]}, None, None)
     for topic, table in flight.tables.items():
-        if topic.startswith("/estimate/"):
+        if topic.startswith("/estimate/") and topic != "/estimate/residuals":  # residuals.csv
             out[topic.strip("/").replace("/", "_")] = (table, {}, None, None)
     for topic, tr in flight.transforms.items():
         cols = dict(zip(("qw", "qx", "qy", "qz"), tr.q_wxyz.T, strict=True))
