@@ -11,14 +11,15 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from estimator.reconstruct import Options
 from estimator.scenarios import SCENARIOS
 
 from .convert import run_convert
-from .mcapio import read_flight
+from .estimate import run_estimate
 from .rerunlog import write_rrd
 from .samples import DEFAULT_DIR
-from .scene import ReplayScene, accuracy, read_truth, scene_from_reconstruction
-from .view import reconstruct_flight
+from .scene import ReplayScene, accuracy
+from .view import load_scene
 
 console = Console()
 
@@ -88,13 +89,15 @@ def demo(scenario: str = _SCENARIO, out: Path = _OUT) -> None:
         f"converted {scenario}: {converted.mag_samples} magnetometer samples, "
         f"{converted.gyro_samples} gyro samples → {flight_mcap}"
     )
-    flight = read_flight(flight_mcap)
-    reconstruction = reconstruct_flight(flight)
-    console.print(
-        f"estimated: {reconstruction.summary['method']}, model {reconstruction.model.kind}, "
-        f"{len(reconstruction.t)} grid points, σ = {reconstruction.summary['sigma_nT']:.0f} nT"
+    estimate_mcap = out / "estimate.mcap"
+    rec = run_estimate(
+        flight_mcap, estimate_mcap, Options(), force=True, progress=console.is_terminal
     )
-    scene = scene_from_reconstruction(reconstruction, flight, truth=read_truth(files["truth"]))
+    console.print(
+        f"estimated: {rec.summary['method']}, model {rec.model.kind}, {len(rec.t)} grid points, "
+        f"σ = {rec.summary['sigma_nT']:.0f} nT → {estimate_mcap}"
+    )
+    scene = load_scene(estimate_mcap, truth=files["truth"])
     rrd_path = write_rrd(scene, out / "flight.rrd")
     console.print(_summary_table(scene, accuracy(scene)))
     console.print(f"done in {time.perf_counter() - start:.1f} s; open the replay with:")

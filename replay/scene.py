@@ -4,8 +4,7 @@ The scene keeps the physical quantities of the estimate in the project's frames 
 position and Earth-relative velocity, attitude quaternion g body → Greenwich, vectors in the
 body frame, SI units); ``replay.rerunlog`` does the presentation (inertial frame, km, degrees).
 Built from a read estimate MCAP by :func:`scene_from_flight` (topics of docs/ARCHITECTURE.md),
-from an in-memory reconstruction by :func:`scene_from_reconstruction`, or synthesized for tests
-and benchmarks by :func:`example_scene`.
+or synthesized for tests and benchmarks by :func:`example_scene`.
 """
 
 from __future__ import annotations
@@ -15,7 +14,7 @@ import json
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from scipy.interpolate import CubicSpline
@@ -36,9 +35,6 @@ from estimator.sun import sun_direction_greenwich
 from estimator.timescale import NS, add_seconds, gmst, parse_iso, unix_ns
 
 from .mcapio import Flight, Vectors
-
-if TYPE_CHECKING:
-    from estimator.reconstruct import Reconstruction
 
 ESTIMATE_TOPICS = (
     "/estimate/pseudo",
@@ -280,47 +276,6 @@ def scene_from_flight(
         truth=truth,
         k_lsq=_summary_vector(summary, "lsq_params"),
         bias_lsq=_summary_vector(summary, "lsq_bias_nT"),
-    )
-    scene.check()
-    return scene
-
-
-def scene_from_reconstruction(
-    reconstruction: Reconstruction,
-    flight: Flight,
-    truth: Truth | None = None,
-    smoothed: bool = True,
-) -> ReplayScene:
-    """Build the scene from an in-memory ``estimator.reconstruct.Reconstruction`` of ``flight``
-    (what ``replay estimate`` would write, without the round trip through a file)."""
-    rec = reconstruction
-    state = rec.smoothed if smoothed else rec.filtered
-    t = np.asarray(rec.t, dtype=NS)
-    angles = np.asarray(rec.angles)  # γ, δ, β, δ′, γg, δg, βg
-    scene = ReplayScene(
-        **_from_flight(flight, t),
-        q=state.q / np.linalg.norm(state.q, axis=1, keepdims=True),
-        omega=state.omega,
-        k=state.k,
-        bias=state.bias,
-        sig_theta=state.std[:, 0:3],
-        sig_omega=state.std[:, 3:6],
-        sig_k=state.std[:, 6:9],
-        sig_bias=state.std[:, 9:12],
-        angles=angles[:, [0, 1, 3, 2]],
-        pseudo=rec.pseudo.h,
-        model_field=rec.model_field,
-        residuals=rec.residuals,
-        omega_dot=rec.omega_dot,
-        e=rec.e,
-        ba=rec.ba,
-        sun_body=rec.sun,
-        microaccel=dict(rec.microaccel),
-        sig_microaccel=dict(rec.microaccel_std),
-        model=str(rec.model.kind),
-        truth=truth,
-        k_lsq=None if rec.lsq is None else np.asarray(rec.lsq.params[:3], dtype=float),
-        bias_lsq=None if rec.lsq is None else np.asarray(rec.lsq.bias, dtype=float),
     )
     scene.check()
     return scene

@@ -16,7 +16,6 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING
 from urllib.parse import quote
 
 import typer
@@ -31,31 +30,21 @@ from .scene import (
     has_estimate,
     read_truth,
     scene_from_flight,
-    scene_from_reconstruction,
 )
-
-if TYPE_CHECKING:
-    from estimator.reconstruct import Reconstruction
 
 console = Console(stderr=True)
 
 
-def reconstruct_flight(flight: Flight) -> Reconstruction:
-    """Run the estimator (defaults from spacecraft.toml) on a converted flight, in memory."""
-    from estimator.orbit import EphemerisOrbit  # the estimator stack loads only when needed
-    from estimator.reconstruct import reconstruct
+def estimate_into(mcap: Path, folder: Path) -> Path:
+    """Run ``replay estimate`` (defaults from spacecraft.toml) on a converted flight MCAP,
+    writing ``folder/estimate.mcap``."""
+    from estimator.reconstruct import Options  # the estimator stack loads only when needed
 
-    if flight.spacecraft is None or flight.mag is None or flight.orbit is None:
-        raise ValueError("the MCAP needs /mag, /orbit and the spacecraft metadata to be estimated")
-    orbit = EphemerisOrbit(flight.orbit.t, flight.orbit.r, flight.orbit.v)
-    with console.status("estimating") as status:
-        return reconstruct(
-            flight.spacecraft,
-            orbit,
-            flight.mag.t,
-            flight.mag.xyz,
-            progress=lambda stage: status.update(f"estimating: {stage}"),
-        )
+    from .estimate import run_estimate
+
+    output = folder / "estimate.mcap"
+    run_estimate(mcap, output, Options(), force=True, progress=console.is_terminal)
+    return output
 
 
 def find_truth(flight: Flight) -> Path | None:
@@ -91,15 +80,14 @@ def load_scene(mcap: Path, truth: Path | None = None, filtered: bool = False) ->
             if truth is not None:
                 console.print(f"overlaying the simulated truth {truth}")
         reference = read_truth(truth) if truth else None
-        if has_estimate(flight):
-            return scene_from_flight(flight, truth=reference, smoothed=not filtered)
-        console.print(
-            f"{mcap} has no /estimate/* topics: running the estimator first "
-            "(as `replay estimate` would, with the defaults from spacecraft.toml)"
-        )
-        return scene_from_reconstruction(
-            reconstruct_flight(flight), flight, truth=reference, smoothed=not filtered
-        )
+        if not has_estimate(flight):
+            console.print(
+                f"{mcap} has no /estimate/* topics: running `replay estimate` first "
+                "(defaults from spacecraft.toml)"
+            )
+            with tempfile.TemporaryDirectory(prefix="replay-estimate-") as tmp:
+                flight = read_flight(estimate_into(mcap, Path(tmp)))
+        return scene_from_flight(flight, truth=reference, smoothed=not filtered)
     except ValueError as exc:
         raise typer.BadParameter(f"{mcap}: {exc}", param_hint="MCAP") from exc
 

@@ -403,3 +403,24 @@ def test_find_truth_by_sha256_of_the_converted_file(tmp_path):
     assert find_truth(flight) == tmp_path / "truth.csv"
     (tmp_path / "mag.csv").write_text("time,bx,by,bz\n2007-03-21T12:00:00Z,1,2,4\n")
     assert find_truth(flight) is None
+
+
+@pytest.mark.slow
+def test_rrd_runs_the_estimator_first_on_a_converted_flight(tmp_path):
+    from typer.testing import CliRunner
+
+    from replay.cli import app
+    from replay.convert import run_convert
+    from replay.demo import sample_inputs
+    from replay.samples import DEFAULT_DIR
+
+    files = sample_inputs(DEFAULT_DIR / "solar-flywheel")
+    flight = tmp_path / "flight.mcap"
+    run_convert(files["mag"], files["orbit"], files["spacecraft"], flight)
+    out = tmp_path / "flight.rrd"
+    result = CliRunner().invoke(app, ["rrd", str(flight), "-o", str(out)])
+    assert result.exit_code == 0, result.output
+    assert "running `replay estimate` first" in result.output
+    assert "overlaying the simulated truth" in result.output  # found by the mag.csv sha256
+    entities = {c.entity_path for c in RrdReader(out).stream()}
+    assert {"/world/spacecraft", "/world/truth", "/plots/residuals"} <= entities
