@@ -1,8 +1,9 @@
 """Benchmark: a 24 h segment to .rrd (target ≤ 2 s), against per-row logging in the same run.
 
 The segment is ``replay.scene.example_scene``: 8640 grid points at 10 s and 17,280 raw
-magnetometer samples (one every 5 s). The baseline logs the same kinds of entities one row
-at a time (``set_time`` + ``log``) on a subset of the grid and is extrapolated linearly.
+magnetometer samples (one every 5 s), written to .rrd directly and through an estimate MCAP
+(read back as ``replay rrd`` does). The baseline logs the same kinds of entities one row at a
+time (``set_time`` + ``log``) on a subset of the grid and is extrapolated linearly.
 
 Run: ``.venv/bin/python -m bench.bench_rrd`` (or ``make bench``).
 """
@@ -16,8 +17,9 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
+from replay.mcapio import FlightWriter, OrbitSamples, orbit_columns, read_flight
 from replay.rerunlog import TIMELINE, new_recording, write_rrd
-from replay.scene import ReplayScene, example_scene
+from replay.scene import ReplayScene, example_scene, scene_from_flight
 
 GRID_POINTS = 8640
 STEP_S = 10.0
@@ -63,6 +65,36 @@ def _per_row(scene: ReplayScene, path: Path, rows: int) -> float:
     return time.perf_counter() - start
 
 
+def _write_estimate_mcap(scene: ReplayScene, path: Path) -> Path:
+    """The scene in the estimate MCAP layout of docs/ARCHITECTURE.md (as ``replay estimate``)."""
+    t = scene.t
+
+    def cols(names: str, x: np.ndarray) -> dict[str, np.ndarray]:
+        return {n: x[:, i] for i, n in enumerate(names.split())}
+
+    sig = " ".join(f"sig_{a}{i}" for a in ("th", "w", "k", "d") for i in (1, 2, 3))
+    state = np.hstack(
+        [scene.q, scene.omega, scene.k, scene.bias]
+        + [scene.sig_theta, scene.sig_omega, scene.sig_k, scene.sig_bias]
+    )
+    with FlightWriter(path) as w:
+        w.add_vectors("/mag", scene.mag_t, scene.mag_body)
+        w.add_table("/orbit", t, orbit_columns(OrbitSamples(t, scene.r, scene.v)))
+        w.add_table("/estimate/pseudo", t, cols("h1 h2 h3", scene.pseudo))
+        for topic in ("/estimate/filtered", "/estimate/smoothed"):
+            w.add_table(topic, t, cols("qw qx qy qz wx wy wz k1 k2 k3 d1 d2 d3 " + sig, state))
+        w.add_frame_transforms("/estimate/attitude", t, scene.q, "greenwich", "body")
+        w.add_table("/estimate/angles", t, cols("gamma delta delta_prime beta", scene.angles))
+        w.add_table("/estimate/model_field", t, cols("h1 h2 h3", scene.model_field))
+        w.add_table("/estimate/residuals", t, cols("r1 r2 r3", scene.residuals))
+        w.add_table("/estimate/omega_dot", t, cols("x y z", scene.omega_dot))
+        for point, b in scene.microaccel.items():
+            w.add_table(f"/estimate/microaccel/{point}", t, cols("b1 b2 b3", b))
+        env = np.hstack([scene.e, scene.ba, scene.sun_body])
+        w.add_table("/estimate/environment", t, cols("e1 e2 e3 ba1 ba2 ba3 s1 s2 s3", env))
+    return path
+
+
 def main() -> dict[str, float]:
     """Run the benchmark, print the figures and return them."""
     with tempfile.TemporaryDirectory(prefix="bench-rrd-") as tmp:
@@ -75,12 +107,17 @@ def main() -> dict[str, float]:
         path = write_rrd(scene, tmp / "flight.rrd")
         columnar_s = time.perf_counter() - start
         size_mb = path.stat().st_size / 1e6
+        mcap = _write_estimate_mcap(scene, tmp / "estimate.mcap")
+        start = time.perf_counter()
+        write_rrd(scene_from_flight(read_flight(mcap)), tmp / "from_mcap.rrd")
+        mcap_s = time.perf_counter() - start
         baseline_s = _per_row(scene, tmp / "per_row.rrd", BASELINE_ROWS)
     baseline_full_s = baseline_s * GRID_POINTS / BASELINE_ROWS
     figures = {
         "scene_build_s": build_s,
         "columnar_rrd_s": columnar_s,
         "rrd_size_mb": size_mb,
+        "mcap_to_rrd_s": mcap_s,
         "per_row_subset_s": baseline_s,
         "per_row_extrapolated_s": baseline_full_s,
         "speedup": baseline_full_s / columnar_s,
@@ -90,6 +127,10 @@ def main() -> dict[str, float]:
     print(
         f"  scene → .rrd (send_columns)    {columnar_s:7.3f} s   target ≤ {TARGET_S:g} s "
         f"({'met' if columnar_s <= TARGET_S else 'MISSED'}), {size_mb:.1f} MB"
+    )
+    print(
+        f"  estimate MCAP → .rrd           {mcap_s:7.3f} s   (read_flight + scene + the above; "
+        f"what `replay rrd` does)"
     )
     print(
         f"  per-row log, {BASELINE_ROWS} rows          {baseline_s:7.3f} s   "
