@@ -324,3 +324,13 @@ def test_spacecraft_toml_errors(old, new, line, field, words):
     e = error(rawlogs.parse_spacecraft_toml, TOML.replace(old, new), "sc.toml")
     assert (e.line, e.field) == (line, field), str(e)
     assert words in str(e) and str(e).startswith(f"sc.toml, line {line}: ")
+
+
+def test_naive_and_mixed_iso_times_are_utc(tmp_path):
+    naive = "time,bx,by,bz\n2007-03-21T12:00:02.5,1,2,3\n2007-03-21 12:00:03,1,2,3\n"
+    mixed = "time,bx,by,bz\n2007-03-21T12:00:02.5,1,2,3\n2007-03-21T14:00:03+02:00,1,2,3\n"
+    expected = [ns("2007-03-21T12:00:02.5"), ns("2007-03-21T12:00:03")]
+    for name, text in (("naive.csv", naive), ("mixed.csv", mixed)):
+        ts = rawlogs.read_timeseries(write(tmp_path, name, text), "mag")
+        assert ts.t.view("int64").tolist() == expected, name
+        assert ts.time_digits == 1 and ts.lines.tolist() == [2, 3]
