@@ -197,6 +197,15 @@ def _compare(a: Path, b: Path) -> int:
     ).returncode
 
 
+def test_rerun_verifies_the_file(written):
+    """`rerun rrd verify`: every component has the type Rerun expects (recording and blueprint)."""
+    _, path, _ = written
+    rerun = Path(sys.executable).with_name("rerun")
+    done = subprocess.run([str(rerun), "rrd", "verify", str(path)], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert "verified without error" in done.stdout + done.stderr
+
+
 def test_two_runs_equal_and_a_change_is_seen(written, tmp_path):
     scene, path, _ = written
     again = write_rrd(scene, tmp_path / "again.rrd")
