@@ -89,7 +89,8 @@ def load_scene(mcap: Path, truth: Path | None = None, filtered: bool = False) ->
                 flight = read_flight(estimate_into(mcap, Path(tmp)))
         return scene_from_flight(flight, truth=reference, smoothed=not filtered)
     except ValueError as exc:
-        raise typer.BadParameter(f"{mcap}: {exc}", param_hint="MCAP") from exc
+        message = str(exc) if str(mcap) in str(exc) else f"{mcap}: {exc}"
+        raise typer.BadParameter(message, param_hint="MCAP") from exc
 
 
 _MCAP = typer.Argument(
@@ -99,6 +100,8 @@ _OUTPUT = typer.Option(..., "-o", "--output", help="The .rrd file to write.")
 _TRUTH = typer.Option(
     None,
     "--truth",
+    exists=True,
+    dir_okay=False,
     help="truth.csv of a simulated segment, to overlay (default: found next to the "
     "converted mag.csv when its sha256 matches).",
 )
