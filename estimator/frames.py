@@ -162,9 +162,23 @@ def rotvec_to_matrix(phi) -> np.ndarray:
 
 
 def matrix_to_rotvec(m) -> np.ndarray:
-    """Rotation vector of a rotation matrix (inverse of :func:`rotvec_to_matrix`)."""
-    q = matrix_to_quat(m)
-    return quat_to_rotvec(q)
+    """Rotation vector of a rotation matrix (inverse of :func:`rotvec_to_matrix`).
+
+    Uses the skew part directly (cheap, also for a single matrix); rotations within 0.01 rad
+    of π, where that loses precision, go through the quaternion.
+    """
+    m = np.asarray(m, dtype=float)
+    w = np.stack(
+        [m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]], -1
+    )
+    cos_angle = np.clip((m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2] - 1.0) * 0.5, -1.0, 1.0)
+    angle = np.arccos(cos_angle)
+    if np.all(angle < np.pi - 0.01):
+        sin_angle = np.sqrt(1.0 - cos_angle * cos_angle)
+        small = angle < 1e-6
+        scale = np.where(small, 0.5 + angle**2 / 12, angle / (2 * np.where(small, 1.0, sin_angle)))
+        return w * scale[..., None]
+    return quat_to_rotvec(matrix_to_quat(m))
 
 
 def quat_to_rotvec(q) -> np.ndarray:

@@ -132,3 +132,13 @@ def test_quasi_inertial_angles_are_orbital_angles_with_delta_plus_u():
     g = np.swapaxes(frames.orbital_frame(r, v), -1, -2) @ a
     b = frames.quasi_inertial_frame(r, v) @ g
     np.testing.assert_allclose(b, frames.matrix_from_angles(gamma, delta + u, beta), atol=1e-13)
+
+
+def test_matrix_to_rotvec_both_branches_against_scipy():
+    axis = rng.normal(size=(300, 3))
+    axis /= np.linalg.norm(axis, axis=1, keepdims=True)
+    for angles in (np.linspace(1e-9, 3.1, 300), np.linspace(np.pi - 0.009, np.pi - 1e-7, 300)):
+        phi = axis * angles[:, None]
+        m = Rotation.from_rotvec(phi).as_matrix()
+        np.testing.assert_allclose(frames.matrix_to_rotvec(m), phi, atol=1e-8)
+        np.testing.assert_allclose(frames.matrix_to_rotvec(m[7]), phi[7], atol=1e-8)
