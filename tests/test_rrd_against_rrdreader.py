@@ -433,3 +433,17 @@ def test_rrd_runs_the_estimator_first_on_a_converted_flight(tmp_path):
     assert "overlaying the simulated truth" in result.output  # found by the mag.csv sha256
     entities = {c.entity_path for c in RrdReader(out).stream()}
     assert {"/world/spacecraft", "/world/truth", "/plots/residuals"} <= entities
+
+
+def test_rrd_bad_input_names_the_file_and_writes_nothing(tmp_path):
+    from typer.testing import CliRunner
+
+    from replay.cli import app
+
+    bad = tmp_path / "bad.mcap"
+    bad.write_text("not an mcap\n")
+    out = tmp_path / "flight.rrd"
+    result = CliRunner().invoke(app, ["rrd", str(bad), "-o", str(out)])
+    assert result.exit_code != 0
+    assert "bad.mcap" in result.output and "MCAP" in result.output
+    assert list(tmp_path.iterdir()) == [bad]
