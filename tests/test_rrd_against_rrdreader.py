@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import rerun as rr
 from rerun.chunk import RrdReader
 from scipy.spatial.transform import Rotation
 
@@ -43,7 +44,11 @@ def _truth(scene) -> Truth:
 def written(tmp_path_factory):
     scene = example_scene(N, 60.0, N_MAG)
     scene.truth = _truth(scene)
-    path = write_rrd(scene, tmp_path_factory.mktemp("rrd") / "flight.rrd")
+    rr.set_strict_mode(True)  # a rejected component raises instead of warning
+    try:
+        path = write_rrd(scene, tmp_path_factory.mktemp("rrd") / "flight.rrd")
+    finally:
+        rr.set_strict_mode(False)
     chunks: dict[str, list] = {}
     for chunk in RrdReader(path).stream():
         key = ("static:" if chunk.is_static else "") + chunk.entity_path
