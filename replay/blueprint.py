@@ -29,7 +29,12 @@ def default_blueprint(scene: ReplayScene) -> rrb.Blueprint:
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(
-                rrb.Spatial3DView(origin="world", name="Orbit and attitude (inertial, km)"),
+                rrb.Spatial3DView(
+                    origin="world",
+                    name="Orbit and attitude (inertial, km)",
+                    background=[8, 10, 24],
+                    line_grid=False,  # a ground grid means nothing around the Earth
+                ),
                 _plot("plots/angles", f"Angles γ − trend, {delta}, β (deg)"),
                 row_shares=[3, 2],
             ),
