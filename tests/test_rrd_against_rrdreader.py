@@ -358,6 +358,17 @@ def test_demo_end_to_end(tmp_path):
         "/plots/microaccel/P1/plus_sigma",
     } <= entities
     assert len(RrdReader(rrd).blueprints()) == 1
+    # Solar orientation (5) holds Ox2 on the Sun: in the 3D view the body's x2 axis, posed by
+    # the logged inertial attitude, points along the logged Sun arrow.
+    chunks: dict[str, list] = {}
+    for chunk in RrdReader(rrd).stream():
+        if not chunk.is_static:
+            chunks.setdefault(chunk.entity_path, []).append(chunk.to_record_batch())
+    q = _column(chunks, "/world/spacecraft", "Transform3D:quaternion")
+    sun = _column(chunks, "/world/sun", "Arrows3D:vectors")
+    x2 = Rotation.from_quat(q).apply([0.0, 1.0, 0.0])
+    cos = np.sum(x2 * sun, axis=1) / np.linalg.norm(sun, axis=1)
+    assert np.degrees(np.median(np.arccos(np.clip(cos, -1, 1)))) < 1.0
 
 
 def _free_port() -> int:
