@@ -294,7 +294,7 @@ def reconstruct(
         keep = np.r_[0:9, lsq_res.dim : lsq_res.dim + 3]  # (δθ, ω, p or ε, Δ)
         g0, omega0 = lsq_res.g0, lsq_res.omega0
         params0, bias0 = lsq_res.params[:3], lsq_res.bias
-        p0 = lsq_res.cov_bias[np.ix_(keep, keep)]
+        p0 = lsq_res.inflation * lsq_res.cov_bias[np.ix_(keep, keep)]
         if options.noise is None and kind == "uncontrolled":
             noise = _uncontrolled_noise(spacecraft, env, lsq_res, options.step_s)
     else:
