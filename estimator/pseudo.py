@@ -127,9 +127,12 @@ def _check_gaps(t: np.ndarray, start: np.datetime64, end: np.datetime64, max_gap
     k = int(np.argmax(gaps))
     if gaps[k] > max_gap_s:
         a, b = format_iso(edges[k : k + 2], "s")
+        where = "before the first sample" if k == 0 else "after the last sample"
+        where = where if k in (0, len(gaps) - 1) else "inside the interval"
         raise DataGapError(
-            f"magnetometer data gap of {gaps[k] / 60:.1f} min from {a} to {b} inside the interval "
-            f"{format_iso(start, 's')} – {format_iso(end, 's')} (longer than {max_gap_s:.0f} s): "
+            f"magnetometer data gap of {gaps[k] / 60:.1f} min from {a} to {b} {where} "
+            f"of the interval {format_iso(start, 's')} – {format_iso(end, 's')} "
+            f"(longer than {max_gap_s:.0f} s): "
             "the Fourier series (6) would ring across it; choose --start/--end within one "
             "contiguous segment"
         )
