@@ -46,15 +46,20 @@ ModelChoice = Literal["auto", "uncontrolled", "orbital", "solar", "generic"]
 METHODS = ("ekf", "lsq", "ukf")
 MODELS = ("auto", "uncontrolled", "orbital", "solar", "generic")
 
-#: Variance factor on ε along the axis the control leaves free (method.md §9).
-FREE_AXIS_FACTOR = 100.0
+#: Factor on the paper's ε variance of L_n for the controlled models (4), (5) and the generic
+#: one: σ_ε per 60 s step 10⁻⁹ → 10⁻⁷ s⁻², the control-acceleration variations the reduced
+#: models leave out (scan on the bundled samples in docs/estimate.md).
+EPS_FACTOR = 1e4
+#: Further factor on ε along the axis the control leaves free (method.md §9).
+FREE_AXIS_FACTOR = 1.0
 
 
 @dataclass(frozen=True)
 class Options:
     """Run options. ``start``/``end`` (datetime64 or None: the data's span), ``step_s`` = T/N;
-    ``noise`` None → the paper's K_n, L_n for the model with ε noise ×``free_axis_factor`` on
-    the free axis; ``max_gap_s``: longest magnetometer gap accepted (see ``pseudo``)."""
+    ``noise`` None → the paper's K_n, L_n for the model (σ1 = ``sigma_meas`` nT if given) with
+    the ε variance × ``eps_factor`` (× ``free_axis_factor`` more on the free axis);
+    ``max_gap_s``: longest magnetometer gap accepted (see ``pseudo``)."""
 
     method: Method = "ekf"
     model: ModelChoice = "auto"
@@ -62,6 +67,8 @@ class Options:
     end: np.datetime64 | None = None
     step_s: float = 60.0
     noise: kalman.NoiseSettings | None = None
+    sigma_meas: float | None = None
+    eps_factor: float = EPS_FACTOR
     free_axis_factor: float = FREE_AXIS_FACTOR
     max_gap_s: float = 600.0
 
@@ -113,18 +120,27 @@ def sensor_rotation(spacecraft: Spacecraft) -> np.ndarray:
     return quat_to_matrix(m) if m.shape == (4,) else m
 
 
-def default_noise(model: models.MotionModel, free_axis_factor: float) -> kalman.NoiseSettings:
-    """The paper's K_n, L_n for the model (§5–§7), ε variance × factor on the free axis."""
-    if model.kind == "orbital":
+def default_noise(
+    model: models.MotionModel,
+    eps_factor: float = EPS_FACTOR,
+    free_axis_factor: float = FREE_AXIS_FACTOR,
+    sigma_meas: float | None = None,
+) -> kalman.NoiseSettings:
+    """The paper's K_n, L_n for the model (§5–§7); for (4), (5) and generic the ε variance
+    × eps_factor, and × free_axis_factor more on the free axis of (4), (5)."""
+    if model.kind in ("orbital", "generic"):
         noise = kalman.NoiseSettings.paper_orbital()
     elif model.kind == "solar":
         noise = kalman.NoiseSettings.paper_solar()
-    elif model.kind == "generic":
-        noise = kalman.NoiseSettings.paper_orbital()
     else:
-        return kalman.NoiseSettings.paper_uncontrolled()
-    axis = free_axis(model)
-    q = np.asarray(noise.q_params, dtype=float) * (1.0 + (free_axis_factor - 1.0) * axis**2)
+        noise = kalman.NoiseSettings.paper_uncontrolled()
+    if sigma_meas is not None:
+        noise = replace(noise, sigma_meas=float(sigma_meas))
+    if model.kind not in ("orbital", "solar", "generic"):
+        return noise
+    q = np.asarray(noise.q_params, dtype=float) * eps_factor
+    if model.kind != "generic":
+        q = q * (1.0 + (free_axis_factor - 1.0) * free_axis(model) ** 2)
     return replace(noise, q_params=tuple(float(x) for x in q))
 
 
@@ -281,7 +297,9 @@ def reconstruct(
 
     kind = spacecraft.mode.type if options.model == "auto" else options.model
     model = models.model_for(spacecraft, kind)
-    noise = options.noise or default_noise(model, options.free_axis_factor)
+    noise = options.noise or default_noise(
+        model, options.eps_factor, options.free_axis_factor, options.sigma_meas
+    )
 
     stage("initial state")
     lsq_res = None
@@ -296,7 +314,9 @@ def reconstruct(
         params0, bias0 = lsq_res.params[:3], lsq_res.bias
         p0 = lsq_res.inflation * lsq_res.cov_bias[np.ix_(keep, keep)]
         if options.noise is None and kind == "uncontrolled":
-            noise = _uncontrolled_noise(spacecraft, env, lsq_res, options.step_s)
+            noise = _uncontrolled_noise(
+                spacecraft, env, lsq_res, options.step_s, options.sigma_meas
+            )
     else:
         g_nom, omega0 = nominal_state(model, env)
         g0, psi = free_axis_search(model, env, t_grid, pm.h, g_nom, omega0)
@@ -393,11 +413,11 @@ def reconstruct(
     )
 
 
-def _uncontrolled_noise(spacecraft, env, res: lsq.LsqResult, step_s: float):
+def _uncontrolled_noise(spacecraft, env, res: lsq.LsqResult, step_s: float, sigma_meas):
     """The paper's L_n for (3), with the ω variance raised to cover, per step, the gyrostatic
     acceleration that (3) leaves out: q_ω ≥ (max_n |ω̇_(2) − ω̇_(3)| · step)², evaluated along
     the least-squares solution of (2)."""
-    base = kalman.NoiseSettings.paper_uncontrolled()
+    base = default_noise(models.model_for(spacecraft, "uncontrolled"), sigma_meas=sigma_meas)
     nodes = np.rint(res.t / env.dt).astype(np.int64)
     full = models.angular_acceleration(
         models.model_for(spacecraft, "gyrostat"), env, nodes, res.g, res.omega, res.params

@@ -17,7 +17,15 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from estimator.pseudo import DataGapError
-from estimator.reconstruct import METHODS, MODELS, Options, Reconstruction, reconstruct
+from estimator.reconstruct import (
+    EPS_FACTOR,
+    FREE_AXIS_FACTOR,
+    METHODS,
+    MODELS,
+    Options,
+    Reconstruction,
+    reconstruct,
+)
 from estimator.timescale import parse_iso
 
 from .mcapio import FlightWriter, McapFileError, read_flight
@@ -134,6 +142,13 @@ _START = typer.Option(None, "--start", help="ISO-8601 start (default: the data's
 _END = typer.Option(None, "--end", help="ISO-8601 end (default: the data's).")
 _STEP = typer.Option(60.0, "--step", help="Pseudo-measurement step T/N, s.")
 _FORCE = typer.Option(False, "--force", help="Overwrite an existing output file.")
+_SIGMA_MEAS = typer.Option(None, "--sigma-meas", help="K_n = σ1² I, nT (default: the paper's).")
+_EPS = typer.Option(
+    EPS_FACTOR, "--eps-factor", help="× the paper's ε variance of L_n (models (4), (5), generic)."
+)
+_FREE = typer.Option(
+    FREE_AXIS_FACTOR, "--free-axis-factor", help="× more ε variance on the free axis of (4), (5)."
+)
 
 
 def estimate(
@@ -145,6 +160,9 @@ def estimate(
     end: str | None = _END,
     step: float = _STEP,
     force: bool = _FORCE,
+    sigma_meas: float | None = _SIGMA_MEAS,
+    eps_factor: float = _EPS,
+    free_axis_factor: float = _FREE,
 ) -> None:
     """Reconstruct the attitude motion (pseudo-measurements (6), least squares (7), Kalman
     filter (12) and smoother (13)) and the microacceleration (1); write the /estimate/* topics."""
@@ -160,6 +178,9 @@ def estimate(
             start=None if start is None else parse_iso(start),
             end=None if end is None else parse_iso(end),
             step_s=step,
+            sigma_meas=sigma_meas,
+            eps_factor=eps_factor,
+            free_axis_factor=free_axis_factor,
         )
         rec = run_estimate(flight, output, options, force=force, progress=console.is_terminal)
     except (DataGapError, McapFileError, FileExistsError, FileNotFoundError, ValueError) as exc:
