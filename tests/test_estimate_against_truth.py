@@ -25,6 +25,7 @@ SAMPLES = Path(__file__).resolve().parent.parent / "samples"
 MARGIN_S = 600.0
 STATE = "qw qx qy qz wx wy wz".split()
 SIGMA = ["sig_th1", "sig_th2", "sig_th3"]
+ALL_SIGMA = [f"sig_{a}{i}" for a in ("th", "w", "k", "d") for i in (1, 2, 3)]
 
 pytestmark = pytest.mark.slow
 
@@ -55,11 +56,12 @@ def _estimate(name: str, method: str, workdir: Path):
     out = workdir / f"{name}-{method}.mcap"
     run_estimate(_flight(name, workdir), out, Options(method=method))
     flight = read_flight(out)
+    truth = read_truth(SAMPLES / name / "truth.csv")
+    _check_layout(flight, truth.microaccel_mean)
     smoothed = flight.tables["/estimate/smoothed"]
     t = smoothed.t
     q = smoothed.array(["qw", "qx", "qy", "qz"])
     g = frames.quat_to_matrix(q)
-    truth = read_truth(SAMPLES / name / "truth.csv")
     idx = np.searchsorted(truth.t, t)
     assert np.all(truth.t[idx] == t), "the estimate grid must fall on truth samples"
     g_true = frames.quat_to_matrix(truth.q[idx])
@@ -82,6 +84,36 @@ def _estimate(name: str, method: str, workdir: Path):
         figures[f"microaccel_{point}_limit"] = max(0.05 * float(np.sqrt(np.mean(ref**2))), 1e-8)
     print(f"\n{name} ({method}):", {k: f"{v:.4g}" for k, v in figures.items()})
     return figures, g[keep]
+
+
+LAYOUT = {
+    "/estimate/pseudo": "h1 h2 h3",
+    "/estimate/filtered": " ".join(STATE + "k1 k2 k3 d1 d2 d3".split() + ALL_SIGMA),
+    "/estimate/smoothed": " ".join(STATE + "k1 k2 k3 d1 d2 d3".split() + ALL_SIGMA),
+    "/estimate/angles": "gamma delta beta delta_prime gamma_g delta_g beta_g",
+    "/estimate/model_field": "h1 h2 h3",
+    "/estimate/residuals": "r1 r2 r3",
+    "/estimate/omega_dot": "x y z",
+    "/estimate/environment": "e1 e2 e3 ba1 ba2 ba3 s1 s2 s3",
+}
+
+
+def _check_layout(flight, points) -> None:
+    """The /estimate/* topics of docs/ARCHITECTURE.md, on one grid, the inputs kept."""
+    grid = flight.tables["/estimate/smoothed"].t
+    for topic, names in LAYOUT.items():
+        table = flight.tables[topic]
+        assert list(table.columns)[: len(names.split())] == names.split(), topic
+        assert np.array_equal(table.t, grid), topic
+    for point in points:
+        table = flight.tables[f"/estimate/microaccel/{point}"]
+        assert list(table.columns)[:3] == ["b1", "b2", "b3"] and np.array_equal(table.t, grid)
+    att = flight.transforms["/estimate/attitude"]
+    assert (att.parent, att.child) == ("greenwich", "body") and np.array_equal(att.t, grid)
+    q = flight.tables["/estimate/smoothed"].array(["qw", "qx", "qy", "qz"])
+    assert np.allclose(np.abs(np.sum(att.q_wxyz * q, axis=1)), 1.0)
+    assert "estimate_summary" in flight.metadata and "spacecraft" in flight.metadata
+    assert flight.mag is not None and flight.orbit is not None
 
 
 def _check(figures, attitude_limit_deg: float) -> None:
