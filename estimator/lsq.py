@@ -324,15 +324,16 @@ def solve(
     g0=None,
     omega0=None,
     params0=None,
-    windows_s: tuple[float, ...] = (1200.0, 2400.0, 4800.0),
+    first_window_s: float = 1200.0,
     progress: Callable[[str], None] | None = None,
 ) -> LsqResult:
     """Least squares (7) over the whole grid, with a coarse search when g0 is not given.
 
     Without g0 (then h_dot0 is required) the best ``coarse_search`` candidates are refined by
-    Gauss–Newton on windows of ``windows_s`` (attitude and rate only on the first), halving the
-    candidates each time; the survivors are carried through the whole interval with all of z
-    free and the smallest Φ wins.
+    Gauss–Newton on windows from t0 of ``first_window_s``, doubling while shorter than the
+    interval (attitude and rate only on the first), halving the candidates each time; the
+    survivors are carried through the whole interval with all of z free, the smallest Φ wins.
+    With g0 the same continuation runs from that single candidate.
     """
     t_grid = np.asarray(t_grid, dtype=float)
     h = np.asarray(h, dtype=float)
@@ -347,21 +348,21 @@ def solve(
         w0 = np.zeros(3) if omega0 is None else np.asarray(omega0, float)
         candidates = [(np.asarray(g0, float), w0)]
     span = t_grid[-1] - t_grid[0]
-    first = False  # parameters stay fixed on the first, shortest window
-    for window in windows_s:
-        if window >= span:
-            break
+    fit_params = False  # the parameters stay fixed on the first, shortest window
+    window = first_window_s
+    while window < span:
         sub = t_grid <= t_grid[0] + window
         refined = []
         for cg, cw in candidates:
-            res = gauss_newton(model, env, t_grid[sub], h[sub], cg, cw, params, fit_params=first)
+            res = gauss_newton(model, env, t_grid[sub], h[sub], cg, cw, params, fit_params)
             refined.append((res.sigma, res.g0, res.omega0, res.params))
         refined.sort(key=lambda c: c[0])
         candidates = [(c[1], c[2]) for c in refined[: max(1, len(refined) // 2)]]
         params = refined[0][3]
-        first = True
+        fit_params = True
         if progress is not None:
             progress(f"least squares: {window / 60:.0f} min window, σ = {refined[0][0]:.0f} nT")
+        window *= 2.0
     best = None
     for cg, cw in candidates:
         res = gauss_newton(model, env, t_grid, h, cg, cw, params, fit_params=True)
