@@ -176,34 +176,52 @@ def fit_fourier(
     )
 
 
+def _nested(a: np.ndarray, y: np.ndarray, n_trend: int, criterion: Criterion):
+    """One QR of [trend | harmonics]: the information criterion of every K, and the factors.
+
+    RSS with the first m columns = RSS(all) + Σ_{j ≥ m} c_j², c = Qᵀy.
+    """
+    n = len(y)
+    cap = (a.shape[1] - n_trend) // 2
+    q, r = np.linalg.qr(a)
+    c = q.T @ y
+    rss_full = np.sum((y - q @ c) ** 2, axis=0)
+    tail = np.cumsum((c**2)[::-1], axis=0)[::-1]
+    m = n_trend + 2 * np.arange(cap + 1)
+    rss = rss_full + np.vstack([tail[m[:-1]], np.zeros((1, 3))])
+    penalty = np.log(n) if criterion == "bic" else 2.0
+    ic = n * np.log(np.maximum(rss, 1e-300) / n) + m[:, None] * penalty
+    return ic, rss, r, c
+
+
 def _fit_ic(tau: np.ndarray, y: np.ndarray, max_harmonics: int, criterion: Criterion):
-    """Nested least squares by one QR per trend degree: RSS for every K, BIC choice."""
+    """Trend degree and number of harmonics per component by the information criterion.
+
+    The harmonic cap doubles (from 32) with the lowest trend degree until the best K stays
+    below ¾ of it; then one QR per trend degree at that cap gives every (degree, K).
+    """
     n = tau.size
-    best = [(np.inf, 0, 0, None, 0.0)] * 3  # (bic, degree, K, coefficients, rms)
+    limit = max(0, min(max_harmonics, (n - MAX_DEGREE - 1) // 2 - 1))
+    cap = min(limit, 32)
+    while True:
+        ic, *_ = _nested(_basis(tau, MIN_DEGREE, cap), y, MIN_DEGREE + 1, criterion)
+        if cap >= limit or np.argmin(ic, axis=0).max() < 0.75 * cap:
+            break
+        cap = min(2 * cap, limit)
+    full = _basis(tau, MAX_DEGREE, cap)
+    harmonic_cols = np.arange(MAX_DEGREE + 1, full.shape[1])
+    best = [(np.inf, 0, 0, None, 0.0)] * 3  # (criterion, degree, K, coefficients, rms)
     for degree in range(MIN_DEGREE, MAX_DEGREE + 1):
         n_trend = degree + 1
-        cap = max(0, min(max_harmonics, (n - n_trend) // 2 - 1, 32))
-        while True:
-            q, r = np.linalg.qr(_basis(tau, degree, cap))
-            c = q.T @ y
-            rss_full = np.sum((y - q @ c) ** 2, axis=0)
-            # RSS with the first m columns = RSS_full + Σ_{j ≥ m} c_j²
-            tail = np.cumsum((c**2)[::-1], axis=0)[::-1]
-            m = n_trend + 2 * np.arange(cap + 1)
-            rss = rss_full + np.vstack([tail[m[:-1]], np.zeros((1, 3))])
-            penalty = np.log(n) if criterion == "bic" else 2.0
-            bic = n * np.log(np.maximum(rss, 1e-300) / n) + m[:, None] * penalty
-            k_best = np.argmin(bic, axis=0)
-            limit = min(max_harmonics, (n - n_trend) // 2 - 1)
-            if cap >= limit or k_best.max() < 0.75 * cap:
-                break
-            cap = min(2 * cap, limit)
+        cols = np.concatenate([np.arange(n_trend), harmonic_cols])
+        ic, rss, r, c = _nested(full[:, cols], y, n_trend, criterion)
+        k_best = np.argmin(ic, axis=0)
         for i in range(3):
             k = int(k_best[i])
-            if bic[k, i] < best[i][0]:
+            if ic[k, i] < best[i][0]:
                 mi = n_trend + 2 * k
                 coef = np.linalg.solve(r[:mi, :mi], c[:mi, i])
-                best[i] = (bic[k, i], degree, k, coef, np.sqrt(rss[k, i] / max(n - mi, 1)))
+                best[i] = (ic[k, i], degree, k, coef, np.sqrt(rss[k, i] / max(n - mi, 1)))
     degrees = np.array([b[1] for b in best])
     harmonics = np.array([b[2] for b in best])
     return degrees, harmonics, tuple(b[3] for b in best), np.array([b[4] for b in best])
