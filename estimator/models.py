@@ -140,15 +140,6 @@ def _mm(a, b):
 
 
 @njit(cache=True)
-def _mv(a, x):
-    out = np.zeros(a.shape[0])
-    for i in range(a.shape[0]):
-        for j in range(a.shape[1]):
-            out[i] += a[i, j] * x[j]
-    return out
-
-
-@njit(cache=True)
 def _tv(a, x):
     """aᵀ x for a 3x3 matrix."""
     out = np.zeros(3)

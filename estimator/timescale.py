@@ -5,7 +5,6 @@ UT1 is taken equal to UTC (|UT1 − UTC| < 0.9 s, i.e. < 14″ of Earth rotation
 
 from __future__ import annotations
 
-import datetime as _dt
 import re
 
 import numpy as np
@@ -54,13 +53,6 @@ def _parse_one(s: str) -> np.datetime64:
 def format_iso(t, unit: str = "ms") -> np.ndarray:
     """``datetime64`` to ISO-8601 strings ending in ``Z`` (e.g. ``2007-03-21T12:00:02.500Z``)."""
     return np.char.add(np.datetime_as_string(np.asarray(t, dtype=NS), unit=unit), "Z")
-
-
-def from_datetime(d: _dt.datetime) -> np.datetime64:
-    """A timezone-aware (or naive UTC) ``datetime`` to ``datetime64[ns]``."""
-    if d.tzinfo is not None:
-        d = d.astimezone(_dt.UTC).replace(tzinfo=None)
-    return np.datetime64(d, "ns")
 
 
 def unix_ns(t) -> np.ndarray:

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 from scipy.interpolate import CubicSpline
 
-from estimator.constants import MU_EARTH, OMEGA_EARTH
+from estimator.constants import MU_EARTH
 from estimator.frames import (
     angles_from_matrix,
     argument_of_latitude,
@@ -29,6 +29,7 @@ from estimator.frames import (
     quat_to_matrix,
     rotation_z,
     rotvec_to_matrix,
+    teme_to_greenwich,
 )
 from estimator.microaccel import drag_term, microacceleration, moving_mean, radial_unit
 from estimator.sun import sun_direction_greenwich
@@ -373,9 +374,8 @@ def example_scene(
     v_i = (
         radius * n0 * np.stack([-np.sin(u), np.cos(u) * np.cos(incl), np.cos(u) * np.sin(incl)], -1)
     )
+    r, v = teme_to_greenwich(t, r_i, v_i)
     to_g = rotation_z(theta)
-    r = np.einsum("nij,nj->ni", to_g, r_i)
-    v = np.einsum("nij,nj->ni", to_g, v_i) - np.cross([0.0, 0.0, OMEGA_EARTH], r)
     spin = np.array([1.0e-3, -2.0e-3, 1.5e-3])
     g = to_g @ rotvec_to_matrix(np.array([0.3, -0.2, 0.5])) @ rotvec_to_matrix(s[:, None] * spin)
     q = matrix_to_quat(g)
