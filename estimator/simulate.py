@@ -314,7 +314,16 @@ def _integrate(
 # --------------------------------------------------------------------------- python API
 
 
-def external_torques(q_inertial, theta, r_g, v_g, rho, body: RigidBody, gravity=True, aero=True):
+def external_torques(
+    q_inertial,
+    theta: float,
+    r_g,
+    v_g,
+    rho: float,
+    body: RigidBody,
+    gravity: bool = True,
+    aero: bool = True,
+) -> np.ndarray:
     """Gravity-gradient + aerodynamic torque (body, N·m) at one state (diagnostics, tests)."""
     return _torques(
         np.asarray(q_inertial, dtype=float),
@@ -366,7 +375,9 @@ def flight_environment(
     )
 
 
-def control_targets(env: FlightEnvironment, controller: Controller, ticks: np.ndarray):
+def control_targets(
+    env: FlightEnvironment, controller: Controller, ticks: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per tick: the target attitude g (3,3), its inertial rate (Greenwich components) and the
     Sun direction (Greenwich). Orbital: g_target = Oᵀ a_nominal, rate r × v_inertial / |r|²."""
     r, v = env.r[ticks], env.v[ticks]
@@ -520,7 +531,9 @@ def sample_times(
     return seconds[keep]
 
 
-def magnetometer(h_greenwich, g, sensor_to_body, bias, sigma, rng: np.random.Generator):
+def magnetometer(
+    h_greenwich, g, sensor_to_body, bias, sigma: float, rng: np.random.Generator
+) -> np.ndarray:
     """B_sensor = Sᵀ gᵀ H + bias + N(0, σ²) per component (nT); S takes sensor → body."""
     h_body = np.einsum("nji,nj->ni", g, np.asarray(h_greenwich, dtype=float))
     h_sensor = h_body @ np.asarray(sensor_to_body, dtype=float)
@@ -528,7 +541,7 @@ def magnetometer(h_greenwich, g, sensor_to_body, bias, sigma, rng: np.random.Gen
     return h_sensor + np.asarray(bias, dtype=float) + noise
 
 
-def gyro(omega, bias, sigma, rng: np.random.Generator):
+def gyro(omega, bias, sigma: float, rng: np.random.Generator) -> np.ndarray:
     """ω_measured = ω + bias + N(0, σ²), body frame, rad/s."""
     omega = np.asarray(omega, dtype=float)
     noise = sigma * rng.standard_normal(omega.shape) if sigma > 0 else 0.0
@@ -538,7 +551,9 @@ def gyro(omega, bias, sigma, rng: np.random.Generator):
 # --------------------------------------------------------------------------- truth
 
 
-def truth_microacceleration(history: AttitudeHistory, env: FlightEnvironment, points_d, c):
+def truth_microacceleration(
+    history: AttitudeHistory, env: FlightEnvironment, points_d, c: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Formula (1) from the true ω, ω̇, r, v, ρ at every tick: (N,P,3), and its 200 s moving
     mean (N,P,3)."""
     steps2 = round(history.tick_s / env.step_s)
