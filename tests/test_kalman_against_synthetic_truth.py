@@ -14,7 +14,7 @@ import pytest
 
 from estimator.environment import circular_environment
 from estimator.frames import matrix_to_rotvec, rotation_angle_between, rotvec_to_matrix
-from estimator.kalman import KalmanResult, NoiseSettings, ekf_smoother, field_at_grid, smooth
+from estimator.kalman import KalmanResult, NoiseSettings, ekf_smoother, smooth
 from estimator.models import MotionModel, flow
 
 T0 = np.datetime64("2007-03-21T12:00:00", "ns")
@@ -64,7 +64,8 @@ def synthetic_case(
         eta = rng.normal(0.0, q_sd)
         g[n] = g1 @ rotvec_to_matrix(eta[0:3])
         x[n] = np.concatenate([w1, x[n - 1, 3:9]]) + eta[3:]
-    h = np.einsum("kji,kj->ki", g, field_at_grid(env, t)) + x[:, 6:9]
+    field = env.field[np.rint(t / env.dt).astype(int)]  # H at the nodes, not the code under test
+    h = np.einsum("kji,kj->ki", g, field) + x[:, 6:9]
     h += rng.normal(0.0, SIGMA_H, h.shape)
     e0 = rng.normal(0.0, np.sqrt(p0_diag))
     prior = (

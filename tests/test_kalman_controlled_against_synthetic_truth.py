@@ -14,7 +14,7 @@ from test_kalman_against_synthetic_truth import T0
 
 from estimator.environment import circular_environment
 from estimator.frames import matrix_to_rotvec, rotation_angle_between, rotvec_to_matrix
-from estimator.kalman import NoiseSettings, ekf_smoother, field_at_grid
+from estimator.kalman import NoiseSettings, ekf_smoother
 from estimator.models import MotionModel, flow
 
 SUN = np.array([0.3, 0.9, 0.3]) / np.linalg.norm([0.3, 0.9, 0.3])
@@ -53,7 +53,8 @@ def controlled_case(kind: str, seed: int = 3):
         g[n] = g1 @ rotvec_to_matrix(eta[0:3])
         w, eps = w + eta[3:6], eps + eta[6:9]
     bias = np.array([50.0, -40.0, 20.0])
-    h = np.einsum("kji,kj->ki", g, field_at_grid(env, t)) + bias
+    field = env.field[np.rint(t / env.dt).astype(int)]  # H at the nodes, not the code under test
+    h = np.einsum("kji,kj->ki", g, field) + bias
     h += rng.normal(0.0, 200.0, h.shape)
     g0 = g_nom @ rotvec_to_matrix(np.radians(30.0) * free)
     att_var = 0.02**2 * np.eye(3) + (1.0 - 0.02**2) * np.outer(free, free)
