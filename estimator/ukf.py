@@ -18,8 +18,16 @@ import numpy as np
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
 from .environment import Environment
-from .frames import matrix_to_rotvec, rotvec_to_matrix, skew
-from .kalman import N_STATE, KalmanResult, NoiseSettings, _check_inputs, _residuals, field_at_grid
+from .frames import matrix_to_rotvec, rotvec_to_matrix
+from .kalman import (
+    N_STATE,
+    KalmanResult,
+    NoiseSettings,
+    _check_inputs,
+    _reset_jacobian,
+    _residuals,
+    field_at_grid,
+)
 from .models import MotionModel, flow
 
 
@@ -128,9 +136,7 @@ def ukf_smoother(
                 run = 0
         x = ukf.x * scale
         tm.refs[n] = tm.targets[n] @ rotvec_to_matrix(x[0:3])
-        reset = np.eye(N_STATE)
-        reset[0:3, 0:3] -= 0.5 * skew(x[0:3])
-        reset = reset * np.outer(inv_s, scale)  # in scaled coordinates
+        reset = _reset_jacobian(x[0:3]) * np.outer(inv_s, scale)  # in scaled coordinates
         ukf.x[0:3] = 0.0
         ukf.P = reset @ ukf.P @ reset.T
         ukf.P = 0.5 * (ukf.P + ukf.P.T)
@@ -159,8 +165,7 @@ def _result(
     """KalmanResult from filterpy's scaled tangent states about the references ``refs``."""
     x = xs * scale
     g = refs @ rotvec_to_matrix(x[:, 0:3])
-    reset = np.tile(np.eye(N_STATE), (len(t), 1, 1))
-    reset[:, 0:3, 0:3] -= 0.5 * skew(x[:, 0:3])
+    reset = np.stack([_reset_jacobian(d) for d in x[:, 0:3]])
     cov = ps * np.outer(scale, scale)
     cov = reset @ cov @ np.swapaxes(reset, 1, 2)
     return KalmanResult(
