@@ -23,7 +23,7 @@ from estimator.frames import (
     quat_to_matrix,
     rotation_z,
 )
-from estimator.timescale import gmst
+from estimator.timescale import gmst, seconds_since
 
 from .blueprint import default_blueprint
 from .scene import ReplayScene, truth_on_grid
@@ -197,13 +197,9 @@ def _log_world(rec: rr.RecordingStream, scene: ReplayScene) -> None:
         )
 
 
-def _seconds(t: np.ndarray, t0: np.datetime64) -> np.ndarray:
-    return (t.astype("datetime64[ns]") - t0).astype("int64") * 1e-9
-
-
 def interpolate_grid(scene: ReplayScene, t: np.ndarray) -> np.ndarray:
     """Inertial position (m) at times t, linear in the inertial frame between grid points."""
-    s, s_grid = _seconds(t, scene.t[0]), _seconds(scene.t, scene.t[0])
+    s, s_grid = seconds_since(t, scene.t[0]), seconds_since(scene.t, scene.t[0])
     r_i = _to_inertial(scene.gmst, scene.r)
     return np.stack([np.interp(s, s_grid, r_i[:, j]) for j in range(3)], axis=-1)
 
@@ -214,7 +210,7 @@ def _log_plots(rec: rr.RecordingStream, scene: ReplayScene) -> None:
     # γ, δ, δ′, β unwrapped; the paper's figure: γ without its linear trend, δ′ (δ for the
     # orbital orientation, where δ′ = δ + u grows with the orbit), β.
     gamma, delta, delta_prime, beta = deg(np.unwrap(scene.angles, axis=0)).T
-    s = _seconds(t, t[0])
+    s = seconds_since(t, t[0])
     trend = np.polyval(np.polyfit(s, gamma, 1), s) if len(t) > 1 else gamma
     second = (delta, "δ") if scene.model == "orbital" else (delta_prime, "δ′")
     _scalars(
@@ -258,7 +254,7 @@ def _log_plots(rec: rr.RecordingStream, scene: ReplayScene) -> None:
     _scalars(rec, "plots/field/model", t, scene.model_field, [f"ĥ{i}" for i in AXES], DARK)
     if scene.mag_body is not None:
         bias = np.stack(
-            [np.interp(_seconds(scene.mag_t, t[0]), s, scene.bias[:, j]) for j in range(3)], -1
+            [np.interp(seconds_since(scene.mag_t, t[0]), s, scene.bias[:, j]) for j in range(3)], -1
         )
         _scalars(
             rec,

@@ -33,7 +33,7 @@ from estimator.frames import (
 )
 from estimator.microaccel import drag_term, microacceleration, moving_mean, radial_unit
 from estimator.sun import sun_direction_greenwich
-from estimator.timescale import NS, add_seconds, gmst, parse_iso, unix_ns
+from estimator.timescale import NS, add_seconds, gmst, parse_iso, seconds_since
 
 from .mcapio import Flight, Vectors
 
@@ -165,9 +165,8 @@ def has_estimate(flight: Flight) -> bool:
 
 def interpolate(t_from: np.ndarray, x: np.ndarray, t_to: np.ndarray) -> np.ndarray:
     """Cubic-spline interpolation of samples x(t_from) at t_to (datetime64[ns])."""
-    t0 = unix_ns(t_from[0])
-    s_from = (unix_ns(t_from) - t0) * 1e-9
-    s_to = (unix_ns(t_to) - t0) * 1e-9
+    s_from = seconds_since(t_from, t_from[0])
+    s_to = seconds_since(t_to, t_from[0])
     if s_to[0] < s_from[0] - 1e-6 or s_to[-1] > s_from[-1] + 1e-6:
         raise ValueError("interpolation outside the span of the samples")
     return CubicSpline(s_from, x, axis=0)(s_to)
@@ -465,8 +464,8 @@ def truth_on_grid(scene: ReplayScene) -> TruthOnGrid:
     truth = scene.truth
     if truth is None:
         raise ValueError("the scene has no truth")
-    s_grid = (unix_ns(scene.t) - unix_ns(scene.t[0])) * 1e-9
-    s_truth = (unix_ns(truth.t) - unix_ns(scene.t[0])) * 1e-9
+    s_grid = seconds_since(scene.t, scene.t[0])
+    s_truth = seconds_since(truth.t, scene.t[0])
     inside = (s_grid >= s_truth[0]) & (s_grid <= s_truth[-1])
     s = s_grid[inside]
 
@@ -493,7 +492,7 @@ def accuracy(scene: ReplayScene, margin_s: float = 600.0) -> dict[str, float]:
     (rad/s), and per point the RMS of b − b_true(200 s mean) and the truth's RMS (m/s²).
     """
     on_grid = truth_on_grid(scene)
-    s = (unix_ns(scene.t) - unix_ns(scene.t[0])) * 1e-9
+    s = seconds_since(scene.t, scene.t[0])
     s_in = s[on_grid.inside]
     keep = (s_in >= s[0] + margin_s) & (s_in <= s[-1] - margin_s)
     if not keep.any():
