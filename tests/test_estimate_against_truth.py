@@ -73,15 +73,16 @@ def _estimate(name: str, method: str, workdir: Path):
     w_err = smoothed.array(["wx", "wy", "wz"])[keep] - truth.omega[idx][keep]
     figures = {
         "attitude_rms_deg": float(np.degrees(np.sqrt(np.mean(err**2)))),
-        "omega_rms": float(np.sqrt(np.mean(w_err**2))),
+        "omega_rms": float(np.sqrt(np.mean(np.sum(w_err**2, axis=1)))),  # |ω error|
         "within_3sigma": float(np.mean(np.all(np.abs(dtheta) <= 3 * sig, axis=1))),
     }
     for point, mean in truth.microaccel_mean.items():
         b = flight.tables[f"/estimate/microaccel/{point}"].array(["b1", "b2", "b3"])[keep]
         ref = mean[idx][keep]
-        rms_err = float(np.sqrt(np.mean((b - ref) ** 2)))
+        rms_err = float(np.sqrt(np.mean(np.sum((b - ref) ** 2, axis=1))))
         figures[f"microaccel_{point}_rms_err"] = rms_err
-        figures[f"microaccel_{point}_limit"] = max(0.05 * float(np.sqrt(np.mean(ref**2))), 1e-8)
+        truth_rms = float(np.sqrt(np.mean(np.sum(ref**2, axis=1))))
+        figures[f"microaccel_{point}_limit"] = max(0.05 * truth_rms, 1e-8)
     print(f"\n{name} ({method}):", {k: f"{v:.4g}" for k, v in figures.items()})
     return figures, g[keep]
 
