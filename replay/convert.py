@@ -109,11 +109,16 @@ def run_convert(
 ) -> ConvertResult:
     """Parse and check every input, then write the flight MCAP (temp name + rename).
 
-    Raises :class:`RawLogError` (file, line, field) or ``FileExistsError`` without writing.
+    Raises :class:`RawLogError` (file, line, field), ``ValueError`` (an option) or
+    ``FileExistsError`` without writing.
     """
     output = Path(output)
     if output.exists() and not force:
         raise FileExistsError(f"{output} exists (use --force to overwrite)")
+    if not (orbit_step_s > 0 and np.isfinite(orbit_step_s)):
+        raise ValueError(f"--orbit-step: expected a positive number of seconds, got {orbit_step_s}")
+    if not max_field_nt > 0:
+        raise ValueError(f"--max-field: expected a positive field in nT, got {max_field_nt}")
     mag_columns, gyro_columns = _split_columns(columns)
     stages = ["spacecraft", "mag", "gyro", "orbit", "write"]
     with _Stages(progress, len(stages)) as step:

@@ -239,6 +239,17 @@ def test_existing_output_refused_unless_force(tmp_path):
     assert len(read_flight(out).mag) == 20
 
 
+@pytest.mark.parametrize(
+    ("option", "value"), [("--orbit-step", "0"), ("--orbit-step", "inf"), ("--max-field", "-5")]
+)
+def test_bad_numeric_option_is_named(tmp_path, option, value):
+    files = make_inputs(tmp_path, n=20)
+    out = tmp_path / "flight.mcap"
+    result = convert(files, out, option, value)
+    assert result.exit_code == 2 and option in result.output, result.output
+    assert not out.exists()
+
+
 def test_sort_and_dedupe_print_counts(tmp_path):
     files = make_inputs(tmp_path, n=20)
     lines = files["mag"].read_text().splitlines(keepends=True)
