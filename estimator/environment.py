@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import frames
-from .constants import MU_EARTH
+from .constants import MU_EARTH, OMEGA_EARTH, R_EARTH
 from .timescale import add_seconds
 
 
@@ -140,8 +140,6 @@ def circular_environment(
     ``t0``); constant density; fixed Sun direction in Greenwich; an axial dipole field
     ``B = (B0 (R/|r|)³) (3 (m·r̂) r̂ − m)``, m = −e3, R = 6371.2 km.
     """
-    from .constants import OMEGA_EARTH, R_EARTH
-
     n = round(duration_s / dt_s)
     tau = np.arange(n + 1) * dt_s
     a = R_EARTH + altitude_m
