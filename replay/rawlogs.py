@@ -815,7 +815,7 @@ def read_orbit(path: str | Path) -> OrbitInput:
     first = [s for s in text.splitlines() if s.strip() and not s.lstrip().startswith("#")]
     if not first:
         raise RawLogError(path, "empty orbit file: expected a TLE, an OEM or an ephemeris CSV")
-    if any(s.startswith("1 ") for s in first[:3]) and any(s.startswith("2 ") for s in first[:3]):
+    if any(re.match(r"[12] [0-9A-Z ]{5}", s) for s in first[:3]):  # a TLE line 1 or 2
         return read_tle(path)
     return read_ephemeris_csv(path)
 

@@ -248,6 +248,13 @@ def test_tle_checksum_error_names_the_line(tmp_path):
     assert e.line == 2 and "checksum" in str(e) and "orbit.tle, line 2" in str(e)
 
 
+def test_tle_without_its_second_line_is_read_as_a_tle(tmp_path):
+    line1 = TLE.splitlines()[1]
+    assert line1.startswith("1 ")
+    e = error(rawlogs.read_orbit, write(tmp_path, "orbit.tle", line1 + "\n"))
+    assert "orbit.tle, line 1" in str(e) and "line 2" in str(e) and "column" not in str(e)
+
+
 def test_tle_epoch_and_seven_day_warning(tmp_path):
     orbit = rawlogs.read_orbit(write(tmp_path, "orbit.tle", TLE))
     # epoch 08264.51782528: day 264 of 2008 (a leap year) is September 20
