@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader, make_reader
 from mcap.stream_reader import StreamReader
 from mcap.writer import Writer as McapWriter
@@ -191,7 +192,7 @@ def test_truncated_file_error_and_recovery(tmp_path, example):
         try:
             for _ in NonSeekingReader(f).iter_messages(log_time_order=False):
                 official += 1
-        except (struct.error, Exception):
+        except (struct.error, McapError):  # the official reader fails at the cut
             pass
     flight = read_flight(cut, recover=True)
     n = len(flight.mag)
@@ -291,7 +292,7 @@ def test_truncated_file_of_another_writer(tmp_path, example):
         try:
             for _ in NonSeekingReader(f).iter_messages(log_time_order=False):
                 official += 1
-        except (struct.error, Exception):
+        except (struct.error, McapError):  # the official reader fails at the cut
             pass
     flight = read_flight(cut, recover=True)
     n = len(flight.mag)
