@@ -1,8 +1,9 @@
 """Extended Kalman filter (12) and smoother (13) on the magnetometer pseudo-measurements (6).
 
-The phase vector of §5 of the paper, x = (attitude, ω, p or ε, Δ), is kept as a point on
-SO(3) × R⁹: the attitude is the matrix g itself (body → Greenwich) and the filter works on the
-12-dimensional tangent state
+The phase vector of §5 of the paper, x = (attitude, ω, p or ε [, q], Δ), is kept as a point
+on SO(3) × R^(6+n_params): the attitude is the matrix g itself (body → Greenwich) and the filter
+works on the tangent state of dimension 6 + n_params + 3 (12 for the three-parameter models
+(3), (4), (5) and generic; 15 for the gyrostat (2), parameters p then q)
 
     δx = (δθ, δω, δk, δΔ),   g_true = ĝ @ rotvec_to_matrix(δθ)   (body-frame right perturbation)
 
@@ -11,7 +12,8 @@ The step map F_n and its Jacobian A_n come from :func:`estimator.models.flow` (v
 equations), forwards for (12) and backwards for F⁻¹, A⁻¹ in (13). The measurement model is
 G_n(x) = gᵀ H(t_n) + Δ with H the model field (Greenwich, nT) at the grid node.
 
-Units: δθ rad, ω rad/s, k SI (p in m/kg, ε in s⁻²), Δ nT; covariances in the squares.
+Units: δθ rad, ω rad/s, k SI (p in m/kg, q in s⁻¹, ε in s⁻²), Δ nT; covariances in the
+squares.
 """
 
 from __future__ import annotations
@@ -24,15 +26,17 @@ from .environment import Environment
 from .frames import matrix_to_rotvec, rotvec_to_matrix, skew
 from .models import MotionModel, flow
 
+#: Tangent-state dimension of the three-parameter models; the gyrostat (2) has 15.
 N_STATE = 12
-_TH, _OM, _PA, _BI = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
-_I12 = np.eye(N_STATE)
+_TH, _OM = slice(0, 3), slice(3, 6)
 
 # Paper's integration units (§2 of the paper): [ω] = 1e-3 s⁻¹, [p] = cm/kg = 1e-2 m/kg,
 # [ε] = 1e-6 s⁻²; angles in rad. The paper's L_n entries are numbers in the squares of these.
 _UNIT_OMEGA = 1e-3
 _UNIT_P = 1e-2
 _UNIT_EPS = 1e-6
+#: Default per-step variance of each q_i of the gyrostat (2), (s⁻¹)² per grid step.
+GYROSTAT_Q_VARIANCE = 1e-16
 #: χ²(3) quantile at 99.99 % (scipy.stats.chi2.ppf(0.9999, 3)).
 CHI2_3_9999 = 21.107513
 
@@ -43,10 +47,13 @@ class NoiseSettings:
 
     ``sigma_meas`` (nT): K_n = σ1² I3. The ``q_*`` are *variances* added per grid step on the
     tangent state: ``q_attitude`` rad² (each component of δθ), ``q_omega`` s⁻², ``q_params``
-    per axis (m/kg)² for p or s⁻⁴ for ε, ``q_bias`` nT². The defaults are the paper's
+    per axis (m/kg)² for p or s⁻⁴ for ε, ``q_gyrostat`` per axis (s⁻¹)² for the q of the
+    gyrostat model (2) (used only with it), ``q_bias`` nT². The defaults are the paper's
     uncontrolled-flight values (§5): L_n = diag(10⁻⁵ ×9, σ2² ×3), σ2 = 11 nT, the first nine in
     the squares of the integration units ([ω] = 10⁻³ s⁻¹, [p] = 10⁻² m/kg), so
-    q_omega = 10⁻⁵·(10⁻³)² s⁻², q_params = 10⁻⁵·(10⁻²)² (m/kg)². ``nis_gate``: a measurement
+    q_omega = 10⁻⁵·(10⁻³)² s⁻², q_params = 10⁻⁵·(10⁻²)² (m/kg)². The paper does not filter q
+    (its filter is model (3)); q_gyrostat defaults to GYROSTAT_Q_VARIANCE (the rotors' momentum
+    is nearly constant over an interval; docs/kalman.md). ``nis_gate``: a measurement
     whose normalized innovation squared exceeds it is rejected (χ²(3) at 99.99 %), unless
     the ``max_rejected_run`` measurements before it were all rejected: outliers are isolated,
     a run of large innovations means the filter is off (e.g. a large initial error) and
@@ -58,6 +65,7 @@ class NoiseSettings:
     q_omega: float = 1e-5 * _UNIT_OMEGA**2
     q_params: tuple[float, float, float] = (1e-5 * _UNIT_P**2,) * 3
     q_bias: float = 11.0**2
+    q_gyrostat: tuple[float, float, float] = (GYROSTAT_Q_VARIANCE,) * 3
     nis_gate: float = CHI2_3_9999
     max_rejected_run: int = 2
 
@@ -93,14 +101,21 @@ class NoiseSettings:
             q_bias=5.0**2,
         )
 
-    def process_noise(self) -> np.ndarray:
-        """L_n (12, 12) on the tangent state (δθ, ω, k, Δ)."""
-        q = np.empty(N_STATE)
-        q[_TH] = self.q_attitude
-        q[_OM] = self.q_omega
-        q[_PA] = np.asarray(self.q_params, dtype=float)
-        q[_BI] = self.q_bias
-        if q.shape != (N_STATE,) or np.any(q < 0) or not np.all(np.isfinite(q)):
+    def process_noise(self, n_params: int = 3) -> np.ndarray:
+        """L_n on the tangent state (δθ, ω, k, Δ), (12, 12); for n_params = 6 (the gyrostat (2))
+        (δθ, ω, p, q, Δ), (15, 15) with ``q_gyrostat`` on q."""
+        if n_params not in (3, 6):
+            raise ValueError(f"n_params must be 3 or 6, got {n_params}")
+        parts = [
+            np.full(3, self.q_attitude, dtype=float),
+            np.full(3, self.q_omega, dtype=float),
+            np.asarray(self.q_params, dtype=float).ravel(),
+        ]
+        if n_params == 6:
+            parts.append(np.asarray(self.q_gyrostat, dtype=float).ravel())
+        parts.append(np.full(3, self.q_bias, dtype=float))
+        q = np.concatenate(parts)
+        if q.shape != (9 + n_params,) or np.any(q < 0) or not np.all(np.isfinite(q)):
             raise ValueError(f"process noise variances must be finite and ≥ 0, got {q}")
         return np.diag(q)
 
@@ -115,7 +130,9 @@ class NoiseSettings:
 class KalmanResult:
     """Estimates on the grid ``t`` (seconds since ``env.t0``).
 
-    ``cov`` (K, 12, 12) is on the tangent state (δθ body, ω, k, Δ) at each estimate.
+    ``params`` (K, n_params): p (m/kg) or ε (s⁻²); p then q (s⁻¹) for the gyrostat (2).
+    ``cov`` (K, n, n) is on the tangent state (δθ body, ω, params, Δ) at each estimate,
+    n = 6 + n_params + 3 (12 or 15).
     ``cov_pred`` holds P'_n of the forward pass (P'_0 = P0), needed by the smoother (13);
     it is None for smoothed results. ``innovations`` are d_n − G_n(x'_n) of the forward pass
     (nT, NaN where h is missing), ``nis`` their normalized squares, ``rejected`` the gated
@@ -138,7 +155,7 @@ class KalmanResult:
 
     @property
     def sigma(self) -> np.ndarray:
-        """(K, 12) standard deviations (δθ rad, ω rad/s, k, Δ nT)."""
+        """(K, n) standard deviations (δθ rad, ω rad/s, params SI, Δ nT)."""
         return np.sqrt(np.clip(np.diagonal(self.cov, axis1=1, axis2=2), 0.0, None))
 
     @property
@@ -161,26 +178,35 @@ def field_at_grid(env: Environment, t_grid: np.ndarray) -> np.ndarray:
     return np.asarray(env.field, dtype=float)[idx]
 
 
-def measurement_jacobian(g: np.ndarray, field: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """ĥ = gᵀH and B = ∂G/∂δx (3, 12) = [[ĥ]×, 0, 0, I3] for the right perturbation of g."""
+def tangent_size(model: MotionModel) -> int:
+    """Dimension of the filter's tangent state (δθ, ω, params, Δ): 6 + n_params + 3."""
+    return 9 + model.n_params
+
+
+def measurement_jacobian(
+    g: np.ndarray, field: np.ndarray, n_state: int = N_STATE
+) -> tuple[np.ndarray, np.ndarray]:
+    """ĥ = gᵀH and B = ∂G/∂δx (3, n_state) = [[ĥ]×, 0, 0, I3] for the right perturbation of g
+    (the zero block spans ω and the parameters)."""
     h_model = g.T @ field
-    b = np.zeros((3, N_STATE))
+    b = np.zeros((3, n_state))
     b[:, _TH] = skew(h_model)
-    b[:, _BI] = np.eye(3)
+    b[:, n_state - 3 :] = np.eye(3)
     return h_model, b
 
 
-def _reset_jacobian(dtheta: np.ndarray) -> np.ndarray:
+def _reset_jacobian(dtheta: np.ndarray, n_state: int = N_STATE) -> np.ndarray:
     """Jacobian of the attitude-error reset ĝ ← ĝ exp(δθ̂): I − ½[δθ̂]× on the attitude block."""
-    r = np.eye(N_STATE)
+    r = np.eye(n_state)
     r[_TH, _TH] -= 0.5 * skew(dtheta)
     return r
 
 
 def _block_jacobian(phi: np.ndarray) -> np.ndarray:
-    """A (12, 12) = diag(Φ, I3): Φ from ``flow`` on (δθ, ω, k), the biases carried unchanged."""
-    a = np.eye(N_STATE)
-    a[:9, :9] = phi
+    """A = diag(Φ, I3): Φ from ``flow`` on (δθ, ω, params), the biases carried unchanged."""
+    m = phi.shape[0]
+    a = np.eye(m + 3)
+    a[:m, :m] = phi
     return a
 
 
@@ -197,10 +223,13 @@ def _solve_spd(m: np.ndarray, b: np.ndarray) -> np.ndarray:
 def _check_inputs(
     model: MotionModel, t_grid, h, g0, omega0, params0, bias0, p0
 ) -> tuple[np.ndarray, np.ndarray]:
-    if model.n_params != 3:
+    npar = model.n_params
+    n = tangent_size(model)
+    if np.shape(params0) != (npar,):
+        what = "p then q" if model.kind == "gyrostat" else ("p" if npar == 3 else "ε")
         raise ValueError(
-            f"the {model.kind} model has {model.n_params} parameters; the filter (12) takes "
-            "the models with three (uncontrolled p, or ε): q = 0 gives model (3)"
+            f"params0: expected shape ({npar},) (the {model.kind} model has {npar} parameters, "
+            f"{what}), got {np.shape(params0)}"
         )
     t_grid = np.asarray(t_grid, dtype=float)
     k = len(t_grid)
@@ -209,9 +238,8 @@ def _check_inputs(
         "h": (h.shape, (k, 3)),
         "g0": (np.shape(g0), (3, 3)),
         "omega0": (np.shape(omega0), (3,)),
-        "params0": (np.shape(params0), (3,)),
         "bias0": (np.shape(bias0), (3,)),
-        "P0": (np.shape(p0), (N_STATE, N_STATE)),
+        "P0": (np.shape(p0), (n, n)),
     }
     for name, (got, want) in shapes.items():
         if got != want:
@@ -235,7 +263,8 @@ def ekf(
 ) -> KalmanResult:
     """Multiplicative extended Kalman filter (12) with Joseph-form update and NIS gating.
 
-    (g0, omega0, params0, bias0) and P0 (12, 12, tangent state) are the prior at t_grid[0]
+    (g0, omega0, params0, bias0) and P0 (n, n on the tangent state, n = 6 + n_params + 3: 12,
+    or 15 for the gyrostat (2) with params0 = (p, q)) are the prior at t_grid[0]
     before its measurement; every row of ``h`` (K, 3, body-frame pseudo-measurements (6), nT)
     is then processed (rows with NaN are skipped). A measurement whose NIS exceeds
     ``noise.nis_gate`` is rejected, x̂_n = x'_n, P_n = P'_n, unless it would be the
@@ -243,13 +272,17 @@ def ekf(
     """
     t_grid, h = _check_inputs(model, t_grid, h, g0, omega0, params0, bias0, P0)
     field = field_at_grid(env, t_grid)
-    L = noise.process_noise()
+    npar = model.n_params
+    n_st = tangent_size(model)
+    pa, bi = slice(3, 3 + npar), slice(3 + npar, 6 + npar)  # in x = (ω, params, Δ)
+    eye = np.eye(n_st)
+    L = noise.process_noise(npar)
     R = noise.measurement_noise()
     k_n = len(t_grid)
     out_g = np.empty((k_n, 3, 3))
-    out_x = np.empty((k_n, 9))  # ω, k, Δ
-    out_p = np.empty((k_n, N_STATE, N_STATE))
-    out_pp = np.empty((k_n, N_STATE, N_STATE))
+    out_x = np.empty((k_n, n_st - 3))  # ω, params, Δ
+    out_p = np.empty((k_n, n_st, n_st))
+    out_pp = np.empty((k_n, n_st, n_st))
     nis = np.full(k_n, np.nan)
     rejected = np.zeros(k_n, dtype=bool)
     innov = np.full((k_n, 3), np.nan)
@@ -260,14 +293,14 @@ def ekf(
     run = 0  # consecutive rejections
     for n in range(k_n):
         if n > 0:
-            g, omega, phi = flow(model, env, t_grid[n - 1], t_grid[n], g, x[0:3], x[3:6])
-            x = np.concatenate([omega, x[3:9]])
+            g, omega, phi = flow(model, env, t_grid[n - 1], t_grid[n], g, x[0:3], x[pa])
+            x = np.concatenate([omega, x[3:]])
             a = _block_jacobian(phi)
             P = _symmetrize(a @ P @ a.T + L)
         out_pp[n] = P
         if np.all(np.isfinite(h[n])):
-            h_model, b = measurement_jacobian(g, field[n])
-            nu = h[n] - h_model - x[6:9]
+            h_model, b = measurement_jacobian(g, field[n], n_st)
+            nu = h[n] - h_model - x[bi]
             pbt = P @ b.T
             s = _symmetrize(b @ pbt + R)
             s_inv_nu = np.linalg.solve(s, nu)
@@ -280,11 +313,11 @@ def ekf(
                 run = 0
                 gain = np.linalg.solve(s, pbt.T).T
                 dx = gain @ nu
-                ikh = _I12 - gain @ b
+                ikh = eye - gain @ b
                 P = ikh @ P @ ikh.T + gain @ R @ gain.T
                 g = g @ rotvec_to_matrix(dx[_TH])
                 x = x + dx[3:]
-                rj = _reset_jacobian(dx[_TH])
+                rj = _reset_jacobian(dx[_TH], n_st)
                 P = _symmetrize(rj @ P @ rj.T)
         out_g[n] = g
         out_x[n] = x
@@ -293,13 +326,13 @@ def ekf(
         t=t_grid,
         g=out_g,
         omega=out_x[:, 0:3],
-        params=out_x[:, 3:6],
-        bias=out_x[:, 6:9],
+        params=out_x[:, pa],
+        bias=out_x[:, bi],
         cov=out_p,
         nis=nis,
         rejected=rejected,
         innovations=innov,
-        residuals=_residuals(env, t_grid, h, out_g, out_x[:, 6:9]),
+        residuals=_residuals(env, t_grid, h, out_g, out_x[:, bi]),
         measurements=h,
         cov_pred=out_pp,
     )
@@ -331,16 +364,25 @@ def smooth(
     """
     if filtered.cov_pred is None or filtered.measurements is None:
         raise ValueError("smooth() needs the forward-pass result of ekf() (cov_pred, h)")
-    L = noise.process_noise()
+    npar = model.n_params
+    if filtered.params.shape[1] != npar:
+        raise ValueError(
+            f"filtered result has {filtered.params.shape[1]} parameters, the {model.kind} "
+            f"model {npar}"
+        )
+    n_st = tangent_size(model)
+    pa, bi = slice(3, 3 + npar), slice(3 + npar, 6 + npar)  # in x = (ω, params, Δ)
+    eye = np.eye(n_st)
+    L = noise.process_noise(npar)
     t = filtered.t
     k_n = len(t)
     out_g = filtered.g.copy()
     out_x = np.concatenate([filtered.omega, filtered.params, filtered.bias], axis=1)
     out_q = filtered.cov.copy()
-    delta = np.empty(N_STATE)
+    delta = np.empty(n_st)
     for n in range(k_n - 2, -1, -1):
         g_b, omega_b, phi_b = flow(
-            model, env, t[n + 1], t[n], out_g[n + 1], out_x[n + 1, 0:3], out_x[n + 1, 3:6]
+            model, env, t[n + 1], t[n], out_g[n + 1], out_x[n + 1, 0:3], out_x[n + 1, pa]
         )
         a_inv = _block_jacobian(phi_b)
         p_n = filtered.cov[n]
@@ -351,27 +393,27 @@ def smooth(
         d = _solve_spd(m, p_n).T  # P_n M⁻¹ (M, P_n symmetric)
         delta[_TH] = matrix_to_rotvec(filtered.g[n].T @ g_b)
         delta[_OM] = omega_b - filtered.omega[n]
-        delta[6:] = out_x[n + 1, 3:9] - out_x[n, 3:9]
+        delta[6:] = out_x[n + 1, 3:] - out_x[n, 3:]
         corr = d @ delta
         out_g[n] = filtered.g[n] @ rotvec_to_matrix(corr[_TH])
         out_x[n] += corr[3:]
         j = d @ a_inv
-        i_d = _I12 - d
+        i_d = eye - d
         q = i_d @ p_n @ i_d.T + j @ (out_q[n + 1] + L) @ j.T
-        rj = _reset_jacobian(corr[_TH])
+        rj = _reset_jacobian(corr[_TH], n_st)
         out_q[n] = _symmetrize(rj @ q @ rj.T)
     h = filtered.measurements
     return KalmanResult(
         t=t.copy(),
         g=out_g,
         omega=out_x[:, 0:3],
-        params=out_x[:, 3:6],
-        bias=out_x[:, 6:9],
+        params=out_x[:, pa],
+        bias=out_x[:, bi],
         cov=out_q,
         nis=filtered.nis.copy(),
         rejected=filtered.rejected.copy(),
         innovations=filtered.innovations.copy(),
-        residuals=_residuals(env, t, h, out_g, out_x[:, 6:9]),
+        residuals=_residuals(env, t, h, out_g, out_x[:, bi]),
         measurements=h,
     )
 

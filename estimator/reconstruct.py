@@ -7,8 +7,11 @@ Pure functions, no I/O. Given the spacecraft, an orbit source and the magnetomet
 3. the environment along the orbit (``build_environment`` with dt = step/6, so every grid
    step is three RK4 steps of 2·dt);
 4. the initial state:
-   * uncontrolled (3) / generic: least squares (7) with no prior attitude (coarse search, then
-     Gauss–Newton), q = 0, dim z = 9; x̂0 = (z*, Δ*), P0 = the joint covariance of (z*, Δ*);
+   * uncontrolled flight: least squares (7) of model (2) with no prior attitude (coarse search,
+     then Gauss–Newton), dim z = 12; the filter runs the gyrostat (2) (15-state) when the fit
+     finds a significant q (some |q_i| > 3σ_i) and model (3) (q = 0, 12-state) otherwise;
+     x̂0 = (z*, Δ*), P0 = the joint covariance of (z*, Δ*) (without q for (3));
+     generic: the same with constant ε, dim z = 9;
    * orbital (4): the nominal orientation g = Oᵀ a_nom with ω = ω0·u (u = +OX2 in body axes);
      solar (5): Ox2 along the Sun; in both the rotation ψ about the free axis is searched
      (misfit over the first 30 min), and P0 is large on that axis;
@@ -42,9 +45,9 @@ from .spacecraft import Spacecraft
 from .timescale import NS, format_iso, seconds_since
 
 Method = Literal["ekf", "lsq", "ukf"]
-ModelChoice = Literal["auto", "uncontrolled", "orbital", "solar", "generic"]
+ModelChoice = Literal["auto", "uncontrolled", "gyrostat", "orbital", "solar", "generic"]
 METHODS = ("ekf", "lsq", "ukf")
-MODELS = ("auto", "uncontrolled", "orbital", "solar", "generic")
+MODELS = ("auto", "uncontrolled", "gyrostat", "orbital", "solar", "generic")
 
 #: Factor on the paper's ε variance of L_n for the controlled models (4), (5) and the generic
 #: one: σ_ε per 60 s step 10⁻⁹ → 10⁻⁷ s⁻², the control-acceleration variations the reduced
@@ -52,11 +55,18 @@ MODELS = ("auto", "uncontrolled", "orbital", "solar", "generic")
 EPS_FACTOR = 1e4
 #: Further factor on ε along the axis the control leaves free (method.md §9).
 FREE_AXIS_FACTOR = 1.0
+#: For uncontrolled flight (``model="auto"``) the filter uses the gyrostat (2) when some
+#: |q_i| of the dim-12 least squares exceeds this many standard deviations, else (3).
+GYROSTAT_SIGNIFICANCE = 3.0
 
 
 @dataclass(frozen=True)
 class Options:
-    """Run options. ``start``/``end`` (datetime64 or None: the data's span), ``step_s`` = T/N;
+    """Run options. ``model``: ``auto`` = ``[mode] type`` of spacecraft.toml (for uncontrolled
+    flight the filter model (2) or (3) by the significance of the least-squares q);
+    ``uncontrolled`` forces the filter model (3), ``gyrostat`` the filter model (2) (both with
+    the dim-12 least squares of (2)). ``start``/``end`` (datetime64 or None: the data's span),
+    ``step_s`` = T/N;
     ``noise`` None → the paper's K_n, L_n for the model (σ1 = ``sigma_meas`` nT if given) with
     the ε variance × ``eps_factor`` (× ``free_axis_factor`` more on the free axis);
     ``max_gap_s``: longest magnetometer gap accepted (see ``pseudo``)."""
@@ -76,7 +86,9 @@ class Options:
 @dataclass
 class StateSeries:
     """A state on the grid: g (K,3,3) body → Greenwich, q (K,4), ω (K,3) rad/s, k (K,3) = p
-    (m/kg) or ε (s⁻²), Δ (K,3) nT, ``std`` (K,12) on (δθ rad, ω, k, Δ)."""
+    (m/kg) or ε (s⁻²), Δ (K,3) nT, ``std`` (K,12) on (δθ rad, ω, k, Δ); for the gyrostat (2)
+    also its q (``gyrostat``, (K,3) s⁻¹) and their standard deviations (``gyrostat_std``),
+    None for the other models."""
 
     g: np.ndarray
     q: np.ndarray
@@ -84,6 +96,8 @@ class StateSeries:
     k: np.ndarray
     bias: np.ndarray
     std: np.ndarray
+    gyrostat: np.ndarray | None = None
+    gyrostat_std: np.ndarray | None = None
 
 
 @dataclass
@@ -194,13 +208,18 @@ def free_axis_search(
 
 
 def _series_from_kalman(res: kalman.KalmanResult) -> StateSeries:
+    sigma = res.sigma
+    npar = res.params.shape[1]
+    gyro = npar == 6
     return StateSeries(
         g=res.g,
         q=matrix_to_quat(res.g),
         omega=res.omega,
-        k=res.params,
+        k=res.params[:, :3],
         bias=res.bias,
-        std=res.sigma,
+        std=np.concatenate([sigma[:, :9], sigma[:, 6 + npar :]], axis=1),
+        gyrostat=res.params[:, 3:6] if gyro else None,
+        gyrostat_std=sigma[:, 9:12] if gyro else None,
     )
 
 
@@ -220,6 +239,7 @@ def _series_from_lsq(res: lsq.LsqResult) -> tuple[StateSeries, np.ndarray]:
     std_all = np.sqrt(np.clip(np.diagonal(cov, axis1=1, axis2=2), 0.0, None))
     std = np.concatenate([std_all[:, :9], std_all[:, d : d + 3]], axis=1)
     k = len(res.t)
+    gyro = len(res.params) == 6
     series = StateSeries(
         g=res.g,
         q=matrix_to_quat(res.g),
@@ -227,6 +247,8 @@ def _series_from_lsq(res: lsq.LsqResult) -> tuple[StateSeries, np.ndarray]:
         k=np.tile(res.params[:3], (k, 1)),
         bias=np.tile(res.bias, (k, 1)),
         std=std,
+        gyrostat=np.tile(res.params[3:6], (k, 1)) if gyro else None,
+        gyrostat_std=std_all[:, 9:12] if gyro else None,
     )
     return series, cov
 
@@ -296,27 +318,29 @@ def reconstruct(
     env = build_environment(orbit, pm.t[0], t_grid[-1], options.step_s / 6.0, spacecraft)
 
     kind = spacecraft.mode.type if options.model == "auto" else options.model
+    uncontrolled_flight = kind in ("uncontrolled", "gyrostat")
     model = models.model_for(spacecraft, kind)
-    noise = options.noise or default_noise(
-        model, options.eps_factor, options.free_axis_factor, options.sigma_meas
-    )
 
     stage("initial state")
     lsq_res = None
     summary: dict[str, object] = {}
-    if kind in ("uncontrolled", "generic"):
+    if uncontrolled_flight or kind == "generic":
         # (2) with the gyrostat q (dim 12) for the uncontrolled flight, constant ε for generic
-        fit_model = models.model_for(spacecraft, "gyrostat" if kind == "uncontrolled" else kind)
+        fit_model = models.model_for(spacecraft, "gyrostat" if uncontrolled_flight else kind)
         h_dot0 = pm.fit(pm.t[:1], derivative=1)[0]
         lsq_res = lsq.solve(fit_model, env, t_grid, pm.h, h_dot0=h_dot0)
-        keep = np.r_[0:9, lsq_res.dim : lsq_res.dim + 3]  # (δθ, ω, p or ε, Δ)
+        if uncontrolled_flight:
+            z_q = gyrostat_significance(lsq_res)
+            summary["lsq_q_over_sigma"] = z_q.tolist()
+            if options.model == "auto":
+                kind = "gyrostat" if np.max(z_q) > GYROSTAT_SIGNIFICANCE else "uncontrolled"
+                model = models.model_for(spacecraft, kind)
+        d = lsq_res.dim
+        n_keep = 6 + model.n_params  # (δθ, ω, p[, q]) or (δθ, ω, ε)
+        keep = np.r_[0:n_keep, d : d + 3]  # … and Δ
         g0, omega0 = lsq_res.g0, lsq_res.omega0
-        params0, bias0 = lsq_res.params[:3], lsq_res.bias
+        params0, bias0 = lsq_res.params[: model.n_params], lsq_res.bias
         p0 = lsq_res.inflation * lsq_res.cov_bias[np.ix_(keep, keep)]
-        if options.noise is None and kind == "uncontrolled":
-            noise = _uncontrolled_noise(
-                spacecraft, env, lsq_res, options.step_s, options.sigma_meas
-            )
     else:
         g_nom, omega0 = nominal_state(model, env)
         g0, psi = free_axis_search(model, env, t_grid, pm.h, g_nom, omega0)
@@ -329,6 +353,11 @@ def reconstruct(
         p0[3:6, 3:6] = np.eye(3) * 1e-4**2
         p0[6:9, 6:9] = np.eye(3) * 1e-6**2
         p0[9:, 9:] = np.eye(3) * 500.0**2
+    noise = options.noise or default_noise(
+        model, options.eps_factor, options.free_axis_factor, options.sigma_meas
+    )
+    if options.noise is None and kind == "uncontrolled":
+        noise = _uncontrolled_noise(spacecraft, env, lsq_res, options.step_s, options.sigma_meas)
 
     if options.method == "lsq":
         stage("least squares (7)")
@@ -373,7 +402,7 @@ def reconstruct(
             model, env, nodes, g, smoothed.omega, params_series, primary_cov, point.d, c
         )
 
-    dim = lsq_res.dim if options.method == "lsq" else 12
+    dim = lsq_res.dim if options.method == "lsq" else kalman.tangent_size(model)
     sigma = float(np.sqrt(np.sum(residuals**2) / max(residuals.size - dim, 1)))
     summary = {
         "method": options.method,
@@ -388,7 +417,7 @@ def reconstruct(
         "pseudo_trend_degree": pm.fit.degrees.tolist(),
         "pseudo_samples_used": pm.fit.n_used,
         "pseudo_samples_rejected": pm.fit.n_rejected,
-        **_std_ranges(smoothed.std),
+        **_std_ranges(smoothed),
         **summary,
     }
     return Reconstruction(
@@ -429,25 +458,40 @@ def _uncontrolled_noise(spacecraft, env, res: lsq.LsqResult, step_s: float, sigm
     return replace(base, q_omega=max(base.q_omega, (missing * step_s) ** 2))
 
 
-def _std_ranges(std: np.ndarray) -> dict[str, object]:
+def gyrostat_significance(res: lsq.LsqResult) -> np.ndarray:
+    """|q_i| / σ_i of a least-squares fit of (2) (σ from the inflated covariance)."""
+    if res.dim != 12:
+        raise ValueError(f"expected a fit of the gyrostat model (2), dim z = 12, got {res.dim}")
+    std_q = np.sqrt(res.inflation * np.diag(res.cov)[9:12])
+    return np.abs(res.params[3:6]) / std_q
+
+
+def _std_ranges(state: StateSeries) -> dict[str, object]:
     def rng(x, scale=1.0):
         return [float(np.min(x) * scale), float(np.max(x) * scale)]
 
-    return {
+    std = state.std
+    out = {
         "std_attitude_deg": rng(std[:, 0:3], np.degrees(1.0)),
         "std_omega": rng(std[:, 3:6]),
         "std_k": rng(std[:, 6:9]),
         "std_bias_nT": rng(std[:, 9:12]),
     }
+    if state.gyrostat_std is not None:
+        out["std_gyrostat_q"] = rng(state.gyrostat_std)
+        out["gyrostat_q_final"] = state.gyrostat[-1].tolist()
+    return out
 
 
 def _kalman_summary(filt: kalman.KalmanResult, noise: kalman.NoiseSettings) -> dict[str, object]:
     nis = filt.nis[np.isfinite(filt.nis)]
+    gyro = {"noise_q_gyrostat": list(noise.q_gyrostat)} if filt.params.shape[1] == 6 else {}
     return {
         "noise_sigma_meas_nT": noise.sigma_meas,
         "noise_q_attitude": noise.q_attitude,
         "noise_q_omega": noise.q_omega,
         "noise_q_params": list(noise.q_params),
+        **gyro,
         "noise_q_bias": noise.q_bias,
         "nis_mean": float(np.mean(nis)) if nis.size else float("nan"),
         "nis_p95": float(np.percentile(nis, 95)) if nis.size else float("nan"),

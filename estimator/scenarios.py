@@ -1,8 +1,10 @@
-"""The three simulated flight scenarios (``replay simulate SCENARIO``), see docs/simulator.md.
+"""The four simulated flight scenarios (``replay simulate SCENARIO``), see docs/simulator.md.
 
 * ``foton-uncontrolled``: a Foton-M-like capsule tumbling slowly (≈ 0.1°/s) in a
   262 × 281 km, 62.9° orbit (TLE), no internal rotor momentum (q = 0: the paper's filter
-  model (3) assumes it; ``RigidBody.rotor_momentum`` simulates the q of (2));
+  model (3) assumes it);
+* ``foton-gyrostat``: the same capsule, orbit and start with internal rotors of the Foton M-3
+  size, h = (0.5, 0.6, −0.3) N·m·s (``RigidBody.rotor_momentum``; q = h/I1 of model (2));
 * ``foton-orbital``: the same spacecraft holding the Foton nominal orbital orientation
   (Ox1, Ox2, Ox3 along OX1, OX3, −OX2) with three reaction wheels, ξ = 0.01 s⁻¹, a gyro and a
   rotated magnetometer mounting;
@@ -13,6 +15,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -165,6 +168,18 @@ FOTON_UNCONTROLLED = Scenario(
     sample_seed=101,
 )
 
+#: Internal rotor momentum of the Foton M-3 size (N·m·s, body): q = h/I1 ≈ (0.19, 0.22, −0.11)
+#: ·10⁻³ s⁻¹, next to the paper's published q ≈ (0.179, 0.222, −0.108)·10⁻³ s⁻¹.
+FOTON_ROTOR_MOMENTUM = (0.5, 0.6, -0.3)
+
+FOTON_GYROSTAT = dataclasses.replace(
+    FOTON_UNCONTROLLED,
+    name="foton-gyrostat",
+    description="foton-uncontrolled with internal rotors (h = 0.5, 0.6, -0.3 N m s): model (2)",
+    body=dataclasses.replace(FOTON_BODY, rotor_momentum=np.array(FOTON_ROTOR_MOMENTUM)),
+    sample_seed=104,
+)
+
 FOTON_ORBITAL = Scenario(
     name="foton-orbital",
     description="Foton-like capsule in orbital orientation (3 reaction wheels, xi = 0.01 1/s)",
@@ -207,7 +222,7 @@ SOLAR_FLYWHEEL = Scenario(
 )
 
 SCENARIOS: dict[str, Scenario] = {
-    s.name: s for s in (FOTON_UNCONTROLLED, FOTON_ORBITAL, SOLAR_FLYWHEEL)
+    s.name: s for s in (FOTON_UNCONTROLLED, FOTON_GYROSTAT, FOTON_ORBITAL, SOLAR_FLYWHEEL)
 }
 
 

@@ -3,7 +3,8 @@
 Same model (:func:`estimator.models.flow`, without the variational equations), same
 measurement model G_n(x) = gᵀH(t_n) + Δ, same K_n, L_n and NIS gate as :mod:`estimator.kalman`.
 
-filterpy works on a 12-vector; here it is the tangent state (δθ, ω, k, Δ) about a reference
+filterpy works on an n-vector (n = 6 + n_params + 3: 12, or 15 for the gyrostat (2) with
+p then q); here it is the tangent state (δθ, ω, params, Δ) about a reference
 attitude R_n kept outside filterpy (g = R_n exp(δθ)), scaled componentwise by the prior
 standard deviations so that the covariance handed to its Cholesky factorization is O(1).
 After each update the attitude part is reset into R_n (δθ = 0). The process function maps
@@ -20,13 +21,13 @@ from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 from .environment import Environment
 from .frames import matrix_to_rotvec, rotvec_to_matrix
 from .kalman import (
-    N_STATE,
     KalmanResult,
     NoiseSettings,
     _check_inputs,
     _reset_jacobian,
     _residuals,
     field_at_grid,
+    tangent_size,
 )
 from .models import MotionModel, flow
 
@@ -43,6 +44,8 @@ class _TangentModel:
         scale: np.ndarray,
     ) -> None:
         self.model, self.env, self.t, self.field, self.scale = model, env, t_grid, field, scale
+        npar = model.n_params
+        self.pa, self.bi = slice(6, 6 + npar), slice(6 + npar, 9 + npar)  # in the tangent state
         self.refs = np.empty((len(t_grid), 3, 3))  # R_n: attitude of the δθ = 0 state
         self.targets = np.empty_like(self.refs)  # frame of the sigma points propagated to n
         self.node = 0  # node of the measurement being processed by hx
@@ -56,16 +59,16 @@ class _TangentModel:
         x = self.unscale(z)
         g = self.refs[n] @ rotvec_to_matrix(x[0:3])
         g1, w1, _ = flow(
-            self.model, self.env, self.t[n], self.t[n + 1], g, x[3:6], x[6:9], jacobian=False
+            self.model, self.env, self.t[n], self.t[n + 1], g, x[3:6], x[self.pa], jacobian=False
         )
-        out = np.concatenate([matrix_to_rotvec(self.targets[n + 1].T @ g1), w1, x[6:12]])
+        out = np.concatenate([matrix_to_rotvec(self.targets[n + 1].T @ g1), w1, x[6:]])
         return out / self.scale
 
     def hx(self, z: np.ndarray) -> np.ndarray:
         """G_n(x) = gᵀH(t_n) + Δ at the current node, g = targets[n] exp(δθ)."""
         x = self.unscale(z)
         g = self.targets[self.node] @ rotvec_to_matrix(x[0:3])
-        return g.T @ self.field[self.node] + x[9:12]
+        return g.T @ self.field[self.node] + x[self.bi]
 
 
 def ukf_smoother(
@@ -98,16 +101,17 @@ def ukf_smoother(
         raise ValueError("P0 must have a positive diagonal")
     inv_s = 1.0 / scale
     k_n = len(t_grid)
+    n_st = tangent_size(model)
     tm = _TangentModel(model, env, t_grid, field, scale)
-    points = MerweScaledSigmaPoints(N_STATE, alpha=alpha, beta=beta, kappa=kappa)
-    ukf = UnscentedKalmanFilter(N_STATE, 3, 1.0, tm.hx, tm.fx, points)
-    ukf.Q = noise.process_noise() * np.outer(inv_s, inv_s)
+    points = MerweScaledSigmaPoints(n_st, alpha=alpha, beta=beta, kappa=kappa)
+    ukf = UnscentedKalmanFilter(n_st, 3, 1.0, tm.hx, tm.fx, points)
+    ukf.Q = noise.process_noise(model.n_params) * np.outer(inv_s, inv_s)
     ukf.R = noise.measurement_noise()
     ukf.x = np.concatenate([np.zeros(3), omega0, params0, bias0]) * inv_s
     ukf.P = p0 * np.outer(inv_s, inv_s)
 
-    xs = np.empty((k_n, N_STATE))
-    ps = np.empty((k_n, N_STATE, N_STATE))
+    xs = np.empty((k_n, n_st))
+    ps = np.empty((k_n, n_st, n_st))
     nis = np.full(k_n, np.nan)
     rejected = np.zeros(k_n, dtype=bool)
     innov = np.full((k_n, 3), np.nan)
@@ -117,7 +121,7 @@ def ukf_smoother(
         if n > 0:
             x = ukf.x * scale
             tm.targets[n], _, _ = flow(
-                model, env, t_grid[n - 1], t_grid[n], tm.refs[n - 1], x[3:6], x[6:9], False
+                model, env, t_grid[n - 1], t_grid[n], tm.refs[n - 1], x[3:6], x[tm.pa], False
             )
             ukf.predict(dt=n - 1)
         else:
@@ -136,17 +140,18 @@ def ukf_smoother(
                 run = 0
         x = ukf.x * scale
         tm.refs[n] = tm.targets[n] @ rotvec_to_matrix(x[0:3])
-        reset = _reset_jacobian(x[0:3]) * np.outer(inv_s, scale)  # in scaled coordinates
+        reset = _reset_jacobian(x[0:3], n_st) * np.outer(inv_s, scale)  # in scaled coordinates
         ukf.x[0:3] = 0.0
         ukf.P = reset @ ukf.P @ reset.T
         ukf.P = 0.5 * (ukf.P + ukf.P.T)
         xs[n], ps[n] = ukf.x, ukf.P
 
-    filtered = _result(env, t_grid, h, tm.refs, xs, ps, scale, nis, rejected, innov)
+    npar = model.n_params
+    filtered = _result(env, t_grid, h, tm.refs, xs, ps, scale, npar, nis, rejected, innov)
     tm.targets = tm.refs
     sx, sp, _ = ukf.rts_smoother(xs, ps, dts=np.arange(k_n))
     sp = 0.5 * (sp + np.swapaxes(sp, 1, 2))
-    smoothed = _result(env, t_grid, h, tm.refs, sx, sp, scale, nis, rejected, innov)
+    smoothed = _result(env, t_grid, h, tm.refs, sx, sp, scale, npar, nis, rejected, innov)
     return filtered, smoothed
 
 
@@ -158,26 +163,29 @@ def _result(
     xs: np.ndarray,
     ps: np.ndarray,
     scale: np.ndarray,
+    npar: int,
     nis: np.ndarray,
     rejected: np.ndarray,
     innov: np.ndarray,
 ) -> KalmanResult:
     """KalmanResult from filterpy's scaled tangent states about the references ``refs``."""
     x = xs * scale
+    n_st = x.shape[1]
+    pa, bi = slice(6, 6 + npar), slice(6 + npar, 9 + npar)
     g = refs @ rotvec_to_matrix(x[:, 0:3])
-    reset = np.stack([_reset_jacobian(d) for d in x[:, 0:3]])
+    reset = np.stack([_reset_jacobian(d, n_st) for d in x[:, 0:3]])
     cov = ps * np.outer(scale, scale)
     cov = reset @ cov @ np.swapaxes(reset, 1, 2)
     return KalmanResult(
         t=t.copy(),
         g=g,
         omega=x[:, 3:6].copy(),
-        params=x[:, 6:9].copy(),
-        bias=x[:, 9:12].copy(),
+        params=x[:, pa].copy(),
+        bias=x[:, bi].copy(),
         cov=0.5 * (cov + np.swapaxes(cov, 1, 2)),
         nis=nis.copy(),
         rejected=rejected.copy(),
         innovations=innov.copy(),
-        residuals=_residuals(env, t, h, g, x[:, 9:12]),
+        residuals=_residuals(env, t, h, g, x[:, bi]),
         measurements=h,
     )

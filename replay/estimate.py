@@ -33,6 +33,8 @@ from .mcapio import FlightWriter, McapFileError, read_flight
 SUMMARY_NAME = "estimate_summary"
 _STATE = "qw qx qy qz wx wy wz k1 k2 k3 d1 d2 d3".split()
 _SIGMA = [f"sig_{a}{i}" for a in ("th", "w", "k", "d") for i in (1, 2, 3)]
+#: extra columns of the gyrostat model (2): its q (s⁻¹) and their standard deviations
+_GYROSTAT = ["q1", "q2", "q3", "sig_q1", "sig_q2", "sig_q3"]
 _ANGLES = "gamma delta beta delta_prime gamma_g delta_g beta_g".split()
 #: stages reported by the pipeline, plus reading and writing
 _STAGES = 7
@@ -43,8 +45,12 @@ def _columns(names: list[str], values: np.ndarray) -> dict[str, np.ndarray]:
 
 
 def _state_columns(state) -> dict[str, np.ndarray]:
+    """The state table; q1..q3, sig_q1..3 appended when the model is the gyrostat (2)."""
     values = np.hstack([state.q, state.omega, state.k, state.bias, state.std])
-    return _columns(_STATE + _SIGMA, values)
+    columns = _columns(_STATE + _SIGMA, values)
+    if state.gyrostat is not None:
+        columns |= _columns(_GYROSTAT, np.hstack([state.gyrostat, state.gyrostat_std]))
+    return columns
 
 
 def summary_metadata(summary: dict[str, object]) -> dict[str, str]:
@@ -133,7 +139,12 @@ def run_estimate(
 
 
 _METHOD = typer.Option("ekf", "--method", help=f"{' | '.join(METHODS)}.")
-_MODEL = typer.Option("auto", "--model", help=f"{' | '.join(MODELS)} (auto: spacecraft.toml).")
+_MODEL = typer.Option(
+    "auto",
+    "--model",
+    help=f"{' | '.join(MODELS)} (auto: spacecraft.toml; for uncontrolled flight the filter "
+    "uses the gyrostat (2) if the least squares finds a significant q, else (3)).",
+)
 
 
 _FLIGHT = typer.Argument(..., help="Flight MCAP written by `replay convert`.")

@@ -59,8 +59,8 @@ def export_tables(flight: Flight) -> dict[str, Exported]:
         att = [c for c in ("qw", "qx", "qy", "qz", "wx", "wy", "wz") if c in smoothed.columns]
         att += [c for c in smoothed.columns if c.startswith(("sig_th", "sig_w"))]
         out["attitude"] = (Table(smoothed.t, {c: smoothed.columns[c] for c in att}), {}, None, None)
-        par = [c for c in smoothed.columns if c[:1] in "kd" and c[1:].isdigit()]
-        par += [c for c in smoothed.columns if c.startswith(("sig_k", "sig_d"))]
+        par = [c for c in smoothed.columns if c[:1] in "kdq" and c[1:].isdigit()]
+        par += [c for c in smoothed.columns if c.startswith(("sig_k", "sig_d", "sig_q"))]
         out["parameters"] = (
             Table(smoothed.t, {c: smoothed.columns[c] for c in par}),
             {},

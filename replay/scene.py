@@ -99,7 +99,8 @@ class ReplayScene:
     sig_microaccel: dict[str, np.ndarray] = field(default_factory=dict)
     """Standard deviations of ``microaccel`` where the estimate gives them."""
     model: str = "uncontrolled"
-    """The motion model of the estimate: uncontrolled (3), orbital (4), solar (5), generic."""
+    """The motion model of the estimate: gyrostat (2), uncontrolled (3), orbital (4), solar (5),
+    generic."""
     gyro_t: np.ndarray | None = None
     gyro: np.ndarray | None = None
     mag_t: np.ndarray | None = None
@@ -114,8 +115,8 @@ class ReplayScene:
 
     @property
     def k_name(self) -> str:
-        """p (m/kg) for the uncontrolled model (3), ε (s⁻²) for the controlled ones."""
-        return "p" if self.model == "uncontrolled" else "ε"
+        """p (m/kg) for the uncontrolled models (2), (3), ε (s⁻²) for the controlled ones."""
+        return "p" if self.model in ("uncontrolled", "gyrostat") else "ε"
 
     def __len__(self) -> int:
         return len(self.t)

@@ -13,13 +13,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from estimator import frames
+from estimator import frames, scenarios
 from estimator.reconstruct import Options
 from estimator.timescale import seconds_since
 from replay.convert import run_convert
 from replay.estimate import run_estimate
+from replay.export import run_export
 from replay.mcapio import read_flight
-from replay.scene import read_truth
+from replay.scene import read_truth, scene_from_flight
 
 SAMPLES = Path(__file__).resolve().parent.parent / "samples"
 MARGIN_S = 600.0
@@ -144,3 +145,33 @@ def test_foton_uncontrolled_lsq_and_ekf_agree(workdir):
     agree = np.degrees(np.sqrt(np.mean(frames.rotation_angle_between(g_lsq, g_ekf) ** 2)))
     print(f"foton-uncontrolled: LSQ vs EKF + smoother RMS {agree:.4f} deg")
     assert agree <= 0.1
+
+
+def test_foton_gyrostat_lsq_and_ekf_agree_and_find_q(workdir):
+    """Internal rotors (q ≠ 0): least squares (2) and the 15-state EKF + smoother of (2)."""
+    lsq_figures, g_lsq = _estimate("foton-gyrostat", "lsq", workdir)
+    ekf_figures, g_ekf = _estimate("foton-gyrostat", "ekf", workdir)
+    _check(lsq_figures, 0.1)
+    _check(ekf_figures, 0.1)
+    agree = np.degrees(np.sqrt(np.mean(frames.rotation_angle_between(g_lsq, g_ekf) ** 2)))
+    print(f"foton-gyrostat: LSQ vs EKF + smoother RMS {agree:.4f} deg")
+    assert agree <= 0.1
+    body = scenarios.get("foton-gyrostat").body
+    q_true = body.rotor_momentum / body.inertia[0]  # the truth's h/I1, s⁻¹
+    for method in ("lsq", "ekf"):
+        flight = read_flight(workdir / f"foton-gyrostat-{method}.mcap")
+        assert flight.metadata["estimate_summary"]["model"] == "gyrostat"
+        for topic in ("/estimate/filtered", "/estimate/smoothed"):
+            table = flight.tables[topic]
+            q = table.array(["q1", "q2", "q3"])
+            sig = table.array(["sig_q1", "sig_q2", "sig_q3"])
+            print(f"{method} {topic}: q {q[-1]}, sig {sig[-1]}, truth {q_true}")
+            assert np.all(np.abs(q - q_true) <= 3 * sig), (method, topic)
+    # the derived views read the extra columns without tripping over them
+    scene = scene_from_flight(flight, read_truth(SAMPLES / "foton-gyrostat" / "truth.csv"))
+    assert scene.k_name == "p"
+    run_export(workdir / "foton-gyrostat-ekf.mcap", workdir / "gyrostat-export")
+    head = (workdir / "gyrostat-export" / "parameters.csv").read_text().splitlines()[0]
+    assert head.split(",") == ["time"] + [f"{a}{i}" for a in "kdq" for i in (1, 2, 3)] + [
+        f"sig_{a}{i}" for a in "kdq" for i in (1, 2, 3)
+    ]
