@@ -10,11 +10,27 @@ from __future__ import annotations
 
 import rerun.blueprint as rrb
 
+from estimator.timescale import unix_ns
+
 from .scene import ReplayScene
 
 
-def _plot(origin: str, name: str) -> rrb.TimeSeriesView:
-    return rrb.TimeSeriesView(origin=origin, name=name, plot_legend=rrb.Corner2D.LeftTop)
+def _plot(origin: str, name: str, axis_x: rrb.TimeAxis) -> rrb.TimeSeriesView:
+    return rrb.TimeSeriesView(
+        origin=origin, name=name, plot_legend=rrb.Corner2D.LeftTop, axis_x=axis_x
+    )
+
+
+def _whole_segment(scene: ReplayScene) -> rrb.TimeAxis:
+    """Open every plot on the whole segment (a viewer otherwise opens a timestamp plot on about
+    a minute around the time cursor)."""
+    start, end = (int(x) for x in unix_ns(scene.t[[0, -1]]))
+    return rrb.TimeAxis(
+        view_range=rrb.TimeRange(
+            start=rrb.TimeRangeBoundary.absolute(nanos=start),
+            end=rrb.TimeRangeBoundary.absolute(nanos=end),
+        ),
+    )
 
 
 def default_blueprint(scene: ReplayScene) -> rrb.Blueprint:
@@ -22,8 +38,9 @@ def default_blueprint(scene: ReplayScene) -> rrb.Blueprint:
     k = scene.k_name
     delta = "δ" if scene.model == "orbital" else "δ′"
     k_title = "p (m/kg)" if k == "p" else "ε (s⁻²)"
+    axis_x = _whole_segment(scene)
     micro = [
-        _plot(f"plots/microaccel/{point}", f"Microacceleration b at {point} (m/s²)")
+        _plot(f"plots/microaccel/{point}", f"Microacceleration b at {point} (m/s²)", axis_x)
         for point in scene.microaccel
     ]
     return rrb.Blueprint(
@@ -35,42 +52,42 @@ def default_blueprint(scene: ReplayScene) -> rrb.Blueprint:
                     background=[8, 10, 24],
                     line_grid=False,  # a ground grid means nothing around the Earth
                 ),
-                _plot("plots/angles", f"Angles γ − trend, {delta}, β (deg)"),
+                _plot("plots/angles", f"Angles γ − trend, {delta}, β (deg)", axis_x),
                 row_shares=[3, 2],
             ),
             rrb.Tabs(
                 rrb.Vertical(
-                    _plot("plots/omega", "ω (rad/s): estimate ±1σ, gyro, truth"),
-                    _plot("plots/attitude_error", "Attitude error δθ (deg), ±1σ"),
-                    _plot("plots/angles_unwrapped", "γ, δ, δ′ unwrapped (deg)"),
+                    _plot("plots/omega", "ω (rad/s): estimate ±1σ, gyro, truth", axis_x),
+                    _plot("plots/attitude_error", "Attitude error δθ (deg), ±1σ", axis_x),
+                    _plot("plots/angles_unwrapped", "γ, δ, δ′ unwrapped (deg)", axis_x),
                     name="Attitude",
                 ),
                 rrb.Vertical(
-                    _plot("plots/field", "Field: h − Δ (points), ĥ (lines), nT"),
-                    _plot("plots/residuals", "Residuals h − ĥ − Δ (nT)"),
+                    _plot("plots/field", "Field: h − Δ (points), ĥ (lines), nT", axis_x),
+                    _plot("plots/residuals", "Residuals h − ĥ − Δ (nT)", axis_x),
                     name="Magnetometer fit",
                 ),
                 rrb.Vertical(
-                    _plot("plots/parameters", f"{k_title} ±1σ"),
-                    _plot("plots/bias", "Δ (nT) ±1σ"),
+                    _plot("plots/parameters", f"{k_title} ±1σ", axis_x),
+                    _plot("plots/bias", "Δ (nT) ±1σ", axis_x),
                     name="Parameters",
                 ),
                 rrb.Vertical(
-                    _plot("plots/omega_dot", "ω̇ (s⁻²)"),
+                    _plot("plots/omega_dot", "ω̇ (s⁻²)", axis_x),
                     *micro,
                     name="Microacceleration",
                 ),
                 rrb.Vertical(
-                    _plot("plots/environment/e", "e = r/|r| (body)"),
-                    _plot("plots/environment/ba", "b_a = cρ|v|v (m/s², body)"),
-                    _plot("plots/environment/sun", "Sun direction s (body)"),
+                    _plot("plots/environment/e", "e = r/|r| (body)", axis_x),
+                    _plot("plots/environment/ba", "b_a = cρ|v|v (m/s², body)", axis_x),
+                    _plot("plots/environment/sun", "Sun direction s (body)", axis_x),
                     name="Environment",
                 ),
                 active_tab=0,
             ),
             column_shares=[1, 1],
         ),
-        rrb.TimePanel(timeline="timestamp", expanded=True),
+        rrb.TimePanel(timeline="timestamp", expanded=True, play_state="paused"),
         rrb.SelectionPanel(expanded=False),
         collapse_panels=False,
     )
