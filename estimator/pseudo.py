@@ -11,7 +11,8 @@ interval ends), and sampled on the uniform grid t_n = t0 + nT/N, n = 0..N:
 degree d_i ∈ 2..8 and the number of harmonics K_i are chosen per component by the Bayesian
 information criterion n·ln(RSS/n) + (d + 1 + 2K)·ln n over K = 0..K_max, with K_max = T/(2·step)
 (the grid's Nyquist limit); samples further than ``clip`` RMS errors from the
-fit are dropped and the series refitted (a spike must not distort the series).
+fit are dropped and the series refitted (a spike must not distort the series). One Householder
+QR of [P0..P8 | harmonics | h] serves every (d_i, K_i) of the three components (``_nested``).
 
 Gaps: the fit *refuses* data with a gap longer than ``max_gap_s`` inside [t0, t0 + T] (the
 series would ring across it), raising ``DataGapError`` that names the gap; choose start/end
@@ -24,12 +25,16 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
+from scipy.linalg import get_lapack_funcs, solve_triangular
+from threadpoolctl import threadpool_limits
 
 from .timescale import NS, add_seconds, format_iso, from_unix_ns, seconds_since, unix_ns
 
 Criterion = Literal["bic", "aic"]
 MIN_DEGREE = 2
 MAX_DEGREE = 8
+N_TREND = MAX_DEGREE + 1
+_geqrf, _ormqr = get_lapack_funcs(("geqrf", "ormqr"), (np.empty(0),))
 
 
 class DataGapError(ValueError):
@@ -78,6 +83,14 @@ class PseudoMeasurements:
         return self.fit.rms
 
 
+def _harmonics(tau: np.ndarray, first: int, last: int) -> np.ndarray:
+    """Columns [cos 2πkτ, sin 2πkτ] for k = first..last, (M, 2(last − first + 1))."""
+    phase = np.outer(tau, 2 * np.pi * np.arange(first, last + 1))
+    cols = np.empty((tau.size, 2 * phase.shape[1]))
+    cols[:, ::2], cols[:, 1::2] = np.cos(phase), np.sin(phase)
+    return cols
+
+
 def _basis(tau: np.ndarray, degree: int, harmonics: int, derivative: int = 0) -> np.ndarray:
     """Columns [P0(x)..P_degree(x), cos 2πτ, sin 2πτ, ..., cos 2πKτ, sin 2πKτ], x = 2τ − 1,
     or their τ-derivatives."""
@@ -90,14 +103,13 @@ def _basis(tau: np.ndarray, degree: int, harmonics: int, derivative: int = 0) ->
         leg = np.polynomial.legendre.Legendre.basis(j).deriv(derivative)
         cols[:, j] = leg(x) * 2.0**derivative
     if harmonics:
+        cs = _harmonics(tau, 1, harmonics)
         w = 2 * np.pi * np.arange(1, harmonics + 1)
-        phase = np.outer(tau, w)
-        c, s = np.cos(phase), np.sin(phase)
-        if derivative == 1:
-            c, s = -w * s, w * c
+        if derivative == 1:  # (cos, sin)' = (−w sin, w cos)
+            cs[:, ::2], cs[:, 1::2] = -w * cs[:, 1::2], w * cs[:, ::2]
         elif derivative == 2:
-            c, s = -(w**2) * c, -(w**2) * s
-        cols[:, n_trend::2], cols[:, n_trend + 1 :: 2] = c, s
+            cs *= -np.repeat(w**2, 2)
+        cols[:, n_trend:] = cs
     return cols
 
 
@@ -154,16 +166,19 @@ def fit_fourier(
     """
     h = np.asarray(h, dtype=float)
     tau = seconds_since(np.asarray(t, dtype=NS), t0) / period_s
+    design = _Design(tau, h)
     keep = np.ones(tau.size, dtype=bool)
-    for round_ in range(3):
-        degrees, harmonics, coefficients, rms = _fit_ic(
-            tau[keep], h[keep], max_harmonics, criterion
-        )
-        resid = np.abs(h - _evaluate(degrees, harmonics, coefficients, tau))
-        new_keep = np.all(resid <= clip * np.maximum(rms, 1e-9), axis=1)
-        if np.array_equal(new_keep, keep) or round_ == 2:
-            break
-        keep = new_keep
+    cap = 0
+    with threadpool_limits(limits=1, user_api="blas"):
+        for round_ in range(3):
+            degrees, harmonics, coefficients, rms, cap = _fit_ic(
+                design, keep, max_harmonics, criterion, cap
+            )
+            resid = np.abs(h - design.evaluate(degrees, harmonics, coefficients))
+            new_keep = np.all(resid <= clip * np.maximum(rms, 1e-9), axis=1)
+            if np.array_equal(new_keep, keep) or round_ == 2:
+                break
+            keep = new_keep
     return FourierFit(
         t0=np.datetime64(t0, "ns"),
         period_s=float(period_s),
@@ -176,55 +191,119 @@ def fit_fourier(
     )
 
 
-def _nested(a: np.ndarray, y: np.ndarray, n_trend: int, criterion: Criterion):
-    """One QR of [trend | harmonics]: the information criterion of every K, and the factors.
+class _Design:
+    """The columns [P0..P8 | cos 2πτ, sin 2πτ, cos 4πτ, ...] of (6) at every sample (harmonics
+    added on demand as the cap grows) and their Householder QR on the kept samples, extended
+    block by block (no Q formed). Every model (degree d, K harmonics) uses the columns 0..d
+    and the first 2K harmonic ones."""
 
-    RSS with the first m columns = RSS(all) + Σ_{j ≥ m} c_j², c = Qᵀy.
-    """
-    n = len(y)
-    cap = (a.shape[1] - n_trend) // 2
-    q, r = np.linalg.qr(a)
-    c = q.T @ y
-    rss_full = np.sum((y - q @ c) ** 2, axis=0)
+    def __init__(self, tau: np.ndarray, y: np.ndarray):
+        self.tau, self.y = tau, y
+        self.a = _basis(tau, MAX_DEGREE, 0)
+        self.keep: np.ndarray | None = None  # the samples of the factorization below
+        self.blocks: list[tuple[int, np.ndarray, np.ndarray]] = []  # (first row, reflectors, τ)
+        self.r, self.z = np.zeros((0, 0)), np.zeros((0, 3))
+
+    def grow(self, harmonics: int) -> None:
+        """Make sure the columns of the first ``harmonics`` harmonics are there."""
+        have = (self.a.shape[1] - N_TREND) // 2
+        if harmonics > have:
+            self.a = np.hstack([self.a, _harmonics(self.tau, have + 1, harmonics)])
+
+    def factor(self, keep: np.ndarray, cap: int) -> tuple[np.ndarray, np.ndarray]:
+        """(R, z): A = QR over the samples ``keep`` for the columns of harmonics 1..≥cap,
+        z = Qᵀy (all rows). R[:p, :p] factors the first p columns, whose residual sums of
+        squares are Σ_{j ≥ p} z_j²."""
+        if self.keep is None or not np.array_equal(keep, self.keep):
+            self.keep, self.blocks = keep.copy(), []
+            self.r, self.z = np.zeros((0, 0)), np.asfortranarray(self.y[keep])
+        self.grow(cap)
+        done, p = self.r.shape[0], N_TREND + 2 * cap
+        if p > done:
+            new = np.asfortranarray(self.a[keep, done:p])
+            lwork = 64 * (p - done + 3)
+            for start, v, tau in self.blocks:  # apply the earlier reflectors, then factor
+                new[start:] = _ormqr(b"L", b"T", v, tau, new[start:], lwork)[0]
+            v, tau = _geqrf(new[done:], lwork=lwork)[:2]
+            self.z[done:] = _ormqr(b"L", b"T", v, tau, self.z[done:], lwork)[0]
+            r = np.zeros((p, p))
+            r[:done, :done], r[:done, done:], r[done:, done:] = self.r, new[:done], v[: p - done]
+            self.r = np.triu(r)
+            self.blocks.append((done, v, tau))
+        return self.r, self.z
+
+    @staticmethod
+    def columns(degree: int, harmonics: int) -> np.ndarray:
+        """Column indices of the model (degree, harmonics)."""
+        return np.concatenate([np.arange(degree + 1), N_TREND + np.arange(2 * harmonics)])
+
+    def evaluate(self, degrees, harmonics, coefficients) -> np.ndarray:
+        """f_i at every sample, (M, 3)."""
+        out = np.empty((self.tau.size, 3))
+        for i, (d, k, coef) in enumerate(zip(degrees, harmonics, coefficients, strict=True)):
+            out[:, i] = self.a[:, : d + 1] @ coef[: d + 1]
+            out[:, i] += self.a[:, N_TREND : N_TREND + 2 * k] @ coef[d + 1 :]
+        return out
+
+
+def _nested(r: np.ndarray, z: np.ndarray, degree: int, cap: int, criterion: Criterion):
+    """The information criterion of every K = 0..cap for one trend degree, from the QR
+    (R, z = Qᵀy) of [P0..P8 | harmonics 1..≥cap] (``_Design.factor``).
+
+    Dropping the trend columns above ``degree`` leaves R[:p, cols] banded below the diagonal;
+    re-triangularizing it with z[:p] appended gives the factor R_d of the model and c = Q_dᵀy,
+    and RSS with the first m columns = RSS(all) + Σ_{j ≥ m} c_j² as in one QR of that model."""
+    n = z.shape[0]
+    p = N_TREND + 2 * cap
+    cols = _Design.columns(degree, cap)
+    rest = np.sum(z[p:] ** 2, axis=0)  # residual of the first p columns
+    rd = np.linalg.qr(np.hstack([r[:p, cols], z[:p]]), mode="r")
+    n_cols = cols.size
+    c = rd[:n_cols, n_cols:]
+    rss_full = rest + np.sum(rd[n_cols:, n_cols:] ** 2, axis=0)
     tail = np.cumsum((c**2)[::-1], axis=0)[::-1]
-    m = n_trend + 2 * np.arange(cap + 1)
+    m = degree + 1 + 2 * np.arange(cap + 1)
     rss = rss_full + np.vstack([tail[m[:-1]], np.zeros((1, 3))])
     penalty = np.log(n) if criterion == "bic" else 2.0
     ic = n * np.log(np.maximum(rss, 1e-300) / n) + m[:, None] * penalty
-    return ic, rss, r, c
+    return ic, rss, rd[:n_cols, :n_cols], c
 
 
-def _fit_ic(tau: np.ndarray, y: np.ndarray, max_harmonics: int, criterion: Criterion):
-    """Trend degree and number of harmonics per component by the information criterion.
+def _fit_ic(
+    design: _Design, keep: np.ndarray, max_harmonics: int, criterion: Criterion, hint: int = 0
+):
+    """Trend degree and number of harmonics per component by the information criterion, on the
+    samples ``keep``; also returns the final harmonic cap.
 
     The harmonic cap doubles (from 32) with the lowest trend degree until the best K stays
-    below ¾ of it; then one QR per trend degree at that cap gives every (degree, K).
-    """
-    n = tau.size
+    below ¾ of it. One Householder QR of [trend up to degree 8 | harmonics | y] at the largest
+    cap needed (first tried at ``hint``, the previous round's cap) serves every smaller cap
+    (leading block) and, re-triangularized without the higher trend columns, every
+    (degree, K)."""
+    n = int(keep.sum())
     limit = max(0, min(max_harmonics, (n - MAX_DEGREE - 1) // 2 - 1))
     cap = min(limit, 32)
+    design.factor(keep, max(cap, min(limit, hint)))  # one block if the cap is as before
     while True:
-        ic, *_ = _nested(_basis(tau, MIN_DEGREE, cap), y, MIN_DEGREE + 1, criterion)
+        r, z = design.factor(keep, cap)
+        ic, *_ = _nested(r, z, MIN_DEGREE, cap, criterion)
         if cap >= limit or np.argmin(ic, axis=0).max() < 0.75 * cap:
             break
         cap = min(2 * cap, limit)
-    full = _basis(tau, MAX_DEGREE, cap)
-    harmonic_cols = np.arange(MAX_DEGREE + 1, full.shape[1])
     best = [(np.inf, 0, 0, None, 0.0)] * 3  # (criterion, degree, K, coefficients, rms)
     for degree in range(MIN_DEGREE, MAX_DEGREE + 1):
-        n_trend = degree + 1
-        cols = np.concatenate([np.arange(n_trend), harmonic_cols])
-        ic, rss, r, c = _nested(full[:, cols], y, n_trend, criterion)
+        ic, rss, rd, c = _nested(r, z, degree, cap, criterion)
         k_best = np.argmin(ic, axis=0)
         for i in range(3):
             k = int(k_best[i])
             if ic[k, i] < best[i][0]:
-                mi = n_trend + 2 * k
-                coef = np.linalg.solve(r[:mi, :mi], c[:mi, i])
+                mi = degree + 1 + 2 * k
+                coef = solve_triangular(rd[:mi, :mi], c[:mi, i], check_finite=False)
                 best[i] = (ic[k, i], degree, k, coef, np.sqrt(rss[k, i] / max(n - mi, 1)))
     degrees = np.array([b[1] for b in best])
     harmonics = np.array([b[2] for b in best])
-    return degrees, harmonics, tuple(b[3] for b in best), np.array([b[4] for b in best])
+    coefficients = tuple(b[3] for b in best)
+    return degrees, harmonics, coefficients, np.array([b[4] for b in best]), cap
 
 
 def pseudo_measurements(

@@ -119,3 +119,51 @@ def test_bad_input_is_named():
         pseudo_measurements(t, h)
     with pytest.raises(ValueError, match="strictly increasing"):
         pseudo_measurements(t[::-1], np.zeros((100, 3)))
+
+
+def _bic(tau, y, degree, harmonics):
+    """BIC of the model (degree, harmonics) from a direct numpy least-squares fit, and the
+    coefficients."""
+    a = _lstsq_basis(tau, degree, harmonics)
+    coef, *_ = np.linalg.lstsq(a, y, rcond=None)
+    rss = np.sum((y - a @ coef) ** 2)
+    n = y.size
+    return n * np.log(rss / n) + a.shape[1] * np.log(n), coef
+
+
+def _lstsq_basis(tau, degree, harmonics):
+    """[P0..P_degree (x = 2τ − 1) | cos 2πkτ, sin 2πkτ for k = 1..harmonics], built here."""
+    legendre = np.polynomial.legendre.legvander(2 * tau - 1, degree)
+    k = np.arange(1, harmonics + 1)
+    cs = np.stack([np.cos(2 * np.pi * np.outer(tau, k)), np.sin(2 * np.pi * np.outer(tau, k))], 2)
+    return np.hstack([legendre, cs.reshape(tau.size, -1)])
+
+
+def test_orders_and_values_match_a_direct_lstsq_fit():
+    """The chosen (degree, K) minimizes BIC among its neighbours (every degree 2..8, K ± 2),
+    each fitted by numpy.linalg.lstsq on the kept samples, and the pseudo-measurements are
+    that fit's values on the grid."""
+    rng = np.random.default_rng(21)
+    s = _times(rng)
+    h = _harmonic_truth(s) + rng.normal(0.0, SIGMA, (s.size, 3))
+    spikes = rng.choice(np.arange(50, s.size - 50), size=4, replace=False)
+    h[spikes, 0] -= 4000.0
+    t = add_seconds(T0, s)
+    pm = pseudo_measurements(t, h, end=add_seconds(T0, PERIOD))
+    keep = np.all(np.abs(h - pm.fit(t)) <= 5.0 * pm.rms, axis=1)  # the fit's final clip
+    assert keep.sum() == pm.fit.n_used and not keep[spikes].any()
+    tau, tau_grid = s[keep] / PERIOD, seconds_since(pm.t, T0) / PERIOD
+    for i in range(3):
+        d, k = int(pm.fit.degrees[i]), int(pm.fit.harmonics[i])
+        chosen, coef = _bic(tau, h[keep, i], d, k)
+        others = [
+            _bic(tau, h[keep, i], dd, kk)[0]
+            for dd in range(2, 9)
+            for kk in range(max(0, k - 2), k + 3)
+            if (dd, kk) != (d, k)
+        ]
+        assert chosen < min(others)
+        reference = _lstsq_basis(tau_grid, d, k) @ coef
+        assert np.max(np.abs(pm.h[:, i] - reference)) < 1e-6
+        resid = h[keep, i] - _lstsq_basis(tau, d, k) @ coef
+        assert abs(pm.rms[i] - np.sqrt(resid @ resid / (keep.sum() - coef.size))) < 1e-6
