@@ -273,6 +273,19 @@ def rotvec_to_quat(phi) -> np.ndarray:
     return np.concatenate([np.cos(half), phi * scale], axis=-1)
 
 
+def rotation_between(a, b) -> np.ndarray:
+    """The smallest rotation matrix R with R @ a = b, for unit vectors a and b (3,)."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    axis = np.cross(a, b)
+    s, c = np.linalg.norm(axis), float(a @ b)
+    if s < 1e-12:
+        if c > 0:
+            return np.eye(3)
+        perp = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
+        return rotvec_to_matrix(np.pi * perp / np.linalg.norm(perp))
+    return rotvec_to_matrix(axis / s * np.arctan2(s, c))
+
+
 def rotation_angle_between(m1, m2) -> np.ndarray:
     """Angle (rad) of the rotation m1ᵀ m2: the attitude error between two attitude matrices."""
     r = np.einsum("...ji,...jk->...ik", m1, m2)

@@ -30,7 +30,7 @@ import numpy as np
 
 from . import models
 from .constants import OMEGA_EARTH
-from .frames import angles_from_matrix, rotvec_to_matrix, skew
+from .frames import angles_from_matrix, rotation_between, rotvec_to_matrix, skew
 
 _EZ = np.array([0.0, 0.0, 1.0])
 
@@ -260,18 +260,6 @@ def _angle_jacobian(g0: np.ndarray, eps: float = 1e-6) -> np.ndarray:
     return out / (2 * eps)
 
 
-def _align(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """A rotation taking unit vector a to unit vector b."""
-    axis = np.cross(a, b)
-    s, c = np.linalg.norm(axis), float(a @ b)
-    if s < 1e-12:
-        if c > 0:
-            return np.eye(3)
-        perp = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
-        return rotvec_to_matrix(np.pi * perp / np.linalg.norm(perp))
-    return rotvec_to_matrix(axis / s * np.arctan2(s, c))
-
-
 def coarse_search(
     model,
     env,
@@ -298,7 +286,7 @@ def coarse_search(
     )
     h0 = h[0]
     h_unit, field_unit = h0 / np.linalg.norm(h0), field / np.linalg.norm(field)
-    base = _align(h_unit, field_unit)  # base @ h_unit = field_unit
+    base = rotation_between(h_unit, field_unit)  # base @ h_unit = field_unit
     window = t_grid[t_grid <= t_grid[0] + window_s]
     hw = h[: len(window)]
     params = np.zeros(model.n_params)

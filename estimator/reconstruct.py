@@ -37,6 +37,7 @@ from .frames import (
     argument_of_latitude,
     matrix_to_quat,
     quat_to_matrix,
+    rotation_between,
     rotvec_to_matrix,
 )
 from .microaccel import drag_term, microacceleration, radial_unit
@@ -165,25 +166,13 @@ def free_axis(model: models.MotionModel) -> np.ndarray:
     return np.array([0.0, 1.0, 0.0])
 
 
-def _align(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """A rotation matrix taking unit vector a to unit vector b."""
-    axis = np.cross(a, b)
-    s, c = np.linalg.norm(axis), float(a @ b)
-    if s < 1e-12:
-        if c > 0:
-            return np.eye(3)
-        perp = np.cross(a, [1.0, 0.0, 0.0] if abs(a[0]) < 0.9 else [0.0, 1.0, 0.0])
-        return rotvec_to_matrix(np.pi * perp / np.linalg.norm(perp))
-    return rotvec_to_matrix(axis / s * np.arctan2(s, c))
-
-
 def nominal_state(model: models.MotionModel, env: Environment) -> tuple[np.ndarray, np.ndarray]:
     """(g0, ω0) of the nominal controlled orientation at env.t0: orbital g = Oᵀ a_nom,
     ω = ω0·u; solar: Ox2 along the Sun (rotation about it arbitrary), ω = 0."""
     if model.kind == "orbital":
         return env.orbital[0].T @ model.nominal, env.omega0 * np.asarray(model.nominal[1])
     if model.kind == "solar":
-        return _align(np.array([0.0, 1.0, 0.0]), env.sun[0]), np.zeros(3)
+        return rotation_between(np.array([0.0, 1.0, 0.0]), env.sun[0]), np.zeros(3)
     raise ValueError(f"the {model.kind} model has no nominal orientation")
 
 

@@ -142,3 +142,17 @@ def test_matrix_to_rotvec_both_branches_against_scipy():
         m = Rotation.from_rotvec(phi).as_matrix()
         np.testing.assert_allclose(frames.matrix_to_rotvec(m), phi, atol=1e-8)
         np.testing.assert_allclose(frames.matrix_to_rotvec(m[7]), phi[7], atol=1e-8)
+
+
+def test_rotation_between_vectors_against_scipy_align():
+    for a, b in [rng.normal(size=(2, 3)) for _ in range(20)] + [
+        (np.array([1.0, 0, 0]), np.array([-1.0, 0, 0])),
+        (np.array([0, 0, 1.0]), np.array([0, 0, 1.0])),
+    ]:
+        a, b = a / np.linalg.norm(a), b / np.linalg.norm(b)
+        r = frames.rotation_between(a, b)
+        np.testing.assert_allclose(r @ a, b, atol=1e-12)
+        np.testing.assert_allclose(r.T @ r, np.eye(3), atol=1e-12)
+        if abs(a @ b) < 0.999:  # the smallest rotation is unique: scipy's align_vectors finds it
+            ref, _ = Rotation.align_vectors([b], [a])
+            np.testing.assert_allclose(r, ref.as_matrix(), atol=1e-9)
