@@ -7,8 +7,13 @@ Gaussian noise; 3 h (≈ 2,200 samples) and 24 h (≈ 17,000 samples), 60 s grid
 the same samples, interval and harmonic limit (as ``pseudo.pseudo_measurements`` computes
 them) and run with one BLAS thread (as ``estimator.pseudo`` does; multithreaded OpenBLAS on
 the shared 2-core machine was 5–20× slower still). Reported: best-of wall times, the ratio,
-whether the chosen (degree, K) agree, and the largest difference of the pseudo-measurements
-on the grid.
+whether the chosen (degree, K) agree, the largest difference of the pseudo-measurements
+on the grid, and for both fits the error against the noise-free signal (max over the interior
+grid points n = 1..N−1 and over the two end points, RMS over the interior).
+
+Truth check (ours only): 24 h of foton-uncontrolled, foton-gyrostat and solar-flywheel
+(``estimator.simulate``, seed 3, 200 nT noise, zero bias) against the noise-free body-frame
+field (IGRF at the orbit position rotated by the true attitude) at the grid points.
 
 Baseline (frozen below, not in the package): the previous ``estimator.pseudo`` fit — the
 harmonic cap doubling with one ``numpy.linalg.qr`` (Q formed) of [trend | harmonics] per cap,
@@ -19,13 +24,17 @@ Run: ``.venv/bin/python -m bench`` (all benches) or ``.venv/bin/python bench/ben
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from estimator import pseudo
+from estimator import pseudo, scenarios
+from estimator.frames import quat_to_matrix
+from estimator.simulate import field_at, greenwich_attitude, run
 from estimator.timescale import add_seconds, seconds_since
+from replay.simulation import orbit_file
 
 T0 = np.datetime64("2007-03-21T12:00:00", "ns")
 STEP = 60.0
@@ -43,11 +52,8 @@ def _rotate(v: np.ndarray, axis: int, angle: np.ndarray) -> np.ndarray:
     return out
 
 
-def _case(hours: float, seed: int = 0):
-    rng = np.random.default_rng(seed)
-    span = hours * 3600.0
-    s = np.cumsum(rng.uniform(1.0, 9.0, size=int(span / 4)))
-    s = np.concatenate([[0.0], s[s < span]])
+def _signal(s: np.ndarray) -> np.ndarray:
+    """The noise-free body-frame signal (nT) at ``s`` seconds from T0."""
     u, e = 2 * np.pi * s / ORBIT_S, 2 * np.pi * s / 86164.0
     b = np.column_stack(
         [
@@ -58,8 +64,24 @@ def _case(hours: float, seed: int = 0):
     )
     for axis, angle in ((2, PRECESSION * s), (0, np.full(s.size, TILT)), (2, SPIN * s)):
         b = _rotate(b, axis, angle)
-    h = b
-    return add_seconds(T0, s), h + rng.normal(0.0, SIGMA, h.shape), span
+    return b
+
+
+def _case(hours: float, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    span = hours * 3600.0
+    s = np.cumsum(rng.uniform(1.0, 9.0, size=int(span / 4)))
+    s = np.concatenate([[0.0], s[s < span]])
+    b = _signal(s)
+    return add_seconds(T0, s), b + rng.normal(0.0, SIGMA, b.shape), span
+
+
+def _errors(h: np.ndarray, truth: np.ndarray) -> str:
+    """max |error| over the interior grid points and over the two ends, RMS over the interior
+    (every component), nT."""
+    e = h - truth
+    inner, ends = np.abs(e[1:-1]).max(), np.abs(e[[0, -1]]).max()
+    return f"{inner:4.0f} {ends:4.0f} {np.sqrt(np.mean(e[1:-1] ** 2)):5.1f}"
 
 
 # ---- baseline: the previous implementation, frozen -------------------------------------------
@@ -163,19 +185,43 @@ def _run(hours: float) -> None:
     same = np.array_equal(d_old, fit.degrees) and np.array_equal(k_old, fit.harmonics)
     grid = add_seconds(T0, STEP * np.arange(round(period / STEP) + 1))
     tau_grid = seconds_since(grid, T0) / period
-    dh = np.abs(fit(grid) - _evaluate_old(d_old, k_old, c_old, tau_grid)).max()
+    ours_h, old_h = fit(grid), _evaluate_old(d_old, k_old, c_old, tau_grid)
+    truth = _signal(seconds_since(grid, T0))
     orders = f"{fit.degrees.tolist()}; {fit.harmonics.tolist()}"
     orders += " same" if same else f" DIFFERENT from {d_old.tolist()}; {k_old.tolist()}"
     print(
         f"{hours:>5.0f}h {t.size:>8d} {ours_s:>7.2f}s {base_s:>8.2f}s "
-        f"{base_s / ours_s:>5.1f}×  {orders}  {dh:.1e} nT"
+        f"{base_s / ours_s:>5.1f}×  {orders}  {np.abs(ours_h - old_h).max():.1e} nT  "
+        f"vs truth: ours {_errors(ours_h, truth)}, previous {_errors(old_h, truth)}"
+    )
+
+
+def _run_simulated(name: str, hours: float = 24.0, seed: int = 3) -> None:
+    sc = scenarios.get(name)
+    sc = dataclasses.replace(sc, magnetometer=dataclasses.replace(sc.magnetometer, bias=(0, 0, 0)))
+    _, _, orbit = orbit_file(sc, hours * 3600.0)
+    sim = run(sc, orbit, hours * 3600.0, seed)
+    h_body = sim.mag @ quat_to_matrix(np.asarray(sc.magnetometer.sensor_to_body, float)).T
+    seconds, pm = _best_of(1, pseudo.pseudo_measurements, sim.mag_t, h_body)
+    g = greenwich_attitude(sim.history, sim.t0, seconds_since(pm.t, sim.t0))
+    truth = np.einsum("nji,nj->ni", g, field_at(orbit, pm.t))
+    orders = f"{pm.fit.degrees.tolist()}; {pm.fit.harmonics.tolist()}"
+    print(
+        f"{name:>18} {hours:.0f}h {sim.mag_t.size:>6d} {seconds:>6.2f}s  {orders}  "
+        f"{_errors(pm.h, truth)}"
     )
 
 
 def main() -> None:
-    print(f"{'case':>6} {'samples':>8} {'ours':>8} {'baseline':>9} {'ratio':>6}  (d; K)  max|Δh|")
+    print(
+        f"{'case':>6} {'samples':>8} {'ours':>8} {'baseline':>9} {'ratio':>6}  (d; K)  max|Δh|  "
+        "vs truth (nT): max interior, max ends, RMS interior"
+    )
     for hours in (3.0, 24.0):
         _run(hours)
+    print(f"{'simulated':>18} span samples  fit  (d; K)  vs truth: max interior, ends, RMS (nT)")
+    for name in ("foton-uncontrolled", "foton-gyrostat", "solar-flywheel"):
+        _run_simulated(name)
 
 
 if __name__ == "__main__":

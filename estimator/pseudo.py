@@ -10,7 +10,8 @@ interval ends), and sampled on the uniform grid t_n = t0 + nT/N, n = 0..N:
 (P_j Legendre polynomials; the paper's series with a trend of degree d_i ≥ 2 added). The trend
 degree d_i ∈ 2..8 and the number of harmonics K_i are chosen per component by the Bayesian
 information criterion n·ln(RSS/n) + (d + 1 + 2K)·ln n over K = 0..K_max, with K_max = T/(2·step)
-(the grid's Nyquist limit); samples further than ``clip`` RMS errors from the
+(the grid's Nyquist limit; the cap on K grows from 32 while the residual's spectrum shows a
+larger K would win); samples further than ``clip`` RMS errors from the
 fit are dropped and the series refitted (a spike must not distort the series). One Householder
 QR of [P0..P8 | harmonics | h] serves every (d_i, K_i) of the three components (``_nested``).
 
@@ -269,25 +270,66 @@ def _nested(r: np.ndarray, z: np.ndarray, degree: int, cap: int, criterion: Crit
     return ic, rss, rd[:n_cols, :n_cols], c
 
 
+def _content_above(
+    design: _Design,
+    keep: np.ndarray,
+    k_best: np.ndarray,
+    rss: np.ndarray,
+    rd: np.ndarray,
+    c: np.ndarray,
+    cap: int,
+    limit: int,
+    penalty: float,
+) -> bool:
+    """Whether some K in cap < K ≤ limit would beat the best K ≤ cap (``k_best``) of the
+    degree-2 fits (``_nested``: rss, rd, c) by the information criterion (``penalty`` per
+    column), the harmonics above the cap taken as orthogonal to the model. (Stopping instead
+    when the best K is well below the cap fails for a fast spin whose body-frame field has no
+    content below the cap: it settles at K = 0.)
+
+    Harmonic k lowers the RSS by ≈ 2|Σ r_j exp(−2πikτ_j)|²/n (r the residual), summed here by
+    an FFT of the residual binned at 1/(16·limit) of the period (phase error ≤ π/16)."""
+    tau, n = design.tau[keep], int(keep.sum())
+    bins = 16 * limit
+    idx = np.rint(tau * bins).astype(int) % bins
+    k = np.arange(cap + 1, limit + 1)
+    for i in range(3):
+        kb = int(k_best[i])
+        m = MIN_DEGREE + 1 + 2 * kb
+        coef = solve_triangular(rd[:m, :m], c[:m, i], check_finite=False)
+        resid = design.y[keep, i] - design.a[np.ix_(keep, _Design.columns(MIN_DEGREE, kb))] @ coef
+        spectrum = np.fft.rfft(np.bincount(idx, weights=resid, minlength=bins))[k]
+        rss_k = rss[cap, i] - np.cumsum(2.0 * np.abs(spectrum) ** 2 / n)
+        gain = n * np.log(np.maximum(rss_k, 1e-300) / rss[kb, i]) + 2 * (k - kb) * penalty
+        if np.any(gain < 0):
+            return True
+    return False
+
+
 def _fit_ic(
     design: _Design, keep: np.ndarray, max_harmonics: int, criterion: Criterion, hint: int = 0
 ):
     """Trend degree and number of harmonics per component by the information criterion, on the
     samples ``keep``; also returns the final harmonic cap.
 
-    The harmonic cap doubles (from 32) with the lowest trend degree until the best K stays
-    below ¾ of it. One Householder QR of [trend up to degree 8 | harmonics | y] at the largest
-    cap needed (first tried at ``hint``, the previous round's cap) serves every smaller cap
-    (leading block) and, re-triangularized without the higher trend columns, every
+    The harmonic cap doubles (from 32) until, for the lowest trend degree, no K above it up to
+    the limit would beat the best K ≤ cap by the criterion (``_content_above``: the residual's
+    spectrum beyond the cap). One Householder QR of [trend up to degree 8 | harmonics | y] at
+    the largest cap needed (first tried at ``hint``, the previous round's cap) serves every
+    smaller cap (leading block) and, re-triangularized without the higher trend columns, every
     (degree, K)."""
     n = int(keep.sum())
     limit = max(0, min(max_harmonics, (n - MAX_DEGREE - 1) // 2 - 1))
     cap = min(limit, 32)
+    penalty = np.log(n) if criterion == "bic" else 2.0
     design.factor(keep, max(cap, min(limit, hint)))  # one block if the cap is as before
     while True:
         r, z = design.factor(keep, cap)
-        ic, *_ = _nested(r, z, MIN_DEGREE, cap, criterion)
-        if cap >= limit or np.argmin(ic, axis=0).max() < 0.75 * cap:
+        ic, rss, rd, c = _nested(r, z, MIN_DEGREE, cap, criterion)
+        k_best = np.argmin(ic, axis=0)
+        if cap >= limit or not _content_above(
+            design, keep, k_best, rss, rd, c, cap, limit, penalty
+        ):
             break
         cap = min(2 * cap, limit)
     best = [(np.inf, 0, 0, None, 0.0)] * 3  # (criterion, degree, K, coefficients, rms)
