@@ -226,7 +226,7 @@ def _check_inputs(
     npar = model.n_params
     n = tangent_size(model)
     if np.shape(params0) != (npar,):
-        what = "p then q" if model.kind == "gyrostat" else ("p" if npar == 3 else "ε")
+        what = {"gyrostat": "p then q", "uncontrolled": "p"}.get(model.kind, "ε")
         raise ValueError(
             f"params0: expected shape ({npar},) (the {model.kind} model has {npar} parameters, "
             f"{what}), got {np.shape(params0)}"

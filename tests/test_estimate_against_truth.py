@@ -8,6 +8,7 @@ figures of docs/estimate.md.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -145,6 +146,12 @@ def test_foton_uncontrolled_lsq_and_ekf_agree(workdir):
     agree = np.degrees(np.sqrt(np.mean(frames.rotation_angle_between(g_lsq, g_ekf) ** 2)))
     print(f"foton-uncontrolled: LSQ vs EKF + smoother RMS {agree:.4f} deg")
     assert agree <= 0.1
+    # no rotors in the truth: the fit's q is not significant and the filter runs (3)
+    flight = read_flight(workdir / "foton-uncontrolled-ekf.mcap")
+    summary = flight.metadata["estimate_summary"]
+    assert summary["model"] == "uncontrolled"
+    assert max(json.loads(summary["lsq_q_over_sigma"])) <= 3.0
+    assert "q1" not in flight.tables["/estimate/smoothed"].columns
 
 
 def test_foton_gyrostat_lsq_and_ekf_agree_and_find_q(workdir):

@@ -184,6 +184,9 @@ def test_bad_inputs_are_refused_with_the_field_named():
     gyrostat = MotionModel("gyrostat", lam=0.8, mu=-0.3)
     with pytest.raises(ValueError, match="6 parameters"):
         ekf_smoother(gyrostat, case.env, case.t, case.h, *case.prior, case.noise)
+    generic = MotionModel("generic", lam=0.8, mu=-0.3)
+    with pytest.raises(ValueError, match=r"3 parameters, ε\), got \(6,\)"):
+        ekf_smoother(generic, case.env, case.t, case.h, g0, w0, np.zeros(6), d0, cov0, NOISE)
 
 
 def test_backward_jacobian_form_survives_a_poor_forward_linearization():
