@@ -183,6 +183,12 @@ def tangent_size(model: MotionModel) -> int:
     return 9 + model.n_params
 
 
+def param_slices(n_params: int, first: int) -> tuple[slice, slice]:
+    """Slices of the parameters and of Δ in a vector whose parameters start at ``first``:
+    3 in x = (ω, params, Δ), 6 in the tangent state (δθ, ω, params, Δ)."""
+    return slice(first, first + n_params), slice(first + n_params, first + n_params + 3)
+
+
 def measurement_jacobian(
     g: np.ndarray, field: np.ndarray, n_state: int = N_STATE
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -274,7 +280,7 @@ def ekf(
     field = field_at_grid(env, t_grid)
     npar = model.n_params
     n_st = tangent_size(model)
-    pa, bi = slice(3, 3 + npar), slice(3 + npar, 6 + npar)  # in x = (ω, params, Δ)
+    pa, bi = param_slices(npar, 3)  # in x = (ω, params, Δ)
     eye = np.eye(n_st)
     L = noise.process_noise(npar)
     R = noise.measurement_noise()
@@ -371,7 +377,7 @@ def smooth(
             f"model {npar}"
         )
     n_st = tangent_size(model)
-    pa, bi = slice(3, 3 + npar), slice(3 + npar, 6 + npar)  # in x = (ω, params, Δ)
+    pa, bi = param_slices(npar, 3)  # in x = (ω, params, Δ)
     eye = np.eye(n_st)
     L = noise.process_noise(npar)
     t = filtered.t

@@ -27,6 +27,7 @@ from .kalman import (
     _reset_jacobian,
     _residuals,
     field_at_grid,
+    param_slices,
     tangent_size,
 )
 from .models import MotionModel, flow
@@ -44,8 +45,7 @@ class _TangentModel:
         scale: np.ndarray,
     ) -> None:
         self.model, self.env, self.t, self.field, self.scale = model, env, t_grid, field, scale
-        npar = model.n_params
-        self.pa, self.bi = slice(6, 6 + npar), slice(6 + npar, 9 + npar)  # in the tangent state
+        self.pa, self.bi = param_slices(model.n_params, 6)  # in the tangent state
         self.refs = np.empty((len(t_grid), 3, 3))  # R_n: attitude of the δθ = 0 state
         self.targets = np.empty_like(self.refs)  # frame of the sigma points propagated to n
         self.node = 0  # node of the measurement being processed by hx
@@ -171,7 +171,7 @@ def _result(
     """KalmanResult from filterpy's scaled tangent states about the references ``refs``."""
     x = xs * scale
     n_st = x.shape[1]
-    pa, bi = slice(6, 6 + npar), slice(6 + npar, 9 + npar)
+    pa, bi = param_slices(npar, 6)
     g = refs @ rotvec_to_matrix(x[:, 0:3])
     reset = np.stack([_reset_jacobian(d, n_st) for d in x[:, 0:3]])
     cov = ps * np.outer(scale, scale)
