@@ -195,6 +195,30 @@ def test_blueprint_present(written):
         assert origin in origins, origin
 
 
+def test_blueprint_plots_open_on_the_whole_segment_paused(written):
+    """Every time-series view's x range is the segment (absolute ns from the scene's own
+    datetime64 grid) and the time panel starts paused (Rerun's PlayState enum)."""
+    scene, path, _ = written
+    reader = RrdReader(path)
+    (blueprint,) = reader.blueprints()
+    ranges, play, views = [], [], 0
+    for chunk in reader.stream(store=blueprint):
+        batch = chunk.to_record_batch()
+        if "TimeAxis:view_range" in batch.schema.names:
+            ranges += [x[0] for x in batch.column("TimeAxis:view_range").to_pylist()]
+        if "TimePanelBlueprint:play_state" in batch.schema.names:
+            play += [x[0] for x in batch.column("TimePanelBlueprint:play_state").to_pylist()]
+        if "ViewBlueprint:class_identifier" in batch.schema.names:
+            views += sum(
+                x[0] == "TimeSeries"
+                for x in batch.column("ViewBlueprint:class_identifier").to_pylist()
+            )
+    whole = {"start": int(scene.t[0].astype("int64")), "end": int(scene.t[-1].astype("int64"))}
+    assert views > 10 and len(ranges) == views
+    assert all(r == whole for r in ranges)
+    assert play == [rr.blueprint.components.PlayState.Paused.value]
+
+
 def _compare(a: Path, b: Path) -> int:
     rerun = Path(sys.executable).with_name("rerun")
     return subprocess.run(
