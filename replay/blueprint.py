@@ -39,6 +39,11 @@ def default_blueprint(scene: ReplayScene) -> rrb.Blueprint:
     delta = "δ" if scene.model == "orbital" else "δ′"
     k_title = "p (m/kg)" if k == "p" else "ε (s⁻²)"
     axis_x = _whole_segment(scene)
+    gyrostat = (
+        [_plot("plots/gyrostat_q", "q of model (2) (s⁻¹) ±1σ", axis_x)]
+        if scene.gyrostat_q is not None
+        else []
+    )
     micro = [
         _plot(f"plots/microaccel/{point}", f"Microacceleration b at {point} (m/s²)", axis_x)
         for point in scene.microaccel
@@ -69,6 +74,7 @@ def default_blueprint(scene: ReplayScene) -> rrb.Blueprint:
                 ),
                 rrb.Vertical(
                     _plot("plots/parameters", f"{k_title} ±1σ", axis_x),
+                    *gyrostat,
                     _plot("plots/bias", "Δ (nT) ±1σ", axis_x),
                     name="Parameters",
                 ),

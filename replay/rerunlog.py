@@ -280,6 +280,10 @@ def _log_plots(rec: rr.RecordingStream, scene: ReplayScene) -> None:
         rec, "plots/parameters/estimate", t, scene.k, [f"{k}{i}" for i in AXES], RGB, step=True
     )
     _band(rec, "plots/parameters", t, scene.k, scene.sig_k, k, step=True)
+    if scene.gyrostat_q is not None:
+        q = scene.gyrostat_q
+        _scalars(rec, "plots/gyrostat_q/estimate", t, q, [f"q{i}" for i in AXES], RGB, step=True)
+        _band(rec, "plots/gyrostat_q", t, q, scene.sig_gyrostat_q, "q", step=True)
     ends = t[[0, -1]]
     if scene.k_lsq is not None:
         _scalars(

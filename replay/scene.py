@@ -112,6 +112,9 @@ class ReplayScene:
     """p* of the least-squares fit (7) that started the filter (uncontrolled model), (3,)."""
     bias_lsq: np.ndarray | None = None
     """Δ* of the least-squares fit (7), (3,) nT."""
+    gyrostat_q: np.ndarray | None = None
+    """q (s⁻¹) of model (2) on the grid when the estimate used the gyrostat, (N,3)."""
+    sig_gyrostat_q: np.ndarray | None = None
 
     @property
     def k_name(self) -> str:
@@ -253,6 +256,10 @@ def scene_from_flight(
             if all(c in flight.tables[topic].columns for c in sig):
                 sig_microaccel[point] = _on_grid(flight, topic, sig, t)
     summary = flight.metadata.get("estimate_summary", {})
+    gyrostat_q = sig_gyrostat_q = None
+    q_names = ["q1", "q2", "q3", "sig_q1", "sig_q2", "sig_q3"]
+    if all(c in flight.tables[state_topic].columns for c in q_names):
+        gyrostat_q, sig_gyrostat_q = np.split(_columns(flight, state_topic, q_names)[1], 2, axis=1)
     scene = ReplayScene(
         **context,
         q=q,
@@ -277,6 +284,8 @@ def scene_from_flight(
         truth=truth,
         k_lsq=_summary_vector(summary, "lsq_params"),
         bias_lsq=_summary_vector(summary, "lsq_bias_nT"),
+        gyrostat_q=gyrostat_q,
+        sig_gyrostat_q=sig_gyrostat_q,
     )
     scene.check()
     return scene

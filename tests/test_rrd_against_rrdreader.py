@@ -167,6 +167,32 @@ def test_scalar_values(written):
     np.testing.assert_allclose(error[:, 1:], 0.0, atol=1e-6)
 
 
+def test_gyrostat_q_plotted_only_when_estimated(written, tmp_path):
+    scene, _, chunks = written
+    assert not any(key.startswith("/plots/gyrostat_q") for key in chunks)
+    q = np.tile([1.85e-4, 2.22e-4, -1.11e-4], (len(scene), 1))
+    sig = np.full_like(q, 2e-7)
+    path = write_rrd(replace(scene, gyrostat_q=q, sig_gyrostat_q=sig), tmp_path / "q.rrd")
+    q_chunks: dict[str, list] = {}
+    for chunk in RrdReader(path).stream():
+        q_chunks.setdefault(chunk.entity_path, []).append(chunk.to_record_batch())
+    np.testing.assert_array_equal(
+        _column(q_chunks, "/plots/gyrostat_q/estimate", "Scalars:scalars"), q
+    )
+    np.testing.assert_array_equal(
+        _column(q_chunks, "/plots/gyrostat_q/minus_sigma", "Scalars:scalars"), q - sig
+    )
+    reader = RrdReader(path)
+    (blueprint,) = reader.blueprints()
+    origins = {
+        str(x[0])
+        for chunk in reader.stream(store=blueprint)
+        if "ViewBlueprint:space_origin" in (batch := chunk.to_record_batch()).schema.names
+        for x in batch.column("ViewBlueprint:space_origin").to_pylist()
+    }
+    assert "plots/gyrostat_q" in origins
+
+
 def test_blueprint_present(written):
     _, path, _ = written
     reader = RrdReader(path)
