@@ -59,6 +59,18 @@ def example(tmp_path_factory):
     return path, write_example(path)
 
 
+def _official_count_before_cut(path) -> int:
+    """Messages the official non-seeking reader yields from a truncated file before it fails."""
+    count = 0
+    with open(path, "rb") as f:
+        try:
+            for _ in NonSeekingReader(f).iter_messages(log_time_order=False):
+                count += 1
+        except (struct.error, McapError):  # the official reader fails at the cut
+            pass
+    return count
+
+
 def test_official_reader_decodes_everything(example):
     path, ref = example
     with open(path, "rb") as f:
@@ -187,13 +199,7 @@ def test_truncated_file_error_and_recovery(tmp_path, example):
     assert str(cut) in str(info.value) and "truncated" in str(info.value)
     assert "recover" in str(info.value)
     # the official non-seeking reader yields the messages of the complete chunks, then fails
-    official = 0
-    with open(cut, "rb") as f:
-        try:
-            for _ in NonSeekingReader(f).iter_messages(log_time_order=False):
-                official += 1
-        except (struct.error, McapError):  # the official reader fails at the cut
-            pass
+    official = _official_count_before_cut(cut)
     flight = read_flight(cut, recover=True)
     n = len(flight.mag)
     assert flight.recovered == n + (0 if flight.gyro is None else len(flight.gyro))
@@ -287,13 +293,7 @@ def test_truncated_file_of_another_writer(tmp_path, example):
     data = other.read_bytes()
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[: len(data) * 2 // 3])
-    official = 0
-    with open(cut, "rb") as f:
-        try:
-            for _ in NonSeekingReader(f).iter_messages(log_time_order=False):
-                official += 1
-        except (struct.error, McapError):  # the official reader fails at the cut
-            pass
+    official = _official_count_before_cut(cut)
     flight = read_flight(cut, recover=True)
     n = len(flight.mag)
     assert 0 < official <= n < len(t) and flight.recovered == n
