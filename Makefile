@@ -26,7 +26,7 @@ bench: $(STAMP)
 	$(BIN)/python -m bench
 
 samples: $(STAMP)
-	$(BIN)/python -m replay.samples
+	$(BIN)/python -m replay.commands.samples
 
 clean:
 	rm -rf $(VENV) out

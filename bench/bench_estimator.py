@@ -1,7 +1,7 @@
 """Speed of the EKF (12) + smoother (13), and a first-draft baseline in the same run.
 
 Cases (synthetic: analytic circular orbit and dipole field, truth from ``models.flow`` with
-200 nT noise on h; the environment at dt = step/6 as in ``estimator.reconstruct``):
+200 nT noise on h; the environment at dt = step/6 as in ``estimator.estimation.pipeline``):
 3 h at a 60 s grid (180 steps) and 24 h at a 10 s grid (8640 steps), uncontrolled model (3)
 and solar model (5). Reported: best-of wall times, the 24 h / 3 h ratio per step (cost linear
 in N ⇒ ≈ 1), peak traced memory of the 24 h run (tracemalloc, separate run), and the time of
@@ -21,17 +21,17 @@ import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 from scipy.integrate import solve_ivp
 
-from estimator.constants import OMEGA_EARTH
-from estimator.environment import circular_environment
-from estimator.frames import (
+from estimator.astro.constants import OMEGA_EARTH
+from estimator.astro.frames import (
     angles_from_matrix,
     matrix_from_angles,
     rotation_angle_between,
     rotvec_to_matrix,
     skew,
 )
-from estimator.kalman import NoiseSettings, ekf, ekf_smoother, field_at_grid
-from estimator.models import MotionModel, angular_acceleration, flow
+from estimator.dynamics.models import MotionModel, angular_acceleration, flow
+from estimator.environment.grid import circular_environment
+from estimator.estimation.kalman import NoiseSettings, ekf, ekf_smoother, field_at_grid
 
 T0 = "2007-03-21T12:00:00"
 SIGMA_H = 200.0

@@ -22,9 +22,9 @@ from foxglove import messages as fgm
 from mcap.reader import make_reader
 from mcap_protobuf.writer import Writer as ProtobufWriter
 
-from replay.convert import run_convert
-from replay.mcapio import FlightWriter, _message_class, read_flight
-from replay.rawlogs import write_csv
+from replay.commands.convert import run_convert
+from replay.formats.rawlogs import write_csv
+from replay.mcapfile.mcapio import FlightWriter, _message_class, read_flight
 
 SAMPLES = 1_000_000
 BASELINE = 100_000

@@ -2,7 +2,8 @@
 
 Case (synthetic: analytic circular orbit at 280 km and dipole field; truth from
 ``models.propagate`` of model (3) with 200 nT noise and constant biases on the pseudo-
-measurements; environment at dt = step/6 as in ``estimator.reconstruct``): 3 h at a 60 s grid,
+measurements; environment at dt = step/6 as in ``estimator.estimation.pipeline``): 3 h at a 60 s
+grid,
 z = (attitude, ω, p), dim 9. Reported: best-of wall times of ``lsq.gauss_newton`` from a
 start 1°, 4e-6 rad/s in ω and 10 % in p off the truth (inside the basin
 of convergence over 3 h), of ``lsq.solve`` with no prior attitude (coarse search +
@@ -24,17 +25,17 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import least_squares
 
-from estimator import lsq
-from estimator.constants import OMEGA_EARTH
-from estimator.environment import circular_environment
-from estimator.frames import (
+from estimator.astro.constants import OMEGA_EARTH
+from estimator.astro.frames import (
     angles_from_matrix,
     matrix_from_angles,
     rotation_angle_between,
     rotvec_to_matrix,
     skew,
 )
-from estimator.models import MotionModel, angular_acceleration, propagate
+from estimator.dynamics.models import MotionModel, angular_acceleration, propagate
+from estimator.environment.grid import circular_environment
+from estimator.estimation import lsq
 
 T0 = "2007-03-21T12:00:00"
 HOURS, STEP = 3.0, 60.0

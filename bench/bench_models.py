@@ -1,4 +1,5 @@
-"""Speed of estimator.models: RK steps with Jacobian and EKF/smoother-like phase_step loops.
+"""Speed of estimator.dynamics.models: RK steps with Jacobian and EKF/smoother-like phase_step
+loops.
 
 Run: ``.venv/bin/python bench/bench_models.py`` (numba kernels are compiled/cached first).
 """
@@ -10,9 +11,9 @@ import time
 
 import numpy as np
 
-from estimator.environment import circular_environment
-from estimator.frames import rotvec_to_matrix
-from estimator.models import MotionModel, flow, phase_step, propagate
+from estimator.astro.frames import rotvec_to_matrix
+from estimator.dynamics.models import MotionModel, flow, phase_step, propagate
+from estimator.environment.grid import circular_environment
 
 T0 = "2007-03-21T12:00:00"
 G0 = rotvec_to_matrix(np.array([0.4, -1.1, 0.7]))

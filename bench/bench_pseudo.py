@@ -5,17 +5,18 @@ Cases (synthetic, exactly reproducible): a body spinning at 0.005 rad/s about an
 orbit (92 min) and the Earth's rotation, sampled 1–9 s apart (≈ 5 s on average) with 200 nT
 Gaussian noise; 3 h (≈ 2,200 samples) and 24 h (≈ 17,000 samples), 60 s grid. Both fits get
 the same samples, interval and harmonic limit (as ``pseudo.pseudo_measurements`` computes
-them) and run with one BLAS thread (as ``estimator.pseudo`` does; multithreaded OpenBLAS on
+them) and run with one BLAS thread (as ``estimator.estimation.pseudo`` does; multithreaded
+OpenBLAS on
 the shared 2-core machine was 5–20× slower still). Reported: best-of wall times, the ratio,
 whether the chosen (degree, K) agree, the largest difference of the pseudo-measurements
 on the grid, and for both fits the error against the noise-free signal (max over the interior
 grid points n = 1..N−1 and over the two end points, RMS over the interior).
 
 Truth check (ours only): 24 h of foton-uncontrolled, foton-gyrostat and solar-flywheel
-(``estimator.simulate``, seed 3, 200 nT noise, zero bias) against the noise-free body-frame
+(``simulator.simulate``, seed 3, 200 nT noise, zero bias) against the noise-free body-frame
 field (IGRF at the orbit position rotated by the true attitude) at the grid points.
 
-Baseline (frozen below, not in the package): the previous ``estimator.pseudo`` fit — the
+Baseline (frozen below, not in the package): the previous ``estimator.estimation.pseudo`` fit — the
 harmonic cap doubling with one ``numpy.linalg.qr`` (Q formed) of [trend | harmonics] per cap,
 then one QR per trend degree 2..8, each spike-clipping round starting over.
 
@@ -30,11 +31,12 @@ import time
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from estimator import pseudo, scenarios
-from estimator.frames import quat_to_matrix
-from estimator.simulate import field_at, greenwich_attitude, run
-from estimator.timescale import add_seconds, seconds_since
-from replay.simulation import orbit_file
+from estimator.astro.frames import quat_to_matrix
+from estimator.astro.timescale import add_seconds, seconds_since
+from estimator.estimation import pseudo
+from replay.commands.simulate import orbit_file
+from simulator import scenarios
+from simulator.simulate import field_at, greenwich_attitude, run
 
 T0 = np.datetime64("2007-03-21T12:00:00", "ns")
 STEP = 60.0

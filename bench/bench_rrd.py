@@ -1,6 +1,6 @@
 """Benchmark: a 24 h segment to .rrd (target ≤ 2 s), against per-row logging in the same run.
 
-The segment is ``replay.scene.example_scene``: 8640 grid points at 10 s and 17,280 raw
+The segment is ``replay.viz.scene.example_scene``: 8640 grid points at 10 s and 17,280 raw
 magnetometer samples (one every 5 s), written to .rrd directly and through an estimate MCAP
 (read back as ``replay rrd`` does). The baseline logs the same kinds of entities one row at a
 time (``set_time`` + ``log``) on a subset of the grid and is extrapolated linearly.
@@ -17,9 +17,9 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
-from replay.mcapio import FlightWriter, OrbitSamples, orbit_columns, read_flight
-from replay.rerunlog import TIMELINE, new_recording, write_rrd
-from replay.scene import ReplayScene, example_scene, scene_from_flight
+from replay.mcapfile.mcapio import FlightWriter, OrbitSamples, orbit_columns, read_flight
+from replay.viz.rerunlog import TIMELINE, new_recording, write_rrd
+from replay.viz.scene import ReplayScene, example_scene, scene_from_flight
 
 GRID_POINTS = 8640
 STEP_S = 10.0

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from . import __version__
+from replay import __version__
 
 app = typer.Typer(
     help="Replay a spacecraft flight segment: telemetry → MCAP → attitude estimate → Rerun.",
@@ -29,20 +29,20 @@ def main(
 
 
 # Subcommands: one line each, ``app.command("name")(module.function)``.
-from replay import view  # noqa: E402
+from replay.commands import view  # noqa: E402
 
 app.command("rrd")(view.rrd)
 app.command("view")(view.view)
-from replay import simulation  # noqa: E402
+from replay.commands import simulate as simulation  # noqa: E402
 
 app.command("simulate")(simulation.simulate)
-from replay import convert, export  # noqa: E402
+from replay.commands import convert, export  # noqa: E402
 
 app.command("convert")(convert.convert)
 app.command("export")(export.export)
-from replay import demo  # noqa: E402
+from replay.commands import demo  # noqa: E402
 
 app.command("demo")(demo.demo)
-from replay import estimate  # noqa: E402
+from replay.commands import estimate  # noqa: E402
 
 app.command("estimate")(estimate.estimate)

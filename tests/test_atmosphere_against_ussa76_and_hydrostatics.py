@@ -7,9 +7,9 @@ from astropy.coordinates import EarthLocation
 from astropy.utils import iers
 from pymsis import msis
 
-from estimator.atmosphere import density
-from estimator.constants import MU_EARTH, WGS84_A
-from estimator.geodesy import geocentric, geodetic
+from estimator.astro.constants import MU_EARTH, WGS84_A
+from estimator.astro.geodesy import geocentric, geodetic
+from estimator.environment.atmosphere import density
 from estimator.spacecraft import AtmosphereIndices
 
 iers.conf.auto_download = False

@@ -16,7 +16,7 @@ from sgp4.api import Satrec
 from typer.testing import CliRunner
 
 from replay.cli import app
-from replay.mcapio import read_flight
+from replay.mcapfile.mcapio import read_flight
 
 iers.conf.auto_download = False
 runner = CliRunner()

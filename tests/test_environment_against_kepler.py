@@ -1,15 +1,15 @@
-"""estimator.environment against Keplerian orbit geometry and the models it samples."""
+"""estimator.environment.grid against Keplerian orbit geometry and the models it samples."""
 
 import numpy as np
 import pytest
 
-from estimator import geomag, orbit
-from estimator.constants import MU_EARTH, R_EARTH, WGS84_A
-from estimator.environment import build_environment, circular_environment, mean_motion
-from estimator.frames import inertial_velocity
-from estimator.models import MotionModel, flow, model_for
+from estimator.astro.constants import MU_EARTH, R_EARTH, WGS84_A
+from estimator.astro.frames import inertial_velocity
+from estimator.astro.timescale import add_seconds
+from estimator.dynamics.models import MotionModel, flow, model_for
+from estimator.environment import geomag, orbit
+from estimator.environment.grid import build_environment, circular_environment, mean_motion
 from estimator.spacecraft import AtmosphereIndices, Mode, Spacecraft
-from estimator.timescale import add_seconds
 
 
 def test_mean_motion_of_an_analytic_circular_orbit():

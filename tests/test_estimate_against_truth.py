@@ -14,14 +14,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from estimator import frames, scenarios
-from estimator.reconstruct import Options
-from estimator.timescale import seconds_since
-from replay.convert import run_convert
-from replay.estimate import run_estimate
-from replay.export import run_export
-from replay.mcapio import read_flight
-from replay.scene import read_truth, scene_from_flight
+from estimator.astro import frames
+from estimator.astro.timescale import seconds_since
+from estimator.estimation.pipeline import Options
+from replay.commands.convert import run_convert
+from replay.commands.estimate import run_estimate
+from replay.commands.export import run_export
+from replay.mcapfile.mcapio import read_flight
+from replay.viz.scene import read_truth, scene_from_flight
+from simulator import scenarios
 
 SAMPLES = Path(__file__).resolve().parent.parent / "samples"
 MARGIN_S = 600.0

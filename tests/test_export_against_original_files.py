@@ -10,7 +10,7 @@ import pytest
 from typer.testing import CliRunner
 
 from replay.cli import app
-from replay.mcapio import FlightWriter, read_flight
+from replay.mcapfile.mcapio import FlightWriter, read_flight
 
 runner = CliRunner()
 SAMPLES = Path(__file__).resolve().parent.parent / "samples"

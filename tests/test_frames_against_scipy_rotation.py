@@ -3,7 +3,7 @@
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from estimator import frames
+from estimator.astro import frames
 
 rng = np.random.default_rng(7)
 

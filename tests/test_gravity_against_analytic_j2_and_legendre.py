@@ -5,7 +5,7 @@ import math
 import numpy as np
 from scipy.special import lpmv
 
-from estimator import gravity
+from estimator.environment import gravity
 
 GM, R, CBAR, SBAR = gravity.model()
 RNG = np.random.default_rng(7)

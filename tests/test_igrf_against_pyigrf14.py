@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 from pyIGRF14.calculate import igrf12syn
 
-from estimator.geomag import igrf_greenwich
-from estimator.timescale import decimal_year, from_unix_ns, parse_iso
+from estimator.astro.timescale import decimal_year, from_unix_ns, parse_iso
+from estimator.environment.geomag import igrf_greenwich
 
 A_KM = 6371.2
 

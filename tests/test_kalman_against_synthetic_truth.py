@@ -12,10 +12,10 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from estimator.environment import circular_environment
-from estimator.frames import matrix_to_rotvec, rotation_angle_between, rotvec_to_matrix
-from estimator.kalman import KalmanResult, NoiseSettings, ekf_smoother, smooth
-from estimator.models import MotionModel, flow
+from estimator.astro.frames import matrix_to_rotvec, rotation_angle_between, rotvec_to_matrix
+from estimator.dynamics.models import MotionModel, flow
+from estimator.environment.grid import circular_environment
+from estimator.estimation.kalman import KalmanResult, NoiseSettings, ekf_smoother, smooth
 
 T0 = np.datetime64("2007-03-21T12:00:00", "ns")
 SIGMA_H = 200.0  # nT, noise on the pseudo-measurements

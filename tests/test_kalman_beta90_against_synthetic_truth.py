@@ -3,9 +3,9 @@
 import numpy as np
 from test_kalman_against_synthetic_truth import T0, attitude_error, run, synthetic_case
 
-from estimator.environment import circular_environment
-from estimator.frames import angles_from_matrix, rotation_angle_between
-from estimator.models import MotionModel, flow
+from estimator.astro.frames import angles_from_matrix, rotation_angle_between
+from estimator.dynamics.models import MotionModel, flow
+from estimator.environment.grid import circular_environment
 
 
 def test_tumbling_body_passing_through_beta_90():

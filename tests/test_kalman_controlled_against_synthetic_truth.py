@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 from test_kalman_against_synthetic_truth import T0
 
-from estimator.environment import circular_environment
-from estimator.frames import matrix_to_rotvec, rotation_angle_between, rotvec_to_matrix
-from estimator.kalman import NoiseSettings, ekf_smoother
-from estimator.models import MotionModel, flow
+from estimator.astro.frames import matrix_to_rotvec, rotation_angle_between, rotvec_to_matrix
+from estimator.dynamics.models import MotionModel, flow
+from estimator.environment.grid import circular_environment
+from estimator.estimation.kalman import NoiseSettings, ekf_smoother
 
 SUN = np.array([0.3, 0.9, 0.3]) / np.linalg.norm([0.3, 0.9, 0.3])
 

@@ -5,7 +5,7 @@ import dataclasses
 import numpy as np
 from test_kalman_against_synthetic_truth import CASES, RESULTS, run
 
-from estimator.frames import rotation_angle_between
+from estimator.astro.frames import rotation_angle_between
 
 
 def test_spike_is_rejected_and_counted():

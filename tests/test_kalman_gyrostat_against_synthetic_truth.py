@@ -14,17 +14,17 @@ import dataclasses
 import numpy as np
 from test_kalman_against_synthetic_truth import SIGMA_H, min_scaled_eigenvalue
 
-from estimator.environment import circular_environment
-from estimator.frames import matrix_to_rotvec, rotation_angle_between, rotvec_to_matrix
-from estimator.kalman import (
+from estimator.astro.frames import matrix_to_rotvec, rotation_angle_between, rotvec_to_matrix
+from estimator.dynamics.models import MotionModel, flow
+from estimator.environment.grid import circular_environment
+from estimator.estimation.kalman import (
     NoiseSettings,
     _block_jacobian,
     ekf_smoother,
     measurement_jacobian,
     tangent_size,
 )
-from estimator.models import MotionModel, flow
-from estimator.ukf import ukf_smoother
+from estimator.estimation.ukf import ukf_smoother
 
 T0 = np.datetime64("2007-09-22T06:00:00", "ns")
 GYRO = MotionModel("gyrostat", lam=0.8, mu=-0.3)

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from estimator.frames import matrix_to_rotvec, rotvec_to_matrix
-from estimator.kalman import (
+from estimator.astro.frames import matrix_to_rotvec, rotvec_to_matrix
+from estimator.estimation.kalman import (
     N_STATE,
     NoiseSettings,
     _reset_jacobian,

@@ -10,8 +10,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from estimator import frames, lsq, models
-from estimator.environment import circular_environment
+from estimator.astro import frames
+from estimator.dynamics import models
+from estimator.environment.grid import circular_environment
+from estimator.estimation import lsq
 
 T0 = np.datetime64("2007-03-21T12:00:00", "ns")
 SIGMA = 200.0

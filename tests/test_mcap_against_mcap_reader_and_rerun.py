@@ -1,4 +1,4 @@
-"""replay.mcapio against the official ``mcap`` reader (CRCs validated, protobuf decoded by
+"""replay.mcapfile.mcapio against the official ``mcap`` reader (CRCs validated, protobuf decoded by
 mcap-protobuf-support), against files written by mcap-protobuf-support, and against Rerun's
 MCAP loader; truncated files against mcap's non-seeking reader."""
 
@@ -14,8 +14,8 @@ from mcap.writer import Writer as McapWriter
 from mcap_protobuf.decoder import DecoderFactory
 from mcap_protobuf.writer import Writer as ProtobufWriter
 
-from replay import mcapio
-from replay.mcapio import FlightWriter, McapFileError, read_flight
+from replay.mcapfile import mcapio
+from replay.mcapfile.mcapio import FlightWriter, McapFileError, read_flight
 
 T0 = np.datetime64("2007-03-21T12:00:00", "ns")
 

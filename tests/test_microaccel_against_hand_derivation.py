@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from estimator.constants import MU_EARTH
-from estimator.microaccel import drag_term, microacceleration, moving_mean, radial_unit
-from estimator.timescale import add_seconds, parse_iso
+from estimator.astro.constants import MU_EARTH
+from estimator.astro.timescale import add_seconds, parse_iso
+from estimator.dynamics.microaccel import drag_term, microacceleration, moving_mean, radial_unit
 
 ZERO = np.zeros((1, 3))
 R = 7.0e6

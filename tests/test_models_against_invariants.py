@@ -1,11 +1,11 @@
-"""estimator.models against hand derivations, the full Euler equations and conservation laws."""
+"""estimator.dynamics.models against hand derivations, the full Euler equations and conservation
+laws."""
 
 import numpy as np
 import pytest
 
-from estimator.constants import MU_EARTH, OMEGA_EARTH
-from estimator.environment import Environment, circular_environment
-from estimator.frames import (
+from estimator.astro.constants import MU_EARTH, OMEGA_EARTH
+from estimator.astro.frames import (
     matrix_from_angles,
     matrix_to_rotvec,
     nominal_matrix,
@@ -13,7 +13,8 @@ from estimator.frames import (
     rotation_z,
     rotvec_to_matrix,
 )
-from estimator.models import MotionModel, angular_acceleration, flow, propagate
+from estimator.dynamics.models import MotionModel, angular_acceleration, flow, propagate
+from estimator.environment.grid import Environment, circular_environment
 
 T0 = "2007-03-21T12:00:00"
 RNG = np.random.default_rng(20100063)

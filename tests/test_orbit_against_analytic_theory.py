@@ -4,13 +4,13 @@ conservation, Lagrange interpolation of a two-body orbit, the paper's §7 initia
 import numpy as np
 import pytest
 
-from estimator import gravity, orbit
-from estimator.atmosphere import density
-from estimator.constants import MU_EARTH, OMEGA_EARTH, WGS84_A
-from estimator.frames import argument_of_latitude, greenwich_to_teme, inertial_velocity
-from estimator.geodesy import geodetic
+from estimator.astro.constants import MU_EARTH, OMEGA_EARTH, WGS84_A
+from estimator.astro.frames import argument_of_latitude, greenwich_to_teme, inertial_velocity
+from estimator.astro.geodesy import geodetic
+from estimator.astro.timescale import add_seconds, parse_iso
+from estimator.environment import gravity, orbit
+from estimator.environment.atmosphere import density
 from estimator.spacecraft import AtmosphereIndices
-from estimator.timescale import add_seconds, parse_iso
 
 T0 = parse_iso("2007-03-21T12:00:00")
 NO_DRAG = AtmosphereIndices()

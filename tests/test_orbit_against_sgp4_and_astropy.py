@@ -10,9 +10,9 @@ from astropy.utils import iers
 from sgp4.api import WGS72, Satrec
 from sgp4.exporter import export_tle
 
-from estimator import orbit
+from estimator.astro.timescale import add_seconds, julian_date, parse_iso
+from estimator.environment import orbit
 from estimator.spacecraft import AtmosphereIndices
-from estimator.timescale import add_seconds, julian_date, parse_iso
 
 iers.conf.auto_download = False
 T0 = parse_iso("2007-03-21T06:00:00")

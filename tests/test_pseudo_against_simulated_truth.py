@@ -1,7 +1,7 @@
 """Pseudo-measurements (6) against the noise-free body-frame field of a simulated flight.
 
 The reference is the simulator's: IGRF-14 at the orbit position rotated into the body frame by
-the true attitude (``estimator.simulate``), at the grid instants t_n. The magnetometer has
+the true attitude (``simulator.simulate``), at the grid instants t_n. The magnetometer has
 200 nT noise and no bias, so the pseudo-measurements should differ from it only by the
 smoothing error of a least-squares fit: σ·sqrt(leverage) at each grid point (≈ σ·sqrt(dof/n)
 inside the interval, about three times that at the two ends).
@@ -14,12 +14,12 @@ import dataclasses
 import numpy as np
 import pytest
 
-from estimator import scenarios
-from estimator.frames import quat_to_matrix
-from estimator.pseudo import pseudo_measurements
-from estimator.simulate import field_at, greenwich_attitude, run
-from estimator.timescale import seconds_since
-from replay.simulation import orbit_file
+from estimator.astro.frames import quat_to_matrix
+from estimator.astro.timescale import seconds_since
+from estimator.estimation.pseudo import pseudo_measurements
+from replay.commands.simulate import orbit_file
+from simulator import scenarios
+from simulator.simulate import field_at, greenwich_attitude, run
 
 SIGMA = 200.0
 

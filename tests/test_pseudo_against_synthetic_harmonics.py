@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from estimator.pseudo import DataGapError, contiguous_segments, pseudo_measurements
-from estimator.timescale import add_seconds, format_iso, seconds_since
+from estimator.astro.timescale import add_seconds, format_iso, seconds_since
+from estimator.estimation.pseudo import DataGapError, contiguous_segments, pseudo_measurements
 
 T0 = np.datetime64("2007-03-21T12:00:00", "ns")
 PERIOD = 3 * 3600.0

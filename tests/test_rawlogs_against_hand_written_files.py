@@ -1,4 +1,4 @@
-"""replay.rawlogs against small hand-written files: every value and error checked by hand.
+"""replay.formats.rawlogs against small hand-written files: every value and error checked by hand.
 
 References: the time stamps and nanoseconds are worked out by hand (or by astropy for GPS
 time), floats are compared with Python's own ``float`` of the same text, rotation matrices
@@ -13,8 +13,8 @@ from astropy.time import Time
 from astropy.utils import iers
 from scipy.spatial.transform import Rotation
 
-from replay import rawlogs
-from replay.rawlogs import RawLogError
+from replay.formats import rawlogs
+from replay.formats.rawlogs import RawLogError
 
 iers.conf.auto_download = False
 

@@ -22,9 +22,9 @@ from astropy.time import Time
 from astropy.utils import iers
 from sgp4.api import Satrec
 
-from estimator.timescale import julian_date
-from replay import rawlogs
-from replay.rawlogs import RawLogError
+from estimator.astro.timescale import julian_date
+from replay.formats import rawlogs
+from replay.formats.rawlogs import RawLogError
 
 iers.conf.auto_download = False
 

@@ -1,4 +1,4 @@
-"""The .rrd written by replay.rerunlog, read back with Rerun's own RrdReader.
+"""The .rrd written by replay.viz.rerunlog, read back with Rerun's own RrdReader.
 
 References: RrdReader (Rerun's decoder), scipy's Rotation for the inertial attitude
 R_z(−GMST)·g, `rerun rrd compare` for the determinism of two runs.
@@ -18,9 +18,9 @@ import rerun as rr
 from rerun.chunk import RrdReader
 from scipy.spatial.transform import Rotation
 
-from estimator.timescale import add_seconds
-from replay.rerunlog import write_rrd
-from replay.scene import Truth, example_scene
+from estimator.astro.timescale import add_seconds
+from replay.viz.rerunlog import write_rrd
+from replay.viz.scene import Truth, example_scene
 
 N = 121
 N_MAG = 400
@@ -272,8 +272,8 @@ def test_two_runs_equal_and_a_change_is_seen(written, tmp_path):
 
 
 def _write_estimate_mcap(scene, path: Path) -> Path:
-    """The estimate layout of docs/ARCHITECTURE.md, written with replay.mcapio's writer."""
-    from replay.mcapio import FlightWriter, OrbitSamples, orbit_columns
+    """The estimate layout of docs/ARCHITECTURE.md, written with replay.mcapfile.mcapio's writer."""
+    from replay.mcapfile.mcapio import FlightWriter, OrbitSamples, orbit_columns
 
     def cols(names, x):
         return {n: x[:, i] for i, n in enumerate(names.split())}
@@ -311,8 +311,8 @@ def test_scene_from_estimate_mcap_and_rrd_command(tmp_path):
     from typer.testing import CliRunner
 
     from replay.cli import app
-    from replay.mcapio import read_flight
-    from replay.scene import scene_from_flight
+    from replay.mcapfile.mcapio import read_flight
+    from replay.viz.scene import scene_from_flight
 
     scene = example_scene(61, 60.0, 200)
     mcap = _write_estimate_mcap(scene, tmp_path / "estimate.mcap")
@@ -351,7 +351,7 @@ def test_scene_from_estimate_mcap_and_rrd_command(tmp_path):
 
 
 def test_read_truth_csv(tmp_path):
-    from replay.scene import read_truth
+    from replay.viz.scene import read_truth
 
     header = "time,qw,qx,qy,qz,wx,wy,wz,wdx,wdy,wdz,P1_b1,P1_b2,P1_b3,P1_m1,P1_m2,P1_m3"
     rows = [
@@ -371,7 +371,7 @@ def test_read_truth_csv(tmp_path):
 
 
 def test_accuracy_against_a_known_offset(written):
-    from replay.scene import accuracy
+    from replay.viz.scene import accuracy
 
     scene, _, _ = written
     acc = accuracy(scene)
@@ -463,8 +463,8 @@ def test_view_web_serves_on_localhost_and_stops(tmp_path):
 def test_find_truth_by_sha256_of_the_converted_file(tmp_path):
     import hashlib
 
-    from replay.mcapio import Flight
-    from replay.view import find_truth
+    from replay.commands.view import find_truth
+    from replay.mcapfile.mcapio import Flight
 
     (tmp_path / "mag.csv").write_text("time,bx,by,bz\n2007-03-21T12:00:00Z,1,2,3\n")
     (tmp_path / "truth.csv").write_text("time,qw\n")
@@ -485,9 +485,9 @@ def test_rrd_runs_the_estimator_first_on_a_converted_flight(tmp_path):
     from typer.testing import CliRunner
 
     from replay.cli import app
-    from replay.convert import run_convert
-    from replay.demo import sample_inputs
-    from replay.samples import DEFAULT_DIR
+    from replay.commands.convert import run_convert
+    from replay.commands.demo import sample_inputs
+    from replay.commands.samples import DEFAULT_DIR
 
     files = sample_inputs(DEFAULT_DIR / "solar-flywheel")
     flight = tmp_path / "flight.mcap"

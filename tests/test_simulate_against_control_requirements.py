@@ -12,11 +12,11 @@ import dataclasses
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from estimator import scenarios
-from estimator.constants import OMEGA_EARTH
-from estimator.orbit import EphemerisOrbit, TleOrbit
-from estimator.simulate import flight_environment, initial_attitude, integrate_attitude, run
-from estimator.sun import sun_direction_greenwich
+from estimator.astro.constants import OMEGA_EARTH
+from estimator.environment.orbit import EphemerisOrbit, TleOrbit
+from estimator.environment.sun import sun_direction_greenwich
+from simulator import scenarios
+from simulator.simulate import flight_environment, initial_attitude, integrate_attitude, run
 
 HOURS = 0.3
 

@@ -12,14 +12,14 @@ import dataclasses
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
-from estimator import scenarios
-from estimator.atmosphere import density
-from estimator.constants import MU_EARTH
-from estimator.frames import rotation_z
-from estimator.geomag import igrf_greenwich
-from estimator.orbit import TleOrbit
-from estimator.simulate import run, sample_times
-from estimator.timescale import gmst, seconds_since
+from estimator.astro.constants import MU_EARTH
+from estimator.astro.frames import rotation_z
+from estimator.astro.timescale import gmst, seconds_since
+from estimator.environment.atmosphere import density
+from estimator.environment.geomag import igrf_greenwich
+from estimator.environment.orbit import TleOrbit
+from simulator import scenarios
+from simulator.simulate import run, sample_times
 
 SC = scenarios.get("foton-orbital")
 ORBIT = TleOrbit([scenarios.tle_lines(SC)])

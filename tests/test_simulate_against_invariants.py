@@ -10,8 +10,9 @@ frame rotations done by scipy.
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from estimator.constants import MU_EARTH
-from estimator.simulate import (
+from estimator.astro.constants import MU_EARTH
+from estimator.astro.timescale import parse_iso
+from simulator.simulate import (
     Controller,
     FlightEnvironment,
     RigidBody,
@@ -19,7 +20,6 @@ from estimator.simulate import (
     external_torques,
     integrate_attitude,
 )
-from estimator.timescale import parse_iso
 
 T0 = parse_iso("2007-03-21T12:00:00Z")
 BODY = RigidBody(

@@ -1,4 +1,5 @@
-"""The truth simulator against the project's reduced models (estimator.models, another code).
+"""The truth simulator against the project's reduced models (estimator.dynamics.models, another
+code).
 
 * uncontrolled: a rigid body with a body-fixed centre of pressure and constant rotor momentum is
   exactly the gyrostat model (2) with p = m c r_cp / I1 and q = h / I1, so the two codes must
@@ -11,11 +12,12 @@ import dataclasses
 
 import numpy as np
 
-from estimator import models, scenarios
-from estimator.environment import build_environment
-from estimator.frames import quat_to_matrix, rotation_angle_between
-from estimator.orbit import EphemerisOrbit, TleOrbit
-from estimator.simulate import run
+from estimator.astro.frames import quat_to_matrix, rotation_angle_between
+from estimator.dynamics import models
+from estimator.environment.grid import build_environment
+from estimator.environment.orbit import EphemerisOrbit, TleOrbit
+from simulator import scenarios
+from simulator.simulate import run
 
 
 def compare(sc, orbit, duration, start, span, params, kind=None):

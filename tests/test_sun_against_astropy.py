@@ -16,8 +16,8 @@ from astropy.coordinates import ITRS, PrecessedGeocentric, get_sun
 from astropy.time import Time
 from astropy.utils import iers
 
-from estimator.sun import sun_direction_greenwich, sun_direction_inertial
-from estimator.timescale import from_unix_ns, parse_iso
+from estimator.astro.timescale import from_unix_ns, parse_iso
+from estimator.environment.sun import sun_direction_greenwich, sun_direction_inertial
 
 iers.conf.auto_download = False
 iers.conf.auto_max_age = None  # bundled table; beyond its end astropy holds the last values

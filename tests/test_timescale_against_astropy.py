@@ -7,7 +7,7 @@ from astropy.utils import iers
 iers.conf.auto_download = False
 from astropy.time import Time  # noqa: E402
 
-from estimator import timescale  # noqa: E402
+from estimator.astro import timescale  # noqa: E402
 
 ISO = ["2007-03-21T12:00:00Z", "1999-12-31T23:59:59.999Z", "2026-12-12T05:05:27.123456789Z"]
 

@@ -5,8 +5,8 @@ import dataclasses
 import numpy as np
 from test_kalman_against_synthetic_truth import P0_DIAG, attitude_error, run, synthetic_case
 
-from estimator.frames import rotation_angle_between
-from estimator.ukf import ukf_smoother
+from estimator.astro.frames import rotation_angle_between
+from estimator.estimation.ukf import ukf_smoother
 
 CASE = synthetic_case(11, hours=1.0, step=60.0, p0_diag=P0_DIAG * 0.1)
 

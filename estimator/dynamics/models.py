@@ -1,0 +1,585 @@
+"""Rotational-motion models (2), (3), (4), (5) and the general ε model, with their step maps.
+
+Right-hand sides (method.md §4), all in body axes, SI units at the API:
+
+* Euler part, common to every model (x = gᵀ r, ν = 3μe/|r|⁵)::
+
+      ω̇1 = μ(ω2ω3 − ν x2x3),  ω̇2 = (1−λ)/(1+λμ)(ω1ω3 − ν x1x3),
+      ω̇3 = −(1 − λ + λμ)(ω1ω2 − ν x1x2)
+
+* ``gyrostat`` (2): + (k1, λ k2/(1+λμ), λ k3), k = κ (v × p) + q × ω, κ = ρ|v|;
+  ``uncontrolled`` (3): the same with q = 0. In SI, p is in m/kg (the paper's unit
+  "cm/kg" with E = 10¹⁰ and v in km/s is exactly 0.01 m/kg: p_SI = 0.01 p_paper),
+  q in s⁻¹ (paper: 10⁻³ s⁻¹).
+* ``orbital`` (4), generalized to a nominal orientation with body components u of +OX2:
+  −2ξ(ω − ω0 u) + ξ² (u × a2) + ε, a2 = gᵀ X2 (row 2 of a = O g). For the Foton nominal
+  u = (0, 0, −1) this is exactly (4).
+* ``solar`` (5): −2ξω + ξ² (e2 × s) + ε, s = gᵀ (unit Earth→Sun).
+* ``generic``: + ε (ε in s⁻²; paper: 10⁻⁶ s⁻²).
+
+Poisson's equation in the Greenwich frame: ġ = g [ω]× − [ωe e3]× g (the paper's equations for
+the first two rows; the third row follows). It is integrated exactly for the Earth rotation,
+g(t) = Rz(t) G(t), and for G by Runge–Kutta–Munthe-Kaas: on each step G = G_n exp([φ]×) with
+φ̇ = Jr(φ)⁻¹ ω (exact dexp⁻¹), classical RK4 on (φ, ω) with step h = 2·dt reading the
+Environment at nodes j, j ± 1 (half step), j ± 2. g stays orthonormal to rounding error.
+
+Jacobians: ``Phi = ∂(δθ1, ω1, params)/∂(δθ0, ω0, params)`` with δθ the body-frame right
+perturbation g = ĝ exp([δθ]×); it is the exact derivative of the discrete step map
+(forward-mode differentiation of the RK stages), so it agrees with finite differences of
+:func:`flow` to rounding error. Backward flow (F⁻¹ of (13)) uses h = −2·dt.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from numba import njit
+
+from estimator.astro import frames
+from estimator.astro.constants import MU_EARTH, OMEGA_EARTH
+from estimator.environment.grid import Environment
+
+Kind = Literal["gyrostat", "uncontrolled", "orbital", "solar", "generic"]
+_KIND_CODE = {"gyrostat": 0, "uncontrolled": 1, "orbital": 2, "solar": 3, "generic": 4}
+
+
+@dataclass(frozen=True, eq=False)
+class MotionModel:
+    """One of the rotational models: λ = I1/I3, μ = (I2 − I3)/I1, ξ (s⁻¹) for (4) and (5).
+
+    ``nominal`` is the body → orbital matrix a of the nominal orientation
+    (:func:`estimator.astro.frames.nominal_matrix`, default the Foton nominal), used by (4).
+    """
+
+    kind: Kind
+    lam: float
+    mu: float
+    xi: float = 0.0
+    nominal: np.ndarray = field(default_factory=frames.nominal_matrix)
+
+    def __post_init__(self) -> None:
+        if self.kind not in _KIND_CODE:
+            raise ValueError(f"MotionModel.kind = {self.kind!r}: expected {list(_KIND_CODE)}")
+        if not (self.lam > 0 and np.isfinite(self.mu) and 1 + self.lam * self.mu > 0):
+            raise ValueError(
+                f"MotionModel: λ = {self.lam!r}, μ = {self.mu!r} are not inertia ratios "
+                "(need λ > 0 and I2/I3 = 1 + λμ > 0)"
+            )
+        if self.kind in ("orbital", "solar") and not self.xi > 0:
+            raise ValueError(f"MotionModel.xi = {self.xi!r}: the {self.kind} model needs ξ > 0 s⁻¹")
+        a = np.asarray(self.nominal, dtype=float)
+        if a.shape != (3, 3) or not np.allclose(a @ a.T, np.eye(3), atol=1e-12):
+            raise ValueError("MotionModel.nominal: expected a 3x3 rotation matrix (body → orbital)")
+        object.__setattr__(self, "nominal", a)
+
+    @property
+    def n_params(self) -> int:
+        """6 for the gyrostat (p then q), 3 otherwise (p for uncontrolled, ε for the others)."""
+        return 6 if self.kind == "gyrostat" else 3
+
+    @property
+    def code(self) -> int:
+        """Integer code of ``kind`` used by the compiled kernels."""
+        return _KIND_CODE[self.kind]
+
+
+def model_for(spacecraft, kind: Kind | None = None) -> MotionModel:
+    """The model of ``spacecraft`` (kind None → ``spacecraft.mode.type``)."""
+    kind = spacecraft.mode.type if kind is None else kind
+    xi = spacecraft.mode.xi
+    if kind in ("orbital", "solar") and xi is None:
+        raise ValueError(f"spacecraft {spacecraft.name!r}: mode {kind!r} needs mode.xi (s⁻¹)")
+    return MotionModel(
+        kind=kind,
+        lam=float(spacecraft.lam),
+        mu=float(spacecraft.mu),
+        xi=float(xi or 0.0),
+        nominal=frames.nominal_matrix(spacecraft.mode.nominal),
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# Compiled kernels
+# ---------------------------------------------------------------------------------------------
+
+
+@njit(cache=True)
+def _cross(a, b):
+    return np.array(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
+
+
+@njit(cache=True)
+def _skew(a):
+    m = np.zeros((3, 3))
+    m[0, 1] = -a[2]
+    m[0, 2] = a[1]
+    m[1, 0] = a[2]
+    m[1, 2] = -a[0]
+    m[2, 0] = -a[1]
+    m[2, 1] = a[0]
+    return m
+
+
+@njit(cache=True)
+def _mm(a, b):
+    n, k = a.shape
+    m = b.shape[1]
+    out = np.zeros((n, m))
+    for i in range(n):
+        for p in range(k):
+            aip = a[i, p]
+            if aip != 0.0:
+                for j in range(m):
+                    out[i, j] += aip * b[p, j]
+    return out
+
+
+@njit(cache=True)
+def _tv(a, x):
+    """aᵀ x for a 3x3 matrix."""
+    out = np.zeros(3)
+    for i in range(3):
+        out[i] = a[0, i] * x[0] + a[1, i] * x[1] + a[2, i] * x[2]
+    return out
+
+
+@njit(cache=True)
+def _so3(phi):
+    """exp([φ]×), Jr(φ), and the coefficient c(s), dc/ds (s = |φ|²) of Jr⁻¹ = I + K/2 + c K²."""
+    s = phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2]
+    if s < 0.01:
+        a = 1.0 - s / 6.0 * (1.0 - s / 20.0 * (1.0 - s / 42.0 * (1.0 - s / 72.0)))
+        b = 0.5 * (1.0 - s / 12.0 * (1.0 - s / 30.0 * (1.0 - s / 56.0 * (1.0 - s / 90.0))))
+        cc = (1.0 - s / 20.0 * (1.0 - s / 42.0 * (1.0 - s / 72.0 * (1.0 - s / 110.0)))) / 6.0
+    else:
+        th = np.sqrt(s)
+        sn, cs = np.sin(th), np.cos(th)
+        a = sn / th
+        b = (1.0 - cs) / s
+        cc = (th - sn) / (s * th)
+    if s < 0.25:
+        c5 = 1382.0 / 2615348736000.0
+        c = 1.0 / 12.0 + s * (
+            1.0 / 720.0
+            + s * (1.0 / 30240.0 + s * (1.0 / 1209600.0 + s * (1.0 / 47900160.0 + s * c5)))
+        )
+        dc = 1.0 / 720.0 + s * (
+            2.0 / 30240.0 + s * (3.0 / 1209600.0 + s * (4.0 / 47900160.0 + s * 5.0 * c5))
+        )
+    else:
+        th = np.sqrt(s)
+        half = 0.5 * th
+        cot = np.cos(half) / np.sin(half)
+        csc2 = 1.0 / np.sin(half) ** 2
+        c = 1.0 / s - cot / (2.0 * th)
+        dc = (-2.0 / (s * th) + (th * csc2 + 2.0 * cot) / (4.0 * s)) / (2.0 * th)
+    k = _skew(phi)
+    k2 = _mm(k, k)
+    rot = np.eye(3) + a * k + b * k2
+    jr = np.eye(3) - b * k + cc * k2
+    return rot, jr, c, dc, k, k2
+
+
+@njit(cache=True)
+def _rhs(code, lam, mu, xi, w_orb, u, g, w, prm, r, v, rho, sun, x2, jac):
+    """ω̇ of the model and (if jac) ∂ω̇/∂ψ (body right perturbation), ∂ω̇/∂ω, ∂ω̇/∂params."""
+    npar = prm.shape[0]
+    x = _tv(g, r)
+    rn2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2]
+    nu = 3.0 * MU_EARTH / (rn2 * rn2 * np.sqrt(rn2))
+    c1 = mu
+    c2 = (1.0 - lam) / (1.0 + lam * mu)
+    c3 = -(1.0 - lam + lam * mu)
+    f = np.empty(3)
+    f[0] = c1 * (w[1] * w[2] - nu * x[1] * x[2])
+    f[1] = c2 * (w[0] * w[2] - nu * x[0] * x[2])
+    f[2] = c3 * (w[0] * w[1] - nu * x[0] * x[1])
+    fpsi = np.zeros((3, 3))
+    fw = np.zeros((3, 3))
+    fp = np.zeros((3, npar))
+    if jac:
+        fw[0, 1] = c1 * w[2]
+        fw[0, 2] = c1 * w[1]
+        fw[1, 0] = c2 * w[2]
+        fw[1, 2] = c2 * w[0]
+        fw[2, 0] = c3 * w[1]
+        fw[2, 1] = c3 * w[0]
+        fx = np.zeros((3, 3))
+        fx[0, 1] = -nu * c1 * x[2]
+        fx[0, 2] = -nu * c1 * x[1]
+        fx[1, 0] = -nu * c2 * x[2]
+        fx[1, 2] = -nu * c2 * x[0]
+        fx[2, 0] = -nu * c3 * x[1]
+        fx[2, 1] = -nu * c3 * x[0]
+        fpsi = _mm(fx, _skew(x))
+    if code <= 1:
+        vb = _tv(g, v)
+        kappa = rho * np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+        p = prm[0:3]
+        k = kappa * _cross(vb, p)
+        if code == 0:
+            k += _cross(prm[3:6], w)
+        wt = np.array([1.0, lam / (1.0 + lam * mu), lam])
+        for i in range(3):
+            f[i] += wt[i] * k[i]
+        if jac:
+            dvb = -kappa * _mm(_skew(p), _skew(vb))
+            svb = _skew(vb)
+            sq = _skew(prm[3:6]) if code == 0 else np.zeros((3, 3))
+            sw = _skew(w)
+            for i in range(3):
+                for j in range(3):
+                    fpsi[i, j] += wt[i] * dvb[i, j]
+                    fp[i, j] = wt[i] * kappa * svb[i, j]
+                    if code == 0:
+                        fw[i, j] += wt[i] * sq[i, j]
+                        fp[i, 3 + j] = -wt[i] * sw[i, j]
+    else:
+        for i in range(3):
+            f[i] += prm[i]
+            if jac:
+                fp[i, i] = 1.0
+        if code == 2:
+            a2 = _tv(g, x2)
+            ua = _cross(u, a2)
+            for i in range(3):
+                f[i] += -2.0 * xi * (w[i] - w_orb * u[i]) + xi * xi * ua[i]
+            if jac:
+                d = _mm(_skew(u), _skew(a2))
+                for i in range(3):
+                    fw[i, i] -= 2.0 * xi
+                    for j in range(3):
+                        fpsi[i, j] += xi * xi * d[i, j]
+        elif code == 3:
+            s = _tv(g, sun)
+            f[0] += -2.0 * xi * w[0] + xi * xi * s[2]
+            f[1] += -2.0 * xi * w[1]
+            f[2] += -2.0 * xi * w[2] - xi * xi * s[0]
+            if jac:
+                ss = _skew(s)
+                for i in range(3):
+                    fw[i, i] -= 2.0 * xi
+                for j in range(3):
+                    fpsi[0, j] += xi * xi * ss[2, j]
+                    fpsi[2, j] -= xi * xi * ss[0, j]
+    return f, fpsi, fw, fp
+
+
+@njit(cache=True)
+def _rz(tau):
+    c, s = np.cos(OMEGA_EARTH * tau), np.sin(OMEGA_EARTH * tau)
+    m = np.zeros((3, 3))
+    m[0, 0] = c
+    m[0, 1] = s
+    m[1, 0] = -s
+    m[1, 1] = c
+    m[2, 2] = 1.0
+    return m
+
+
+@njit(cache=True)
+def _step(code, lam, mu, xi, w_orb, u, er, ev, erho, esun, eorb, j, dirn, h, g0, w0, prm, jac):
+    """One RKMK4 step of length h from node j (nodes j, j+dirn, j+2·dirn); returns g1, ω1, Φ."""
+    npar = prm.shape[0]
+    n = 6 + npar
+    kphi = np.zeros((4, 3))
+    kw = np.zeros((4, 3))
+    dkphi = np.zeros((4, 3, n))
+    dkw = np.zeros((4, 3, n))
+    rz_half = _rz(0.5 * h)
+    for i in range(4):
+        ci = 0.0 if i == 0 else (0.5 if i < 3 else 1.0)
+        node = j if i == 0 else (j + dirn if i < 3 else j + 2 * dirn)
+        if i == 0:
+            phi = np.zeros(3)
+            w = w0.copy()
+        else:
+            phi = ci * h * kphi[i - 1]
+            w = w0 + ci * h * kw[i - 1]
+        rot, jr, c, dc, k, k2 = _so3(phi)
+        gb = _mm(g0, rot)
+        if i == 0:
+            gs = gb
+        elif i < 3:
+            gs = _mm(rz_half, gb)
+        else:
+            gs = _mm(_rz(h), gb)
+        f, fpsi, fw, fp = _rhs(
+            code,
+            lam,
+            mu,
+            xi,
+            w_orb,
+            u,
+            gs,
+            w,
+            prm,
+            er[node],
+            ev[node],
+            erho[node],
+            esun[node],
+            eorb[node, 1],
+            jac,
+        )
+        pw = _cross(phi, w)
+        ppw = _cross(phi, pw)
+        for m in range(3):
+            kphi[i, m] = w[m] + 0.5 * pw[m] + c * ppw[m]
+            kw[i, m] = f[m]
+        if jac:
+            if i == 0:
+                dphi = np.zeros((3, n))
+                dw = np.zeros((3, n))
+            else:
+                dphi = ci * h * dkphi[i - 1]
+                dw = ci * h * dkw[i - 1]
+            for m in range(3):
+                dw[m, 3 + m] += 1.0
+            psi = _mm(jr, dphi)
+            for a in range(3):
+                for b in range(3):
+                    psi[a, b] += rot[b, a]
+            pdw = phi[0] * w[0] + phi[1] * w[1] + phi[2] * w[2]
+            d = -0.5 * _skew(w)
+            for a in range(3):
+                d[a, a] += c * pdw
+                for b in range(3):
+                    d[a, b] += c * (phi[a] * w[b] - 2.0 * w[a] * phi[b])
+                    d[a, b] += 2.0 * dc * ppw[a] * phi[b]
+            jinv = np.eye(3) + 0.5 * k + c * k2
+            dkphi[i] = _mm(d, dphi) + _mm(jinv, dw)
+            dkw_i = _mm(fpsi, psi) + _mm(fw, dw)
+            for a in range(3):
+                for b in range(npar):
+                    dkw_i[a, 6 + b] += fp[a, b]
+            dkw[i] = dkw_i
+    phi1 = h / 6.0 * (kphi[0] + 2.0 * kphi[1] + 2.0 * kphi[2] + kphi[3])
+    w1 = w0 + h / 6.0 * (kw[0] + 2.0 * kw[1] + 2.0 * kw[2] + kw[3])
+    rot1, jr1, c, dc, k, k2 = _so3(phi1)
+    g1 = _mm(_rz(h), _mm(g0, rot1))
+    big_phi = np.eye(n)
+    if jac:
+        dphi1 = h / 6.0 * (dkphi[0] + 2.0 * dkphi[1] + 2.0 * dkphi[2] + dkphi[3])
+        dw1 = h / 6.0 * (dkw[0] + 2.0 * dkw[1] + 2.0 * dkw[2] + dkw[3])
+        top = _mm(jr1, dphi1)
+        for a in range(3):
+            for b in range(n):
+                big_phi[a, b] = top[a, b]
+                big_phi[3 + a, b] = dw1[a, b]
+            for b in range(3):
+                big_phi[a, b] += rot1[b, a]
+            big_phi[3 + a, 3 + a] += 1.0
+    return g1, w1, big_phi
+
+
+@njit(cache=True)
+def _integrate(
+    code, lam, mu, xi, w_orb, u, er, ev, erho, esun, eorb, j0, dirn, h, counts, g0, w0, prm, jac
+):
+    """Steps of length h from node j0; records state after each block of ``counts[k]`` steps."""
+    nk = counts.shape[0]
+    n = 6 + prm.shape[0]
+    out_g = np.empty((nk + 1, 3, 3))
+    out_w = np.empty((nk + 1, 3))
+    out_phi = np.empty((nk, n, n)) if jac else np.empty((0, n, n))
+    g = g0.copy()
+    w = w0.copy()
+    out_g[0] = g
+    out_w[0] = w
+    j = j0
+    for kk in range(nk):
+        acc = np.eye(n)
+        for _ in range(counts[kk]):
+            g, w, ph = _step(
+                code, lam, mu, xi, w_orb, u, er, ev, erho, esun, eorb, j, dirn, h, g, w, prm, jac
+            )
+            if jac:
+                acc = _mm(ph, acc)
+            j += 2 * dirn
+        out_g[kk + 1] = g
+        out_w[kk + 1] = w
+        if jac:
+            out_phi[kk] = acc
+    return out_g, out_w, out_phi
+
+
+@njit(cache=True)
+def _accelerations(code, lam, mu, xi, w_orb, u, er, ev, erho, esun, eorb, nodes, g, w, prm):
+    out = np.empty((nodes.shape[0], 3))
+    for i in range(nodes.shape[0]):
+        jn = nodes[i]
+        f, _, _, _ = _rhs(
+            code,
+            lam,
+            mu,
+            xi,
+            w_orb,
+            u,
+            g[i],
+            w[i],
+            prm[i],
+            er[jn],
+            ev[jn],
+            erho[jn],
+            esun[jn],
+            eorb[jn, 1],
+            False,
+        )
+        out[i] = f
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# Public API
+# ---------------------------------------------------------------------------------------------
+
+
+def _params(model: MotionModel, params) -> np.ndarray:
+    p = np.ascontiguousarray(params, dtype=float)
+    if p.shape != (model.n_params,):
+        raise ValueError(
+            f"params: shape {p.shape}, expected ({model.n_params},) for the {model.kind} model"
+        )
+    return p
+
+
+def _env_args(model: MotionModel, env: Environment) -> tuple:
+    return (
+        model.code,
+        float(model.lam),
+        float(model.mu),
+        float(model.xi),
+        float(env.omega0),
+        np.ascontiguousarray(model.nominal[1]),
+        np.ascontiguousarray(env.r, dtype=float),
+        np.ascontiguousarray(env.v, dtype=float),
+        np.ascontiguousarray(env.rho, dtype=float),
+        np.ascontiguousarray(env.sun, dtype=float),
+        np.ascontiguousarray(env.orbital, dtype=float),
+    )
+
+
+def _run(model, env, nodes: list[int], g0, omega0, params, jacobian):
+    diffs = [b - a for a, b in itertools.pairwise(nodes)]
+    if any(d % 2 for d in diffs):
+        raise ValueError("time steps must be multiples of 2 * env.dt (one RK4 step)")
+    if all(d >= 0 for d in diffs):
+        dirn = 1
+    elif all(d <= 0 for d in diffs):
+        dirn = -1
+    else:
+        raise ValueError("the time grid must be monotonic (all increasing or all decreasing)")
+    g0 = np.ascontiguousarray(g0, dtype=float)
+    w0 = np.ascontiguousarray(omega0, dtype=float)
+    if g0.shape != (3, 3) or w0.shape != (3,):
+        raise ValueError(f"g0 {g0.shape}, omega0 {w0.shape}: expected (3, 3) and (3,)")
+    counts = np.array([abs(d) // 2 for d in diffs], dtype=np.int64)
+    return _integrate(
+        *_env_args(model, env),
+        int(nodes[0]),
+        dirn,
+        2.0 * env.dt * dirn,
+        counts,
+        g0,
+        w0,
+        _params(model, params),
+        bool(jacobian),
+    )
+
+
+def angular_acceleration(model: MotionModel, env: Environment, j, g, omega, params) -> np.ndarray:
+    """ω̇ (s⁻²) of the model's Euler equations at environment nodes ``j`` (N,).
+
+    ``g`` (N,3,3), ``omega`` (N,3) rad/s, ``params`` (n_params,) or (N, n_params) in SI.
+    """
+    nodes = np.atleast_1d(np.asarray(j, dtype=np.int64))
+    n = len(nodes)
+    if np.any(nodes < 0) or np.any(nodes >= env.n_nodes):
+        raise ValueError(f"node indices must lie in [0, {env.n_nodes - 1}]")
+    g = np.ascontiguousarray(np.broadcast_to(g, (n, 3, 3)), dtype=float)
+    w = np.ascontiguousarray(np.broadcast_to(omega, (n, 3)), dtype=float)
+    prm = np.asarray(params, dtype=float)
+    if prm.shape[-1:] != (model.n_params,):
+        raise ValueError(f"params: last dimension must be {model.n_params} ({model.kind})")
+    prm = np.ascontiguousarray(np.broadcast_to(prm, (n, model.n_params)))
+    return _accelerations(*_env_args(model, env), nodes, g, w, prm)
+
+
+def flow(
+    model: MotionModel,
+    env: Environment,
+    t_from: float,
+    t_to: float,
+    g0,
+    omega0,
+    params,
+    jacobian: bool = True,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Integrate from ``t_from`` to ``t_to`` (s since env.t0; backwards if t_to < t_from).
+
+    Returns (g1, ω1, Φ) with Φ = ∂(δθ1, ω1, params)/∂(δθ0, ω0, params), (6+n_params)², SI,
+    δθ the body-frame right perturbation g = ĝ @ rotvec_to_matrix(δθ); Φ is None if not
+    ``jacobian``.
+    """
+    nodes = [env.index(t_from, "t_from"), env.index(t_to, "t_to")]
+    out_g, out_w, out_phi = _run(model, env, nodes, g0, omega0, params, jacobian)
+    return out_g[1], out_w[1], (out_phi[0] if jacobian else None)
+
+
+def propagate(
+    model: MotionModel, env: Environment, t_grid, g0, omega0, params
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """States along ``t_grid`` (s since env.t0, monotonic, steps multiples of 2·dt).
+
+    Returns g (K,3,3), ω (K,3) and Phis (K−1, n, n), Phis[k] the Jacobian of the step
+    t_grid[k] → t_grid[k+1] (convention of :func:`flow`).
+    """
+    nodes = [env.index(t, "t_grid") for t in np.atleast_1d(t_grid)]
+    return _run(model, env, nodes, g0, omega0, params, True)
+
+
+def _angle_basis(gamma: float, delta: float, beta: float) -> np.ndarray:
+    """S with δθ = S · d(γ, δ, β): g(γ,δ,β) = R2(δ+π/2) R3(β) R1(γ) (method.md §3)."""
+    sg, cg = np.sin(gamma), np.cos(gamma)
+    sb, cb = np.sin(beta), np.cos(beta)
+    return np.array([[1.0, sb, 0.0], [0.0, cb * cg, sg], [0.0, -cb * sg, cg]])
+
+
+def phase_size(model: MotionModel) -> int:
+    """Length of the phase vector of §7: 12 (15 for the gyrostat)."""
+    return 9 + model.n_params
+
+
+def phase_step(
+    model: MotionModel, env: Environment, t_from: float, t_to: float, x
+) -> tuple[np.ndarray, np.ndarray]:
+    """F_n of §7 on x = (γg, δg, βg, ω1..3, p/ε (3) [, q (3)], Δ1..3), SI; returns (x', ∂F/∂x).
+
+    Angles in rad (the output angles are those of
+    :func:`estimator.astro.frames.angles_from_matrix`),
+    ω rad/s, p m/kg, q s⁻¹, ε s⁻², Δ nT; parameters and Δ are carried unchanged.
+    """
+    x = np.asarray(x, dtype=float)
+    n = phase_size(model)
+    if x.shape != (n,):
+        raise ValueError(f"phase vector: shape {x.shape}, expected ({n},) for {model.kind}")
+    npar = model.n_params
+    g0 = frames.matrix_from_angles(x[0], x[1], x[2])
+    g1, w1, phi = flow(model, env, t_from, t_to, g0, x[3:6], x[6 : 6 + npar])
+    ang1 = np.array(frames.angles_from_matrix(g1), dtype=float)
+    x1 = x.copy()
+    x1[0:3] = ang1
+    x1[3:6] = w1
+    s0 = _angle_basis(x[0], x[1], x[2])
+    s1 = _angle_basis(*ang1)
+    m = 6 + npar
+    a = np.eye(n)
+    a[:m, :m] = phi
+    a[0:3, :m] = np.linalg.solve(s1, phi[0:3])
+    a[:m, 0:3] = a[:m, 0:3] @ s0
+    return x1, a

@@ -1,0 +1,172 @@
+"""Orbit-dependent quantities on a uniform time grid (the inputs of (2)–(5) and of (7)).
+
+The attitude models (:mod:`estimator.dynamics.models`) integrate with a fixed Runge–Kutta step
+``2 * dt`` and read these arrays at the grid nodes (the middle node is the half step), so
+nothing is interpolated inside the integrator.
+
+``omega0`` (the orbital rate of (4)) is the mean motion ``sqrt(μe / a³)`` with ``a`` from the
+Keplerian energy of the mean of ``v_inertial² / 2 − μe / |r|`` over the grid (vis-viva); over a
+segment of a few hours it differs from the mean rate of the argument of latitude by the J2 and
+drag effects (~1e-3 relative).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from estimator.astro import frames
+from estimator.astro.constants import MU_EARTH, OMEGA_EARTH, R_EARTH
+from estimator.astro.timescale import add_seconds
+
+
+@dataclass(frozen=True, eq=False)
+class Environment:
+    """Orbit-dependent quantities at ``t_j = t0 + j * dt``, j = 0..M−1 (Greenwich frame, SI)."""
+
+    t0: np.datetime64
+    dt: float
+    r: np.ndarray
+    v: np.ndarray
+    rho: np.ndarray
+    sun: np.ndarray
+    field: np.ndarray
+    orbital: np.ndarray
+    omega0: float
+
+    def __post_init__(self) -> None:
+        m = len(self.r)
+        shapes = {
+            "r": (self.r, (m, 3)),
+            "v": (self.v, (m, 3)),
+            "rho": (self.rho, (m,)),
+            "sun": (self.sun, (m, 3)),
+            "field": (self.field, (m, 3)),
+            "orbital": (self.orbital, (m, 3, 3)),
+        }
+        for name, (arr, shape) in shapes.items():
+            if np.shape(arr) != shape:
+                raise ValueError(f"Environment.{name}: shape {np.shape(arr)}, expected {shape}")
+            if not np.all(np.isfinite(arr)):
+                raise ValueError(f"Environment.{name}: contains non-finite values")
+        if not (self.dt > 0 and np.isfinite(self.dt)):
+            raise ValueError(f"Environment.dt: {self.dt!r}, expected a positive number of seconds")
+        if m < 3:
+            raise ValueError(f"Environment: {m} nodes, expected at least 3 (one RK4 step)")
+
+    @property
+    def n_nodes(self) -> int:
+        """Number of grid nodes M."""
+        return len(self.r)
+
+    @property
+    def duration(self) -> float:
+        """Seconds from the first to the last node."""
+        return (self.n_nodes - 1) * self.dt
+
+    def index(self, t_s: float, what: str = "t") -> int:
+        """Node j with t0 + j·dt = t0 + ``t_s`` seconds; ValueError off the grid or outside it."""
+        q = float(t_s) / self.dt
+        j = round(q)
+        if abs(q - j) > 1e-6:
+            raise ValueError(f"{what} = {t_s!r} s is not a multiple of env.dt = {self.dt!r} s")
+        if not 0 <= j < len(self.r):
+            raise ValueError(f"{what} = {t_s!r} s is outside the grid [0, {self.duration!r}] s")
+        return j
+
+    def times(self) -> np.ndarray:
+        """The node times ``t0 + j * dt`` as ``datetime64[ns]``."""
+        return add_seconds(self.t0, np.arange(self.n_nodes) * self.dt)
+
+
+def mean_motion(r: np.ndarray, v: np.ndarray) -> float:
+    """ω0 = sqrt(μe/a³), a from the mean Keplerian energy (Greenwich r, Earth-relative v)."""
+    vi = frames.inertial_velocity(r, v)
+    energy = np.mean(0.5 * np.einsum("ij,ij->i", vi, vi) - MU_EARTH / np.linalg.norm(r, axis=1))
+    if energy >= 0:
+        raise ValueError("orbit is not bound (non-negative Keplerian energy): no mean motion")
+    a = -MU_EARTH / (2 * energy)
+    return float(np.sqrt(MU_EARTH / a**3))
+
+
+def build_environment(orbit, t0, duration_s: float, dt_s: float, spacecraft) -> Environment:
+    """Evaluate the orbit, air density, Sun direction and IGRF field on ``t0 + j * dt_s``.
+
+    ``orbit`` is any orbit source with ``.state(t) -> (r, v)`` (Greenwich, m, m/s);
+    ``duration_s`` is rounded to a whole number of steps. Density uses
+    ``spacecraft.atmosphere`` (method.md §9: the model and indices the user gives).
+    """
+    from estimator.environment import atmosphere, geomag, sun
+
+    if not (dt_s > 0):
+        raise ValueError(f"dt_s = {dt_s!r}: expected a positive step in seconds")
+    n = round(duration_s / dt_s)
+    if n < 2:
+        raise ValueError(f"duration_s = {duration_s!r} with dt_s = {dt_s!r}: need ≥ 2 steps")
+    t0 = np.datetime64(t0, "ns")
+    t = add_seconds(t0, np.arange(n + 1) * dt_s)
+    r, v = orbit.state(t)
+    r = np.asarray(r, dtype=float)
+    v = np.asarray(v, dtype=float)
+    return Environment(
+        t0=t0,
+        dt=float(dt_s),
+        r=r,
+        v=v,
+        rho=np.asarray(atmosphere.density(t, r, spacecraft.atmosphere), dtype=float),
+        sun=np.asarray(sun.sun_direction_greenwich(t), dtype=float),
+        field=np.asarray(geomag.igrf_greenwich(t, r), dtype=float),
+        orbital=frames.orbital_frame(r, v),
+        omega0=mean_motion(r, v),
+    )
+
+
+def circular_environment(
+    t0,
+    duration_s: float,
+    dt_s: float,
+    altitude_m: float = 400e3,
+    inclination_rad: float = np.radians(51.6),
+    raan_rad: float = 0.0,
+    rho: float = 5e-12,
+    sun_greenwich=(1.0, 0.0, 0.0),
+    dipole_nT: float = 30000.0,
+) -> Environment:
+    """A synthetic analytic Environment for tests and demos (no external models).
+
+    Keplerian circular orbit (inertial, starting at the ascending node at ``t0``) turned into
+    the Greenwich frame by the Earth rotation angle ``OMEGA_EARTH * t`` (Greenwich = inertial at
+    ``t0``); constant density; fixed Sun direction in Greenwich; an axial dipole field
+    ``B = (B0 (R/|r|)³) (3 (m·r̂) r̂ − m)``, m = −e3, R = 6371.2 km.
+    """
+    n = round(duration_s / dt_s)
+    tau = np.arange(n + 1) * dt_s
+    a = R_EARTH + altitude_m
+    w0 = np.sqrt(MU_EARTH / a**3)
+    u = w0 * tau
+    ci, si = np.cos(inclination_rad), np.sin(inclination_rad)
+    co, so = np.cos(raan_rad), np.sin(raan_rad)
+    node = np.array([co, so, 0.0])
+    perp = np.array([-so * ci, co * ci, si])
+    r_i = a * (np.cos(u)[:, None] * node + np.sin(u)[:, None] * perp)
+    v_i = a * w0 * (-np.sin(u)[:, None] * node + np.cos(u)[:, None] * perp)
+    rot = frames.rotation_z(OMEGA_EARTH * tau)
+    r = np.einsum("kij,kj->ki", rot, r_i)
+    v = np.einsum("kij,kj->ki", rot, v_i) - np.cross(OMEGA_EARTH * np.array([0, 0, 1.0]), r)
+    rn = np.linalg.norm(r, axis=1, keepdims=True)
+    rhat = r / rn
+    m = np.array([0.0, 0.0, -1.0])
+    field = dipole_nT * (6371.2e3 / rn) ** 3 * (3 * (rhat @ m)[:, None] * rhat - m)
+    s = np.asarray(sun_greenwich, dtype=float)
+    return Environment(
+        t0=np.datetime64(t0, "ns"),
+        dt=float(dt_s),
+        r=r,
+        v=v,
+        rho=np.full(n + 1, float(rho)),
+        sun=np.tile(s / np.linalg.norm(s), (n + 1, 1)),
+        field=field,
+        orbital=frames.orbital_frame(r, v),
+        omega0=float(w0),
+    )

@@ -1,0 +1,448 @@
+"""Extended Kalman filter (12) and smoother (13) on the magnetometer pseudo-measurements (6).
+
+The phase vector of §5 of the paper, x = (attitude, ω, p or ε [, q], Δ), is kept as a point
+on SO(3) × R^(6+n_params): the attitude is the matrix g itself (body → Greenwich) and the filter
+works on the tangent state of dimension 6 + n_params + 3 (12 for the three-parameter models
+(3), (4), (5) and generic; 15 for the gyrostat (2), parameters p then q)
+
+    δx = (δθ, δω, δk, δΔ),   g_true = ĝ @ rotvec_to_matrix(δθ)   (body-frame right perturbation)
+
+so the singularity of the angles (γg, δg, βg) at β = ±90° never enters (multiplicative EKF).
+The step map F_n and its Jacobian A_n come from :func:`estimator.dynamics.models.flow` (variational
+equations), forwards for (12) and backwards for F⁻¹, A⁻¹ in (13). The measurement model is
+G_n(x) = gᵀ H(t_n) + Δ with H the model field (Greenwich, nT) at the grid node.
+
+Units: δθ rad, ω rad/s, k SI (p in m/kg, q in s⁻¹, ε in s⁻²), Δ nT; covariances in the
+squares.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from estimator.astro.frames import matrix_to_rotvec, rotvec_to_matrix, skew
+from estimator.dynamics.models import MotionModel, flow
+from estimator.environment.grid import Environment
+
+#: Tangent-state dimension of the three-parameter models; the gyrostat (2) has 15.
+N_STATE = 12
+_TH, _OM = slice(0, 3), slice(3, 6)
+
+# Paper's integration units (§2 of the paper): [ω] = 1e-3 s⁻¹, [p] = cm/kg = 1e-2 m/kg,
+# [ε] = 1e-6 s⁻²; angles in rad. The paper's L_n entries are numbers in the squares of these.
+_UNIT_OMEGA = 1e-3
+_UNIT_P = 1e-2
+_UNIT_EPS = 1e-6
+#: Default per-step variance of each q_i of the gyrostat (2), (s⁻¹)² per grid step.
+GYROSTAT_Q_VARIANCE = 1e-16
+#: χ²(3) quantile at 99.99 % (scipy.stats.chi2.ppf(0.9999, 3)).
+CHI2_3_9999 = 21.107513
+
+
+@dataclass(frozen=True)
+class NoiseSettings:
+    """K_n and L_n of (12) (constant in n), SI units; L_n is per grid step.
+
+    ``sigma_meas`` (nT): K_n = σ1² I3. The ``q_*`` are *variances* added per grid step on the
+    tangent state: ``q_attitude`` rad² (each component of δθ), ``q_omega`` s⁻², ``q_params``
+    per axis (m/kg)² for p or s⁻⁴ for ε, ``q_gyrostat`` per axis (s⁻¹)² for the q of the
+    gyrostat model (2) (used only with it), ``q_bias`` nT². The defaults are the paper's
+    uncontrolled-flight values (§5): L_n = diag(10⁻⁵ ×9, σ2² ×3), σ2 = 11 nT, the first nine in
+    the squares of the integration units ([ω] = 10⁻³ s⁻¹, [p] = 10⁻² m/kg), so
+    q_omega = 10⁻⁵·(10⁻³)² s⁻², q_params = 10⁻⁵·(10⁻²)² (m/kg)². The paper does not filter q
+    (its filter is model (3)); q_gyrostat defaults to GYROSTAT_Q_VARIANCE (the rotors' momentum
+    is nearly constant over an interval; docs/kalman.md). ``nis_gate``: a measurement
+    whose normalized innovation squared exceeds it is rejected (χ²(3) at 99.99 %), unless
+    the ``max_rejected_run`` measurements before it were all rejected: outliers are isolated,
+    a run of large innovations means the filter is off (e.g. a large initial error) and
+    locking it out would make that permanent.
+    """
+
+    sigma_meas: float = 224.0
+    q_attitude: float = 1e-5
+    q_omega: float = 1e-5 * _UNIT_OMEGA**2
+    q_params: tuple[float, float, float] = (1e-5 * _UNIT_P**2,) * 3
+    q_bias: float = 11.0**2
+    q_gyrostat: tuple[float, float, float] = (GYROSTAT_Q_VARIANCE,) * 3
+    nis_gate: float = CHI2_3_9999
+    max_rejected_run: int = 2
+
+    @classmethod
+    def paper_uncontrolled(cls) -> NoiseSettings:
+        """Model (3), Foton M-3 uncontrolled (§5): σ1 = 224 nT, 10⁻⁵ ×9, σ2 = 11 nT."""
+        return cls()
+
+    @classmethod
+    def paper_orbital(cls) -> NoiseSettings:
+        """Model (4), Foton M-3 orbital orientation (§6): 10⁻⁶ ×9 ([ε] = 10⁻⁶ s⁻²), σ2 = 5 nT.
+
+        The paper uses the same matrices for the solar orientation (5) of §7.
+        """
+        return cls._controlled(1e-6)
+
+    @classmethod
+    def paper_solar(cls) -> NoiseSettings:
+        """Model (5), simulated solar orientation (§7): the same K_n, L_n as orbital."""
+        return cls._controlled(1e-6)
+
+    @classmethod
+    def paper_yes2(cls) -> NoiseSettings:
+        """Model (4) during the YES2 tether experiment (§6): 4·10⁻⁶ ×9, σ2 = 5 nT."""
+        return cls._controlled(4e-6)
+
+    @classmethod
+    def _controlled(cls, level: float) -> NoiseSettings:
+        return cls(
+            q_attitude=level,
+            q_omega=level * _UNIT_OMEGA**2,
+            q_params=(level * _UNIT_EPS**2,) * 3,
+            q_bias=5.0**2,
+        )
+
+    def process_noise(self, n_params: int = 3) -> np.ndarray:
+        """L_n on the tangent state (δθ, ω, k, Δ), (12, 12); for n_params = 6 (the gyrostat (2))
+        (δθ, ω, p, q, Δ), (15, 15) with ``q_gyrostat`` on q."""
+        if n_params not in (3, 6):
+            raise ValueError(f"n_params must be 3 or 6, got {n_params}")
+        parts = [
+            np.full(3, self.q_attitude, dtype=float),
+            np.full(3, self.q_omega, dtype=float),
+            np.asarray(self.q_params, dtype=float).ravel(),
+        ]
+        if n_params == 6:
+            parts.append(np.asarray(self.q_gyrostat, dtype=float).ravel())
+        parts.append(np.full(3, self.q_bias, dtype=float))
+        q = np.concatenate(parts)
+        if q.shape != (9 + n_params,) or np.any(q < 0) or not np.all(np.isfinite(q)):
+            raise ValueError(f"process noise variances must be finite and ≥ 0, got {q}")
+        return np.diag(q)
+
+    def measurement_noise(self) -> np.ndarray:
+        """K_n (3, 3) = σ1² I3, nT²."""
+        if not self.sigma_meas > 0:
+            raise ValueError(f"sigma_meas must be > 0 nT, got {self.sigma_meas}")
+        return self.sigma_meas**2 * np.eye(3)
+
+
+@dataclass
+class KalmanResult:
+    """Estimates on the grid ``t`` (seconds since ``env.t0``).
+
+    ``params`` (K, n_params): p (m/kg) or ε (s⁻²); p then q (s⁻¹) for the gyrostat (2).
+    ``cov`` (K, n, n) is on the tangent state (δθ body, ω, params, Δ) at each estimate,
+    n = 6 + n_params + 3 (12 or 15).
+    ``cov_pred`` holds P'_n of the forward pass (P'_0 = P0), needed by the smoother (13);
+    it is None for smoothed results. ``innovations`` are d_n − G_n(x'_n) of the forward pass
+    (nT, NaN where h is missing), ``nis`` their normalized squares, ``rejected`` the gated
+    steps (a smoothed result carries those of its forward pass); ``residuals`` are
+    h − G(x) at the result's own estimates; ``measurements`` the h processed.
+    """
+
+    t: np.ndarray
+    g: np.ndarray
+    omega: np.ndarray
+    params: np.ndarray
+    bias: np.ndarray
+    cov: np.ndarray
+    nis: np.ndarray
+    rejected: np.ndarray
+    innovations: np.ndarray
+    residuals: np.ndarray | None = None
+    measurements: np.ndarray | None = None
+    cov_pred: np.ndarray | None = None
+
+    @property
+    def sigma(self) -> np.ndarray:
+        """(K, n) standard deviations (δθ rad, ω rad/s, params SI, Δ nT)."""
+        return np.sqrt(np.clip(np.diagonal(self.cov, axis1=1, axis2=2), 0.0, None))
+
+    @property
+    def n_rejected(self) -> int:
+        """Number of measurements rejected by the NIS gate."""
+        return int(np.count_nonzero(self.rejected))
+
+
+def field_at_grid(env: Environment, t_grid: np.ndarray) -> np.ndarray:
+    """H(t_n): rows of ``env.field`` (Greenwich, nT) at the grid nodes."""
+    t_grid = np.asarray(t_grid, dtype=float)
+    idx = np.rint(t_grid / env.dt).astype(np.int64)
+    if np.any(np.abs(idx * env.dt - t_grid) > 1e-6 * env.dt):
+        raise ValueError(f"t_grid must lie on multiples of env.dt = {env.dt} s")
+    if idx.size and (idx.min() < 0 or idx.max() >= len(env.field)):
+        raise ValueError(
+            f"t_grid spans [{t_grid.min()}, {t_grid.max()}] s, outside the environment "
+            f"[0, {(len(env.field) - 1) * env.dt}] s"
+        )
+    return np.asarray(env.field, dtype=float)[idx]
+
+
+def tangent_size(model: MotionModel) -> int:
+    """Dimension of the filter's tangent state (δθ, ω, params, Δ): 6 + n_params + 3."""
+    return 9 + model.n_params
+
+
+def param_slices(n_params: int, first: int) -> tuple[slice, slice]:
+    """Slices of the parameters and of Δ in a vector whose parameters start at ``first``:
+    3 in x = (ω, params, Δ), 6 in the tangent state (δθ, ω, params, Δ)."""
+    return slice(first, first + n_params), slice(first + n_params, first + n_params + 3)
+
+
+def measurement_jacobian(
+    g: np.ndarray, field: np.ndarray, n_state: int = N_STATE
+) -> tuple[np.ndarray, np.ndarray]:
+    """ĥ = gᵀH and B = ∂G/∂δx (3, n_state) = [[ĥ]×, 0, 0, I3] for the right perturbation of g
+    (the zero block spans ω and the parameters)."""
+    h_model = g.T @ field
+    b = np.zeros((3, n_state))
+    b[:, _TH] = skew(h_model)
+    b[:, n_state - 3 :] = np.eye(3)
+    return h_model, b
+
+
+def _reset_jacobian(dtheta: np.ndarray, n_state: int = N_STATE) -> np.ndarray:
+    """Jacobian of the attitude-error reset ĝ ← ĝ exp(δθ̂): I − ½[δθ̂]× on the attitude block."""
+    r = np.eye(n_state)
+    r[_TH, _TH] -= 0.5 * skew(dtheta)
+    return r
+
+
+def _block_jacobian(phi: np.ndarray) -> np.ndarray:
+    """A = diag(Φ, I3): Φ from ``flow`` on (δθ, ω, params), the biases carried unchanged."""
+    m = phi.shape[0]
+    a = np.eye(m + 3)
+    a[:m, :m] = phi
+    return a
+
+
+def _symmetrize(p: np.ndarray) -> np.ndarray:
+    return 0.5 * (p + p.T)
+
+
+def _solve_spd(m: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """M⁻¹ B for a symmetric M whose diagonal spans many decades (Jacobi-scaled solve)."""
+    sc = 1.0 / np.sqrt(np.diag(m))
+    return sc[:, None] * np.linalg.solve(_symmetrize(m * np.outer(sc, sc)), sc[:, None] * b)
+
+
+def _check_inputs(
+    model: MotionModel, t_grid, h, g0, omega0, params0, bias0, p0
+) -> tuple[np.ndarray, np.ndarray]:
+    npar = model.n_params
+    n = tangent_size(model)
+    if np.shape(params0) != (npar,):
+        what = {"gyrostat": "p then q", "uncontrolled": "p"}.get(model.kind, "ε")
+        raise ValueError(
+            f"params0: expected shape ({npar},) (the {model.kind} model has {npar} parameters, "
+            f"{what}), got {np.shape(params0)}"
+        )
+    t_grid = np.asarray(t_grid, dtype=float)
+    k = len(t_grid)
+    h = np.asarray(h, dtype=float)
+    shapes = {
+        "h": (h.shape, (k, 3)),
+        "g0": (np.shape(g0), (3, 3)),
+        "omega0": (np.shape(omega0), (3,)),
+        "bias0": (np.shape(bias0), (3,)),
+        "P0": (np.shape(p0), (n, n)),
+    }
+    for name, (got, want) in shapes.items():
+        if got != want:
+            raise ValueError(f"{name}: expected shape {want}, got {got}")
+    if k < 1 or np.any(np.diff(t_grid) <= 0):
+        raise ValueError("t_grid must be non-empty and strictly increasing")
+    return t_grid, h
+
+
+def ekf(
+    model: MotionModel,
+    env: Environment,
+    t_grid: np.ndarray,
+    h: np.ndarray,
+    g0: np.ndarray,
+    omega0: np.ndarray,
+    params0: np.ndarray,
+    bias0: np.ndarray,
+    P0: np.ndarray,
+    noise: NoiseSettings,
+) -> KalmanResult:
+    """Multiplicative extended Kalman filter (12) with Joseph-form update and NIS gating.
+
+    (g0, omega0, params0, bias0) and P0 (n, n on the tangent state, n = 6 + n_params + 3: 12,
+    or 15 for the gyrostat (2) with params0 = (p, q)) are the prior at t_grid[0]
+    before its measurement; every row of ``h`` (K, 3, body-frame pseudo-measurements (6), nT)
+    is then processed (rows with NaN are skipped). A measurement whose NIS exceeds
+    ``noise.nis_gate`` is rejected, x̂_n = x'_n, P_n = P'_n, unless it would be the
+    (``noise.max_rejected_run`` + 1)-th rejection in a row.
+    """
+    t_grid, h = _check_inputs(model, t_grid, h, g0, omega0, params0, bias0, P0)
+    field = field_at_grid(env, t_grid)
+    npar = model.n_params
+    n_st = tangent_size(model)
+    pa, bi = param_slices(npar, 3)  # in x = (ω, params, Δ)
+    eye = np.eye(n_st)
+    L = noise.process_noise(npar)
+    R = noise.measurement_noise()
+    k_n = len(t_grid)
+    out_g = np.empty((k_n, 3, 3))
+    out_x = np.empty((k_n, n_st - 3))  # ω, params, Δ
+    out_p = np.empty((k_n, n_st, n_st))
+    out_pp = np.empty((k_n, n_st, n_st))
+    nis = np.full(k_n, np.nan)
+    rejected = np.zeros(k_n, dtype=bool)
+    innov = np.full((k_n, 3), np.nan)
+
+    g = np.array(g0, dtype=float)
+    x = np.concatenate([omega0, params0, bias0]).astype(float)
+    P = _symmetrize(np.array(P0, dtype=float))
+    run = 0  # consecutive rejections
+    for n in range(k_n):
+        if n > 0:
+            g, omega, phi = flow(model, env, t_grid[n - 1], t_grid[n], g, x[0:3], x[pa])
+            x = np.concatenate([omega, x[3:]])
+            a = _block_jacobian(phi)
+            P = _symmetrize(a @ P @ a.T + L)
+        out_pp[n] = P
+        if np.all(np.isfinite(h[n])):
+            h_model, b = measurement_jacobian(g, field[n], n_st)
+            nu = h[n] - h_model - x[bi]
+            pbt = P @ b.T
+            s = _symmetrize(b @ pbt + R)
+            s_inv_nu = np.linalg.solve(s, nu)
+            innov[n] = nu
+            nis[n] = float(nu @ s_inv_nu)
+            if nis[n] > noise.nis_gate and run < noise.max_rejected_run:
+                rejected[n] = True
+                run += 1
+            else:
+                run = 0
+                gain = np.linalg.solve(s, pbt.T).T
+                dx = gain @ nu
+                ikh = eye - gain @ b
+                P = ikh @ P @ ikh.T + gain @ R @ gain.T
+                g = g @ rotvec_to_matrix(dx[_TH])
+                x = x + dx[3:]
+                rj = _reset_jacobian(dx[_TH], n_st)
+                P = _symmetrize(rj @ P @ rj.T)
+        out_g[n] = g
+        out_x[n] = x
+        out_p[n] = P
+    return KalmanResult(
+        t=t_grid,
+        g=out_g,
+        omega=out_x[:, 0:3],
+        params=out_x[:, pa],
+        bias=out_x[:, bi],
+        cov=out_p,
+        nis=nis,
+        rejected=rejected,
+        innovations=innov,
+        residuals=_residuals(env, t_grid, h, out_g, out_x[:, bi]),
+        measurements=h,
+        cov_pred=out_pp,
+    )
+
+
+def smooth(
+    model: MotionModel,
+    env: Environment,
+    filtered: KalmanResult,
+    noise: NoiseSettings,
+    literal: bool = False,
+) -> KalmanResult:
+    """Smoother (13), backwards from x̃_N = x̂_N, Q_N = P_N.
+
+    With A⁻¹ = ∂F⁻¹_{n+1}/∂x at x̃_{n+1} (backward flow and variational equations) and ⊕/⊖
+    the right perturbation on the attitude (g ⊕ δθ = g exp(δθ), g1 ⊖ g0 = log(g0ᵀ g1)):
+
+        x̃_n = x̂_n ⊕ D_n [F⁻¹_{n+1}(x̃_{n+1}) ⊖ x̂_n],   D_n = P_n M⁻¹,   M = A⁻¹ P'_{n+1} A⁻ᵀ,
+        Q_n = (I − D_n) P_n (I − D_n)ᵀ + J (Q_{n+1} + L) Jᵀ,   J = D_n A⁻¹.
+
+    By default P'_{n+1} is re-evaluated with the Jacobian of the backward flow,
+    P'_{n+1} = A P_n Aᵀ + L with A = (A⁻¹)⁻¹, so M = P_n + A⁻¹ L A⁻ᵀ: identical to (13) for
+    the linear model (8), and consistent when the forward linearization at x̂_n was poor (a
+    large initial error), where the stored P'_{n+1} with the backward A⁻¹ makes D_n amplify
+    instead of shrink. ``literal=True`` uses the stored P'_{n+1} as printed in the paper.
+    Q_n is the paper's P_n + J (Q_{n+1} − P'_{n+1}) Jᵀ rewritten as a sum of positive
+    semidefinite terms (equal when P'_{n+1} = A P_n Aᵀ + L), so it cannot become indefinite
+    (the paper's remark on the RTS covariance recursion).
+    """
+    if filtered.cov_pred is None or filtered.measurements is None:
+        raise ValueError("smooth() needs the forward-pass result of ekf() (cov_pred, h)")
+    npar = model.n_params
+    if filtered.params.shape[1] != npar:
+        raise ValueError(
+            f"filtered result has {filtered.params.shape[1]} parameters, the {model.kind} "
+            f"model {npar}"
+        )
+    n_st = tangent_size(model)
+    pa, bi = param_slices(npar, 3)  # in x = (ω, params, Δ)
+    eye = np.eye(n_st)
+    L = noise.process_noise(npar)
+    t = filtered.t
+    k_n = len(t)
+    out_g = filtered.g.copy()
+    out_x = np.concatenate([filtered.omega, filtered.params, filtered.bias], axis=1)
+    out_q = filtered.cov.copy()
+    delta = np.empty(n_st)
+    for n in range(k_n - 2, -1, -1):
+        g_b, omega_b, phi_b = flow(
+            model, env, t[n + 1], t[n], out_g[n + 1], out_x[n + 1, 0:3], out_x[n + 1, pa]
+        )
+        a_inv = _block_jacobian(phi_b)
+        p_n = filtered.cov[n]
+        if literal:
+            m = a_inv @ filtered.cov_pred[n + 1] @ a_inv.T
+        else:
+            m = p_n + a_inv @ L @ a_inv.T
+        d = _solve_spd(m, p_n).T  # P_n M⁻¹ (M, P_n symmetric)
+        delta[_TH] = matrix_to_rotvec(filtered.g[n].T @ g_b)
+        delta[_OM] = omega_b - filtered.omega[n]
+        delta[6:] = out_x[n + 1, 3:] - out_x[n, 3:]
+        corr = d @ delta
+        out_g[n] = filtered.g[n] @ rotvec_to_matrix(corr[_TH])
+        out_x[n] += corr[3:]
+        j = d @ a_inv
+        i_d = eye - d
+        q = i_d @ p_n @ i_d.T + j @ (out_q[n + 1] + L) @ j.T
+        rj = _reset_jacobian(corr[_TH], n_st)
+        out_q[n] = _symmetrize(rj @ q @ rj.T)
+    h = filtered.measurements
+    return KalmanResult(
+        t=t.copy(),
+        g=out_g,
+        omega=out_x[:, 0:3],
+        params=out_x[:, pa],
+        bias=out_x[:, bi],
+        cov=out_q,
+        nis=filtered.nis.copy(),
+        rejected=filtered.rejected.copy(),
+        innovations=filtered.innovations.copy(),
+        residuals=_residuals(env, t, h, out_g, out_x[:, bi]),
+        measurements=h,
+    )
+
+
+def _residuals(
+    env: Environment, t: np.ndarray, h: np.ndarray, g: np.ndarray, bias: np.ndarray
+) -> np.ndarray:
+    """h − G(x) = h − gᵀH − Δ at every node (nT)."""
+    return h - np.einsum("kji,kj->ki", g, field_at_grid(env, t)) - bias
+
+
+def ekf_smoother(
+    model: MotionModel,
+    env: Environment,
+    t_grid: np.ndarray,
+    h: np.ndarray,
+    g0: np.ndarray,
+    omega0: np.ndarray,
+    params0: np.ndarray,
+    bias0: np.ndarray,
+    P0: np.ndarray,
+    noise: NoiseSettings,
+) -> tuple[KalmanResult, KalmanResult]:
+    """Filter (12) forwards, then smoother (13) backwards: (filtered, smoothed)."""
+    filtered = ekf(model, env, t_grid, h, g0, omega0, params0, bias0, P0, noise)
+    return filtered, smooth(model, env, filtered, noise)

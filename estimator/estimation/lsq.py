@@ -1,0 +1,359 @@
+"""Least squares (7) of Glotov & Sazonov (2010), method.md §6.
+
+The motion is a solution of the model's equations ((2) with the gyrostat, (3) without) fixed by
+z = (attitude at t0, ω(t0), parameters); the pseudo-measurements (6) h⁽ⁿ⁾ are fitted by
+ĥ(t_n) = g(t_n)ᵀ H(t_n) + Δ with the constant biases Δ eliminated analytically:
+
+    Φ(z) = Σ_i { Σ_n [h_i⁽ⁿ⁾ − ĥ_i(t_n)]² − (N+1) Δ_i² },  Δ_i = mean_n [h_i⁽ⁿ⁾ − ĥ_i(t_n)]   (7)
+
+Minimisation: Gauss–Newton with Levenberg–Marquardt damping. The attitude increment is
+multiplicative, g0 ← g0·exp([δθ]×) (body-frame right perturbation), so the angles (γg, δg, βg)
+and their singularity at βg = ±90° never enter the iteration; they are reported at the end.
+Derivatives are analytic: ∂ĥ_n/∂δθ_n = [ĥ_n]×, and ∂δθ_n/∂z comes from the variational
+equations (the step Jacobians of ``models.propagate`` chained). Accuracy (paper, §3):
+K_z = σ² C⁻¹, σ² = Φ(z*)/(3N − dim z), C the Gauss–Newton normal matrix of the
+bias-eliminated problem at z*.
+
+With no prior attitude, ``coarse_search`` builds candidates from the first pseudo-measurement
+and its time derivative: the attitude that maps h(t0) onto H(t0) up to a rotation ψ about the
+field, and the rate whose component across h follows from ḣ = h × ω + gᵀ(Ḣ + ωe × H), leaving
+ψ and the rate component along h to a grid; ``solve`` refines the best candidates by
+Gauss–Newton on windows of growing length and finally over the whole interval.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from estimator.astro.constants import OMEGA_EARTH
+from estimator.astro.frames import angles_from_matrix, rotation_between, rotvec_to_matrix, skew
+from estimator.dynamics import models
+
+_EZ = np.array([0.0, 0.0, 1.0])
+
+
+@dataclass(frozen=True)
+class LsqResult:
+    """Least-squares solution z* of (7) and what goes with it.
+
+    ``g0``, ``omega0``, ``params``: attitude (body → Greenwich), ω (rad/s) at t0 and model
+    parameters (p m/kg, then q s⁻¹ for the gyrostat); ``bias`` Δ* (nT); ``angles0`` = (γg, δg,
+    βg)(t0) rad with ``angles0_std``; ``cov`` = K_z on (δθ0, ω0, params) (δθ rad, body frame),
+    ``cov_bias`` the joint covariance of (z, Δ); ``sigma`` (nT); ``phi`` = Φ(z*) (nT²).
+    Along the grid: ``g`` (K,3,3), ``omega`` (K,3), ``model_field`` ĥ (K,3),
+    ``residuals`` h − ĥ − Δ (K,3), ``jacobians`` ∂(δθ_n, ω_n, params)/∂z (K,D,D).
+    ``inflation`` ≥ 1: the variance factor 1 + 2 Σ_k w_k ρ_k (Bartlett weights, lags ≤ 20) of
+    the residuals' autocorrelation ρ_k, since the pseudo-measurements (6) are smoothed and so
+    correlated; K_z itself is the paper's σ² C⁻¹ (white errors), ``inflation``·K_z is honest.
+    """
+
+    t: np.ndarray
+    g0: np.ndarray
+    omega0: np.ndarray
+    params: np.ndarray
+    bias: np.ndarray
+    angles0: np.ndarray
+    angles0_std: np.ndarray
+    cov: np.ndarray
+    cov_bias: np.ndarray
+    sigma: float
+    phi: float
+    iterations: int
+    converged: bool
+    g: np.ndarray
+    omega: np.ndarray
+    model_field: np.ndarray
+    residuals: np.ndarray
+    jacobians: np.ndarray
+    inflation: float
+
+    @property
+    def dim(self) -> int:
+        """dim z."""
+        return self.cov.shape[0]
+
+
+def _field_index(env, t_grid: np.ndarray) -> np.ndarray:
+    j = np.rint(np.asarray(t_grid) / env.dt).astype(int)
+    if np.any(np.abs(j * env.dt - t_grid) > 1e-6) or j.min() < 0 or j.max() >= len(env.field):
+        raise ValueError("t_grid must lie on the environment grid (multiples of env.dt)")
+    return j
+
+
+def trajectory(model, env, t_grid, g0, omega0, params):
+    """Propagate and chain the step Jacobians: g (K,3,3), ω (K,3), J_n = ∂x_n/∂x_0 (K,D,D)."""
+    g, omega, phis = models.propagate(model, env, t_grid, g0, omega0, params)
+    dim = phis.shape[-1]
+    jac = np.empty((len(t_grid), dim, dim))
+    jac[0] = np.eye(dim)
+    for k in range(1, len(t_grid)):
+        jac[k] = phis[k - 1] @ jac[k - 1]
+    return g, omega, jac
+
+
+def model_field(env, t_grid, g) -> np.ndarray:
+    """ĥ(t_n) = g(t_n)ᵀ H(t_n): the model field in the body frame, nT (K,3)."""
+    return np.einsum("kji,kj->ki", g, env.field[_field_index(env, t_grid)])
+
+
+def misfit(model, env, t_grid, h, g0, omega0, params, eliminate_bias: bool = True) -> float:
+    """Φ of (7) (``eliminate_bias``) or the plain sum of squares Σ|h − ĥ|², nT²."""
+    g, _, _ = models.propagate(model, env, t_grid, g0, omega0, params)
+    r = np.asarray(h) - model_field(env, t_grid, g)
+    if eliminate_bias:
+        r = r - r.mean(axis=0)
+    return float(np.sum(r**2))
+
+
+def _linearize(model, env, t_grid, h, g0, omega0, params):
+    g, omega, jac = trajectory(model, env, t_grid, g0, omega0, params)
+    hhat = model_field(env, t_grid, g)
+    a = np.einsum("kij,kjl->kil", skew(hhat), jac[:, :3, :])  # ∂ĥ_n/∂z, (K,3,D)
+    r = np.asarray(h) - hhat
+    return g, omega, jac, hhat, r, a
+
+
+def _phi(r: np.ndarray) -> float:
+    return float(np.sum((r - r.mean(axis=0)) ** 2))
+
+
+def _apply(g0, omega0, params, dz):
+    return g0 @ rotvec_to_matrix(dz[:3]), omega0 + dz[3:6], params + dz[6:]
+
+
+def gauss_newton(
+    model,
+    env,
+    t_grid,
+    h,
+    g0,
+    omega0,
+    params,
+    fit_params: bool = True,
+    max_iter: int = 50,
+    ftol: float = 1e-9,
+    xtol: float = 1e-3,
+    callback: Callable[[int, float], None] | None = None,
+) -> LsqResult:
+    """Minimise (7) from (g0, ω0, params) by Gauss–Newton with Levenberg–Marquardt damping.
+
+    ``t_grid`` seconds since env.t0 (on the environment grid), ``h`` (K,3) pseudo-measurements.
+    Converged when the relative decrease of Φ is below ``ftol`` and every step component is
+    below ``xtol`` standard deviations (or no damped step decreases Φ any more).
+    ``fit_params=False`` keeps the parameters fixed (the early, short-window stages).
+    """
+    t_grid = np.asarray(t_grid, dtype=float)
+    h = np.asarray(h, dtype=float)
+    g0, omega0, params = np.asarray(g0, float), np.asarray(omega0, float), np.asarray(params, float)
+    n_free = 6 + (params.size if fit_params else 0)
+    n_dof = max(3 * (len(t_grid) - 1) - n_free, 1)
+    damping = 1e-3
+    converged = False
+    state = _linearize(model, env, t_grid, h, g0, omega0, params)
+    phi = _phi(state[4])
+    iterations = 0
+    for iterations in range(1, max_iter + 1):
+        r, a = state[4], state[5]
+        rc = (r - r.mean(axis=0)).reshape(-1)
+        ac = (a - a.mean(axis=0)).reshape(-1, a.shape[-1])[:, :n_free]
+        normal = ac.T @ ac
+        scale = np.sqrt(np.maximum(np.diag(normal), 1e-300))
+        ns = normal / np.outer(scale, scale)
+        gs = (ac.T @ rc) / scale
+        while True:
+            dz = np.zeros(a.shape[-1])
+            dz[:n_free] = np.linalg.solve(ns + damping * np.eye(n_free), gs) / scale
+            trial_z = _apply(g0, omega0, params, dz)
+            trial = _linearize(model, env, t_grid, h, *trial_z)
+            trial_phi = _phi(trial[4])
+            if np.isfinite(trial_phi) and trial_phi <= phi:
+                damping = max(damping / 5.0, 1e-9)
+                break
+            damping *= 10.0
+            if damping > 1e10:  # no descent left: Φ is at its minimum to rounding
+                break
+        if damping > 1e10:
+            converged = True
+            break
+        decrease = (phi - trial_phi) / max(phi, 1e-300)
+        (g0, omega0, params), state, phi = trial_z, trial, trial_phi
+        std = np.sqrt(phi / n_dof * np.diag(np.linalg.inv(ns))) / scale
+        if callback is not None:
+            callback(iterations, phi)
+        if decrease < ftol and np.max(np.abs(dz[:n_free]) / std) < xtol:
+            converged = True
+            break
+    return _result(t_grid, h, g0, omega0, params, state, phi, iterations, converged, n_free)
+
+
+def _result(t_grid, h, g0, omega0, params, state, phi, iterations, converged, n_free):
+    g, omega, jac, hhat, r, a = state
+    k, dim = len(t_grid), a.shape[-1]
+    bias = r.mean(axis=0)
+    n_dof = 3 * (k - 1) - n_free  # 3N − dim z
+    sigma2 = phi / max(n_dof, 1)
+    # joint normal matrix of h ≈ ĥ(z) + Δ over (z_free, Δ); its z-block inverse is C⁻¹ of (7)
+    af = a[:, :, :n_free]
+    m = np.zeros((n_free + 3, n_free + 3))
+    m[:n_free, :n_free] = np.einsum("kia,kib->ab", af, af)
+    m[:n_free, n_free:] = af.sum(axis=0).T
+    m[n_free:, :n_free] = af.sum(axis=0)
+    m[n_free:, n_free:] = k * np.eye(3)
+    cov_free = sigma2 * np.linalg.inv(m)
+    cov_free = 0.5 * (cov_free + cov_free.T)
+    cov_bias = np.zeros((dim + 3, dim + 3))
+    idx = np.r_[np.arange(n_free), dim + np.arange(3)]
+    cov_bias[np.ix_(idx, idx)] = cov_free
+    cov = cov_bias[:dim, :dim]
+    angles0 = np.array(angles_from_matrix(g0))
+    d_angles = _angle_jacobian(g0)
+    angles0_std = np.sqrt(np.maximum(np.diag(d_angles @ cov[:3, :3] @ d_angles.T), 0.0))
+    return LsqResult(
+        t=t_grid,
+        g0=g0,
+        omega0=omega0,
+        params=params,
+        bias=bias,
+        angles0=angles0,
+        angles0_std=angles0_std,
+        cov=cov,
+        cov_bias=cov_bias,
+        sigma=float(np.sqrt(sigma2)),
+        phi=phi,
+        iterations=iterations,
+        converged=bool(converged),
+        g=g,
+        omega=omega,
+        model_field=hhat,
+        residuals=r - bias,
+        jacobians=jac,
+        inflation=correlation_inflation(r - bias),
+    )
+
+
+def correlation_inflation(residuals: np.ndarray, max_lag: int = 20) -> float:
+    """Variance inflation 1 + 2 Σ_{k=1..L} (1 − k/(L+1)) ρ_k of correlated residuals (K,3),
+    averaged over the components, never below 1."""
+    r = residuals - residuals.mean(axis=0)
+    lags = min(max_lag, len(r) // 5)
+    if lags < 1:
+        return 1.0
+    denom = np.sum(r * r, axis=0)
+    rho = np.array([np.sum(r[:-k] * r[k:], axis=0) / denom for k in range(1, lags + 1)])
+    weights = 1.0 - np.arange(1, lags + 1) / (lags + 1)
+    return float(max(1.0, np.mean(1.0 + 2.0 * weights @ rho)))
+
+
+def _angle_jacobian(g0: np.ndarray, eps: float = 1e-6) -> np.ndarray:
+    """∂(γg, δg, βg)/∂δθ at g0 (central differences of the closed-form angles)."""
+    base = np.array(angles_from_matrix(g0))
+    out = np.empty((3, 3))
+    for j in range(3):
+        d = np.zeros(3)
+        d[j] = eps
+        plus = np.array(angles_from_matrix(g0 @ rotvec_to_matrix(d)))
+        minus = np.array(angles_from_matrix(g0 @ rotvec_to_matrix(-d)))
+        out[:, j] = np.angle(np.exp(1j * (plus - base))) - np.angle(np.exp(1j * (minus - base)))
+    return out / (2 * eps)
+
+
+def coarse_search(
+    model,
+    env,
+    t_grid,
+    h,
+    h_dot0,
+    window_s: float = 600.0,
+    n_psi: int = 36,
+    n_along: int = 41,
+    omega_max: float = 0.01,
+    keep: int = 6,
+) -> list[tuple[float, np.ndarray, np.ndarray]]:
+    """Candidate (misfit, g0, ω0) with no prior attitude, best first (see the module docstring).
+
+    h (K,3) pseudo-measurements on t_grid, h_dot0 (3,) their time derivative at t_grid[0]
+    (nT/s, e.g. from the Fourier series); the misfit is Σ|h − ĥ|² over the first ``window_s``.
+    """
+    t_grid = np.asarray(t_grid, dtype=float)
+    h = np.asarray(h, dtype=float)
+    j0 = _field_index(env, t_grid[:1])[0]
+    field = env.field[j0]
+    field_dot = (env.field[min(j0 + 1, len(env.field) - 1)] - env.field[max(j0 - 1, 0)]) / (
+        env.dt * (min(j0 + 1, len(env.field) - 1) - max(j0 - 1, 0))
+    )
+    h0 = h[0]
+    h_unit, field_unit = h0 / np.linalg.norm(h0), field / np.linalg.norm(field)
+    base = rotation_between(h_unit, field_unit)  # base @ h_unit = field_unit
+    window = t_grid[t_grid <= t_grid[0] + window_s]
+    hw = h[: len(window)]
+    params = np.zeros(model.n_params)
+    scored = []
+    for psi in np.linspace(0.0, 2 * np.pi, n_psi, endpoint=False):
+        g0 = rotvec_to_matrix(psi * field_unit) @ base
+        b = h_dot0 - g0.T @ (field_dot + OMEGA_EARTH * np.cross(_EZ, field))
+        omega_perp = np.cross(b, h0) / (h0 @ h0)
+        for along in np.linspace(-omega_max, omega_max, n_along):
+            omega0 = omega_perp + along * h_unit
+            phi = misfit(model, env, window, hw, g0, omega0, params, eliminate_bias=False)
+            scored.append((phi, g0, omega0))
+    scored.sort(key=lambda c: c[0])
+    return scored[:keep]
+
+
+def solve(
+    model,
+    env,
+    t_grid,
+    h,
+    h_dot0=None,
+    g0=None,
+    omega0=None,
+    params0=None,
+    first_window_s: float = 1200.0,
+    progress: Callable[[str], None] | None = None,
+) -> LsqResult:
+    """Least squares (7) over the whole grid, with a coarse search when g0 is not given.
+
+    Without g0 (then h_dot0 is required) the best ``coarse_search`` candidates are refined by
+    Gauss–Newton on windows from t0 of ``first_window_s``, doubling while shorter than the
+    interval (attitude and rate only on the first), halving the candidates each time; the
+    survivors are carried through the whole interval with all of z free, the smallest Φ wins.
+    With g0 the same continuation runs from that single candidate.
+    """
+    t_grid = np.asarray(t_grid, dtype=float)
+    h = np.asarray(h, dtype=float)
+    params = np.zeros(model.n_params) if params0 is None else np.asarray(params0, float)
+    if g0 is None:
+        if h_dot0 is None:
+            raise ValueError("without an initial attitude g0, h_dot0 is required")
+        candidates = [
+            (c[1], c[2]) for c in coarse_search(model, env, t_grid, h, np.asarray(h_dot0))
+        ]
+    else:
+        w0 = np.zeros(3) if omega0 is None else np.asarray(omega0, float)
+        candidates = [(np.asarray(g0, float), w0)]
+    span = t_grid[-1] - t_grid[0]
+    fit_params = False  # the parameters stay fixed on the first, shortest window
+    window = first_window_s
+    while window < span:
+        sub = t_grid <= t_grid[0] + window
+        refined = []
+        for cg, cw in candidates:
+            res = gauss_newton(model, env, t_grid[sub], h[sub], cg, cw, params, fit_params)
+            refined.append((res.sigma, res.g0, res.omega0, res.params))
+        refined.sort(key=lambda c: c[0])
+        candidates = [(c[1], c[2]) for c in refined[: max(1, len(refined) // 2)]]
+        params = refined[0][3]
+        fit_params = True
+        if progress is not None:
+            progress(f"least squares: {window / 60:.0f} min window, σ = {refined[0][0]:.0f} nT")
+        window *= 2.0
+    best = None
+    for cg, cw in candidates:
+        res = gauss_newton(model, env, t_grid, h, cg, cw, params, fit_params=True)
+        if best is None or res.phi < best.phi:
+            best = res
+    return best

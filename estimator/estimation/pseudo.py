@@ -1,0 +1,409 @@
+"""Pseudo-measurements (6) of Glotov & Sazonov (2010), method.md §5.
+
+Each body-frame field component measured over [t0, t0 + T] is smoothed by a finite Fourier
+series in the base period T *plus* a quadratic trend (method.md §9: a plain series rings at the
+interval ends), and sampled on the uniform grid t_n = t0 + nT/N, n = 0..N:
+
+    f_i(t) = Σ_{j=0..d_i} a_ij P_j(x) + Σ_{k=1..K_i} [c_ik cos(2πkτ) + s_ik sin(2πkτ)],
+    τ = (t − t0)/T,  x = 2τ − 1,  h_i⁽ⁿ⁾ = f_i(t_n)                                      (6)
+
+(P_j Legendre polynomials; the paper's series with a trend of degree d_i ≥ 2 added). The trend
+degree d_i ∈ 2..8 and the number of harmonics K_i are chosen per component by the Bayesian
+information criterion n·ln(RSS/n) + (d + 1 + 2K)·ln n over K = 0..K_max, with K_max = T/(2·step)
+(the grid's Nyquist limit; the cap on K grows from 32 while the residual's spectrum shows a
+larger K would win); samples further than ``clip`` RMS errors from the
+fit are dropped and the series refitted (a spike must not distort the series). One Householder
+QR of [P0..P8 | harmonics | h] serves every (d_i, K_i) of the three components (``_nested``).
+
+Gaps: the fit *refuses* data with a gap longer than ``max_gap_s`` inside [t0, t0 + T] (the
+series would ring across it), raising ``DataGapError`` that names the gap; choose start/end
+within one contiguous segment (``contiguous_segments`` lists them).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from scipy.linalg import get_lapack_funcs, solve_triangular
+from threadpoolctl import threadpool_limits
+
+from estimator.astro.timescale import (
+    NS,
+    add_seconds,
+    format_iso,
+    from_unix_ns,
+    seconds_since,
+    unix_ns,
+)
+
+Criterion = Literal["bic", "aic"]
+MIN_DEGREE = 2
+MAX_DEGREE = 8
+N_TREND = MAX_DEGREE + 1
+_geqrf, _ormqr = get_lapack_funcs(("geqrf", "ormqr"), (np.empty(0),))
+
+
+class DataGapError(ValueError):
+    """The data have a gap longer than allowed inside the requested interval."""
+
+
+@dataclass(frozen=True)
+class FourierFit:
+    """The smoothing series f_i(t) of (6) for the three components.
+
+    Component i has a Legendre trend of degree ``degrees[i]`` (≥ 2) and ``harmonics[i]``
+    harmonics; ``coefficients[i]`` = (trend coefficients, c1, s1, c2, s2, ...) in nT;
+    ``rms`` the RMS smoothing error per component (nT, over the samples used);
+    ``n_used``/``n_rejected``: samples kept / dropped as outliers.
+    """
+
+    t0: np.datetime64
+    period_s: float
+    degrees: np.ndarray
+    harmonics: np.ndarray
+    coefficients: tuple[np.ndarray, np.ndarray, np.ndarray]
+    rms: np.ndarray
+    n_used: int
+    n_rejected: int
+
+    def __call__(self, t, derivative: int = 0) -> np.ndarray:
+        """f(t) (nT) or its first/second time derivative (nT/s, nT/s²), shape (M, 3)."""
+        tau = np.ravel(seconds_since(np.asarray(t, dtype=NS), self.t0) / self.period_s)
+        return _evaluate(self.degrees, self.harmonics, self.coefficients, tau, derivative) / (
+            self.period_s**derivative
+        )
+
+
+@dataclass(frozen=True)
+class PseudoMeasurements:
+    """h_i⁽ⁿ⁾ = f_i(t_n) on t_n = t0 + n·step (n = 0..N), body frame, nT."""
+
+    t: np.ndarray
+    h: np.ndarray
+    step_s: float
+    fit: FourierFit
+
+    @property
+    def rms(self) -> np.ndarray:
+        """RMS smoothing error per component, nT."""
+        return self.fit.rms
+
+
+def _harmonics(tau: np.ndarray, first: int, last: int) -> np.ndarray:
+    """Columns [cos 2πkτ, sin 2πkτ] for k = first..last, (M, 2(last − first + 1))."""
+    phase = np.outer(tau, 2 * np.pi * np.arange(first, last + 1))
+    cols = np.empty((tau.size, 2 * phase.shape[1]))
+    cols[:, ::2], cols[:, 1::2] = np.cos(phase), np.sin(phase)
+    return cols
+
+
+def _basis(tau: np.ndarray, degree: int, harmonics: int, derivative: int = 0) -> np.ndarray:
+    """Columns [P0(x)..P_degree(x), cos 2πτ, sin 2πτ, ..., cos 2πKτ, sin 2πKτ], x = 2τ − 1,
+    or their τ-derivatives."""
+    if derivative not in (0, 1, 2):
+        raise ValueError(f"derivative must be 0, 1 or 2, got {derivative}")
+    x = 2.0 * tau - 1.0
+    n_trend = degree + 1
+    cols = np.empty((tau.size, n_trend + 2 * harmonics))
+    for j in range(n_trend):
+        leg = np.polynomial.legendre.Legendre.basis(j).deriv(derivative)
+        cols[:, j] = leg(x) * 2.0**derivative
+    if harmonics:
+        cs = _harmonics(tau, 1, harmonics)
+        w = 2 * np.pi * np.arange(1, harmonics + 1)
+        if derivative == 1:  # (cos, sin)' = (−w sin, w cos)
+            cs[:, ::2], cs[:, 1::2] = -w * cs[:, 1::2], w * cs[:, ::2]
+        elif derivative == 2:
+            cs *= -np.repeat(w**2, 2)
+        cols[:, n_trend:] = cs
+    return cols
+
+
+def _evaluate(degrees, harmonics, coefficients, tau: np.ndarray, derivative: int = 0):
+    return np.column_stack(
+        [
+            _basis(tau, int(degrees[i]), int(harmonics[i]), derivative) @ coefficients[i]
+            for i in range(3)
+        ]
+    )
+
+
+def contiguous_segments(t, max_gap_s: float = 600.0) -> list[tuple[np.datetime64, np.datetime64]]:
+    """(first, last) sample time of each run of samples without a gap longer than max_gap_s."""
+    t = np.asarray(t, dtype=NS)
+    if t.size == 0:
+        return []
+    breaks = np.nonzero(seconds_since(t[1:], t[:-1]) > max_gap_s)[0]
+    starts = np.concatenate([[0], breaks + 1])
+    ends = np.concatenate([breaks, [t.size - 1]])
+    return [(t[a], t[b]) for a, b in zip(starts, ends, strict=True)]
+
+
+def _check_gaps(t: np.ndarray, start: np.datetime64, end: np.datetime64, max_gap_s: float) -> None:
+    edges = np.concatenate([[start], t, [end]]).astype(NS)
+    gaps = seconds_since(edges[1:], edges[:-1])
+    k = int(np.argmax(gaps))
+    if gaps[k] > max_gap_s:
+        a, b = format_iso(edges[k : k + 2], "s")
+        where = "before the first sample" if k == 0 else "after the last sample"
+        where = where if k in (0, len(gaps) - 1) else "inside the interval"
+        raise DataGapError(
+            f"magnetometer data gap of {gaps[k] / 60:.1f} min from {a} to {b} {where} "
+            f"of the interval {format_iso(start, 's')} – {format_iso(end, 's')} "
+            f"(longer than {max_gap_s:.0f} s): "
+            "the Fourier series (6) would ring across it; choose --start/--end within one "
+            "contiguous segment"
+        )
+
+
+def fit_fourier(
+    t,
+    h,
+    t0,
+    period_s: float,
+    max_harmonics: int,
+    clip: float = 5.0,
+    criterion: Criterion = "bic",
+) -> FourierFit:
+    """Fit the series of (6) to samples h (M,3) at t (M,) ⊂ [t0, t0 + period_s].
+
+    Trend degree (MIN_DEGREE..MAX_DEGREE) and number of harmonics (0..max_harmonics) by BIC
+    per component; up to two refits after dropping samples beyond ``clip``·RMS.
+    """
+    h = np.asarray(h, dtype=float)
+    tau = seconds_since(np.asarray(t, dtype=NS), t0) / period_s
+    design = _Design(tau, h)
+    keep = np.ones(tau.size, dtype=bool)
+    cap = 0
+    with threadpool_limits(limits=1, user_api="blas"):
+        for round_ in range(3):
+            degrees, harmonics, coefficients, rms, cap = _fit_ic(
+                design, keep, max_harmonics, criterion, cap
+            )
+            resid = np.abs(h - design.evaluate(degrees, harmonics, coefficients))
+            new_keep = np.all(resid <= clip * np.maximum(rms, 1e-9), axis=1)
+            if np.array_equal(new_keep, keep) or round_ == 2:
+                break
+            keep = new_keep
+    return FourierFit(
+        t0=np.datetime64(t0, "ns"),
+        period_s=float(period_s),
+        degrees=degrees,
+        harmonics=harmonics,
+        coefficients=coefficients,
+        rms=rms,
+        n_used=int(keep.sum()),
+        n_rejected=int((~keep).sum()),
+    )
+
+
+class _Design:
+    """The columns [P0..P8 | cos 2πτ, sin 2πτ, cos 4πτ, ...] of (6) at every sample (harmonics
+    added on demand as the cap grows) and their Householder QR on the kept samples, extended
+    block by block (no Q formed). Every model (degree d, K harmonics) uses the columns 0..d
+    and the first 2K harmonic ones."""
+
+    def __init__(self, tau: np.ndarray, y: np.ndarray):
+        self.tau, self.y = tau, y
+        self.a = _basis(tau, MAX_DEGREE, 0)
+        self.keep: np.ndarray | None = None  # the samples of the factorization below
+        self.blocks: list[tuple[int, np.ndarray, np.ndarray]] = []  # (first row, reflectors, τ)
+        self.r, self.z = np.zeros((0, 0)), np.zeros((0, 3))
+
+    def grow(self, harmonics: int) -> None:
+        """Make sure the columns of the first ``harmonics`` harmonics are there."""
+        have = (self.a.shape[1] - N_TREND) // 2
+        if harmonics > have:
+            self.a = np.hstack([self.a, _harmonics(self.tau, have + 1, harmonics)])
+
+    def factor(self, keep: np.ndarray, cap: int) -> tuple[np.ndarray, np.ndarray]:
+        """(R, z): A = QR over the samples ``keep`` for the columns of harmonics 1..≥cap,
+        z = Qᵀy (all rows). R[:p, :p] factors the first p columns, whose residual sums of
+        squares are Σ_{j ≥ p} z_j²."""
+        if self.keep is None or not np.array_equal(keep, self.keep):
+            self.keep, self.blocks = keep.copy(), []
+            self.r, self.z = np.zeros((0, 0)), np.asfortranarray(self.y[keep])
+        self.grow(cap)
+        done, p = self.r.shape[0], N_TREND + 2 * cap
+        if p > done:
+            new = np.asfortranarray(self.a[keep, done:p])
+            lwork = 64 * (p - done + 3)
+            for start, v, tau in self.blocks:  # apply the earlier reflectors, then factor
+                new[start:] = _ormqr(b"L", b"T", v, tau, new[start:], lwork)[0]
+            v, tau = _geqrf(new[done:], lwork=lwork)[:2]
+            self.z[done:] = _ormqr(b"L", b"T", v, tau, self.z[done:], lwork)[0]
+            r = np.zeros((p, p))
+            r[:done, :done], r[:done, done:], r[done:, done:] = self.r, new[:done], v[: p - done]
+            self.r = np.triu(r)
+            self.blocks.append((done, v, tau))
+        return self.r, self.z
+
+    @staticmethod
+    def columns(degree: int, harmonics: int) -> np.ndarray:
+        """Column indices of the model (degree, harmonics)."""
+        return np.concatenate([np.arange(degree + 1), N_TREND + np.arange(2 * harmonics)])
+
+    def evaluate(self, degrees, harmonics, coefficients) -> np.ndarray:
+        """f_i at every sample, (M, 3)."""
+        out = np.empty((self.tau.size, 3))
+        for i, (d, k, coef) in enumerate(zip(degrees, harmonics, coefficients, strict=True)):
+            out[:, i] = self.a[:, : d + 1] @ coef[: d + 1]
+            out[:, i] += self.a[:, N_TREND : N_TREND + 2 * k] @ coef[d + 1 :]
+        return out
+
+
+def _nested(r: np.ndarray, z: np.ndarray, degree: int, cap: int, criterion: Criterion):
+    """The information criterion of every K = 0..cap for one trend degree, from the QR
+    (R, z = Qᵀy) of [P0..P8 | harmonics 1..≥cap] (``_Design.factor``).
+
+    Dropping the trend columns above ``degree`` leaves R[:p, cols] banded below the diagonal;
+    re-triangularizing it with z[:p] appended gives the factor R_d of the model and c = Q_dᵀy,
+    and RSS with the first m columns = RSS(all) + Σ_{j ≥ m} c_j² as in one QR of that model."""
+    n = z.shape[0]
+    p = N_TREND + 2 * cap
+    cols = _Design.columns(degree, cap)
+    rest = np.sum(z[p:] ** 2, axis=0)  # residual of the first p columns
+    rd = np.linalg.qr(np.hstack([r[:p, cols], z[:p]]), mode="r")
+    n_cols = cols.size
+    c = rd[:n_cols, n_cols:]
+    rss_full = rest + np.sum(rd[n_cols:, n_cols:] ** 2, axis=0)
+    tail = np.cumsum((c**2)[::-1], axis=0)[::-1]
+    m = degree + 1 + 2 * np.arange(cap + 1)
+    rss = rss_full + np.vstack([tail[m[:-1]], np.zeros((1, 3))])
+    penalty = np.log(n) if criterion == "bic" else 2.0
+    ic = n * np.log(np.maximum(rss, 1e-300) / n) + m[:, None] * penalty
+    return ic, rss, rd[:n_cols, :n_cols], c
+
+
+def _content_above(
+    design: _Design,
+    keep: np.ndarray,
+    k_best: np.ndarray,
+    rss: np.ndarray,
+    rd: np.ndarray,
+    c: np.ndarray,
+    cap: int,
+    limit: int,
+    penalty: float,
+) -> bool:
+    """Whether some K in cap < K ≤ limit would beat the best K ≤ cap (``k_best``) of the
+    degree-2 fits (``_nested``: rss, rd, c) by the information criterion (``penalty`` per
+    column), the harmonics above the cap taken as orthogonal to the model. (Stopping instead
+    when the best K is well below the cap fails for a fast spin whose body-frame field has no
+    content below the cap: it settles at K = 0.)
+
+    Harmonic k lowers the RSS by ≈ 2|Σ r_j exp(−2πikτ_j)|²/n (r the residual), summed here by
+    an FFT of the residual binned at 1/(16·limit) of the period (phase error ≤ π/16)."""
+    tau, n = design.tau[keep], int(keep.sum())
+    bins = 16 * limit
+    idx = np.rint(tau * bins).astype(int) % bins
+    k = np.arange(cap + 1, limit + 1)
+    for i in range(3):
+        kb = int(k_best[i])
+        m = MIN_DEGREE + 1 + 2 * kb
+        coef = solve_triangular(rd[:m, :m], c[:m, i], check_finite=False)
+        resid = design.y[keep, i] - design.a[np.ix_(keep, _Design.columns(MIN_DEGREE, kb))] @ coef
+        spectrum = np.fft.rfft(np.bincount(idx, weights=resid, minlength=bins))[k]
+        rss_k = rss[cap, i] - np.cumsum(2.0 * np.abs(spectrum) ** 2 / n)
+        gain = n * np.log(np.maximum(rss_k, 1e-300) / rss[kb, i]) + 2 * (k - kb) * penalty
+        if np.any(gain < 0):
+            return True
+    return False
+
+
+def _fit_ic(
+    design: _Design, keep: np.ndarray, max_harmonics: int, criterion: Criterion, hint: int = 0
+):
+    """Trend degree and number of harmonics per component by the information criterion, on the
+    samples ``keep``; also returns the final harmonic cap.
+
+    The harmonic cap doubles (from 32) until, for the lowest trend degree, no K above it up to
+    the limit would beat the best K ≤ cap by the criterion (``_content_above``: the residual's
+    spectrum beyond the cap). One Householder QR of [trend up to degree 8 | harmonics | y] at
+    the largest cap needed (first tried at ``hint``, the previous round's cap) serves every
+    smaller cap (leading block) and, re-triangularized without the higher trend columns, every
+    (degree, K)."""
+    n = int(keep.sum())
+    limit = max(0, min(max_harmonics, (n - MAX_DEGREE - 1) // 2 - 1))
+    cap = min(limit, 32)
+    penalty = np.log(n) if criterion == "bic" else 2.0
+    design.factor(keep, max(cap, min(limit, hint)))  # one block if the cap is as before
+    while True:
+        r, z = design.factor(keep, cap)
+        ic, rss, rd, c = _nested(r, z, MIN_DEGREE, cap, criterion)
+        k_best = np.argmin(ic, axis=0)
+        if cap >= limit or not _content_above(
+            design, keep, k_best, rss, rd, c, cap, limit, penalty
+        ):
+            break
+        cap = min(2 * cap, limit)
+    best = [(np.inf, 0, 0, None, 0.0)] * 3  # (criterion, degree, K, coefficients, rms)
+    for degree in range(MIN_DEGREE, MAX_DEGREE + 1):
+        ic, rss, rd, c = _nested(r, z, degree, cap, criterion)
+        k_best = np.argmin(ic, axis=0)
+        for i in range(3):
+            k = int(k_best[i])
+            if ic[k, i] < best[i][0]:
+                mi = degree + 1 + 2 * k
+                coef = solve_triangular(rd[:mi, :mi], c[:mi, i], check_finite=False)
+                best[i] = (ic[k, i], degree, k, coef, np.sqrt(rss[k, i] / max(n - mi, 1)))
+    degrees = np.array([b[1] for b in best])
+    harmonics = np.array([b[2] for b in best])
+    coefficients = tuple(b[3] for b in best)
+    return degrees, harmonics, coefficients, np.array([b[4] for b in best]), cap
+
+
+def pseudo_measurements(
+    t,
+    h_body,
+    start=None,
+    end=None,
+    step_s: float = 60.0,
+    max_gap_s: float = 600.0,
+    clip: float = 5.0,
+    criterion: Criterion = "bic",
+) -> PseudoMeasurements:
+    """Pseudo-measurements (6) from magnetometer samples already rotated to the body frame.
+
+    t (M,) ``datetime64[ns]``, h_body (M,3) nT. The interval starts at ``start`` (default: the
+    first whole multiple of ``step_s`` since 1970 at or after the first sample, so grids are
+    round UTC times) and has N = ⌊(end − start)/step⌋ steps (``end`` default: the last sample), so
+    T = N·step. Raises ``DataGapError`` for a gap longer than ``max_gap_s`` inside [t0, t0 + T]
+    (including before the first and after the last sample), ``ValueError`` for bad input.
+    """
+    t = np.asarray(t, dtype=NS)
+    h = np.asarray(h_body, dtype=float)
+    if t.ndim != 1 or h.shape != (t.size, 3):
+        raise ValueError(f"expected t (M,) and h_body (M,3), got {t.shape} and {h.shape}")
+    bad = ~np.all(np.isfinite(h), axis=1) | np.isnat(t)
+    if bad.any():
+        raise ValueError(f"magnetometer sample {int(np.argmax(bad))} is not finite")
+    if t.size and np.any(np.diff(t.view("int64")) <= 0):
+        raise ValueError("magnetometer times must be strictly increasing")
+    if not step_s > 0:
+        raise ValueError(f"step must be positive, got {step_s}")
+    if t.size < 10:
+        raise ValueError(f"need at least 10 magnetometer samples, got {t.size}")
+    if start is None:  # the first whole multiple of the step (UTC) at or after the first sample
+        step_ns = round(step_s * 1e9)
+        t0 = from_unix_ns(-(-int(unix_ns(t[0])) // step_ns) * step_ns)
+    else:
+        t0 = np.datetime64(start, "ns")
+    t_end = t[-1] if end is None else np.datetime64(end, "ns")
+    n_steps = int(np.floor(seconds_since(t_end, t0) / step_s + 1e-9))
+    if n_steps < 4:
+        raise ValueError(
+            f"interval {format_iso(t0, 's')} – {format_iso(t_end, 's')} is shorter than "
+            f"4 steps of {step_s} s"
+        )
+    period = n_steps * step_s
+    t1 = add_seconds(t0, period)
+    inside = (t >= t0) & (t <= t1)
+    _check_gaps(t[inside], t0, t1, max_gap_s)
+    n_inside = int(inside.sum())
+    max_harmonics = max(0, min(int(period // (2 * step_s)), (n_inside - 3) // 4))
+    fit = fit_fourier(t[inside], h[inside], t0, period, max_harmonics, clip, criterion)
+    grid = add_seconds(t0, step_s * np.arange(n_steps + 1))
+    return PseudoMeasurements(t=grid, h=fit(grid), step_s=float(step_s), fit=fit)

@@ -1,0 +1,331 @@
+"""``replay convert``: raw telemetry (mag.csv, gyro.csv, orbit, spacecraft.toml) → flight MCAP."""
+
+from __future__ import annotations
+
+import hashlib
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+from replay import __version__
+from replay.formats.rawlogs import (
+    MAX_FIELD_NT,
+    TIME_FORMATS,
+    OrbitInput,
+    RawLogError,
+    TimeSeries,
+    iso_text,
+    parse_columns_option,
+    read_orbit,
+    read_spacecraft,
+    read_timeseries,
+    tle_epoch_warnings,
+)
+from replay.mcapfile.mcapio import AttachmentData, OrbitSamples, Vectors, write_flight
+
+ORBIT_STEP_S = 10.0
+_MEDIA = {".csv": "text/csv", ".toml": "application/toml", ".oem": "text/plain"}
+
+
+@dataclass
+class ConvertResult:
+    """What ``replay convert`` wrote and what it had to say about the input."""
+
+    path: Path
+    mag_samples: int
+    gyro_samples: int
+    orbit_samples: int
+    start: np.datetime64
+    end: np.datetime64
+    notes: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+
+
+def sample_orbit(
+    orbit: OrbitInput, start: np.datetime64, end: np.datetime64, step_s: float = ORBIT_STEP_S
+) -> OrbitSamples:
+    """Greenwich states every ``step_s`` over [start, end], both ends included."""
+    span = int((end - start).astype("int64"))
+    step = int(step_s * 1e9)
+    ns = np.arange(0, span, step, dtype=np.int64) if span > 0 else np.zeros(1, np.int64)
+    if ns[-1] != span:
+        ns = np.append(ns, span)
+    t = start + ns.astype("timedelta64[ns]")
+    try:
+        r, v = orbit.orbit.state(t)
+    except ValueError as exc:
+        raise RawLogError(
+            orbit.path,
+            f"{exc} (the magnetometer data spans {iso_text(start)} .. {iso_text(end)})",
+        ) from None
+    return OrbitSamples(t, np.asarray(r).reshape(-1, 3), np.asarray(v).reshape(-1, 3))
+
+
+def _opt(value: int | None) -> str:
+    return "" if value is None else str(value)
+
+
+def _sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def _split_columns(text: str | None) -> tuple[dict[str, str], dict[str, str]]:
+    mapping = parse_columns_option(text)
+    mag = {k: v for k, v in mapping.items() if k in ("time", "bx", "by", "bz")}
+    gyro = {k: v for k, v in mapping.items() if k in ("time", "wx", "wy", "wz")}
+    unknown = set(mapping) - set(mag) - set(gyro)
+    if unknown:
+        raise ValueError(
+            f"--columns: unknown name(s) {', '.join(sorted(unknown))} "
+            "(expected time, bx, by, bz, wx, wy, wz)"
+        )
+    return mag, gyro
+
+
+def run_convert(
+    mag: Path,
+    orbit: Path,
+    spacecraft: Path,
+    output: Path,
+    *,
+    gyro: Path | None = None,
+    force: bool = False,
+    sort: bool = False,
+    dedupe: bool = False,
+    time_format: str = "iso",
+    time_epoch: str | None = None,
+    columns: str | None = None,
+    units: str | None = None,
+    max_field_nt: float = MAX_FIELD_NT,
+    orbit_step_s: float = ORBIT_STEP_S,
+    progress: bool = False,
+    command: str = "",
+) -> ConvertResult:
+    """Parse and check every input, then write the flight MCAP (temp name + rename).
+
+    Raises :class:`RawLogError` (file, line, field), ``ValueError`` (an option) or
+    ``FileExistsError`` without writing.
+    """
+    output = Path(output)
+    if output.exists() and not force:
+        raise FileExistsError(f"{output} exists (use --force to overwrite)")
+    if not (orbit_step_s > 0 and np.isfinite(orbit_step_s)):
+        raise ValueError(f"--orbit-step: expected a positive number of seconds, got {orbit_step_s}")
+    if not max_field_nt > 0:
+        raise ValueError(f"--max-field: expected a positive field in nT, got {max_field_nt}")
+    mag_columns, gyro_columns = _split_columns(columns)
+    stages = ["spacecraft", "mag", "gyro", "orbit", "write"]
+    with _Stages(progress, len(stages)) as step:
+        step(f"reading {spacecraft.name}")
+        config = read_spacecraft(spacecraft)
+        step(f"reading {mag.name}")
+        mag_ts = read_timeseries(
+            mag,
+            "mag",
+            time_format=time_format,
+            time_epoch=time_epoch,
+            columns=mag_columns,
+            units=units or config.spacecraft.mag_units,
+            sort=sort,
+            dedupe=dedupe,
+            max_field_nt=max_field_nt,
+        )
+        step(f"reading {gyro.name}" if gyro else "no gyro")
+        gyro_ts: TimeSeries | None = None
+        if gyro is not None:
+            gyro_ts = read_timeseries(
+                gyro,
+                "gyro",
+                time_format=time_format,
+                time_epoch=time_epoch,
+                columns=gyro_columns,
+                sort=sort,
+                dedupe=dedupe,
+            )
+        step(f"orbit from {orbit.name}")
+        orbit_in = read_orbit(orbit)
+        start, end = mag_ts.t[0], mag_ts.t[-1]
+        warnings = tle_epoch_warnings(orbit_in, start, end)
+        samples = sample_orbit(orbit_in, start, end, orbit_step_s)
+        step(f"writing {output.name}")
+        inputs = {"mag": mag, "orbit": orbit, "spacecraft": spacecraft}
+        if gyro is not None:
+            inputs["gyro"] = gyro
+        blobs = {role: p.read_bytes() for role, p in inputs.items()}
+        provenance = {
+            "tool": "flight-replay",
+            "version": __version__,
+            "command": command,
+            **{f"{role}.file": p.name for role, p in inputs.items()},
+            **{f"{role}.sha256": _sha256(b) for role, b in blobs.items()},
+            "mag.time_format": time_format,
+            "mag.time_digits": _opt(mag_ts.time_digits),
+            "mag.value_format": mag_ts.value_format or "",
+            "mag.units_in": units or config.spacecraft.mag_units,
+            "mag.rows": str(len(mag_ts)),
+            "mag.sorted": str(mag_ts.sorted_count),
+            "mag.duplicates_removed": str(mag_ts.duplicates_removed),
+            "orbit.kind": orbit_in.kind,
+            "orbit.frame": orbit_in.frame,
+            "orbit.step_s": repr(orbit_step_s),
+        }
+        if time_epoch:
+            provenance["time_epoch"] = time_epoch
+        if gyro_ts is not None:
+            provenance["gyro.rows"] = str(len(gyro_ts))
+            provenance["gyro.time_digits"] = _opt(gyro_ts.time_digits)
+            provenance["gyro.value_format"] = gyro_ts.value_format or ""
+        attachments = [
+            AttachmentData(
+                f"{role}/{p.name}",
+                _MEDIA.get(p.suffix.lower(), "text/plain"),
+                int(start.astype("int64")),
+                blobs[role],
+            )
+            for role, p in inputs.items()
+        ]
+        write_flight(
+            output,
+            mag=Vectors(mag_ts.t, mag_ts.values),
+            gyro=None if gyro_ts is None else Vectors(gyro_ts.t, gyro_ts.values),
+            orbit=samples,
+            metadata={"spacecraft": config.metadata(), "provenance": provenance},
+            attachments=attachments,
+            force=force,
+        )
+    notes = mag_ts.notes + (gyro_ts.notes if gyro_ts is not None else []) + orbit_in.notes
+    return ConvertResult(
+        output,
+        len(mag_ts),
+        0 if gyro_ts is None else len(gyro_ts),
+        len(samples),
+        start,
+        end,
+        notes,
+        warnings,
+    )
+
+
+class _Stages:
+    """A rich progress bar over the conversion stages (shown on a terminal only)."""
+
+    def __init__(self, enabled: bool, total: int) -> None:
+        self.enabled, self.total = enabled, total
+        self._progress: Progress | None = None
+
+    def __enter__(self) -> Callable[[str], None]:
+        if self.enabled:
+            self._progress = Progress(
+                TextColumn("{task.description:<32}"),
+                BarColumn(),
+                TimeElapsedColumn(),
+                console=Console(stderr=True),
+                transient=True,
+            )
+            self._progress.start()
+            self._task = self._progress.add_task("converting", total=self.total)
+        first = [True]
+
+        def step(label: str) -> None:
+            if self._progress is not None:
+                if not first[0]:
+                    self._progress.advance(self._task)
+                self._progress.update(self._task, description=label)
+            first[0] = False
+
+        return step
+
+    def __exit__(self, *exc) -> None:
+        if self._progress is not None:
+            self._progress.stop()
+
+
+def convert(
+    mag: Annotated[Path, typer.Option("--mag", help="Magnetometer CSV (time,bx,by,bz; nT).")],
+    orbit: Annotated[Path, typer.Option("--orbit", help="TLE file, ephemeris CSV or CCSDS OEM.")],
+    spacecraft: Annotated[Path, typer.Option("--spacecraft", help="spacecraft.toml.")],
+    output: Annotated[Path, typer.Option("-o", "--output", help="Flight MCAP file to write.")],
+    gyro: Annotated[
+        Path | None, typer.Option("--gyro", help="Gyro CSV (time,wx,wy,wz; rad/s).")
+    ] = None,
+    force: Annotated[
+        bool, typer.Option("--force", help="Overwrite an existing output file.")
+    ] = False,
+    sort: Annotated[
+        bool, typer.Option("--sort", help="Sort samples by time instead of failing.")
+    ] = False,
+    dedupe: Annotated[
+        bool, typer.Option("--dedupe", help="Drop samples with a repeated time stamp (first kept).")
+    ] = False,
+    time_format: Annotated[
+        str, typer.Option("--time-format", help=f"Time column: {' | '.join(TIME_FORMATS)}.")
+    ] = "iso",
+    time_epoch: Annotated[
+        str | None,
+        typer.Option(
+            "--time-epoch", help="ISO-8601 epoch of --time-format epoch (seconds from it)."
+        ),
+    ] = None,
+    columns: Annotated[
+        str | None,
+        typer.Option("--columns", help="Column names in the files, e.g. time=t,bx=Bx,by=By,bz=Bz."),
+    ] = None,
+    units: Annotated[
+        str | None,
+        typer.Option(
+            "--units", help="Magnetometer units nT | uT | G | T (default: spacecraft.toml)."
+        ),
+    ] = None,
+    max_field: Annotated[
+        float, typer.Option("--max-field", help="Reject samples with |B| above this (nT).")
+    ] = MAX_FIELD_NT,
+    orbit_step: Annotated[
+        float, typer.Option("--orbit-step", help="/orbit sampling, s.")
+    ] = ORBIT_STEP_S,
+) -> None:
+    """Convert raw telemetry to a flight MCAP file (/mag, /gyro, /orbit, metadata, inputs)."""
+    console = Console(stderr=True)
+    try:
+        result = run_convert(
+            mag,
+            orbit,
+            spacecraft,
+            output,
+            gyro=gyro,
+            force=force,
+            sort=sort,
+            dedupe=dedupe,
+            time_format=time_format,
+            time_epoch=time_epoch,
+            columns=columns,
+            units=units,
+            max_field_nt=max_field,
+            orbit_step_s=orbit_step,
+            progress=console.is_terminal,
+            command=_command_line(),
+        )
+    except (RawLogError, FileExistsError, FileNotFoundError, ValueError) as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
+    for note in result.notes:
+        typer.echo(note)
+    for warning in result.warnings:
+        typer.echo(f"warning: {warning}", err=True)
+    typer.echo(
+        f"wrote {result.path}: {result.mag_samples} magnetometer samples "
+        f"{iso_text(result.start)} .. {iso_text(result.end)}, "
+        f"{result.gyro_samples} gyro samples, {result.orbit_samples} orbit states"
+    )
+
+
+def _command_line() -> str:
+    import shlex
+    import sys
+
+    return shlex.join(["replay", *sys.argv[1:]]) if sys.argv else ""

@@ -1,0 +1,103 @@
+"""``replay demo``: a bundled sample end to end — convert → estimate → .rrd — with the accuracy
+against the simulator's truth.csv (``make demo``)."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from estimator.estimation.pipeline import Options
+from replay.commands.convert import run_convert
+from replay.commands.estimate import run_estimate
+from replay.commands.samples import DEFAULT_DIR
+from replay.commands.view import load_scene
+from replay.viz.rerunlog import write_rrd
+from replay.viz.scene import ReplayScene, accuracy
+from simulator.scenarios import SCENARIOS
+
+console = Console()
+
+
+def sample_inputs(sample: Path) -> dict[str, Path]:
+    """The raw files of a bundled sample directory (mag, orbit, spacecraft, truth, gyro)."""
+    orbits = sorted(p for p in sample.glob("orbit.*") if p.is_file())
+    files = {
+        "mag": sample / "mag.csv",
+        "spacecraft": sample / "spacecraft.toml",
+        "truth": sample / "truth.csv",
+    }
+    missing = [str(p) for p in files.values() if not p.is_file()] + ([] if orbits else ["orbit.*"])
+    if missing:
+        raise typer.BadParameter(f"{sample}: missing {', '.join(missing)} (run `make samples`)")
+    files["orbit"] = orbits[0]
+    if (sample / "gyro.csv").is_file():
+        files["gyro"] = sample / "gyro.csv"
+    return files
+
+
+def _summary_table(scene: ReplayScene, figures: dict[str, float]) -> Table:
+    table = Table(title=f"{scene.name}: estimate vs truth.csv (first and last 10 min left out)")
+    table.add_column("quantity")
+    table.add_column("value", justify="right")
+    table.add_row("attitude error RMS", f"{figures['attitude_rms_deg']:.3f}°")
+    table.add_row("points with |δθ| ≤ 3σ", f"{100 * figures['attitude_within_3sigma']:.1f} %")
+    table.add_row("ω error RMS", f"{figures['omega_rms']:.2e} s⁻¹")
+    for point in scene.microaccel:
+        key = f"microaccel_rms_{point}"
+        if key in figures:
+            truth_rms = figures[f"microaccel_truth_rms_{point}"]
+            share = figures[key] / truth_rms if truth_rms > 0 else np.nan
+            table.add_row(
+                f"b at {point} vs 200 s mean, RMS",
+                f"{figures[key]:.2e} m/s² ({100 * share:.1f} % of {truth_rms:.2e})",
+            )
+    return table
+
+
+_SCENARIO = typer.Option(
+    "solar-flywheel", "--scenario", help=f"Bundled sample: {' | '.join(SCENARIOS)}."
+)
+_OUT = typer.Option(Path("out/demo"), "--out", help="Output directory.")
+
+
+def demo(scenario: str = _SCENARIO, out: Path = _OUT) -> None:
+    """Bundled sample → MCAP → attitude estimate → .rrd, printing the accuracy vs truth.csv."""
+    if scenario not in SCENARIOS:
+        raise typer.BadParameter(f"{scenario!r}: expected one of {', '.join(SCENARIOS)}")
+    files = sample_inputs(DEFAULT_DIR / scenario)
+    out.mkdir(parents=True, exist_ok=True)
+    start = time.perf_counter()
+
+    flight_mcap = out / "flight.mcap"
+    converted = run_convert(
+        files["mag"],
+        files["orbit"],
+        files["spacecraft"],
+        flight_mcap,
+        gyro=files.get("gyro"),
+        force=True,
+        progress=console.is_terminal,
+        command=f"replay demo --scenario {scenario}",
+    )
+    console.print(
+        f"converted {scenario}: {converted.mag_samples} magnetometer samples, "
+        f"{converted.gyro_samples} gyro samples → {flight_mcap}"
+    )
+    estimate_mcap = out / "estimate.mcap"
+    rec = run_estimate(
+        flight_mcap, estimate_mcap, Options(), force=True, progress=console.is_terminal
+    )
+    console.print(
+        f"estimated: {rec.summary['method']}, model {rec.model.kind}, {len(rec.t)} grid points, "
+        f"σ = {rec.summary['sigma_nT']:.0f} nT → {estimate_mcap}"
+    )
+    scene = load_scene(estimate_mcap, truth=files["truth"])
+    rrd_path = write_rrd(scene, out / "flight.rrd")
+    console.print(_summary_table(scene, accuracy(scene)))
+    console.print(f"done in {time.perf_counter() - start:.1f} s; open the replay with:")
+    typer.echo(f"rerun {rrd_path}")

@@ -1,0 +1,213 @@
+"""``replay simulate SCENARIO -o DIR``: a simulated flight segment as raw telemetry files.
+
+Writes ``mag.csv``, ``gyro.csv`` (when the scenario has a gyro), the orbit file (``orbit.tle``
+or ``orbit.csv``), ``spacecraft.toml`` and ``truth.csv`` into DIR (built in a temporary
+directory next to it, then renamed). The physics is :mod:`simulator.simulate`; the scenarios
+are :mod:`simulator.scenarios`; docs/simulator.md describes both. The same seed gives the same
+bytes.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+from estimator.astro.timescale import format_iso, parse_iso
+from estimator.environment.orbit import EphemerisOrbit, TleOrbit, parse_tle_text
+from replay import __version__
+from simulator import scenarios
+from simulator.scenarios import Scenario, TleOrbitSpec
+from simulator.simulate import Truth, run
+
+TRUTH_STEP_S = 10
+"""truth.csv has a row every TRUTH_STEP_S seconds."""
+
+
+def _rows(times: np.ndarray, values: np.ndarray, fmt: str) -> list[str]:
+    stamps = format_iso(times, "ms").tolist()
+    return [
+        stamp + "," + ",".join(format(x, fmt) for x in row)
+        for stamp, row in zip(stamps, values.tolist(), strict=True)
+    ]
+
+
+def _csv(header: list[str], rows: list[str]) -> str:
+    return ",".join(header) + "\n" + "".join(row + "\n" for row in rows)
+
+
+def orbit_file(scenario: Scenario, duration_s: float) -> tuple[str, str, object]:
+    """(file name, text, orbit) — the orbit used for the truth is parsed from that text."""
+    if isinstance(scenario.orbit, TleOrbitSpec):
+        line1, line2 = scenarios.tle_lines(scenario)
+        text = f"{scenario.name.upper()} (simulated)\n{line1}\n{line2}\n"
+        return "orbit.tle", text, TleOrbit(parse_tle_text(text))
+    t, r, v = scenarios.section7_ephemeris(scenario, duration_s)
+    table = np.hstack([r, v]) * 1e-3
+    stamps = format_iso(t, "ms").tolist()
+    rows = [
+        ",".join([stamp, *(f"{x:.6f}" for x in row[:3]), *(f"{x:.9f}" for x in row[3:])])
+        for stamp, row in zip(stamps, table.tolist(), strict=True)
+    ]
+    text = _csv(["time", "x", "y", "z", "vx", "vy", "vz"], rows)
+    parsed = np.array([[float(x) for x in row.split(",")[1:]] for row in rows]) * 1e3
+    times = parse_iso([row.split(",", 1)[0] for row in rows])
+    return "orbit.csv", text, EphemerisOrbit(times, parsed[:, :3], parsed[:, 3:])
+
+
+def _toml_list(values) -> str:
+    return "[" + ", ".join(repr(float(x)) for x in values) + "]"
+
+
+def spacecraft_toml(scenario: Scenario, seed: int, hours: float) -> str:
+    """The spacecraft.toml text (the format of docs/ingest.md)."""
+    sc = scenario.spacecraft()
+    lines = [
+        f"# {scenario.description}",
+        f"# Simulated by flight-replay {__version__}: "
+        f"replay simulate {scenario.name} --seed {seed} --hours {hours!r}",
+        "",
+        "[spacecraft]",
+        f'name = "{sc.name}"',
+    ]
+    if sc.inertia is not None:
+        lines.append(f"inertia = {_toml_list(sc.inertia)}")
+    else:
+        lines += [f"lambda = {sc.lam!r}", f"mu = {sc.mu!r}"]
+    lines += [
+        f"ballistic_coefficient = {sc.ballistic_coefficient!r}",
+        "",
+        "[mode]",
+        f'type = "{sc.mode.type}"',
+    ]
+    if sc.mode.xi is not None:
+        lines.append(f"xi = {sc.mode.xi!r}")
+    if sc.mode.type == "orbital":
+        lines.append("nominal = [" + ", ".join(f'"{a}"' for a in sc.mode.nominal) + "]")
+    lines += [
+        "",
+        "[atmosphere]",
+        f"f107 = {sc.atmosphere.f107!r}",
+        f"f107a = {sc.atmosphere.f107a!r}",
+        f"ap = {sc.atmosphere.ap!r}",
+    ]
+    for p in sc.points:
+        lines += ["", "[[points]]", f'name = "{p.name}"', f"d = {_toml_list(p.d)}"]
+    lines += [
+        "",
+        "[magnetometer]",
+        f"sensor_to_body = {_toml_list(scenario.magnetometer.sensor_to_body)}",
+        'units = "nT"',
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def truth_csv(truth: Truth) -> str:
+    """truth.csv: q (body → Greenwich), ω, ω̇, and per point b (1) and its 200 s mean."""
+    stride = round(TRUTH_STEP_S / truth.history.tick_s)
+    idx = np.arange(0, len(truth.history.omega), stride)
+    h = truth.history
+    parts = [h.q[idx], h.omega[idx], h.omega_dot[idx]]
+    header = ["time", "qw", "qx", "qy", "qz", "wx", "wy", "wz", "wdx", "wdy", "wdz"]
+    for k, name in enumerate(truth.point_names):
+        parts += [truth.microaccel[idx, k], truth.microaccel_mean[idx, k]]
+        header += [f"{name}_b1", f"{name}_b2", f"{name}_b3"]
+        header += [f"{name}_m1", f"{name}_m2", f"{name}_m3"]
+    return _csv(header, _rows(truth.tick_times[idx], np.hstack(parts), ".10e"))
+
+
+def simulation_files(
+    scenario: Scenario, seed: int, hours: float, progress: Progress | None = None
+) -> dict[str, str]:
+    """Simulate and return {file name: text} (deterministic for a given seed)."""
+    duration = hours * 3600.0
+    task = progress.add_task(scenario.name, total=3) if progress else None
+
+    def advance(what: str) -> None:
+        if progress is not None:
+            progress.update(task, advance=1, description=f"{scenario.name}: {what}")
+
+    name, orbit_text, orbit = orbit_file(scenario, duration)
+    advance("attitude")
+    truth = run(scenario, orbit, duration, seed)
+    advance("files")
+    files = {
+        "mag.csv": _csv(["time", "bx", "by", "bz"], _rows(truth.mag_t, truth.mag, ".3f")),
+        name: orbit_text,
+        "spacecraft.toml": spacecraft_toml(scenario, seed, hours),
+        "truth.csv": truth_csv(truth),
+    }
+    if truth.gyro is not None:
+        files["gyro.csv"] = _csv(["time", "wx", "wy", "wz"], _rows(truth.gyro_t, truth.gyro, ".9e"))
+    advance("done")
+    return dict(sorted(files.items()))
+
+
+def write_directory(out: Path, files: dict[str, str], force: bool) -> None:
+    """Write ``files`` into ``out`` through a temporary sibling directory and a rename."""
+    out = Path(out)
+    if out.exists() and not force and (not out.is_dir() or any(out.iterdir())):
+        raise FileExistsError(f"{out} exists and is not empty (use --force to replace it)")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
+    old = out.with_name(f".{out.name}.old-{os.getpid()}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir()
+    try:
+        for name, text in files.items():
+            with open(tmp / name, "w", newline="\n", encoding="utf-8") as f:
+                f.write(text)
+        if out.exists():
+            out.rename(old)
+        tmp.rename(out)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+        shutil.rmtree(old, ignore_errors=True)
+
+
+def progress_bar() -> Progress:
+    """The rich progress bar used by ``replay simulate`` and ``replay.commands.samples``."""
+    return Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TimeElapsedColumn(),
+        console=Console(stderr=True),
+        transient=True,
+    )
+
+
+def simulate(
+    scenario: Annotated[
+        str,
+        typer.Argument(
+            help=f"Scenario: {', '.join(sorted(scenarios.SCENARIOS))}.", show_default=False
+        ),
+    ],
+    output: Annotated[Path, typer.Option("-o", "--output", help="Output directory.")],
+    seed: Annotated[int, typer.Option(help="Seed of the sensor noise and sampling.")] = 0,
+    hours: Annotated[float, typer.Option(help="Length of the segment, hours.")] = 3.0,
+    force: Annotated[bool, typer.Option(help="Replace OUTPUT if it exists.")] = False,
+) -> None:
+    """Simulate a flight segment: mag.csv, gyro.csv, orbit file, spacecraft.toml, truth.csv."""
+    try:
+        sc = scenarios.get(scenario)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="SCENARIO") from None
+    if not 0 < hours <= 48:
+        raise typer.BadParameter(f"expected 0 < hours <= 48, got {hours}", param_hint="--hours")
+    if seed < 0:
+        raise typer.BadParameter(f"expected a seed >= 0, got {seed}", param_hint="--seed")
+    with progress_bar() as progress:
+        files = simulation_files(sc, seed, hours, progress)
+    try:
+        write_directory(output, files, force)
+    except FileExistsError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--output") from None
+    sizes = ", ".join(f"{n} {len(t.encode()) / 1e3:.0f} kB" for n, t in files.items())
+    typer.echo(f"{sc.name}: {hours:g} h, seed {seed} → {output} ({sizes})")

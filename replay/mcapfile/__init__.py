@@ -1,0 +1,1 @@
+"""The flight MCAP file: container, table codec, flight schema, writer and reader."""

@@ -1,0 +1,1 @@
+"""Rerun: the scene, columnar logging and the blueprint."""

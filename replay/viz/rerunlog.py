@@ -1,0 +1,412 @@
+"""Log a :class:`replay.viz.scene.ReplayScene` to a Rerun recording, column by column.
+
+Every time-varying quantity goes through ``send_columns`` on the ``timestamp`` timeline
+(UTC, ``datetime64[ns]``); only the fixed geometry and the series styles are logged once as
+static data. The 3D scene is in the inertial frame of date (Greenwich turned back by GMST:
+``r_I = R_z(−GMST) r_G``), in km. Entity tree: docs/viewer.md.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import uuid
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+
+from estimator.astro.constants import R_EARTH
+from estimator.astro.frames import (
+    inertial_velocity,
+    matrix_to_quat,
+    quat_to_matrix,
+    rotation_z,
+)
+from estimator.astro.timescale import gmst, seconds_since
+from replay.viz.blueprint import default_blueprint
+from replay.viz.scene import ReplayScene, truth_on_grid
+
+TIMELINE = "timestamp"
+APPLICATION_ID = "flight-replay"
+KM = 1e-3
+BOX_HALF_SIZE_KM = 150.0
+AXIS_LENGTH_KM = 450.0
+FIELD_KM_PER_NT = 0.02
+SUN_LENGTH_KM = 1500.0
+VELOCITY_LENGTH_KM = 1000.0
+
+RGB = np.array([[230, 60, 60], [60, 180, 75], [70, 110, 230]], dtype=np.uint8)
+LIGHT = np.array([[245, 170, 170], [160, 220, 170], [170, 190, 245]], dtype=np.uint8)
+DARK = np.array([[140, 20, 20], [20, 100, 40], [20, 40, 140]], dtype=np.uint8)
+AXES = ("1", "2", "3")
+
+
+def _time(t: np.ndarray) -> list[rr.TimeColumn]:
+    return [rr.TimeColumn(TIMELINE, timestamp=np.asarray(t, dtype="datetime64[ns]"))]
+
+
+def _to_inertial(gmst: np.ndarray, x_g: np.ndarray) -> np.ndarray:
+    """Greenwich components → inertial-of-date components: R_z(−GMST) x."""
+    return np.einsum("nij,nj->ni", rotation_z(-gmst), x_g)
+
+
+def _xyzw(q_wxyz: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(np.roll(q_wxyz, -1, axis=-1))
+
+
+def _scalars(
+    rec: rr.RecordingStream,
+    path: str,
+    t: np.ndarray,
+    values: np.ndarray,
+    names: list[str],
+    colors: np.ndarray,
+    *,
+    points: bool = False,
+    width: float = 1.5,
+    step: bool = False,
+) -> None:
+    """One entity = one group of series sharing a time axis (static style, columnar data)."""
+    values = np.asarray(values, dtype=float)
+    if values.ndim == 1:
+        values = values[:, None]
+    if points:
+        style = rr.SeriesPoints(names=names, colors=colors, markers="circle", marker_sizes=1.5)
+    else:
+        style = rr.SeriesLines(
+            names=names,
+            colors=colors,
+            widths=width,
+            interpolation_mode="StepAfter" if step else None,
+        )
+    rec.log(path, style, static=True)
+    rec.send_columns(path, indexes=_time(t), columns=rr.Scalars.columns(scalars=values))
+
+
+def _band(
+    rec: rr.RecordingStream,
+    path: str,
+    t: np.ndarray,
+    x: np.ndarray,
+    sigma: np.ndarray,
+    label: str,
+    *,
+    step: bool = False,
+) -> None:
+    """x ± 1σ as thin light lines next to the estimate at ``path``."""
+    for sign, suffix in ((1.0, "plus_sigma"), (-1.0, "minus_sigma")):
+        names = [f"{label}{i} {'+' if sign > 0 else '−'}1σ" for i in AXES]
+        _scalars(rec, f"{path}/{suffix}", t, x + sign * sigma, names, LIGHT, width=0.8, step=step)
+
+
+def _log_world(rec: rr.RecordingStream, scene: ReplayScene) -> None:
+    t = scene.t
+    rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+
+    # The Earth: sphere, equator and prime meridian in Greenwich axes, turned by GMST.
+    radius = R_EARTH * KM
+    rec.log(
+        "world/earth/globe",
+        rr.Ellipsoids3D(half_sizes=[radius] * 3, colors=[40, 90, 160], fill_mode="Solid"),
+        static=True,
+    )
+    a = np.linspace(0.0, 2 * np.pi, 181)
+    lift = 1.002 * radius
+    equator = np.stack([np.cos(a), np.sin(a), np.zeros_like(a)], axis=-1) * lift
+    meridian_angle = np.linspace(-np.pi / 2, np.pi / 2, 91)
+    meridian = (
+        np.stack(
+            [np.cos(meridian_angle), np.zeros_like(meridian_angle), np.sin(meridian_angle)], -1
+        )
+        * lift
+    )
+    rec.log("world/earth/equator", rr.LineStrips3D([equator], colors=[250, 220, 80]), static=True)
+    rec.log(
+        "world/earth/prime_meridian",
+        rr.LineStrips3D([meridian], colors=[250, 120, 40]),
+        static=True,
+    )
+    earth_q = _xyzw(matrix_to_quat(rotation_z(-scene.gmst)))
+    rec.send_columns(
+        "world/earth", indexes=_time(t), columns=rr.Transform3D.columns(quaternion=earth_q)
+    )
+
+    # The segment's orbit and the spacecraft posed by the inertial attitude R_z(−GMST)·g.
+    r_i = _to_inertial(scene.gmst, scene.r) * KM
+    rec.log("world/orbit", rr.LineStrips3D([r_i], colors=[200, 200, 200], radii=8.0), static=True)
+    attitude_i = rotation_z(-scene.gmst) @ quat_to_matrix(scene.q)
+    rec.send_columns(
+        "world/spacecraft",
+        indexes=_time(t),
+        columns=rr.Transform3D.columns(
+            translation=r_i, quaternion=_xyzw(matrix_to_quat(attitude_i))
+        ),
+    )
+    rec.log(
+        "world/spacecraft/box",
+        rr.Boxes3D(half_sizes=[BOX_HALF_SIZE_KM] * 3, colors=[220, 220, 220], fill_mode="Solid"),
+        static=True,
+    )
+    rec.log(
+        "world/spacecraft/axes",
+        rr.Arrows3D(vectors=np.eye(3) * AXIS_LENGTH_KM, colors=RGB, labels=["x1", "x2", "x3"]),
+        static=True,
+    )
+    # Field vectors in body axes, attached to the spacecraft.
+    measured = (scene.pseudo - scene.bias) * FIELD_KM_PER_NT
+    for path, vectors, color in (
+        ("world/spacecraft/field/measured", measured, [255, 0, 255]),
+        ("world/spacecraft/field/model", scene.model_field * FIELD_KM_PER_NT, [0, 220, 220]),
+    ):
+        rec.log(path, rr.Arrows3D.from_fields(colors=[color], radii=6.0), static=True)
+        rec.send_columns(path, indexes=_time(t), columns=rr.Arrows3D.columns(vectors=vectors))
+
+    # Sun and velocity directions from the spacecraft, inertial axes.
+    sun = _to_inertial(scene.gmst, scene.sun_g) * SUN_LENGTH_KM
+    v_i = _to_inertial(scene.gmst, inertial_velocity(scene.r, scene.v))
+    v_i = v_i / np.linalg.norm(v_i, axis=1, keepdims=True) * VELOCITY_LENGTH_KM
+    for path, vectors, color, label in (
+        ("world/sun", sun, [255, 200, 0], "Sun"),
+        ("world/velocity", v_i, [255, 255, 255], "v"),
+    ):
+        rec.log(path, rr.Arrows3D.from_fields(colors=[color], labels=[label]), static=True)
+        rec.send_columns(
+            path, indexes=_time(t), columns=rr.Arrows3D.columns(vectors=vectors, origins=r_i)
+        )
+
+    if scene.truth is not None:
+        truth = scene.truth
+        g_truth = quat_to_matrix(truth.q)
+        r_truth = interpolate_grid(scene, truth.t)
+        q_truth_i = matrix_to_quat(rotation_z(-gmst(truth.t)) @ g_truth)
+        rec.send_columns(
+            "world/truth",
+            indexes=_time(truth.t),
+            columns=rr.Transform3D.columns(translation=r_truth * KM, quaternion=_xyzw(q_truth_i)),
+        )
+        rec.log(
+            "world/truth/axes",
+            rr.Arrows3D(
+                vectors=np.eye(3) * AXIS_LENGTH_KM * 1.2,
+                colors=LIGHT,
+                labels=["x1 true", "x2 true", "x3 true"],
+            ),
+            static=True,
+        )
+
+
+def interpolate_grid(scene: ReplayScene, t: np.ndarray) -> np.ndarray:
+    """Inertial position (m) at times t, linear in the inertial frame between grid points."""
+    s, s_grid = seconds_since(t, scene.t[0]), seconds_since(scene.t, scene.t[0])
+    r_i = _to_inertial(scene.gmst, scene.r)
+    return np.stack([np.interp(s, s_grid, r_i[:, j]) for j in range(3)], axis=-1)
+
+
+def _log_plots(rec: rr.RecordingStream, scene: ReplayScene) -> None:
+    t = scene.t
+    deg = np.degrees
+    # γ, δ, δ′, β unwrapped; the paper's figure: γ without its linear trend, δ′ (δ for the
+    # orbital orientation, where δ′ = δ + u grows with the orbit), β.
+    gamma, delta, delta_prime, beta = deg(np.unwrap(scene.angles, axis=0)).T
+    s = seconds_since(t, t[0])
+    trend = np.polyval(np.polyfit(s, gamma, 1), s) if len(t) > 1 else gamma
+    second = (delta, "δ") if scene.model == "orbital" else (delta_prime, "δ′")
+    _scalars(
+        rec,
+        "plots/angles/estimate",
+        t,
+        np.stack([gamma - trend, second[0], beta], axis=-1),
+        ["γ − trend", second[1], "β"],
+        RGB,
+    )
+    _scalars(
+        rec,
+        "plots/angles_unwrapped/estimate",
+        t,
+        np.stack([gamma, delta, delta_prime], axis=-1),
+        ["γ", "δ", "δ′"],
+        np.array([[230, 60, 60], [60, 180, 75], [150, 60, 200]], np.uint8),
+    )
+
+    # Attitude uncertainty (body-frame rotation vector, deg) and the error against the truth.
+    sig = deg(scene.sig_theta)
+    _band(rec, "plots/attitude_error", t, np.zeros_like(sig), sig, "δθ")
+
+    _scalars(rec, "plots/omega/estimate", t, scene.omega, [f"ω{i}" for i in AXES], RGB)
+    _band(rec, "plots/omega", t, scene.omega, scene.sig_omega, "ω")
+    if scene.gyro is not None:
+        _scalars(
+            rec,
+            "plots/omega/gyro",
+            scene.gyro_t,
+            scene.gyro,
+            [f"gyro ω{i}" for i in AXES],
+            DARK,
+            points=True,
+        )
+
+    measured = scene.pseudo - scene.bias
+    _scalars(
+        rec, "plots/field/measured", t, measured, [f"h{i} − Δ{i}" for i in AXES], RGB, points=True
+    )
+    _scalars(rec, "plots/field/model", t, scene.model_field, [f"ĥ{i}" for i in AXES], DARK)
+    if scene.mag_body is not None:
+        bias = np.stack(
+            [np.interp(seconds_since(scene.mag_t, t[0]), s, scene.bias[:, j]) for j in range(3)], -1
+        )
+        _scalars(
+            rec,
+            "plots/field/samples",
+            scene.mag_t,
+            scene.mag_body - bias,
+            [f"sample{i} − Δ{i}" for i in AXES],
+            LIGHT,
+            points=True,
+        )
+    _scalars(
+        rec,
+        "plots/residuals",
+        t,
+        scene.residuals,
+        [f"h{i} − ĥ{i} − Δ{i}" for i in AXES],
+        RGB,
+        points=True,
+    )
+
+    k = scene.k_name
+    _scalars(
+        rec, "plots/parameters/estimate", t, scene.k, [f"{k}{i}" for i in AXES], RGB, step=True
+    )
+    _band(rec, "plots/parameters", t, scene.k, scene.sig_k, k, step=True)
+    if scene.gyrostat_q is not None:
+        q = scene.gyrostat_q
+        _scalars(rec, "plots/gyrostat_q/estimate", t, q, [f"q{i}" for i in AXES], RGB, step=True)
+        _band(rec, "plots/gyrostat_q", t, q, scene.sig_gyrostat_q, "q", step=True)
+    ends = t[[0, -1]]
+    if scene.k_lsq is not None:
+        _scalars(
+            rec,
+            "plots/parameters/lsq",
+            ends,
+            np.tile(scene.k_lsq, (2, 1)),
+            [f"{k}{i} (7)" for i in AXES],
+            DARK,
+            width=1.0,
+        )
+    if scene.bias_lsq is not None:
+        _scalars(
+            rec,
+            "plots/bias/lsq",
+            ends,
+            np.tile(scene.bias_lsq, (2, 1)),
+            [f"Δ{i} (7)" for i in AXES],
+            DARK,
+            width=1.0,
+        )
+    _scalars(rec, "plots/bias/estimate", t, scene.bias, [f"Δ{i}" for i in AXES], RGB, step=True)
+    _band(rec, "plots/bias", t, scene.bias, scene.sig_bias, "Δ", step=True)
+
+    _scalars(rec, "plots/omega_dot/estimate", t, scene.omega_dot, [f"ω̇{i}" for i in AXES], RGB)
+    _scalars(rec, "plots/environment/e", t, scene.e, [f"e{i}" for i in AXES], RGB)
+    _scalars(rec, "plots/environment/ba", t, scene.ba, [f"b_a{i}" for i in AXES], RGB)
+    _scalars(rec, "plots/environment/sun", t, scene.sun_body, [f"s{i}" for i in AXES], RGB)
+    for point, b in scene.microaccel.items():
+        _scalars(rec, f"plots/microaccel/{point}/estimate", t, b, [f"b{i}" for i in AXES], RGB)
+        if point in scene.sig_microaccel:
+            _band(rec, f"plots/microaccel/{point}", t, b, scene.sig_microaccel[point], "b")
+
+    if scene.truth is not None:
+        _log_truth(rec, scene)
+
+
+def _log_truth(rec: rr.RecordingStream, scene: ReplayScene) -> None:
+    truth = scene.truth
+    assert truth is not None
+    t = scene.t
+    _scalars(
+        rec,
+        "plots/omega/truth",
+        truth.t,
+        truth.omega,
+        [f"true ω{i}" for i in AXES],
+        DARK,
+        width=1.0,
+    )
+    _scalars(
+        rec,
+        "plots/omega_dot/truth",
+        truth.t,
+        truth.omega_dot,
+        [f"true ω̇{i}" for i in AXES],
+        DARK,
+        width=1.0,
+    )
+    on_grid = truth_on_grid(scene)
+    _scalars(
+        rec,
+        "plots/attitude_error/truth",
+        t[on_grid.inside],
+        np.degrees(on_grid.attitude_error),
+        [f"δθ{i}" for i in AXES],
+        RGB,
+    )
+    for point, b in truth.microaccel.items():
+        _scalars(
+            rec,
+            f"plots/microaccel/{point}/truth",
+            truth.t,
+            b,
+            [f"true b{i}" for i in AXES],
+            LIGHT,
+            width=0.8,
+        )
+    for point, b in truth.microaccel_mean.items():
+        _scalars(
+            rec,
+            f"plots/microaccel/{point}/truth_mean",
+            truth.t,
+            b,
+            [f"true b{i} (200 s mean)" for i in AXES],
+            DARK,
+        )
+
+
+def log_scene(rec: rr.RecordingStream, scene: ReplayScene) -> None:
+    """Log the whole scene (3D world and plots) to ``rec``."""
+    scene.check()
+    _log_world(rec, scene)
+    _log_plots(rec, scene)
+
+
+def recording_id(scene: ReplayScene) -> str:
+    """A recording id fixed by the content (same flight → same id, so files compare equal)."""
+    digest = hashlib.sha256()
+    for arr in (scene.t.view("int64"), scene.q, scene.r):
+        digest.update(np.ascontiguousarray(arr).tobytes())
+    return str(uuid.UUID(bytes=digest.digest()[:16]))
+
+
+def new_recording(scene: ReplayScene) -> rr.RecordingStream:
+    """A recording with a content-derived id and no ``log_time`` timeline (deterministic)."""
+    rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id(scene))
+    rr.set_log_time_enabled(False, recording=rec)
+    return rec
+
+
+def write_rrd(scene: ReplayScene, path: str | Path) -> Path:
+    """Write the scene and its default blueprint to ``path`` (temporary name, then rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        rec = new_recording(scene)
+        rec.save(tmp, default_blueprint=default_blueprint(scene))
+        log_scene(rec, scene)
+        rec.flush()
+        rec.disconnect()
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path

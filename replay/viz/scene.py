@@ -1,0 +1,523 @@
+"""Everything the Rerun replay shows, as numpy arrays (the estimate MCAP layout → one dataclass).
+
+The scene keeps the physical quantities of the estimate in the project's frames (Greenwich
+position and Earth-relative velocity, attitude quaternion g body → Greenwich, vectors in the
+body frame, SI units); ``replay.viz.rerunlog`` does the presentation (inertial frame, km, degrees).
+Built from a read estimate MCAP by :func:`scene_from_flight` (topics of docs/ARCHITECTURE.md),
+or synthesized for tests and benchmarks by :func:`example_scene`.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.interpolate import CubicSpline
+
+from estimator.astro.constants import MU_EARTH
+from estimator.astro.frames import (
+    angles_from_matrix,
+    argument_of_latitude,
+    matrix_to_quat,
+    matrix_to_rotvec,
+    orbital_frame,
+    quat_to_matrix,
+    rotation_z,
+    rotvec_to_matrix,
+    teme_to_greenwich,
+)
+from estimator.astro.timescale import NS, add_seconds, gmst, parse_iso, seconds_since
+from estimator.dynamics.microaccel import drag_term, microacceleration, moving_mean, radial_unit
+from estimator.environment.sun import sun_direction_greenwich
+from replay.mcapfile.mcapio import Flight, Vectors
+
+ESTIMATE_TOPICS = (
+    "/estimate/pseudo",
+    "/estimate/smoothed",
+    "/estimate/model_field",
+    "/estimate/residuals",
+)
+MICROACCEL_PREFIX = "/estimate/microaccel/"
+
+
+@dataclass
+class Truth:
+    """Reference motion (``truth.csv`` of ``replay simulate``): quaternion g, ω, ω̇, b per point."""
+
+    t: np.ndarray
+    q: np.ndarray
+    omega: np.ndarray
+    omega_dot: np.ndarray
+    microaccel: dict[str, np.ndarray] = field(default_factory=dict)
+    microaccel_mean: dict[str, np.ndarray] = field(default_factory=dict)
+    """The quasi-static value: 200 s moving mean of ``microaccel`` (method.md §1)."""
+
+
+@dataclass
+class ReplayScene:
+    """The arrays of one replayed segment on the estimate grid t_n (N points).
+
+    Frames: ``r`` (m) and ``v`` (m/s, Earth-relative) in the Greenwich frame; ``q`` scalar-first,
+    body → Greenwich (the matrix g); every other vector in body axes. ``k`` is p (m/kg) of
+    model (3) or ε (s⁻²) of (4)/(5), named by ``k_name``; ``bias`` is Δ (nT) of (7).
+    """
+
+    t: np.ndarray
+    r: np.ndarray
+    v: np.ndarray
+    q: np.ndarray
+    omega: np.ndarray
+    k: np.ndarray
+    bias: np.ndarray
+    sig_theta: np.ndarray
+    sig_omega: np.ndarray
+    sig_k: np.ndarray
+    sig_bias: np.ndarray
+    angles: np.ndarray
+    """(N,4) γ, δ, δ′, β (rad) of method.md §3."""
+    pseudo: np.ndarray
+    """h⁽ⁿ⁾ of (6), nT."""
+    model_field: np.ndarray
+    """ĥ(t_n) of (7), nT."""
+    residuals: np.ndarray
+    """h − ĥ − Δ, nT."""
+    omega_dot: np.ndarray
+    e: np.ndarray
+    ba: np.ndarray
+    sun_body: np.ndarray
+    sun_g: np.ndarray
+    """Unit Earth → Sun, Greenwich frame."""
+    gmst: np.ndarray
+    microaccel: dict[str, np.ndarray] = field(default_factory=dict)
+    """b of formula (1) at each configured point, m/s²."""
+    sig_microaccel: dict[str, np.ndarray] = field(default_factory=dict)
+    """Standard deviations of ``microaccel`` where the estimate gives them."""
+    model: str = "uncontrolled"
+    """The motion model of the estimate: gyrostat (2), uncontrolled (3), orbital (4), solar (5),
+    generic."""
+    gyro_t: np.ndarray | None = None
+    gyro: np.ndarray | None = None
+    mag_t: np.ndarray | None = None
+    mag_body: np.ndarray | None = None
+    """Raw magnetometer samples in body axes (nT)."""
+    truth: Truth | None = None
+    name: str = "flight"
+    k_lsq: np.ndarray | None = None
+    """p* of the least-squares fit (7) that started the filter (uncontrolled model), (3,)."""
+    bias_lsq: np.ndarray | None = None
+    """Δ* of the least-squares fit (7), (3,) nT."""
+    gyrostat_q: np.ndarray | None = None
+    """q (s⁻¹) of model (2) on the grid when the estimate used the gyrostat, (N,3)."""
+    sig_gyrostat_q: np.ndarray | None = None
+
+    @property
+    def k_name(self) -> str:
+        """p (m/kg) for the uncontrolled models (2), (3), ε (s⁻²) for the controlled ones."""
+        return "p" if self.model in ("uncontrolled", "gyrostat") else "ε"
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def check(self) -> None:
+        """Raise ValueError naming the first array whose shape does not match the grid."""
+        n = len(self.t)
+        for name in (
+            "r v q omega k bias sig_theta sig_omega sig_k sig_bias angles pseudo model_field "
+            "residuals omega_dot e ba sun_body sun_g gmst"
+        ).split():
+            arr = getattr(self, name)
+            if arr.shape[:1] != (n,):
+                raise ValueError(f"scene.{name}: expected {n} rows (the grid), got {arr.shape}")
+        for name in ("microaccel", "sig_microaccel"):
+            for point, b in getattr(self, name).items():
+                if b.shape != (n, 3):
+                    raise ValueError(f"scene.{name}[{point!r}]: expected ({n}, 3), got {b.shape}")
+
+
+def _columns(flight: Flight, topic: str, names: list[str]) -> tuple[np.ndarray, np.ndarray]:
+    tables = flight.tables
+    if topic not in tables:
+        raise ValueError(f"the MCAP has no topic {topic} (run `replay estimate` first)")
+    table = tables[topic]
+    missing = [c for c in names if c not in table.columns]
+    if missing:
+        raise ValueError(f"topic {topic}: missing fields {missing}, expected {names}")
+    t = np.asarray(table.t, dtype=NS)
+    return t, np.stack([np.asarray(table.columns[c], dtype=float) for c in names], axis=-1)
+
+
+def _on_grid(flight: Flight, topic: str, names: list[str], grid: np.ndarray) -> np.ndarray:
+    t, x = _columns(flight, topic, names)
+    if t.shape != grid.shape or np.any(t != grid):
+        raise ValueError(
+            f"topic {topic}: {len(t)} time stamps that differ from the "
+            f"{len(grid)} of /estimate/smoothed (expected the same grid t_n)"
+        )
+    return x
+
+
+def has_estimate(flight: Flight) -> bool:
+    """True when the flight holds the /estimate/* tables the scene needs."""
+    return all(topic in flight.tables for topic in ESTIMATE_TOPICS)
+
+
+def interpolate(t_from: np.ndarray, x: np.ndarray, t_to: np.ndarray) -> np.ndarray:
+    """Cubic-spline interpolation of samples x(t_from) at t_to (datetime64[ns])."""
+    s_from = seconds_since(t_from, t_from[0])
+    s_to = seconds_since(t_to, t_from[0])
+    if s_to[0] < s_from[0] - 1e-6 or s_to[-1] > s_from[-1] + 1e-6:
+        raise ValueError("interpolation outside the span of the samples")
+    return CubicSpline(s_from, x, axis=0)(s_to)
+
+
+def _vector(series: Vectors | None) -> tuple[np.ndarray, np.ndarray] | None:
+    """(t, xyz) of a flight series, None if absent or empty."""
+    if series is None or not len(series.t):
+        return None
+    return np.asarray(series.t, dtype=NS), np.asarray(series.xyz, dtype=float)
+
+
+def _from_flight(flight: Flight, t: np.ndarray) -> dict[str, Any]:
+    """The scene fields that come from the flight itself: orbit on the grid, raw samples."""
+    orbit = flight.orbit
+    if orbit is None:
+        raise ValueError("the MCAP has no /orbit topic")
+    orbit_t = np.asarray(orbit.t, dtype=NS)
+    gyro, mag = _vector(flight.gyro), _vector(flight.mag)
+    spacecraft = flight.spacecraft
+    mag_body = None
+    if mag is not None:
+        sensor_to_body = np.eye(3) if spacecraft is None else spacecraft.sensor_to_body
+        mag_body = mag[1] @ np.asarray(sensor_to_body, dtype=float).T
+    return {
+        "t": t,
+        "r": interpolate(orbit_t, np.asarray(orbit.r, dtype=float), t),
+        "v": interpolate(orbit_t, np.asarray(orbit.v, dtype=float), t),
+        "sun_g": sun_direction_greenwich(t),
+        "gmst": gmst(t),
+        "gyro_t": None if gyro is None else gyro[0],
+        "gyro": None if gyro is None else gyro[1],
+        "mag_t": None if mag is None else mag[0],
+        "mag_body": mag_body,
+        "name": "flight" if spacecraft is None else spacecraft.name,
+    }
+
+
+def _summary_vector(summary: dict[str, Any], key: str) -> np.ndarray | None:
+    """The first three numbers of a summary entry (a list, or its JSON text in MCAP metadata)."""
+    value = summary.get(key)
+    if isinstance(value, str):
+        try:
+            value = json.loads(value)
+        except json.JSONDecodeError:
+            return None
+    if not isinstance(value, list | tuple) or len(value) < 3:
+        return None
+    return np.asarray(value[:3], dtype=float)
+
+
+def scene_from_flight(
+    flight: Flight, truth: Truth | None = None, smoothed: bool = True
+) -> ReplayScene:
+    """Build the scene from a read estimate MCAP (``replay.mcapfile.mcapio.read_flight``).
+
+    ``smoothed`` picks /estimate/smoothed (13) or /estimate/filtered (12) for the state.
+    """
+    state_topic = "/estimate/smoothed" if smoothed else "/estimate/filtered"
+    names = "qw qx qy qz wx wy wz k1 k2 k3 d1 d2 d3".split()
+    sig = [f"sig_{a}{i}" for a in ("th", "w", "k", "d") for i in (1, 2, 3)]
+    t, state = _columns(flight, state_topic, names + sig)
+    q = state[:, 0:4] / np.linalg.norm(state[:, 0:4], axis=1, keepdims=True)
+    context = _from_flight(flight, t)
+    r, v = context["r"], context["v"]
+
+    if "/estimate/angles" in flight.tables:
+        angles = _on_grid(flight, "/estimate/angles", ["gamma", "delta", "delta_prime", "beta"], t)
+    else:
+        a = orbital_frame(r, v) @ quat_to_matrix(q)
+        gamma, delta, beta = angles_from_matrix(a)
+        angles = np.stack([gamma, delta, delta + argument_of_latitude(r, v), beta], axis=-1)
+
+    env = _on_grid(
+        flight, "/estimate/environment", [f"{x}{i}" for x in "e ba s".split() for i in (1, 2, 3)], t
+    )
+    microaccel, sig_microaccel = {}, {}
+    for topic in sorted(flight.tables):
+        if topic.startswith(MICROACCEL_PREFIX):
+            point = topic[len(MICROACCEL_PREFIX) :]
+            microaccel[point] = _on_grid(flight, topic, ["b1", "b2", "b3"], t)
+            sig = ["sig_b1", "sig_b2", "sig_b3"]
+            if all(c in flight.tables[topic].columns for c in sig):
+                sig_microaccel[point] = _on_grid(flight, topic, sig, t)
+    summary = flight.metadata.get("estimate_summary", {})
+    gyrostat_q = sig_gyrostat_q = None
+    q_names = ["q1", "q2", "q3", "sig_q1", "sig_q2", "sig_q3"]
+    if all(c in flight.tables[state_topic].columns for c in q_names):
+        gyrostat_q, sig_gyrostat_q = np.split(_columns(flight, state_topic, q_names)[1], 2, axis=1)
+    scene = ReplayScene(
+        **context,
+        q=q,
+        omega=state[:, 4:7],
+        k=state[:, 7:10],
+        bias=state[:, 10:13],
+        sig_theta=state[:, 13:16],
+        sig_omega=state[:, 16:19],
+        sig_k=state[:, 19:22],
+        sig_bias=state[:, 22:25],
+        angles=angles,
+        pseudo=_on_grid(flight, "/estimate/pseudo", ["h1", "h2", "h3"], t),
+        model_field=_on_grid(flight, "/estimate/model_field", ["h1", "h2", "h3"], t),
+        residuals=_on_grid(flight, "/estimate/residuals", ["r1", "r2", "r3"], t),
+        omega_dot=_on_grid(flight, "/estimate/omega_dot", ["x", "y", "z"], t),
+        e=env[:, 0:3],
+        ba=env[:, 3:6],
+        sun_body=env[:, 6:9],
+        microaccel=microaccel,
+        sig_microaccel=sig_microaccel,
+        model=str(summary.get("model", "uncontrolled")),
+        truth=truth,
+        k_lsq=_summary_vector(summary, "lsq_params"),
+        bias_lsq=_summary_vector(summary, "lsq_bias_nT"),
+        gyrostat_q=gyrostat_q,
+        sig_gyrostat_q=sig_gyrostat_q,
+    )
+    scene.check()
+    return scene
+
+
+_TRUTH_REQUIRED = "time qw qx qy qz wx wy wz wdx wdy wdz".split()
+_POINT_COLUMN = re.compile(r"^(?P<point>.+)_(?P<kind>[bm])(?P<axis>[123])$")
+
+
+def read_truth(path: str | Path) -> Truth:
+    """Read ``truth.csv`` of ``replay simulate``.
+
+    Columns: time, qw..qz (body → Greenwich), wx..wz, wdx..wdz, then per point ``<point>_b1..3``
+    (formula (1)) and optionally ``<point>_m1..3`` (its 200 s moving mean; computed with
+    ``estimator.dynamics.microaccel.moving_mean`` when absent). Raises ValueError naming the file,
+    line and field on a missing column or a bad value.
+    """
+    path = Path(path)
+    with path.open(newline="") as f:
+        rows = [row for row in csv.reader(f) if row and not row[0].startswith("#")]
+    if not rows:
+        raise ValueError(f"{path}: empty file, expected a header {','.join(_TRUTH_REQUIRED)},...")
+    header = [h.strip() for h in rows[0]]
+    missing = [c for c in _TRUTH_REQUIRED if c not in header]
+    if missing:
+        raise ValueError(f"{path}: line 1: missing columns {missing}")
+    body = rows[1:]
+    if not body:
+        raise ValueError(f"{path}: no data rows after the header")
+    try:
+        t = parse_iso([row[header.index("time")] for row in body])
+    except ValueError as exc:
+        raise ValueError(f"{path}: field 'time': {exc}") from exc
+    cols: dict[str, np.ndarray] = {}
+    for j, name in enumerate(header):
+        if name == "time":
+            continue
+        values = np.empty(len(body))
+        for i, row in enumerate(body):
+            try:
+                values[i] = float(row[j])
+            except (ValueError, IndexError) as exc:
+                raise ValueError(
+                    f"{path}: line {i + 2}: field {name!r}: expected a number"
+                ) from exc
+        cols[name] = values
+    points: dict[str, dict[str, np.ndarray]] = {}
+    for name, values in cols.items():
+        match = _POINT_COLUMN.match(name)
+        if match:
+            points.setdefault(match["point"], {})[match["kind"] + match["axis"]] = values
+    microaccel, mean = {}, {}
+    for point, axes in points.items():
+        if all(f"b{a}" in axes for a in "123"):
+            microaccel[point] = np.stack([axes[f"b{a}"] for a in "123"], axis=-1)
+            if all(f"m{a}" in axes for a in "123"):
+                mean[point] = np.stack([axes[f"m{a}"] for a in "123"], axis=-1)
+            else:
+                mean[point] = moving_mean(t, microaccel[point], 200.0)
+    q = np.stack([cols[c] for c in ("qw", "qx", "qy", "qz")], axis=-1)
+    return Truth(
+        t=t,
+        q=q / np.linalg.norm(q, axis=1, keepdims=True),
+        omega=np.stack([cols[c] for c in ("wx", "wy", "wz")], axis=-1),
+        omega_dot=np.stack([cols[c] for c in ("wdx", "wdy", "wdz")], axis=-1),
+        microaccel=microaccel,
+        microaccel_mean=mean,
+    )
+
+
+def example_scene(
+    n_points: int = 181,
+    step_s: float = 60.0,
+    n_mag: int = 0,
+    t0: str = "2007-03-21T12:00:00Z",
+    seed: int = 0,
+) -> ReplayScene:
+    """A self-consistent synthetic scene for tests and benchmarks (no estimator involved).
+
+    Circular orbit (7000 km, inclination 60°), a body spinning uniformly in inertial space,
+    an axial dipole field, Gaussian noise on the pseudo-measurements; the other quantities are
+    computed from these with the project's formulas ((1), §3 frames), ``n_mag`` raw samples.
+    """
+
+    rng = np.random.default_rng(seed)
+    k_lsq = np.array([-0.023, -0.034, -0.026]) * 1e-2  # the paper's Foton M-3 p, cm/kg → m/kg
+    start = parse_iso(t0)
+    s = np.arange(n_points) * step_s
+    t = add_seconds(start, s)
+    theta = gmst(t)
+    radius, incl = 7.0e6, np.radians(60.0)
+    n0 = np.sqrt(MU_EARTH / radius**3)
+    u = n0 * s
+    r_i = radius * np.stack([np.cos(u), np.sin(u) * np.cos(incl), np.sin(u) * np.sin(incl)], -1)
+    v_i = (
+        radius * n0 * np.stack([-np.sin(u), np.cos(u) * np.cos(incl), np.cos(u) * np.sin(incl)], -1)
+    )
+    r, v = teme_to_greenwich(t, r_i, v_i)
+    to_g = rotation_z(theta)
+    spin = np.array([1.0e-3, -2.0e-3, 1.5e-3])
+    g = to_g @ rotvec_to_matrix(np.array([0.3, -0.2, 0.5])) @ rotvec_to_matrix(s[:, None] * spin)
+    q = matrix_to_quat(g)
+    gt = np.swapaxes(g, -1, -2)
+
+    def body(x: np.ndarray) -> np.ndarray:
+        return np.einsum("nij,nj->ni", gt, x)
+
+    rhat = r / np.linalg.norm(r, axis=1, keepdims=True)
+    m = np.array([0.0, 0.0, -1.0])
+    dipole = 3.0e4 * (radius / 7.0e6) ** -3 * (3 * (rhat @ m)[:, None] * rhat - m)
+    model_field = body(dipole)
+    bias = np.tile([120.0, -80.0, 40.0], (n_points, 1))
+    noise = rng.normal(0.0, 200.0, (n_points, 3))
+    pseudo = model_field + bias + noise
+    rho = np.full(n_points, 5.0e-12)
+    c = 0.01
+    omega = np.tile(spin, (n_points, 1))
+    omega_dot = np.zeros((n_points, 3))
+    r_b, v_b = body(r), body(v)
+    a = orbital_frame(r, v) @ g
+    gamma, delta, beta = angles_from_matrix(a)
+    sun_g = sun_direction_greenwich(t)
+    sigma = np.ones((n_points, 3))
+    mag_t = mag_body = None
+    if n_mag:
+        s_mag = np.sort(rng.uniform(0.0, s[-1], n_mag))
+        mag_t = add_seconds(start, s_mag)
+        mag_body = interpolate(t, pseudo, mag_t) + rng.normal(0.0, 200.0, (n_mag, 3))
+    return ReplayScene(
+        t=t,
+        r=r,
+        v=v,
+        q=q,
+        omega=omega,
+        k=np.tile(k_lsq, (n_points, 1)),
+        bias=bias,
+        sig_theta=sigma * np.radians(0.1),
+        sig_omega=sigma * 1e-5,
+        sig_k=sigma * 1e-5,
+        sig_bias=sigma * 40.0,
+        angles=np.stack([gamma, delta, delta + argument_of_latitude(r, v), beta], axis=-1),
+        pseudo=pseudo,
+        model_field=model_field,
+        residuals=pseudo - model_field - bias,
+        omega_dot=omega_dot,
+        e=radial_unit(r_b),
+        ba=drag_term(v_b, rho, c),
+        sun_body=body(sun_g),
+        sun_g=sun_g,
+        gmst=theta,
+        microaccel={
+            "P1": microacceleration(
+                np.array([-0.06, 0.0, -0.29]), omega, omega_dot, r_b, v_b, rho, c
+            )
+        },
+        model="uncontrolled",
+        mag_t=mag_t,
+        mag_body=mag_body,
+        name="synthetic",
+        k_lsq=k_lsq,
+        bias_lsq=bias[0],
+    )
+
+
+def _continuous(q: np.ndarray) -> np.ndarray:
+    """Flip quaternion signs so that consecutive ones lie in the same hemisphere."""
+    dots = np.einsum("ni,ni->n", q[1:], q[:-1])
+    signs = np.concatenate([[1.0], np.cumprod(np.where(dots < 0, -1.0, 1.0))])
+    return q * signs[:, None]
+
+
+@dataclass
+class TruthOnGrid:
+    """The truth at the grid points it covers (``inside``), linearly interpolated."""
+
+    inside: np.ndarray
+    q: np.ndarray
+    omega: np.ndarray
+    microaccel_mean: dict[str, np.ndarray]
+    attitude_error: np.ndarray
+    """δθ (rad, body axes) with g_true = g_est · exp([δθ]×), the project's error convention."""
+
+
+def truth_on_grid(scene: ReplayScene) -> TruthOnGrid:
+    """Interpolate ``scene.truth`` to the grid t_n and form the attitude error."""
+    truth = scene.truth
+    if truth is None:
+        raise ValueError("the scene has no truth")
+    s_grid = seconds_since(scene.t, scene.t[0])
+    s_truth = seconds_since(truth.t, scene.t[0])
+    inside = (s_grid >= s_truth[0]) & (s_grid <= s_truth[-1])
+    s = s_grid[inside]
+
+    def at(x: np.ndarray) -> np.ndarray:
+        return np.stack([np.interp(s, s_truth, x[:, j]) for j in range(x.shape[1])], axis=-1)
+
+    q = at(_continuous(truth.q))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    g_est = quat_to_matrix(scene.q[inside])
+    error = matrix_to_rotvec(np.swapaxes(g_est, -1, -2) @ quat_to_matrix(q))
+    return TruthOnGrid(
+        inside=inside,
+        q=q,
+        omega=at(truth.omega),
+        microaccel_mean={p: at(b) for p, b in truth.microaccel_mean.items()},
+        attitude_error=error,
+    )
+
+
+def accuracy(scene: ReplayScene, margin_s: float = 600.0) -> dict[str, float]:
+    """Errors against the truth, leaving out ``margin_s`` at each end of the segment.
+
+    Attitude error RMS (deg), share of points with |δθ_i| ≤ 3σ_i on every axis, ω error RMS
+    (rad/s), and per point the RMS of b − b_true(200 s mean) and the truth's RMS (m/s²).
+    """
+    on_grid = truth_on_grid(scene)
+    s = seconds_since(scene.t, scene.t[0])
+    s_in = s[on_grid.inside]
+    keep = (s_in >= s[0] + margin_s) & (s_in <= s[-1] - margin_s)
+    if not keep.any():
+        raise ValueError("the truth does not cover the segment away from its ends")
+    error = on_grid.attitude_error[keep]
+    sigma = scene.sig_theta[on_grid.inside][keep]
+    omega_error = scene.omega[on_grid.inside][keep] - on_grid.omega[keep]
+    out = {
+        "attitude_rms_deg": float(np.degrees(np.sqrt(np.mean(np.sum(error**2, axis=1))))),
+        "attitude_within_3sigma": float(np.mean(np.all(np.abs(error) <= 3 * sigma, axis=1))),
+        "omega_rms": float(np.sqrt(np.mean(np.sum(omega_error**2, axis=1)))),
+    }
+    for point, b in scene.microaccel.items():
+        if point in on_grid.microaccel_mean:
+            ref = on_grid.microaccel_mean[point][keep]
+            diff = b[on_grid.inside][keep] - ref
+            out[f"microaccel_rms_{point}"] = float(np.sqrt(np.mean(np.sum(diff**2, axis=1))))
+            out[f"microaccel_truth_rms_{point}"] = float(np.sqrt(np.mean(np.sum(ref**2, axis=1))))
+    return out
