@@ -3,11 +3,23 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
+from enum import StrEnum
 
 import numpy as np
 
-ModeType = Literal["uncontrolled", "orbital", "solar", "generic"]
+
+class FlightMode(StrEnum):
+    """The attitude-control mode of a flight segment (``[mode] type`` of spacecraft.toml).
+
+    The one definition of the mode names; a member compares equal to its string value.
+    """
+
+    UNCONTROLLED = "uncontrolled"
+    ORBITAL = "orbital"
+    SOLAR = "solar"
+    GENERIC = "generic"
+
+
 FOTON_NOMINAL = ("+X1", "+X3", "-X2")
 
 
@@ -32,7 +44,7 @@ class AtmosphereIndices:
 class Mode:
     """Attitude-control mode: ``xi`` (s⁻¹) for the controlled ones, ``nominal`` for orbital."""
 
-    type: ModeType = "uncontrolled"
+    type: FlightMode = FlightMode.UNCONTROLLED
     xi: float | None = None
     nominal: tuple[str, str, str] = FOTON_NOMINAL
 

@@ -29,7 +29,14 @@ import pyarrow.csv as pacsv
 from estimator.astro.frames import nominal_matrix, quat_to_matrix, teme_to_greenwich
 from estimator.astro.timescale import NS, parse_iso
 from estimator.environment import orbit as orbit_mod
-from estimator.spacecraft import AtmosphereIndices, Mode, Point, Spacecraft, inertia_ratios
+from estimator.spacecraft import (
+    AtmosphereIndices,
+    FlightMode,
+    Mode,
+    Point,
+    Spacecraft,
+    inertia_ratios,
+)
 
 MAG_UNITS: dict[str, float] = {"nT": 1.0, "uT": 1e3, "µT": 1e3, "G": 1e5, "T": 1e9}
 TIME_FORMATS = ("iso", "unix", "epoch", "gps")
@@ -856,7 +863,7 @@ TOML_KEYS: dict[str, tuple[str, ...]] = {
     "points": ("name", "d"),
     "magnetometer": ("sensor_to_body", "units"),
 }
-MODE_TYPES = ("uncontrolled", "orbital", "solar", "generic")
+MODE_TYPES = tuple(m.value for m in FlightMode)
 
 
 @dataclass
@@ -1083,7 +1090,7 @@ def parse_spacecraft_toml(text: str, source: str = "spacecraft.toml") -> Spacecr
         except ValueError as exc:
             raise err(str(exc), "mode", "nominal") from None
         nominal = tuple(x.strip().upper() for x in value)
-    mode = Mode(type=mode_type, xi=xi, nominal=nominal)
+    mode = Mode(type=FlightMode(mode_type), xi=xi, nominal=nominal)
 
     a = raw.get("atmosphere", {})
     defaults = AtmosphereIndices()
