@@ -30,8 +30,8 @@ from estimator.astro.frames import (
     skew,
 )
 from estimator.dynamics.models import MotionModel, angular_acceleration, flow
-from estimator.environment.grid import circular_environment
 from estimator.estimation.kalman import NoiseSettings, ekf, ekf_smoother, field_at_grid
+from simulator.analytic import circular_environment
 
 T0 = "2007-03-21T12:00:00"
 SIGMA_H = 200.0

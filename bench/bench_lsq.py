@@ -34,8 +34,8 @@ from estimator.astro.frames import (
     skew,
 )
 from estimator.dynamics.models import MotionModel, angular_acceleration, propagate
-from estimator.environment.grid import circular_environment
 from estimator.estimation import lsq
+from simulator.analytic import circular_environment
 
 T0 = "2007-03-21T12:00:00"
 HOURS, STEP = 3.0, 60.0

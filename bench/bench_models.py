@@ -13,7 +13,7 @@ import numpy as np
 
 from estimator.astro.frames import rotvec_to_matrix
 from estimator.dynamics.models import MotionModel, flow, phase_step, propagate
-from estimator.environment.grid import circular_environment
+from simulator.analytic import circular_environment
 
 T0 = "2007-03-21T12:00:00"
 G0 = rotvec_to_matrix(np.array([0.4, -1.1, 0.7]))

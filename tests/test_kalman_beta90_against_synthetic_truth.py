@@ -1,11 +1,11 @@
 """The multiplicative EKF + smoother through β = ±90° (the singularity of the paper's angles)."""
 
 import numpy as np
-from test_kalman_against_synthetic_truth import T0, attitude_error, run, synthetic_case
+from synthetic_kalman import T0, attitude_error, run, synthetic_case
 
 from estimator.astro.frames import angles_from_matrix, rotation_angle_between
 from estimator.dynamics.models import MotionModel, flow
-from estimator.environment.grid import circular_environment
+from simulator.analytic import circular_environment
 
 
 def test_tumbling_body_passing_through_beta_90():

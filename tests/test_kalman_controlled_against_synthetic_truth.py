@@ -10,12 +10,12 @@ import dataclasses
 
 import numpy as np
 import pytest
-from test_kalman_against_synthetic_truth import T0
+from synthetic_kalman import T0
 
 from estimator.astro.frames import matrix_to_rotvec, rotation_angle_between, rotvec_to_matrix
 from estimator.dynamics.models import MotionModel, flow
-from estimator.environment.grid import circular_environment
 from estimator.estimation.kalman import NoiseSettings, ekf_smoother
+from simulator.analytic import circular_environment
 
 SUN = np.array([0.3, 0.9, 0.3]) / np.linalg.norm([0.3, 0.9, 0.3])
 

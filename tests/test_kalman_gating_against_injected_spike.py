@@ -3,13 +3,13 @@
 import dataclasses
 
 import numpy as np
-from test_kalman_against_synthetic_truth import CASES, RESULTS, run
+from synthetic_kalman import run
 
 from estimator.astro.frames import rotation_angle_between
 
 
-def test_spike_is_rejected_and_counted():
-    case, (_, clean) = CASES[0], RESULTS[0]
+def test_spike_is_rejected_and_counted(uncontrolled_runs):
+    case, (_, clean) = uncontrolled_runs[0]
     n_spike = 100
     spiked = dataclasses.replace(case, h=case.h.copy())
     spiked.h[n_spike, 1] += 5000.0
@@ -33,8 +33,8 @@ def test_spike_is_rejected_and_counted():
     assert rotation_angle_between(smoothed_ungated.g, clean.g).max() > 3 * diff.max()
 
 
-def test_missing_measurements_are_skipped_not_rejected():
-    case = CASES[1]
+def test_missing_measurements_are_skipped_not_rejected(uncontrolled_runs):
+    case = uncontrolled_runs[1][0]
     gappy = dataclasses.replace(case, h=case.h.copy())
     gappy.h[40:60] = np.nan
     filtered, smoothed = run(gappy)

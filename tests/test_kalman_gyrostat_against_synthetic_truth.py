@@ -12,11 +12,11 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-from test_kalman_against_synthetic_truth import SIGMA_H, min_scaled_eigenvalue
+import pytest
+from synthetic_kalman import SIGMA_H, min_scaled_eigenvalue
 
 from estimator.astro.frames import matrix_to_rotvec, rotation_angle_between, rotvec_to_matrix
 from estimator.dynamics.models import MotionModel, flow
-from estimator.environment.grid import circular_environment
 from estimator.estimation.kalman import (
     NoiseSettings,
     _block_jacobian,
@@ -25,6 +25,7 @@ from estimator.estimation.kalman import (
     tangent_size,
 )
 from estimator.estimation.ukf import ukf_smoother
+from simulator.analytic import circular_environment
 
 T0 = np.datetime64("2007-09-22T06:00:00", "ns")
 GYRO = MotionModel("gyrostat", lam=0.8, mu=-0.3)
@@ -86,8 +87,11 @@ def synthetic_case(
     return Case(env, t, h, g, x, prior)
 
 
-CASES = [synthetic_case(seed) for seed in (21, 22)]
-RESULTS = [ekf_smoother(GYRO, c.env, c.t, c.h, *c.prior, NOISE) for c in CASES]
+@pytest.fixture(scope="module")
+def gyrostat_runs():
+    """Two synthetic gyrostat cases (seeds 21, 22) with their (filtered, smoothed) runs."""
+    cases = [synthetic_case(seed) for seed in (21, 22)]
+    return [(c, ekf_smoother(GYRO, c.env, c.t, c.h, *c.prior, NOISE)) for c in cases]
 
 
 def tangent_error(res, case: Case) -> np.ndarray:
@@ -96,10 +100,10 @@ def tangent_error(res, case: Case) -> np.ndarray:
     return np.concatenate([dtheta, case.x - est], axis=1)
 
 
-def test_fifteen_state_layout_and_jacobians_match_finite_differences():
+def test_fifteen_state_layout_and_jacobians_match_finite_differences(gyrostat_runs):
     assert tangent_size(GYRO) == 15 and NOISE.process_noise(6).shape == (15, 15)
     np.testing.assert_array_equal(np.diag(NOISE.process_noise(6))[9:12], NOISE.q_gyrostat)
-    case = CASES[0]
+    case = gyrostat_runs[0][0]
     g0, w0, prm0, _, _ = case.prior
     t0, t1 = case.t[3], case.t[4]
     _, _, phi = flow(GYRO, case.env, t0, t1, g0, w0, prm0)
@@ -135,8 +139,8 @@ def test_fifteen_state_layout_and_jacobians_match_finite_differences():
         np.testing.assert_allclose(b[:, i], fd_i, atol=1e-6 * np.linalg.norm(field))
 
 
-def test_smoothed_state_is_accurate_and_q_is_recovered():
-    for case, (filtered, smoothed) in zip(CASES, RESULTS, strict=True):
+def test_smoothed_state_is_accurate_and_q_is_recovered(gyrostat_runs):
+    for case, (filtered, smoothed) in gyrostat_runs:
         # one measurement resolves the attitude (across the field) to about σ_h / |H| rad;
         # three more unknowns (q, correlated with the attitude) than model (3): < ½ of it
         level = SIGMA_H / np.linalg.norm(case.env.field, axis=1).mean()
@@ -154,9 +158,9 @@ def test_smoothed_state_is_accurate_and_q_is_recovered():
         assert filtered.n_rejected == 0
 
 
-def test_fifteen_state_covariance_is_honest_and_positive_definite():
+def test_fifteen_state_covariance_is_honest_and_positive_definite(gyrostat_runs):
     nees_means = []
-    for case, (filtered, smoothed) in zip(CASES, RESULTS, strict=True):
+    for case, (filtered, smoothed) in gyrostat_runs:
         e = tangent_error(smoothed, case)
         z = np.abs(e[:, 0:3]) / smoothed.sigma[:, 0:3]
         assert np.mean(np.all(z < 3.0, axis=1)) >= 0.95
@@ -168,8 +172,8 @@ def test_fifteen_state_covariance_is_honest_and_positive_definite():
     assert all(15 / 2.5 < m < 15 * 2 for m in nees_means), nees_means
 
 
-def test_with_q_known_to_be_zero_the_gyrostat_filter_is_the_filter_of_model_3():
-    case = CASES[0]
+def test_with_q_known_to_be_zero_the_gyrostat_filter_is_the_filter_of_model_3(gyrostat_runs):
+    case = gyrostat_runs[0][0]
     g0, w0, prm0, d0, p0 = case.prior
     uncontrolled = MotionModel("uncontrolled", lam=GYRO.lam, mu=GYRO.mu)
     keep = np.r_[0:9, 12:15]

@@ -12,8 +12,8 @@ import pytest
 
 from estimator.astro import frames
 from estimator.dynamics import models
-from estimator.environment.grid import circular_environment
 from estimator.estimation import lsq
+from simulator.analytic import circular_environment
 
 T0 = np.datetime64("2007-03-21T12:00:00", "ns")
 SIGMA = 200.0

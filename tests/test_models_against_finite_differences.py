@@ -6,7 +6,7 @@ import pytest
 
 from estimator.astro.frames import matrix_to_rotvec, rotvec_to_matrix
 from estimator.dynamics.models import MotionModel, flow, phase_step, propagate
-from estimator.environment.grid import circular_environment
+from simulator.analytic import circular_environment
 
 ENV = circular_environment(
     "2007-03-21T12:00:00", 2 * 3600, 30.0, rho=1e-11, sun_greenwich=(0.3, 0.9, 0.2)

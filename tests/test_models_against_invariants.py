@@ -14,7 +14,8 @@ from estimator.astro.frames import (
     rotvec_to_matrix,
 )
 from estimator.dynamics.models import MotionModel, angular_acceleration, flow, propagate
-from estimator.environment.grid import Environment, circular_environment
+from estimator.environment.grid import Environment
+from simulator.analytic import circular_environment
 
 T0 = "2007-03-21T12:00:00"
 RNG = np.random.default_rng(20100063)

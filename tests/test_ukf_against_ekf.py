@@ -3,24 +3,30 @@
 import dataclasses
 
 import numpy as np
-from test_kalman_against_synthetic_truth import P0_DIAG, attitude_error, run, synthetic_case
+import pytest
+from synthetic_kalman import P0_DIAG, attitude_error, run, synthetic_case
 
 from estimator.astro.frames import rotation_angle_between
 from estimator.estimation.ukf import ukf_smoother
-
-CASE = synthetic_case(11, hours=1.0, step=60.0, p0_diag=P0_DIAG * 0.1)
 
 
 def run_ukf(case):
     return ukf_smoother(case.model, case.env, case.t, case.h, *case.prior, case.noise)
 
 
-UKF = run_ukf(CASE)
+@pytest.fixture(scope="module")
+def case():
+    return synthetic_case(11, hours=1.0, step=60.0, p0_diag=P0_DIAG * 0.1)
 
 
-def test_ukf_and_ekf_agree_on_the_synthetic_case():
-    ekf_f, ekf_s = run(CASE)
-    ukf_f, ukf_s = UKF
+@pytest.fixture(scope="module")
+def ukf_run(case):
+    return run_ukf(case)
+
+
+def test_ukf_and_ekf_agree_on_the_synthetic_case(case, ukf_run):
+    ekf_f, ekf_s = run(case)
+    ukf_f, ukf_s = ukf_run
     sig = ekf_s.sigma
     # smoothed states agree far inside the error bars
     assert np.all(rotation_angle_between(ukf_s.g, ekf_s.g) < 0.15 * sig[:, 0:3].min(axis=1))
@@ -31,7 +37,7 @@ def test_ukf_and_ekf_agree_on_the_synthetic_case():
     np.testing.assert_allclose(ukf_s.sigma, ekf_s.sigma, rtol=0.1)
     np.testing.assert_allclose(ukf_f.sigma, ekf_f.sigma, rtol=0.1)
     # the UKF is as honest as the EKF against the truth
-    z = np.abs(attitude_error(ukf_s, CASE)) / ukf_s.sigma[:, 0:3]
+    z = np.abs(attitude_error(ukf_s, case)) / ukf_s.sigma[:, 0:3]
     assert np.mean(np.all(z < 3.0, axis=1)) >= 0.95
 
 
@@ -42,9 +48,9 @@ def test_ukf_and_ekf_are_equally_accurate_from_a_wide_prior():
     assert abs(rms[1] / rms[0] - 1) < 0.2
 
 
-def test_ukf_rejects_a_spike():
-    spiked = dataclasses.replace(CASE, h=CASE.h.copy())
+def test_ukf_rejects_a_spike(case, ukf_run):
+    spiked = dataclasses.replace(case, h=case.h.copy())
     spiked.h[30, 0] -= 5000.0
     ukf_f, ukf_s = run_ukf(spiked)
     assert ukf_f.n_rejected == 1 and ukf_f.rejected[30] and ukf_s.n_rejected == 1
-    assert UKF[0].n_rejected == 0
+    assert ukf_run[0].n_rejected == 0
