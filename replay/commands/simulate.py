@@ -2,15 +2,13 @@
 
 Writes ``mag.csv``, ``gyro.csv`` (when the scenario has a gyro), the orbit file (``orbit.tle``
 or ``orbit.csv``), ``spacecraft.toml`` and ``truth.csv`` into DIR (built in a temporary
-directory next to it, then renamed). The physics is :mod:`simulator.simulate`; the scenarios
+directory, then moved in: replay.atomic). The physics is :mod:`simulator.simulate`; the scenarios
 are :mod:`simulator.scenarios`; docs/simulator.md describes both. The same seed gives the same
 bytes.
 """
 
 from __future__ import annotations
 
-import os
-import shutil
 from pathlib import Path
 from typing import Annotated
 
@@ -22,6 +20,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from estimator.astro.timescale import format_iso, parse_iso
 from estimator.environment.orbit import EphemerisOrbit, TleOrbit, parse_tle_text
 from replay import __version__
+from replay.atomic import OutputError, atomic_directory, check_output
 from simulator import scenarios
 from simulator.scenarios import Scenario, TleOrbitSpec
 from simulator.simulate import Truth, run
@@ -87,7 +86,8 @@ def spacecraft_toml(scenario: Scenario, seed: int, hours: float) -> str:
         f'type = "{sc.mode.type}"',
     ]
     if sc.mode.xi is not None:
-        lines.append(f"xi = {sc.mode.xi!r}")
+        xi = sc.mode.xi
+        lines.append(f"xi = {list(xi)!r}" if isinstance(xi, tuple) else f"xi = {xi!r}")
     if sc.mode.type == "orbital":
         lines.append("nominal = [" + ", ".join(f'"{a}"' for a in sc.mode.nominal) + "]")
     lines += [
@@ -149,26 +149,24 @@ def simulation_files(
     return dict(sorted(files.items()))
 
 
-def write_directory(out: Path, files: dict[str, str], force: bool) -> None:
-    """Write ``files`` into ``out`` through a temporary sibling directory and a rename."""
-    out = Path(out)
-    if out.exists() and not force and (not out.is_dir() or any(out.iterdir())):
+def check_directory(out: Path, force: bool) -> Path:
+    """Refuse ``out`` before simulating: not empty without ``force``, not a directory, or not
+    writable (``FileExistsError``, :class:`replay.atomic.OutputError`)."""
+    out = check_output(Path(out), force=force, directory=True)
+    if out.exists() and not force and any(out.iterdir()):
         raise FileExistsError(f"{out} exists and is not empty (use --force to replace it)")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
-    old = out.with_name(f".{out.name}.old-{os.getpid()}")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir()
-    try:
+    return out
+
+
+def write_directory(out: Path, files: dict[str, str], force: bool) -> None:
+    """Write ``files`` into ``out`` atomically (:func:`replay.atomic.atomic_directory`): a new
+    directory appears whole; an existing one (``force``) gets these names replaced and keeps
+    every other file."""
+    out = check_directory(out, force)
+    with atomic_directory(out, list(files), force=force) as tmp:
         for name, text in files.items():
-            with open(tmp / name, "w", newline="\n", encoding="utf-8") as f:
+            with open(tmp / name, "x", newline="\n", encoding="utf-8") as f:
                 f.write(text)
-        if out.exists():
-            out.rename(old)
-        tmp.rename(out)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-        shutil.rmtree(old, ignore_errors=True)
 
 
 def progress_bar() -> Progress:
@@ -203,11 +201,15 @@ def simulate(
         raise typer.BadParameter(f"expected 0 < hours <= 48, got {hours}", param_hint="--hours")
     if seed < 0:
         raise typer.BadParameter(f"expected a seed >= 0, got {seed}", param_hint="--seed")
-    with progress_bar() as progress:
-        files = simulation_files(sc, seed, hours, progress)
     try:
+        check_directory(output, force)
+        with progress_bar() as progress:
+            files = simulation_files(sc, seed, hours, progress)
         write_directory(output, files, force)
     except FileExistsError as exc:
         raise typer.BadParameter(str(exc), param_hint="--output") from None
+    except OutputError as exc:
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(2) from None
     sizes = ", ".join(f"{n} {len(t.encode()) / 1e3:.0f} kB" for n, t in files.items())
     typer.echo(f"{sc.name}: {hours:g} h, seed {seed} → {output} ({sizes})")
