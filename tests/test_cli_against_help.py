@@ -6,7 +6,7 @@ import sys
 from typer.testing import CliRunner
 
 from replay import __version__
-from replay.cli import app
+from replay.cli import COMMANDS, app
 
 runner = CliRunner()
 
@@ -18,8 +18,7 @@ def test_version():
 
 
 def test_help_on_every_subcommand():
-    names = [c.name for c in app.registered_commands]
-    for name in names:
+    for name in COMMANDS:
         result = runner.invoke(app, [name, "--help"])
         assert result.exit_code == 0, (name, result.output)
         assert "Usage" in result.output

@@ -1,0 +1,222 @@
+"""What every ``replay`` command shares at its edge: exit codes, user errors, the consoles,
+-q/-v, ``--json`` and the handler that turns an unexpected exception into exit 3 (docs/cli.md).
+
+Conventions (docs/cli.md): human text goes to stderr (notes, warnings, progress, errors) and
+the result (summary table, "wrote ..." line) to stdout, except with ``--json``, where stdout
+holds exactly one JSON object and the human result goes to stderr. Light to import: rich is
+loaded only when something is printed.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shlex
+import sys
+import traceback
+from enum import IntEnum
+from typing import TYPE_CHECKING, Annotated, Any, NoReturn
+
+import typer
+
+if TYPE_CHECKING:
+    from rich.console import Console
+
+
+class ExitCode(IntEnum):
+    """Process exit codes of every ``replay`` command (docs/cli.md)."""
+
+    OK = 0
+    UNRELIABLE = 1  # the estimate ran but its verdict is "unreliable"
+    BAD_INPUT = 2  # bad input file, bad option value or bad usage
+    INTERNAL = 3  # a bug: an exception nobody expected
+
+
+class UserError(Exception):
+    """Bad input or usage, said in the user's words.
+
+    ``option`` is the option or argument as the user knows it (``--start``, ``MCAP``) or a
+    file path; ``value`` is what the user typed (shown as typed, never as a numpy repr).
+    """
+
+    def __init__(
+        self,
+        message: str,
+        *,
+        option: str | None = None,
+        value: object = None,
+        code: ExitCode = ExitCode.BAD_INPUT,
+    ) -> None:
+        super().__init__(message)
+        self.message, self.option, self.value, self.code = message, option, value, code
+
+    def __str__(self) -> str:
+        if self.option is None:
+            return self.message
+        if self.value is None:
+            return f"{self.option}: {self.message}"
+        return f"{self.option} {shown(self.value)}: {self.message}"
+
+
+def shown(value: object) -> str:
+    """``value`` as plain text for a message: numpy scalars as Python values, strings quoted
+    only when the shell would need it, NaN as ``nan``."""
+    item = getattr(value, "item", None)
+    if callable(item) and getattr(value, "ndim", None) == 0:
+        value = item()
+    if isinstance(value, str):
+        return shlex.quote(value)
+    if isinstance(value, float):
+        return "nan" if math.isnan(value) else f"{value:g}"
+    return str(value)
+
+
+class _State:
+    verbosity = 1  # 0 quiet, 1 normal, 2 verbose
+    json = False
+
+
+def reset() -> None:
+    """Normal verbosity, no ``--json`` (each command line starts here)."""
+    _State.verbosity, _State.json = 1, False
+
+
+def set_verbosity(quiet: bool = False, verbose: bool = False) -> None:
+    """-q: errors and warnings only; -v: also debug lines and the traceback of an internal
+    error. The last one given wins when a command gets both from the group and itself."""
+    if quiet:
+        _State.verbosity = 0
+    if verbose:
+        _State.verbosity = 2
+
+
+def set_json(enabled: bool) -> None:
+    """``--json``: stdout is reserved for :func:`emit_json`; the human result goes to stderr."""
+    _State.json = enabled
+
+
+def quiet() -> bool:
+    return _State.verbosity == 0
+
+
+def verbose() -> bool:
+    return _State.verbosity >= 2
+
+
+def _console(stderr: bool) -> Console:
+    from rich.console import Console
+
+    stream = sys.stderr if stderr else sys.stdout
+    terminal = stream.isatty()
+    # no wrapping of long paths when not on a terminal (a log file, a CI runner, a pipe)
+    return Console(
+        file=stream, soft_wrap=not terminal, width=None if terminal else 200, highlight=False
+    )
+
+
+def err() -> Console:
+    """The human console (stderr): notes, warnings, progress, errors."""
+    return _console(stderr=True)
+
+
+def out() -> Console:
+    """Where the human result goes: stdout, or stderr under ``--json``."""
+    return _console(stderr=_State.json)
+
+
+def info(message: str) -> None:
+    """A note on stderr (suppressed by -q)."""
+    if not quiet():
+        err().print(message, markup=False)
+
+
+def debug(message: str) -> None:
+    """A line on stderr with -v only."""
+    if verbose():
+        err().print(message, markup=False)
+
+
+def warn(message: str) -> None:
+    """``warning: ...`` on stderr (also with -q)."""
+    err().print(f"warning: {message}", markup=False)
+
+
+def result(message: str) -> None:
+    """The human result line ("wrote ..."): stdout, stderr under ``--json``, none with -q."""
+    if not quiet():
+        out().print(message, markup=False)
+
+
+def progress_enabled() -> bool:
+    """Progress bars: on a terminal and not -q."""
+    return not quiet() and sys.stderr.isatty()
+
+
+def fail(error: UserError | str, code: ExitCode = ExitCode.BAD_INPUT) -> NoReturn:
+    """Print ``error: ...`` on stderr and exit with the error's code."""
+    if isinstance(error, UserError):
+        code = error.code
+    err().print(f"error: {error}", markup=False)
+    raise typer.Exit(int(code))
+
+
+def _plain(value: Any) -> Any:
+    """JSON-ready: numpy scalars/arrays to Python, NaN/inf to null, datetime64 to ISO text."""
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    dtype = getattr(value, "dtype", None)
+    if dtype is not None:
+        if dtype.kind == "M":
+            from estimator.astro.timescale import format_iso
+
+            return _plain(format_iso(value, "ms").tolist())
+        return _plain(value.tolist())
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def emit_json(summary: dict[str, Any]) -> None:
+    """The one JSON object of ``--json`` on stdout (keys carry their units, docs/cli.md)."""
+    sys.stdout.write(json.dumps(_plain(summary), ensure_ascii=False, allow_nan=False) + "\n")
+    sys.stdout.flush()
+
+
+def guarded(func: Any, *args: Any, **kwargs: Any) -> Any:
+    """Run a command: a :class:`UserError` exits 2 (or its code) with its message, any other
+    exception exits 3 with a one-line message (the traceback with -v)."""
+    try:
+        return func(*args, **kwargs)
+    except UserError as exc:
+        fail(exc)
+    except (typer.Exit, typer.Abort, SystemExit, KeyboardInterrupt):
+        raise
+    except Exception as exc:
+        from typer._click.exceptions import ClickException
+
+        if isinstance(exc, ClickException):
+            raise
+        if verbose():
+            err().print(traceback.format_exc(), markup=False)
+        where = "" if verbose() else " (run with -v for the traceback)"
+        err().print(
+            f"internal error: {type(exc).__name__}: {exc}{where}; please report it",
+            markup=False,
+        )
+        raise typer.Exit(int(ExitCode.INTERNAL)) from None
+
+
+#: Shared option declarations (every command gets -q/-v from replay/cli.py).
+Json = Annotated[
+    bool,
+    typer.Option(
+        "--json", help="Print the summary as one JSON object on stdout (units in the keys)."
+    ),
+]
+Force = Annotated[bool, typer.Option("--force", help="Overwrite an existing output.")]
+Quiet = Annotated[bool, typer.Option("-q", "--quiet", help="Errors and warnings only.")]
+Verbose = Annotated[
+    bool, typer.Option("-v", "--verbose", help="More detail; tracebacks of internal errors.")
+]
