@@ -15,6 +15,13 @@ larger K would win); samples further than ``clip`` RMS errors from the
 fit are dropped and the series refitted (a spike must not distort the series). One Householder
 QR of [P0..P8 | harmonics | h] serves every (d_i, K_i) of the three components (``_nested``).
 
+Bounded memory: the design has one row per sample and up to N + 9 columns. The grid may have
+at most ``MAX_GRID_POINTS`` points (``GridSizeError`` beyond); when there are more samples than
+``FIT_CELLS`` / (columns at the harmonic limit) rows, the series is fitted to bin means instead
+(equal-width bins in time, the design's columns averaged over the same samples, so the fit is
+exact for the means), outliers are still dropped sample by sample, and every evaluation runs in
+blocks of ``_BLOCK`` rows.
+
 Gaps: the fit *refuses* data with a gap longer than ``max_gap_s`` inside [t0, t0 + T] (the
 series would ring across it), raising ``DataGapError`` that names the gap; choose start/end
 within one contiguous segment (``contiguous_segments`` lists them).
@@ -22,6 +29,7 @@ within one contiguous segment (``contiguous_segments`` lists them).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
@@ -42,11 +50,22 @@ Criterion = Literal["bic", "aic"]
 MIN_DEGREE = 2
 MAX_DEGREE = 8
 N_TREND = MAX_DEGREE + 1
+#: Most grid points t_0..t_N of one estimate (3.4 days at the default 60 s step).
+MAX_GRID_POINTS = 5000
+#: Design cells (rows × columns, 8 bytes each, about three copies at the peak) of the fit.
+FIT_CELLS = 2**26
+#: Fewest magnetometer samples inside the interval (the trend alone has N_TREND columns).
+MIN_SAMPLES = 2 * N_TREND
+_BLOCK = 2**16
 _geqrf, _ormqr = get_lapack_funcs(("geqrf", "ormqr"), (np.empty(0),))
 
 
 class DataGapError(ValueError):
     """The data have a gap longer than allowed inside the requested interval."""
+
+
+class GridSizeError(ValueError):
+    """The grid t_0..t_N would have more than ``MAX_GRID_POINTS`` points."""
 
 
 @dataclass(frozen=True)
@@ -122,12 +141,14 @@ def _basis(tau: np.ndarray, degree: int, harmonics: int, derivative: int = 0) ->
 
 
 def _evaluate(degrees, harmonics, coefficients, tau: np.ndarray, derivative: int = 0):
-    return np.column_stack(
-        [
-            _basis(tau, int(degrees[i]), int(harmonics[i]), derivative) @ coefficients[i]
-            for i in range(3)
-        ]
-    )
+    """f_i (or a τ-derivative) at ``tau``, (M, 3), in blocks of ``_BLOCK`` rows."""
+    out = np.empty((tau.size, 3))
+    for a in range(0, tau.size, _BLOCK):
+        block = tau[a : a + _BLOCK]
+        for i in range(3):
+            basis = _basis(block, int(degrees[i]), int(harmonics[i]), derivative)
+            out[a : a + _BLOCK, i] = basis @ coefficients[i]
+    return out
 
 
 def contiguous_segments(t, max_gap_s: float = 600.0) -> list[tuple[np.datetime64, np.datetime64]]:
@@ -170,23 +191,21 @@ def fit_fourier(
     """Fit the series of (6) to samples h (M,3) at t (M,) ⊂ [t0, t0 + period_s].
 
     Trend degree (MIN_DEGREE..MAX_DEGREE) and number of harmonics (0..max_harmonics) by BIC
-    per component; up to two refits after dropping samples beyond ``clip``·RMS.
+    per component; up to two refits after dropping samples beyond ``clip``·RMS. Above
+    ``fit_rows`` samples the series is fitted to bin means (module docstring).
     """
     h = np.asarray(h, dtype=float)
     tau = seconds_since(np.asarray(t, dtype=NS), t0) / period_s
-    design = _Design(tau, h)
-    keep = np.ones(tau.size, dtype=bool)
-    cap = 0
+    rows = fit_rows(max_harmonics)
     with threadpool_limits(limits=1, user_api="blas"):
-        for round_ in range(3):
-            degrees, harmonics, coefficients, rms, cap = _fit_ic(
-                design, keep, max_harmonics, criterion, cap
+        if tau.size > rows:
+            degrees, harmonics, coefficients, rms, keep = _fit_binned(
+                tau, h, rows, max_harmonics, clip, criterion
             )
-            resid = np.abs(h - design.evaluate(degrees, harmonics, coefficients))
-            new_keep = np.all(resid <= clip * np.maximum(rms, 1e-9), axis=1)
-            if np.array_equal(new_keep, keep) or round_ == 2:
-                break
-            keep = new_keep
+        else:
+            degrees, harmonics, coefficients, rms, keep = _fit_samples(
+                tau, h, max_harmonics, clip, criterion
+            )
     return FourierFit(
         t0=np.datetime64(t0, "ns"),
         period_s=float(period_s),
@@ -199,15 +218,86 @@ def fit_fourier(
     )
 
 
+def fit_rows(max_harmonics: int) -> int:
+    """Most design rows for a fit with up to ``max_harmonics`` harmonics (``FIT_CELLS``)."""
+    return FIT_CELLS // (N_TREND + 2 * max(max_harmonics, 0))
+
+
+def _fit_samples(tau, h, max_harmonics, clip, criterion):
+    """The fit with one design row per sample."""
+    design = _Design(tau, h)
+    keep = np.ones(tau.size, dtype=bool)
+    cap = 0
+    for round_ in range(3):
+        degrees, harmonics, coefficients, rms, cap = _fit_ic(
+            design, keep, max_harmonics, criterion, cap
+        )
+        resid = np.abs(h - design.evaluate(degrees, harmonics, coefficients))
+        new_keep = np.all(resid <= clip * np.maximum(rms, 1e-9), axis=1)
+        if np.array_equal(new_keep, keep) or round_ == 2 or new_keep.sum() < MIN_SAMPLES:
+            break
+        keep = new_keep
+    return degrees, harmonics, coefficients, rms, keep
+
+
+class _Bins:
+    """Equal-width bins of [0, 1] holding sorted samples τ: the first sample of each non-empty
+    bin and the count; ``mean`` averages columns of the samples over each bin in blocks."""
+
+    def __init__(self, tau: np.ndarray, n_bins: int):
+        idx = np.minimum((tau * n_bins).astype(np.int64), n_bins - 1)
+        self.tau = tau
+        self.first = np.flatnonzero(np.r_[True, idx[1:] != idx[:-1]])
+        self.count = np.diff(np.r_[self.first, tau.size])
+
+    def mean(self, columns: Callable[[slice], np.ndarray]) -> np.ndarray:
+        """Per-bin means of ``columns(samples)`` (a slice of the samples → their rows)."""
+        out = []
+        step = max(1, _BLOCK // max(1, int(np.max(self.count))))
+        for b in range(0, self.first.size, step):
+            first = self.first[b : b + step]
+            end = self.first[b + step] if b + step < self.first.size else self.tau.size
+            values = columns(slice(first[0], end))
+            sums = np.add.reduceat(values, first - first[0], axis=0)
+            out.append(sums / self.count[b : b + step, None])
+        return np.concatenate(out)
+
+
+def _fit_binned(tau, h, n_bins, max_harmonics, clip, criterion):
+    """The fit to the means of the kept samples in ``n_bins`` time bins, with the design's
+    columns averaged over the same samples (so the normal equations are exact for the means);
+    the RMS and the outlier clip per sample."""
+    keep = np.ones(tau.size, dtype=bool)
+    cap = 0
+    for round_ in range(3):
+        bins = _Bins(tau[keep], n_bins)
+        kept = np.column_stack([tau, h])[keep]
+        means = bins.mean(lambda s, kept=kept: kept[s])
+        design = _Design(means[:, 0], means[:, 1:], bins)
+        degrees, harmonics, coefficients, _, cap = _fit_ic(
+            design, np.ones(bins.first.size, dtype=bool), max_harmonics, criterion, cap
+        )
+        del design, bins
+        resid = np.abs(h - _evaluate(degrees, harmonics, coefficients, tau))
+        m = degrees + 1 + 2 * harmonics
+        rms = np.sqrt(np.sum(resid[keep] ** 2, axis=0) / np.maximum(keep.sum() - m, 1))
+        new_keep = np.all(resid <= clip * np.maximum(rms, 1e-9), axis=1)
+        if np.array_equal(new_keep, keep) or round_ == 2 or new_keep.sum() < MIN_SAMPLES:
+            break
+        keep = new_keep
+    return degrees, harmonics, coefficients, rms, keep
+
+
 class _Design:
-    """The columns [P0..P8 | cos 2πτ, sin 2πτ, cos 4πτ, ...] of (6) at every sample (harmonics
+    """The columns [P0..P8 | cos 2πτ, sin 2πτ, cos 4πτ, ...] of (6) at every sample or bin mean
+    (harmonics
     added on demand as the cap grows) and their Householder QR on the kept samples, extended
     block by block (no Q formed). Every model (degree d, K harmonics) uses the columns 0..d
     and the first 2K harmonic ones."""
 
-    def __init__(self, tau: np.ndarray, y: np.ndarray):
-        self.tau, self.y = tau, y
-        self.a = _basis(tau, MAX_DEGREE, 0)
+    def __init__(self, tau: np.ndarray, y: np.ndarray, bins: _Bins | None = None):
+        self.tau, self.y, self.bins = tau, y, bins
+        self.a = self._columns(lambda x: _basis(x, MAX_DEGREE, 0))
         self.keep: np.ndarray | None = None  # the samples of the factorization below
         self.blocks: list[tuple[int, np.ndarray, np.ndarray]] = []  # (first row, reflectors, τ)
         self.r, self.z = np.zeros((0, 0)), np.zeros((0, 3))
@@ -216,7 +306,14 @@ class _Design:
         """Make sure the columns of the first ``harmonics`` harmonics are there."""
         have = (self.a.shape[1] - N_TREND) // 2
         if harmonics > have:
-            self.a = np.hstack([self.a, _harmonics(self.tau, have + 1, harmonics)])
+            new = self._columns(lambda x: _harmonics(x, have + 1, harmonics))
+            self.a = np.hstack([self.a, new])
+
+    def _columns(self, columns: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
+        """``columns(τ)`` at the rows: the samples, or the bin means of the binned samples."""
+        if self.bins is None:
+            return columns(self.tau)
+        return self.bins.mean(lambda s: columns(self.bins.tau[s]))
 
     def factor(self, keep: np.ndarray, cap: int) -> tuple[np.ndarray, np.ndarray]:
         """(R, z): A = QR over the samples ``keep`` for the columns of harmonics 1..≥cap,
@@ -382,8 +479,8 @@ def pseudo_measurements(
         raise ValueError(f"magnetometer sample {int(np.argmax(bad))} is not finite")
     if t.size and np.any(np.diff(t.view("int64")) <= 0):
         raise ValueError("magnetometer times must be strictly increasing")
-    if not step_s > 0:
-        raise ValueError(f"step must be positive, got {step_s}")
+    if not (step_s > 0 and np.isfinite(step_s)):
+        raise ValueError(f"step must be a positive number of seconds, got {step_s}")
     if t.size < 10:
         raise ValueError(f"need at least 10 magnetometer samples, got {t.size}")
     if start is None:  # the first whole multiple of the step (UTC) at or after the first sample
@@ -398,11 +495,24 @@ def pseudo_measurements(
             f"interval {format_iso(t0, 's')} – {format_iso(t_end, 's')} is shorter than "
             f"4 steps of {step_s} s"
         )
+    if n_steps + 1 > MAX_GRID_POINTS:
+        span = seconds_since(t_end, t0)
+        raise GridSizeError(
+            f"the grid {format_iso(t0, 's')} – {format_iso(t_end, 's')} at a step of "
+            f"{step_s:g} s would have {n_steps + 1:,} points, more than the {MAX_GRID_POINTS:,} "
+            f"allowed: choose a step of at least {span / (MAX_GRID_POINTS - 1):.3g} s "
+            "or a shorter interval"
+        )
     period = n_steps * step_s
     t1 = add_seconds(t0, period)
     inside = (t >= t0) & (t <= t1)
     _check_gaps(t[inside], t0, t1, max_gap_s)
     n_inside = int(inside.sum())
+    if n_inside < MIN_SAMPLES:
+        raise ValueError(
+            f"interval {format_iso(t0, 's')} – {format_iso(t1, 's')} holds {n_inside} "
+            f"magnetometer samples; the series (6) needs at least {MIN_SAMPLES}"
+        )
     max_harmonics = max(0, min(int(period // (2 * step_s)), (n_inside - 3) // 4))
     fit = fit_fourier(t[inside], h[inside], t0, period, max_harmonics, clip, criterion)
     grid = add_seconds(t0, step_s * np.arange(n_steps + 1))
