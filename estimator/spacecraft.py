@@ -42,11 +42,19 @@ class AtmosphereIndices:
 
 @dataclass(frozen=True)
 class Mode:
-    """Attitude-control mode: ``xi`` (s⁻¹) for the controlled ones, ``nominal`` for orbital."""
+    """Attitude-control mode: ``xi`` (s⁻¹) for the controlled ones — one gain, or one per body
+    axis ``(ξ1, ξ2, ξ3)`` (``[mode] xi = [ξ1, ξ2, ξ3]``) — and ``nominal`` for orbital."""
 
     type: FlightMode = FlightMode.UNCONTROLLED
-    xi: float | None = None
+    xi: float | tuple[float, float, float] | None = None
     nominal: tuple[str, str, str] = FOTON_NOMINAL
+
+    @property
+    def gains(self) -> np.ndarray | None:
+        """ξ per body axis (3,) s⁻¹, or None when no ξ is given."""
+        if self.xi is None:
+            return None
+        return np.broadcast_to(np.asarray(self.xi, dtype=float), (3,)).copy()
 
 
 @dataclass(frozen=True)

@@ -19,12 +19,13 @@ PARAMS = {
     "orbital": np.array([1e-7, 2e-8, -1e-7]),
     "solar": np.array([1e-7, 2e-8, -1e-7]),
     "generic": np.array([1e-7, 2e-8, -1e-7]),
+    "orbital-pd": np.array([1e-7, 2e-8, -1e-7]),
 }
 # Forward 30 min, backward 10 min, one 120-s step each way. Backward integration of the
 # controlled models (4), (5) amplifies deviations by e^{2ξ|t|}: keep their backward spans short
 # (the smoother (13) steps back one grid interval at a time).
 SPANS = [(600.0, 2400.0), (2400.0, 1800.0), (1200.0, 1320.0), (1320.0, 1200.0)]
-CONTROLLED = ("orbital", "solar")
+CONTROLLED = ("orbital", "solar", "orbital-pd")
 
 
 def _start(kind, span):
@@ -35,7 +36,8 @@ def _start(kind, span):
 
 
 def _model(kind):
-    return MotionModel(kind, lam=0.16, mu=-0.45, xi=0.01)
+    xi = (0.01, 0.004, 0.0015) if kind == "orbital-pd" else 0.01  # per-axis gains
+    return MotionModel(kind, lam=0.16, mu=-0.45, xi=xi)
 
 
 def _column_errors(numeric, analytic):

@@ -16,6 +16,14 @@ Right-hand sides (method.md §4), all in body axes, SI units at the API:
   u = (0, 0, −1) this is exactly (4).
 * ``solar`` (5): −2ξω + ξ² (e2 × s) + ε, s = gᵀ (unit Earth→Sun).
 * ``generic``: + ε (ε in s⁻²; paper: 10⁻⁶ s⁻²).
+* ``orbital-pd`` (method.md §10.7, beyond the paper): the three-axis PD law
+  −ξ_i² δθ_i − 2ξ_i(ω_i − ω0 u_i) + ε_i, δθ = log(a_nomᵀ a) the rotation vector from the nominal
+  attitude to g (body frame): (4) with stiffness on the axis (4) leaves free too. Solar (5)
+  already damps the rotation about s; with no target angle about s its three-axis form is (5).
+
+ξ may differ per body axis (``MotionModel.gains``, ``[mode] xi = [ξ1, ξ2, ξ3]``): each
+component i of the control terms of (4), (5) and ``orbital-pd`` uses ξ_i; equal gains give
+the paper's (4), (5).
 
 Poisson's equation in the Greenwich frame: ġ = g [ω]× − [ωe e3]× g (the paper's equations for
 the first two rows; the third row follows). It is integrated exactly for the Earth rotation,
@@ -33,7 +41,7 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass, field
-from typing import Literal
+from enum import StrEnum
 
 import numpy as np
 from numba import njit
@@ -42,61 +50,105 @@ from estimator.astro import frames
 from estimator.astro.constants import MU_EARTH, OMEGA_EARTH
 from estimator.environment.grid import Environment
 
-Kind = Literal["gyrostat", "uncontrolled", "orbital", "solar", "generic"]
-_KIND_CODE = {"gyrostat": 0, "uncontrolled": 1, "orbital": 2, "solar": 3, "generic": 4}
+
+class ModelKind(StrEnum):
+    """The rotational models (method.md §4, §10.7): the one definition of their names.
+
+    A member compares equal to its string value (``--model`` of ``replay estimate``).
+    """
+
+    GYROSTAT = "gyrostat"
+    UNCONTROLLED = "uncontrolled"
+    ORBITAL = "orbital"
+    SOLAR = "solar"
+    GENERIC = "generic"
+    ORBITAL_PD = "orbital-pd"
+
+    @property
+    def code(self) -> int:
+        """Integer code used by the compiled kernels."""
+        return list(ModelKind).index(self)
+
+    @property
+    def controlled(self) -> bool:
+        """True for the models with control terms and ε in the state: (4), (5), orbital-pd."""
+        return self in (ModelKind.ORBITAL, ModelKind.SOLAR, ModelKind.ORBITAL_PD)
+
+    @property
+    def orbital(self) -> bool:
+        """True for the orbital-orientation models (4) and orbital-pd."""
+        return self in (ModelKind.ORBITAL, ModelKind.ORBITAL_PD)
 
 
 @dataclass(frozen=True, eq=False)
 class MotionModel:
-    """One of the rotational models: λ = I1/I3, μ = (I2 − I3)/I1, ξ (s⁻¹) for (4) and (5).
+    """One of the rotational models: λ = I1/I3, μ = (I2 − I3)/I1, ξ (s⁻¹) for the controlled ones.
 
-    ``nominal`` is the body → orbital matrix a of the nominal orientation
-    (:func:`estimator.astro.frames.nominal_matrix`, default the Foton nominal), used by (4).
+    ``xi`` is one gain or three, one per body axis (``gains``). ``nominal`` is the body →
+    orbital matrix a of the nominal orientation (:func:`estimator.astro.frames.nominal_matrix`,
+    default the Foton nominal), used by (4) and orbital-pd.
     """
 
-    kind: Kind
+    kind: ModelKind
     lam: float
     mu: float
-    xi: float = 0.0
+    xi: float | tuple[float, float, float] = 0.0
     nominal: np.ndarray = field(default_factory=frames.nominal_matrix)
 
     def __post_init__(self) -> None:
-        if self.kind not in _KIND_CODE:
-            raise ValueError(f"MotionModel.kind = {self.kind!r}: expected {list(_KIND_CODE)}")
+        try:
+            object.__setattr__(self, "kind", ModelKind(self.kind))
+        except ValueError:
+            raise ValueError(
+                f"MotionModel.kind = {self.kind!r}: expected one of {[k.value for k in ModelKind]}"
+            ) from None
         if not (self.lam > 0 and np.isfinite(self.mu) and 1 + self.lam * self.mu > 0):
             raise ValueError(
                 f"MotionModel: λ = {self.lam!r}, μ = {self.mu!r} are not inertia ratios "
                 "(need λ > 0 and I2/I3 = 1 + λμ > 0)"
             )
-        if self.kind in ("orbital", "solar") and not self.xi > 0:
+        xi = np.atleast_1d(np.asarray(self.xi, dtype=float))
+        if xi.shape not in ((1,), (3,)) or not np.all(np.isfinite(xi)) or np.any(xi < 0):
+            raise ValueError(f"MotionModel.xi = {self.xi!r}: expected ξ ≥ 0 s⁻¹, one or three")
+        if self.kind.controlled and not np.max(xi) > 0:
             raise ValueError(f"MotionModel.xi = {self.xi!r}: the {self.kind} model needs ξ > 0 s⁻¹")
+        if xi.shape == (3,):
+            object.__setattr__(self, "xi", tuple(float(x) for x in xi))
+        else:
+            object.__setattr__(self, "xi", float(xi[0]))
         a = np.asarray(self.nominal, dtype=float)
         if a.shape != (3, 3) or not np.allclose(a @ a.T, np.eye(3), atol=1e-12):
             raise ValueError("MotionModel.nominal: expected a 3x3 rotation matrix (body → orbital)")
         object.__setattr__(self, "nominal", a)
 
     @property
+    def gains(self) -> np.ndarray:
+        """ξ per body axis (3,), s⁻¹."""
+        return np.broadcast_to(np.asarray(self.xi, dtype=float), (3,)).copy()
+
+    @property
     def n_params(self) -> int:
         """6 for the gyrostat (p then q), 3 otherwise (p for uncontrolled, ε for the others)."""
-        return 6 if self.kind == "gyrostat" else 3
+        return 6 if self.kind == ModelKind.GYROSTAT else 3
 
     @property
     def code(self) -> int:
         """Integer code of ``kind`` used by the compiled kernels."""
-        return _KIND_CODE[self.kind]
+        return self.kind.code
 
 
-def model_for(spacecraft, kind: Kind | None = None) -> MotionModel:
-    """The model of ``spacecraft`` (kind None → ``spacecraft.mode.type``)."""
-    kind = spacecraft.mode.type if kind is None else kind
+def model_for(spacecraft, kind: ModelKind | str | None = None) -> MotionModel:
+    """The model of ``spacecraft`` (kind None → ``spacecraft.mode.type``); ξ from ``[mode] xi``
+    (one value or one per axis)."""
+    kind = ModelKind(spacecraft.mode.type if kind is None else kind)
     xi = spacecraft.mode.xi
-    if kind in ("orbital", "solar") and xi is None:
+    if kind.controlled and xi is None:
         raise ValueError(f"spacecraft {spacecraft.name!r}: mode {kind!r} needs mode.xi (s⁻¹)")
     return MotionModel(
         kind=kind,
         lam=float(spacecraft.lam),
         mu=float(spacecraft.mu),
-        xi=float(xi or 0.0),
+        xi=0.0 if xi is None else (float(xi) if np.ndim(xi) == 0 else tuple(xi)),
         nominal=frames.nominal_matrix(spacecraft.mode.nominal),
     )
 
@@ -186,8 +238,23 @@ def _so3(phi):
 
 
 @njit(cache=True)
-def _rhs(code, lam, mu, xi, w_orb, u, g, w, prm, r, v, rho, sun, x2, jac):
-    """ω̇ of the model and (if jac) ∂ω̇/∂ψ (body right perturbation), ∂ω̇/∂ω, ∂ω̇/∂params."""
+def _log(e):
+    """Rotation vector of a rotation matrix (angle < π)."""
+    v = 0.5 * np.array([e[2, 1] - e[1, 2], e[0, 2] - e[2, 0], e[1, 0] - e[0, 1]])
+    s = np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    if s < 1e-300:
+        return np.zeros(3)
+    cos_angle = 0.5 * (e[0, 0] + e[1, 1] + e[2, 2] - 1.0)
+    return np.arctan2(s, cos_angle) / s * v
+
+
+@njit(cache=True)
+def _rhs(ctl, g, w, prm, r, v, rho, sun, orb, jac):
+    """ω̇ of the model and (if jac) ∂ω̇/∂ψ (body right perturbation), ∂ω̇/∂ω, ∂ω̇/∂params.
+
+    ``ctl`` = (code, λ, μ, ξ per axis (3,), ω0, u, a_nom) of :func:`_control_args`; ``r``,
+    ``v``, ``rho``, ``sun``, ``orb`` the environment at the node (orb rows: OX1..3)."""
+    code, lam, mu, xi, w_orb, u, a_nom = ctl
     npar = prm.shape[0]
     x = _tv(g, r)
     rn2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2]
@@ -245,28 +312,40 @@ def _rhs(code, lam, mu, xi, w_orb, u, g, w, prm, r, v, rho, sun, x2, jac):
             if jac:
                 fp[i, i] = 1.0
         if code == 2:
-            a2 = _tv(g, x2)
+            a2 = _tv(g, orb[1])
             ua = _cross(u, a2)
             for i in range(3):
-                f[i] += -2.0 * xi * (w[i] - w_orb * u[i]) + xi * xi * ua[i]
+                f[i] += -2.0 * xi[i] * (w[i] - w_orb * u[i]) + xi[i] * xi[i] * ua[i]
             if jac:
                 d = _mm(_skew(u), _skew(a2))
                 for i in range(3):
-                    fw[i, i] -= 2.0 * xi
+                    fw[i, i] -= 2.0 * xi[i]
                     for j in range(3):
-                        fpsi[i, j] += xi * xi * d[i, j]
+                        fpsi[i, j] += xi[i] * xi[i] * d[i, j]
         elif code == 3:
             s = _tv(g, sun)
-            f[0] += -2.0 * xi * w[0] + xi * xi * s[2]
-            f[1] += -2.0 * xi * w[1]
-            f[2] += -2.0 * xi * w[2] - xi * xi * s[0]
+            f[0] += -2.0 * xi[0] * w[0] + xi[0] * xi[0] * s[2]
+            f[1] += -2.0 * xi[1] * w[1]
+            f[2] += -2.0 * xi[2] * w[2] - xi[2] * xi[2] * s[0]
             if jac:
                 ss = _skew(s)
                 for i in range(3):
-                    fw[i, i] -= 2.0 * xi
+                    fw[i, i] -= 2.0 * xi[i]
                 for j in range(3):
-                    fpsi[0, j] += xi * xi * ss[2, j]
-                    fpsi[2, j] -= xi * xi * ss[0, j]
+                    fpsi[0, j] += xi[0] * xi[0] * ss[2, j]
+                    fpsi[2, j] -= xi[2] * xi[2] * ss[0, j]
+        elif code == 5:
+            # δθ = log(a_nomᵀ O g); ∂δθ/∂ψ = Jr⁻¹(δθ) for g → g exp([ψ]×)
+            dth = _log(_mm(a_nom.T.copy(), _mm(orb, g)))
+            for i in range(3):
+                f[i] += -xi[i] * xi[i] * dth[i] - 2.0 * xi[i] * (w[i] - w_orb * u[i])
+            if jac:
+                _, _, c, _, k, k2 = _so3(dth)
+                for i in range(3):
+                    fw[i, i] -= 2.0 * xi[i]
+                    for j in range(3):
+                        jinv = (1.0 if i == j else 0.0) + 0.5 * k[i, j] + c * k2[i, j]
+                        fpsi[i, j] -= xi[i] * xi[i] * jinv
     return f, fpsi, fw, fp
 
 
@@ -283,8 +362,11 @@ def _rz(tau):
 
 
 @njit(cache=True)
-def _step(code, lam, mu, xi, w_orb, u, er, ev, erho, esun, eorb, j, dirn, h, g0, w0, prm, jac):
-    """One RKMK4 step of length h from node j (nodes j, j+dirn, j+2·dirn); returns g1, ω1, Φ."""
+def _step(ctl, envs, j, dirn, h, g0, w0, prm, jac):
+    """One RKMK4 step of length h from node j (nodes j, j+dirn, j+2·dirn); returns g1, ω1, Φ.
+
+    ``ctl`` the model constants (:func:`_rhs`), ``envs`` = (r, v, ρ, sun, orbital) arrays."""
+    er, ev, erho, esun, eorb = envs
     npar = prm.shape[0]
     n = 6 + npar
     kphi = np.zeros((4, 3))
@@ -310,21 +392,7 @@ def _step(code, lam, mu, xi, w_orb, u, er, ev, erho, esun, eorb, j, dirn, h, g0,
         else:
             gs = _mm(_rz(h), gb)
         f, fpsi, fw, fp = _rhs(
-            code,
-            lam,
-            mu,
-            xi,
-            w_orb,
-            u,
-            gs,
-            w,
-            prm,
-            er[node],
-            ev[node],
-            erho[node],
-            esun[node],
-            eorb[node, 1],
-            jac,
+            ctl, gs, w, prm, er[node], ev[node], erho[node], esun[node], eorb[node], jac
         )
         pw = _cross(phi, w)
         ppw = _cross(phi, pw)
@@ -378,9 +446,7 @@ def _step(code, lam, mu, xi, w_orb, u, er, ev, erho, esun, eorb, j, dirn, h, g0,
 
 
 @njit(cache=True)
-def _integrate(
-    code, lam, mu, xi, w_orb, u, er, ev, erho, esun, eorb, j0, dirn, h, counts, g0, w0, prm, jac
-):
+def _integrate(ctl, envs, j0, dirn, h, counts, g0, w0, prm, jac):
     """Steps of length h from node j0; records state after each block of ``counts[k]`` steps."""
     nk = counts.shape[0]
     n = 6 + prm.shape[0]
@@ -395,9 +461,7 @@ def _integrate(
     for kk in range(nk):
         acc = np.eye(n)
         for _ in range(counts[kk]):
-            g, w, ph = _step(
-                code, lam, mu, xi, w_orb, u, er, ev, erho, esun, eorb, j, dirn, h, g, w, prm, jac
-            )
+            g, w, ph = _step(ctl, envs, j, dirn, h, g, w, prm, jac)
             if jac:
                 acc = _mm(ph, acc)
             j += 2 * dirn
@@ -409,26 +473,13 @@ def _integrate(
 
 
 @njit(cache=True)
-def _accelerations(code, lam, mu, xi, w_orb, u, er, ev, erho, esun, eorb, nodes, g, w, prm):
+def _accelerations(ctl, envs, nodes, g, w, prm):
+    er, ev, erho, esun, eorb = envs
     out = np.empty((nodes.shape[0], 3))
     for i in range(nodes.shape[0]):
         jn = nodes[i]
         f, _, _, _ = _rhs(
-            code,
-            lam,
-            mu,
-            xi,
-            w_orb,
-            u,
-            g[i],
-            w[i],
-            prm[i],
-            er[jn],
-            ev[jn],
-            erho[jn],
-            esun[jn],
-            eorb[jn, 1],
-            False,
+            ctl, g[i], w[i], prm[i], er[jn], ev[jn], erho[jn], esun[jn], eorb[jn], False
         )
         out[i] = f
     return out
@@ -448,14 +499,22 @@ def _params(model: MotionModel, params) -> np.ndarray:
     return p
 
 
-def _env_args(model: MotionModel, env: Environment) -> tuple:
+def _control_args(model: MotionModel, env: Environment) -> tuple:
+    """The model constants of the kernels: (code, λ, μ, ξ per axis, ω0, u = a_nom row 2, a_nom)."""
     return (
         model.code,
         float(model.lam),
         float(model.mu),
-        float(model.xi),
+        np.ascontiguousarray(model.gains),
         float(env.omega0),
         np.ascontiguousarray(model.nominal[1]),
+        np.ascontiguousarray(model.nominal),
+    )
+
+
+def _env_arrays(env: Environment) -> tuple:
+    """(r, v, ρ, sun, orbital) of the Environment as contiguous float arrays."""
+    return (
         np.ascontiguousarray(env.r, dtype=float),
         np.ascontiguousarray(env.v, dtype=float),
         np.ascontiguousarray(env.rho, dtype=float),
@@ -480,7 +539,8 @@ def _run(model, env, nodes: list[int], g0, omega0, params, jacobian):
         raise ValueError(f"g0 {g0.shape}, omega0 {w0.shape}: expected (3, 3) and (3,)")
     counts = np.array([abs(d) // 2 for d in diffs], dtype=np.int64)
     return _integrate(
-        *_env_args(model, env),
+        _control_args(model, env),
+        _env_arrays(env),
         int(nodes[0]),
         dirn,
         2.0 * env.dt * dirn,
@@ -507,7 +567,7 @@ def angular_acceleration(model: MotionModel, env: Environment, j, g, omega, para
     if prm.shape[-1:] != (model.n_params,):
         raise ValueError(f"params: last dimension must be {model.n_params} ({model.kind})")
     prm = np.ascontiguousarray(np.broadcast_to(prm, (n, model.n_params)))
-    return _accelerations(*_env_args(model, env), nodes, g, w, prm)
+    return _accelerations(_control_args(model, env), _env_arrays(env), nodes, g, w, prm)
 
 
 def flow(
@@ -539,7 +599,7 @@ def propagate(
     Returns g (K,3,3), ω (K,3) and Phis (K−1, n, n), Phis[k] the Jacobian of the step
     t_grid[k] → t_grid[k+1] (convention of :func:`flow`).
     """
-    nodes = [env.index(t, "t_grid") for t in np.atleast_1d(t_grid)]
+    nodes = env.nodes(np.atleast_1d(t_grid), "t_grid").tolist()
     return _run(model, env, nodes, g0, omega0, params, True)
 
 

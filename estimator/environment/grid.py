@@ -67,12 +67,22 @@ class Environment:
 
     def index(self, t_s: float, what: str = "t") -> int:
         """Node j with t0 + j·dt = t0 + ``t_s`` seconds; ValueError off the grid or outside it."""
-        q = float(t_s) / self.dt
-        j = round(q)
-        if abs(q - j) > 1e-6:
-            raise ValueError(f"{what} = {t_s!r} s is not a multiple of env.dt = {self.dt!r} s")
-        if not 0 <= j < len(self.r):
-            raise ValueError(f"{what} = {t_s!r} s is outside the grid [0, {self.duration!r}] s")
+        return int(self.nodes(np.asarray([t_s], dtype=float), what)[0])
+
+    def nodes(self, t_s, what: str = "t") -> np.ndarray:
+        """Nodes j (int64, the shape of ``t_s``) with t0 + j·dt = t0 + ``t_s`` seconds: the one
+        time → node lookup of the estimator. ValueError when a time is off the grid (by more
+        than 10⁻⁶ dt) or outside it."""
+        q = np.asarray(t_s, dtype=float) / self.dt
+        j = np.rint(q).astype(np.int64)
+        off = np.abs(q - j) > 1e-6
+        if np.any(off):
+            bad = float(np.asarray(t_s, dtype=float)[off].flat[0])
+            raise ValueError(f"{what} = {bad!r} s is not a multiple of env.dt = {self.dt!r} s")
+        out = (j < 0) | (j >= len(self.r))
+        if np.any(out):
+            bad = float(np.asarray(t_s, dtype=float)[out].flat[0])
+            raise ValueError(f"{what} = {bad!r} s is outside the grid [0, {self.duration!r}] s")
         return j
 
     def times(self) -> np.ndarray:

@@ -165,17 +165,8 @@ class KalmanResult:
 
 
 def field_at_grid(env: Environment, t_grid: np.ndarray) -> np.ndarray:
-    """H(t_n): rows of ``env.field`` (Greenwich, nT) at the grid nodes."""
-    t_grid = np.asarray(t_grid, dtype=float)
-    idx = np.rint(t_grid / env.dt).astype(np.int64)
-    if np.any(np.abs(idx * env.dt - t_grid) > 1e-6 * env.dt):
-        raise ValueError(f"t_grid must lie on multiples of env.dt = {env.dt} s")
-    if idx.size and (idx.min() < 0 or idx.max() >= len(env.field)):
-        raise ValueError(
-            f"t_grid spans [{t_grid.min()}, {t_grid.max()}] s, outside the environment "
-            f"[0, {(len(env.field) - 1) * env.dt}] s"
-        )
-    return np.asarray(env.field, dtype=float)[idx]
+    """H(t_n): rows of ``env.field`` (Greenwich, nT) at the grid nodes (``Environment.nodes``)."""
+    return np.asarray(env.field, dtype=float)[env.nodes(t_grid, "t_grid")]
 
 
 def tangent_size(model: MotionModel) -> int:
@@ -232,7 +223,7 @@ def _check_inputs(
     npar = model.n_params
     n = tangent_size(model)
     if np.shape(params0) != (npar,):
-        what = {"gyrostat": "p then q", "uncontrolled": "p"}.get(model.kind, "ε")
+        what = {"gyrostat": "p then q", "uncontrolled": "p"}.get(model.kind.value, "ε")
         raise ValueError(
             f"params0: expected shape ({npar},) (the {model.kind} model has {npar} parameters, "
             f"{what}), got {np.shape(params0)}"

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -76,13 +77,6 @@ class LsqResult:
         return self.cov.shape[0]
 
 
-def _field_index(env, t_grid: np.ndarray) -> np.ndarray:
-    j = np.rint(np.asarray(t_grid) / env.dt).astype(int)
-    if np.any(np.abs(j * env.dt - t_grid) > 1e-6) or j.min() < 0 or j.max() >= len(env.field):
-        raise ValueError("t_grid must lie on the environment grid (multiples of env.dt)")
-    return j
-
-
 def trajectory(model, env, t_grid, g0, omega0, params):
     """Propagate and chain the step Jacobians: g (K,3,3), ω (K,3), J_n = ∂x_n/∂x_0 (K,D,D)."""
     g, omega, phis = models.propagate(model, env, t_grid, g0, omega0, params)
@@ -96,7 +90,7 @@ def trajectory(model, env, t_grid, g0, omega0, params):
 
 def model_field(env, t_grid, g) -> np.ndarray:
     """ĥ(t_n) = g(t_n)ᵀ H(t_n): the model field in the body frame, nT (K,3)."""
-    return np.einsum("kji,kj->ki", g, env.field[_field_index(env, t_grid)])
+    return np.einsum("kji,kj->ki", g, env.field[env.nodes(t_grid, "t_grid")])
 
 
 def misfit(model, env, t_grid, h, g0, omega0, params, eliminate_bias: bool = True) -> float:
@@ -108,12 +102,22 @@ def misfit(model, env, t_grid, h, g0, omega0, params, eliminate_bias: bool = Tru
     return float(np.sum(r**2))
 
 
-def _linearize(model, env, t_grid, h, g0, omega0, params):
+class Linearization(NamedTuple):
+    """The trajectory of z and the linearized residuals of (7) about it."""
+
+    g: np.ndarray  #: (K,3,3) attitude along the grid
+    omega: np.ndarray  #: (K,3) rad/s
+    jac: np.ndarray  #: (K,D,D) ∂(δθ_n, ω_n, params)/∂z
+    hhat: np.ndarray  #: (K,3) model field ĥ = gᵀH, nT
+    residuals: np.ndarray  #: (K,3) h − ĥ (Δ not removed), nT
+    design: np.ndarray  #: (K,3,D) ∂ĥ_n/∂z
+
+
+def _linearize(model, env, t_grid, h, g0, omega0, params) -> Linearization:
     g, omega, jac = trajectory(model, env, t_grid, g0, omega0, params)
     hhat = model_field(env, t_grid, g)
     a = np.einsum("kij,kjl->kil", skew(hhat), jac[:, :3, :])  # ∂ĥ_n/∂z, (K,3,D)
-    r = np.asarray(h) - hhat
-    return g, omega, jac, hhat, r, a
+    return Linearization(g, omega, jac, hhat, np.asarray(h) - hhat, a)
 
 
 def _phi(r: np.ndarray) -> float:
@@ -153,10 +157,10 @@ def gauss_newton(
     damping = 1e-3
     converged = False
     state = _linearize(model, env, t_grid, h, g0, omega0, params)
-    phi = _phi(state[4])
+    phi = _phi(state.residuals)
     iterations = 0
     for iterations in range(1, max_iter + 1):
-        r, a = state[4], state[5]
+        r, a = state.residuals, state.design
         rc = (r - r.mean(axis=0)).reshape(-1)
         ac = (a - a.mean(axis=0)).reshape(-1, a.shape[-1])[:, :n_free]
         normal = ac.T @ ac
@@ -168,7 +172,7 @@ def gauss_newton(
             dz[:n_free] = np.linalg.solve(ns + damping * np.eye(n_free), gs) / scale
             trial_z = _apply(g0, omega0, params, dz)
             trial = _linearize(model, env, t_grid, h, *trial_z)
-            trial_phi = _phi(trial[4])
+            trial_phi = _phi(trial.residuals)
             if np.isfinite(trial_phi) and trial_phi <= phi:
                 damping = max(damping / 5.0, 1e-9)
                 break
@@ -189,8 +193,17 @@ def gauss_newton(
     return _result(t_grid, h, g0, omega0, params, state, phi, iterations, converged, n_free)
 
 
-def _result(t_grid, h, g0, omega0, params, state, phi, iterations, converged, n_free):
-    g, omega, jac, hhat, r, a = state
+def _result(
+    t_grid, h, g0, omega0, params, state: Linearization, phi, iterations, converged, n_free
+):
+    g, omega, jac, hhat, r, a = (
+        state.g,
+        state.omega,
+        state.jac,
+        state.hhat,
+        state.residuals,
+        state.design,
+    )
     k, dim = len(t_grid), a.shape[-1]
     bias = r.mean(axis=0)
     n_dof = 3 * (k - 1) - n_free  # 3N − dim z
@@ -279,7 +292,7 @@ def coarse_search(
     """
     t_grid = np.asarray(t_grid, dtype=float)
     h = np.asarray(h, dtype=float)
-    j0 = _field_index(env, t_grid[:1])[0]
+    j0 = env.index(t_grid[0], "t_grid")
     field = env.field[j0]
     field_dot = (env.field[min(j0 + 1, len(env.field) - 1)] - env.field[max(j0 - 1, 0)]) / (
         env.dt * (min(j0 + 1, len(env.field) - 1) - max(j0 - 1, 0))
