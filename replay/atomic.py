@@ -34,14 +34,16 @@ from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path, PurePosixPath
 from typing import IO
 
+from replay.console import UserError
+
 #: signals during which a temporary output is removed before the process ends (exit 128 + n)
 CLEANUP_SIGNALS = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)
 _RENAME_NOREPLACE = 1
 _AT_FDCWD = -100
 
 
-class OutputError(Exception):
-    """An output could not be written; the message names the path and the reason."""
+class OutputError(UserError):
+    """An output could not be written; the message names the path and the reason (exit 2)."""
 
 
 class OutputExistsError(OutputError, FileExistsError):

@@ -193,6 +193,9 @@ def guarded(func: Any, *args: Any, **kwargs: Any) -> Any:
         fail(exc)
     except (typer.Exit, typer.Abort, SystemExit, KeyboardInterrupt):
         raise
+    except OSError as exc:  # the file system said no (a path and its reason): exit 2
+        name = f"{exc.filename}: " if exc.filename is not None else ""
+        fail(UserError(f"{name}{exc.strerror.lower() if exc.strerror else exc}"))
     except Exception as exc:
         from typer._click.exceptions import ClickException
 
