@@ -185,8 +185,9 @@ def emit_json(summary: dict[str, Any]) -> None:
 
 
 def guarded(func: Any, *args: Any, **kwargs: Any) -> Any:
-    """Run a command: a :class:`UserError` exits 2 (or its code) with its message, any other
-    exception exits 3 with a one-line message (the traceback with -v)."""
+    """Run a command: a :class:`UserError` exits 2 (or its code) with its message, an
+    ``OSError`` exits 2 with its path and reason, any other exception exits 3 with a one-line
+    message (the traceback with -v)."""
     try:
         return func(*args, **kwargs)
     except UserError as exc:
