@@ -27,7 +27,6 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import Literal
 
 import numpy as np
 
@@ -43,21 +42,18 @@ from estimator.astro.timescale import NS, format_iso, seconds_since
 from estimator.dynamics import models
 from estimator.dynamics.microaccel import drag_term, microacceleration, radial_unit
 from estimator.environment.grid import Environment, build_environment
-from estimator.estimation import kalman, lsq, ukf
+from estimator.estimation import kalman, lsq
+from estimator.estimation.choices import (
+    EPS_FACTOR,
+    FREE_AXIS_FACTOR,
+    METHODS,
+    MODELS,
+    Method,
+    ModelChoice,
+)
 from estimator.estimation.pseudo import PseudoMeasurements, pseudo_measurements
 from estimator.spacecraft import Spacecraft
 
-Method = Literal["ekf", "lsq", "ukf"]
-ModelChoice = Literal["auto", "uncontrolled", "gyrostat", "orbital", "solar", "generic"]
-METHODS = ("ekf", "lsq", "ukf")
-MODELS = ("auto", "uncontrolled", "gyrostat", "orbital", "solar", "generic")
-
-#: Factor on the paper's ε variance of L_n for the controlled models (4), (5) and the generic
-#: one: σ_ε per 60 s step 10⁻⁹ → 10⁻⁷ s⁻², the control-acceleration variations the reduced
-#: models leave out (scan on the bundled samples in docs/estimate.md).
-EPS_FACTOR = 1e4
-#: Further factor on ε along the axis the control leaves free (method.md §9).
-FREE_AXIS_FACTOR = 1.0
 #: For uncontrolled flight (``model="auto"``) the filter uses the gyrostat (2) when some
 #: |q_i| of the dim-12 least squares exceeds this many standard deviations, else (3).
 GYROSTAT_SIGNIFICANCE = 3.0
@@ -362,7 +358,12 @@ def reconstruct(
         summary.update(_lsq_summary(lsq_res))
     else:
         stage("filter (12) and smoother (13)" if options.method == "ekf" else "UKF + RTS")
-        runner = kalman.ekf_smoother if options.method == "ekf" else ukf.ukf_smoother
+        if options.method == "ekf":
+            runner = kalman.ekf_smoother
+        else:
+            from estimator.estimation import ukf  # filterpy and scipy.stats load only for the UKF
+
+            runner = ukf.ukf_smoother
         filt, smooth = runner(model, env, t_grid, pm.h, g0, omega0, params0, bias0, p0, noise)
         filtered, smoothed = _series_from_kalman(filt), _series_from_kalman(smooth)
         primary_cov = smooth.cov

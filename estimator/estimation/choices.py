@@ -1,0 +1,21 @@
+"""The estimator's method and model choices and its default noise factors.
+
+Kept apart from :mod:`estimator.estimation.pipeline` so that the command line can show them in
+``--help`` without importing the numerics (numba, scipy).
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+Method = Literal["ekf", "lsq", "ukf"]
+ModelChoice = Literal["auto", "uncontrolled", "gyrostat", "orbital", "solar", "generic"]
+METHODS = ("ekf", "lsq", "ukf")
+MODELS = ("auto", "uncontrolled", "gyrostat", "orbital", "solar", "generic")
+
+#: Factor on the paper's ε variance of L_n for the controlled models (4), (5) and the generic
+#: one: σ_ε per 60 s step 10⁻⁹ → 10⁻⁷ s⁻², the control-acceleration variations the reduced
+#: models leave out (scan on the bundled samples in docs/estimate.md).
+EPS_FACTOR = 1e4
+#: Further factor on ε along the axis the control leaves free (method.md §9).
+FREE_AXIS_FACTOR = 1.0
