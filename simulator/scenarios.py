@@ -27,7 +27,7 @@ from estimator.astro.frames import quat_to_matrix
 from estimator.astro.timescale import add_seconds, julian_date, parse_iso
 from estimator.environment.orbit import propagate, section7_orbit
 from estimator.spacecraft import AtmosphereIndices, Mode, Point, Spacecraft, inertia_ratios
-from simulator.simulate import Controller, RigidBody, Wheels
+from simulator.simulate import Controller, FieldError, RigidBody, Wheels
 
 
 @dataclass(frozen=True)
@@ -58,10 +58,13 @@ class Section7OrbitSpec:
 
 @dataclass(frozen=True)
 class MagnetometerSpec:
-    """Mounting (quaternion sensor → body, scalar first), bias (sensor frame, nT), noise σ (nT),
-    sampling gaps (s) and optional outages ((start s, length s), ...)."""
+    """Nominal mounting (quaternion sensor → body, scalar first; what spacecraft.toml says), the
+    true mounting's error (rotation vector in the sensor frame, rad: true = nominal ∘ error),
+    bias (sensor frame, nT), noise σ (nT), sampling gaps (s) and optional outages
+    ((start s, length s), ...)."""
 
     sensor_to_body: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+    mounting_error: tuple[float, float, float] = (0.0, 0.0, 0.0)
     bias: tuple[float, float, float] = (0.0, 0.0, 0.0)
     noise: float = 200.0
     gap_min: float = 1.0
@@ -106,6 +109,8 @@ class Scenario:
     """spacecraft.toml gives ``inertia`` (True) or ``lambda`` and ``mu`` (False)."""
     sample_seed: int = 1
     """The seed of the bundled sample (``python -m replay.commands.samples``)."""
+    field_error: FieldError | None = None
+    """The simulated field's deviation from IGRF (None: the field is IGRF-14)."""
 
     def spacecraft(self) -> Spacecraft:
         """What spacecraft.toml describes (the estimator's view of this spacecraft)."""

@@ -7,12 +7,14 @@ The estimator is tested against real model mismatch, as in the paper's §7. The 
 * torques: gravity gradient 3μe/|r|³ · r̂ × I r̂, aerodynamic r_cp × F with the drag force
   F = −m c ρa |v| v (v relative to the co-rotating atmosphere, ρa from NRLMSIS 2.1), and the
   gyrostatic terms −ω × (h_rotors + Σ h_i a_i) − Σ τ_i a_i of constant rotors and wheels;
-* reaction wheels driven by a discrete PD law at 1 Hz with zero-order hold and a torque
+* reaction wheels driven by a discrete PD law (period 0.5–2 s) with zero-order hold and a torque
   limit: u = −I·(ξ² δθ + 2ξ (ω − ω_ref)) (orbital orientation, the reduced form is (4)) or
-  u = I·(ξ² e₂ × s − 2ξ ω) (one-axis solar orientation, reduced form (5); free about s);
-* a magnetometer (IGRF-14 in the sensor frame, mounting, bias, white noise, irregular
-  sampling, outages) and an optional gyro;
-* the true microacceleration (1) at given points and its 200 s moving mean.
+  u = I·(ξ² e₂ × s − 2ξ ω) (one-axis solar orientation, reduced form (5); free about s), with
+  a gain ξ per body axis;
+* a magnetometer (IGRF-14 plus an optional smooth field-model error, in the sensor frame,
+  mounting, bias, white noise, irregular sampling, outages) and an optional gyro;
+* the true microacceleration at given points from the simulator's own state and forces (the
+  specific force felt at P, not the estimator's formula (1)) and its 200 s moving mean.
 
 Everything here is numerics (arrays in, arrays out); the files are written by
 ``replay.commands.simulate``.
@@ -29,6 +31,7 @@ import numpy as np
 
 from estimator.astro.constants import MU_EARTH
 from estimator.astro.frames import (
+    argument_of_latitude,
     inertial_velocity,
     matrix_to_quat,
     nominal_matrix,
@@ -42,7 +45,6 @@ from estimator.astro.frames import (
     rotvec_to_quat,
 )
 from estimator.astro.timescale import add_seconds, gmst, parse_iso
-from estimator.dynamics.microaccel import microacceleration, moving_mean
 from estimator.environment.atmosphere import density
 from estimator.environment.geomag import igrf_greenwich
 from estimator.environment.sun import sun_direction_greenwich
@@ -89,12 +91,45 @@ class Wheels:
 
 @dataclass(frozen=True)
 class Controller:
-    """The attitude-control law: ``mode`` uncontrolled/orbital/solar, ``xi`` (s⁻¹)."""
+    """The attitude-control law: ``mode`` uncontrolled/orbital/solar, ``xi`` (s⁻¹) the nominal
+    gain (what spacecraft.toml says), ``gains`` the true ξ per body axis (None: ``xi`` on all
+    three), ``period_s`` the control period (zero-order hold)."""
 
     mode: str = "uncontrolled"
     xi: float = 0.0
     nominal: tuple[str, str, str] = ("+X1", "+X3", "-X2")
     period_s: float = 1.0
+    gains: tuple[float, float, float] | None = None
+
+    def axis_gains(self) -> np.ndarray:
+        """ξ per body axis (3,), s⁻¹."""
+        if self.gains is None:
+            return np.full(3, float(self.xi))
+        return np.asarray(self.gains, dtype=float).reshape(3)
+
+
+@dataclass(frozen=True)
+class FieldError:
+    """A smooth field-model error: the simulated field is IGRF + ΔH with, in the orbital frame
+    OX1X2X3 (rows of ``orbital_frame``) and u the argument of latitude,
+    ΔH = Σ_k (a_k cos k u + b_k sin k u), k = 1..K; ``coefficients`` (K, 2, 3) nT holds
+    (a_k, b_k). The error repeats every orbit, as the residuals of real flights against IGRF do
+    (crustal and external fields seen along the same track)."""
+
+    coefficients: np.ndarray
+
+    def rms(self) -> float:
+        """RMS of |ΔH| over one orbit, nT: sqrt(½ Σ_k (|a_k|² + |b_k|²))."""
+        return float(np.sqrt(0.5 * np.sum(np.asarray(self.coefficients, dtype=float) ** 2)))
+
+    def greenwich(self, r_g, v_g) -> np.ndarray:
+        """ΔH (N,3) nT in Greenwich components at positions r_g, Earth-relative velocities v_g."""
+        u = argument_of_latitude(r_g, v_g)
+        coef = np.asarray(self.coefficients, dtype=float)
+        k = np.arange(1, len(coef) + 1)
+        cos_ku, sin_ku = np.cos(np.outer(u, k)), np.sin(np.outer(u, k))
+        d_orb = cos_ku @ coef[:, 0, :] + sin_ku @ coef[:, 1, :]
+        return np.einsum("nji,nj->ni", orbital_frame(r_g, v_g), d_orb)
 
 
 @dataclass(frozen=True)
@@ -235,7 +270,8 @@ def _rotvec(e):
 
 @numba.njit(cache=True)
 def _control(mode, q, w, theta, inertia, xi, target, target_rate, sun, pinv, tau_max):
-    """Wheel motor torques (n,) of the discrete PD law, uniformly scaled to the limit."""
+    """Wheel motor torques (n,) of the discrete PD law (ξ per body axis, (3,)), uniformly
+    scaled to the limit."""
     n = pinv.shape[0]
     tau = np.zeros(n)
     if mode == 0 or n == 0:
@@ -443,7 +479,7 @@ def integrate_attitude(
         steps,
         2 * env.step_s,
         MODE_CODES[controller.mode],
-        float(controller.xi),
+        controller.axis_gains(),
         np.ascontiguousarray(targets),
         np.ascontiguousarray(rates),
         np.ascontiguousarray(suns),
@@ -551,20 +587,51 @@ def gyro(omega, bias, sigma: float, rng: np.random.Generator) -> np.ndarray:
 # --------------------------------------------------------------------------- truth
 
 
+def point_mass_gravity(r) -> np.ndarray:
+    """−μe r/|r|³ (…,3), m/s²: the simulator's gravity (the torque model's field)."""
+    r = np.asarray(r, dtype=float)
+    return -MU_EARTH * r / np.linalg.norm(r, axis=-1, keepdims=True) ** 3
+
+
+def centred_mean(x, step_s: float, window_s: float = 200.0) -> np.ndarray:
+    """Mean of the uniformly spaced samples x (N,...) within ±window_s/2 of each one, the
+    window truncated at the ends (the quasi-static value, docs/simulator.md)."""
+    x = np.asarray(x, dtype=float)
+    half = math.floor(0.5 * window_s / step_s + 1e-9)
+    i = np.arange(len(x))
+    lo, hi = np.maximum(i - half, 0), np.minimum(i + half + 1, len(x))
+    offset = x.mean(axis=0) if len(x) else 0.0
+    csum = np.concatenate([np.zeros((1,) + x.shape[1:]), np.cumsum(x - offset, axis=0)])
+    count = (hi - lo).reshape((-1,) + (1,) * (x.ndim - 1))
+    return (csum[hi] - csum[lo]) / count + offset
+
+
 def truth_microacceleration(
     history: AttitudeHistory, env: FlightEnvironment, points_d, c: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Formula (1) from the true ω, ω̇, r, v, ρ at every tick: (N,P,3), and its 200 s moving
-    mean (N,P,3)."""
+    """The specific force felt at body-fixed points P = O + d at every tick (N,P,3) body axes,
+    m/s², and its 200 s centred mean.
+
+    From the simulator's own state and forces, not the estimator's formula (1):
+    b = [G(r_O + g d) − G(r_O)] − a_drag − (ω̇ × d + ω × (ω × d)), with G the point-mass
+    gravity (exact difference, not the linearized gradient), a_drag = −c ρa |v| v the drag
+    acceleration of the centre of mass (the same force as the aerodynamic torque) and the last
+    term the inertial acceleration of P relative to O of the integrated rigid body.
+    """
     steps2 = round(history.tick_s / env.step_s)
     idx = np.arange(len(history.omega)) * steps2
     g = quat_to_matrix(history.q)
-    r_b = np.einsum("nji,nj->ni", g, env.r[idx])
-    v_b = np.einsum("nji,nj->ni", g, env.v[idx])
+    r_o = env.r[idx]
     d = np.asarray(points_d, dtype=float).reshape(-1, 3)
-    b = microacceleration(d, history.omega, history.omega_dot, r_b, v_b, env.rho[idx], c)
-    t = add_seconds(env.t0, idx * env.step_s)
-    return b, moving_mean(t, b, 200.0)
+    d_g = np.einsum("nij,pj->npi", g, d)  # d in Greenwich components
+    tidal_g = point_mass_gravity(r_o[:, None, :] + d_g) - point_mass_gravity(r_o)[:, None, :]
+    tidal = np.einsum("nji,npj->npi", g, tidal_g)
+    v_b = np.einsum("nji,nj->ni", g, env.v[idx])
+    drag = -(c * env.rho[idx] * np.linalg.norm(v_b, axis=1))[:, None] * v_b
+    w, wd = history.omega[:, None, :], history.omega_dot[:, None, :]
+    relative = np.cross(wd, d) + np.cross(w, np.cross(w, d))
+    b = tidal - drag[:, None, :] - relative
+    return b, centred_mean(b, history.tick_s, 200.0)
 
 
 def initial_attitude(
@@ -589,10 +656,12 @@ def initial_attitude(
     return matrix_to_quat(rotation_z(env.theta[0]).T @ g0)
 
 
-def field_at(orbit, t) -> np.ndarray:
-    """IGRF-14 (nT, Greenwich) at the spacecraft position at instants t."""
-    r, _ = orbit.state(t)
-    return igrf_greenwich(t, r)
+def field_at(orbit, t, error: FieldError | None = None) -> np.ndarray:
+    """The simulated field (nT, Greenwich) at the spacecraft position at instants t: IGRF-14,
+    plus the field-model error ``error`` when given."""
+    r, v = orbit.state(t)
+    h = igrf_greenwich(t, r)
+    return h if error is None else h + error.greenwich(r, v)
 
 
 @dataclass(frozen=True)
@@ -604,7 +673,7 @@ class Truth:
     history: AttitudeHistory
     point_names: tuple[str, ...]
     microaccel: np.ndarray
-    """(N,P,3) formula (1) at every tick, m/s²."""
+    """(N,P,3) the microacceleration (specific force at P) at every tick, m/s²."""
     microaccel_mean: np.ndarray
     """(N,P,3) its 200 s centred moving mean."""
     mag_t: np.ndarray
@@ -649,10 +718,14 @@ def run(scenario: Scenario, orbit, duration_s: float, seed: int) -> Truth:
         mag_spec.outages,
     )  # fmt: skip
     mag_t = add_seconds(t0, seconds)
+    mount = quat_multiply(
+        np.asarray(mag_spec.sensor_to_body, dtype=float),
+        rotvec_to_quat(np.asarray(mag_spec.mounting_error, dtype=float)),
+    )
     mag = magnetometer(
-        field_at(orbit, mag_t),
+        field_at(orbit, mag_t, scenario.field_error),
         greenwich_attitude(history, t0, seconds),
-        quat_to_matrix(np.asarray(mag_spec.sensor_to_body, dtype=float)),
+        quat_to_matrix(mount),
         mag_spec.bias,
         mag_spec.noise,
         rng_mag,

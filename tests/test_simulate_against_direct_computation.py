@@ -3,8 +3,10 @@
 * magnetometer (noise-free): Sᵀ gᵀ H_IGRF + bias, with g interpolated by scipy's Slerp between
   the 1 s states and the mounting S turned by scipy;
 * sampling: gaps within 1–12 s, mean ≈ 5 s, nothing inside an outage;
-* truth: formula (1) by hand from the truth quaternion, the orbit and the density model;
-  ω̇ against finite differences of ω; the quaternion is g (body → Greenwich).
+* truth: formula (1) by hand from the truth quaternion, the orbit and the density model (the
+  simulator computes the specific force its own way, see
+  tests/test_population_against_finite_differences.py); ω̇ against finite differences of ω;
+  the quaternion is g (body → Greenwich).
 """
 
 import dataclasses
@@ -90,7 +92,9 @@ def test_truth_quaternion_microacceleration_and_omega_dot():
                 + MU_EARTH / rn**3 * (3 * (d @ rb) * rb / rn**2 - d)
                 + SC.body.ballistic_coefficient * rho[j] * np.linalg.norm(vb) * vb
             )
-            np.testing.assert_allclose(truth.microaccel[row, k], b, rtol=1e-9, atol=1e-15)
+            # the truth differences the point-mass gravity exactly, (1) linearizes it: they
+            # differ by the second-order term ≈ 1.5 μe |d|²/|r|⁴ ≲ 3e-13 m/s² at |d| ≈ 1.2 m
+            np.testing.assert_allclose(truth.microaccel[row, k], b, rtol=1e-9, atol=1e-12)
     # the 200 s moving mean: a centred average of the 1 s values
     mid = 300
     np.testing.assert_allclose(

@@ -14,7 +14,9 @@ from typer.testing import CliRunner
 
 from replay.cli import app
 from replay.commands import samples
-from replay.formats import rawlogs
+from replay.formats.orbitfiles import read_orbit
+from replay.formats.spacecraft_toml import read_spacecraft
+from replay.formats.timeseries import read_timeseries
 from simulator import scenarios
 
 runner = CliRunner()
@@ -46,13 +48,13 @@ def test_same_seed_same_bytes_and_files_parse(tmp_path, name):
         assert a["gyro.csv"] != c["gyro.csv"]
 
     out = tmp_path / "a"
-    mag = rawlogs.read_timeseries(out / "mag.csv", "mag")
+    mag = read_timeseries(out / "mag.csv", "mag")
     assert mag.names == ("bx", "by", "bz") and 15 < len(mag) <= 180
     assert np.all(np.abs(np.linalg.norm(mag.values, axis=1) - 40_000) < 25_000)
-    orbit = rawlogs.read_orbit(next(out.glob("orbit.*")))
+    orbit = read_orbit(next(out.glob("orbit.*")))
     r, _ = orbit.orbit.state(mag.t)
     assert np.all(np.abs(np.linalg.norm(r, axis=1) - 6.4e6) < 1.2e6)
-    parsed = rawlogs.read_spacecraft(out / "spacecraft.toml").spacecraft
+    parsed = read_spacecraft(out / "spacecraft.toml").spacecraft
     want = sc.spacecraft()
     assert (parsed.name, parsed.mode.type, parsed.mode.xi) == (name, want.mode.type, want.mode.xi)
     assert np.isclose(parsed.lam, want.lam) and np.isclose(parsed.mu, want.mu)
@@ -60,7 +62,7 @@ def test_same_seed_same_bytes_and_files_parse(tmp_path, name):
     assert [p.name for p in parsed.points] == [p.name for p in want.points]
     np.testing.assert_allclose(parsed.sensor_to_body, want.sensor_to_body, atol=1e-15)
     if sc.gyro:
-        gyro = rawlogs.read_timeseries(out / "gyro.csv", "gyro")
+        gyro = read_timeseries(out / "gyro.csv", "gyro")
         assert gyro.names == ("wx", "wy", "wz") and len(gyro) == 37
 
     lines = a["truth.csv"].decode().splitlines()
@@ -95,8 +97,9 @@ def test_existing_output_is_refused_without_force(tmp_path):
     assert result.exit_code != 0 and "--force" in result.output
     assert (out / "keep.txt").exists()
     assert runner.invoke(app, [*args, "--force"]).exit_code == 0
+    # --force replaces the files it writes and keeps unrelated ones (replay.atomic)
     assert sorted(p.name for p in out.iterdir()) == [
-        "mag.csv", "orbit.csv", "spacecraft.toml", "truth.csv"
+        "keep.txt", "mag.csv", "orbit.csv", "spacecraft.toml", "truth.csv"
     ]  # fmt: skip
     assert not list(tmp_path.glob(".run.*"))  # no temporary directory left behind
     bad = runner.invoke(app, ["simulate", "no-such", "-o", str(tmp_path / "x")])

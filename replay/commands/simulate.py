@@ -2,28 +2,40 @@
 
 Writes ``mag.csv``, ``gyro.csv`` (when the scenario has a gyro), the orbit file (``orbit.tle``
 or ``orbit.csv``), ``spacecraft.toml`` and ``truth.csv`` into DIR (built in a temporary
-directory, then moved in: replay.atomic). The physics is :mod:`simulator.simulate`; the scenarios
-are :mod:`simulator.scenarios`; docs/simulator.md describes both. The same seed gives the same
-bytes.
+directory, then moved in: replay.atomic); ``replay simulate random --seed N`` draws the flight
+from the population of :mod:`simulator.population` and adds ``truth.toml`` (every drawn
+parameter). The physics is :mod:`simulator.simulate`; the scenarios are
+:mod:`simulator.scenarios`; docs/simulator.md describes them. The same seed gives the same bytes.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Annotated
 
 import numpy as np
+import tomli_w
 import typer
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from estimator.astro.timescale import format_iso, parse_iso
 from estimator.environment.orbit import EphemerisOrbit, TleOrbit, parse_tle_text
+from estimator.spacecraft import FlightMode
 from replay import __version__
 from replay.atomic import OutputError, atomic_directory, check_output
 from simulator import scenarios
+from simulator.population import MODES, DrawnFlight, draw_flight, scenario_of
 from simulator.scenarios import Scenario, TleOrbitSpec
 from simulator.simulate import Truth, run
+
+RANDOM = "random"
+"""The scenario name that draws a flight from the population (simulator.population)."""
+MAX_HOURS = 48.0
+"""Longest segment of a named scenario, h."""
+MAX_RANDOM_HOURS = 168.0
+"""Longest drawn segment, h (7 days, for the batch engine)."""
 
 TRUTH_STEP_S = 10
 """truth.csv has a row every TRUTH_STEP_S seconds."""
@@ -64,13 +76,14 @@ def _toml_list(values) -> str:
     return "[" + ", ".join(repr(float(x)) for x in values) + "]"
 
 
-def spacecraft_toml(scenario: Scenario, seed: int, hours: float) -> str:
-    """The spacecraft.toml text (the format of docs/ingest.md)."""
+def spacecraft_toml(scenario: Scenario, seed: int, hours: float, command: str | None = None) -> str:
+    """The spacecraft.toml text (the format of docs/ingest.md); ``command`` the command line
+    named in its header (default ``replay simulate NAME --seed N --hours H``)."""
     sc = scenario.spacecraft()
+    command = command or f"replay simulate {scenario.name} --seed {seed} --hours {hours!r}"
     lines = [
         f"# {scenario.description}",
-        f"# Simulated by flight-replay {__version__}: "
-        f"replay simulate {scenario.name} --seed {seed} --hours {hours!r}",
+        f"# Simulated by flight-replay {__version__}: {command}",
         "",
         "[spacecraft]",
         f'name = "{sc.name}"',
@@ -123,7 +136,11 @@ def truth_csv(truth: Truth) -> str:
 
 
 def simulation_files(
-    scenario: Scenario, seed: int, hours: float, progress: Progress | None = None
+    scenario: Scenario,
+    seed: int,
+    hours: float,
+    progress: Progress | None = None,
+    command: str | None = None,
 ) -> dict[str, str]:
     """Simulate and return {file name: text} (deterministic for a given seed)."""
     duration = hours * 3600.0
@@ -140,12 +157,52 @@ def simulation_files(
     files = {
         "mag.csv": _csv(["time", "bx", "by", "bz"], _rows(truth.mag_t, truth.mag, ".3f")),
         name: orbit_text,
-        "spacecraft.toml": spacecraft_toml(scenario, seed, hours),
+        "spacecraft.toml": spacecraft_toml(scenario, seed, hours, command),
         "truth.csv": truth_csv(truth),
     }
     if truth.gyro is not None:
         files["gyro.csv"] = _csv(["time", "wx", "wy", "wz"], _rows(truth.gyro_t, truth.gyro, ".9e"))
     advance("done")
+    return dict(sorted(files.items()))
+
+
+def random_command(flight: DrawnFlight, gaps: int, mode_given: bool, hours_given: bool) -> str:
+    """The ``replay simulate random`` command line that reproduces ``flight``."""
+    words = ["replay simulate random", f"--seed {flight.seed}"]
+    if mode_given:
+        words.append(f"--mode {flight.mode}")
+    if hours_given:
+        words.append(f"--hours {flight.hours!r}")
+    if gaps:
+        words.append(f"--gaps {gaps}")
+    return " ".join(words)
+
+
+def truth_toml(flight: DrawnFlight, command: str) -> str:
+    """truth.toml: every drawn parameter (docs/simulator.md), SI units unless named."""
+    values = dataclasses.asdict(flight)
+    values["points"] = [{"name": n, "d": list(d)} for n, d in flight.points]
+    values["outages"] = [list(o) for o in flight.outages]
+    values["xi_axes"] = list(flight.xi_axes)
+    values["mounting_error_deg"] = flight.mounting_error_deg
+    header = (
+        f"# Drawn flight (simulator.population), flight-replay {__version__}: {command}\n"
+        "# The truth: what spacecraft.toml does not say. Units SI unless the name says.\n\n"
+    )
+    return header + tomli_w.dumps({"flight": values})
+
+
+def random_files(
+    flight: DrawnFlight,
+    progress: Progress | None = None,
+    command: str | None = None,
+) -> dict[str, str]:
+    """Simulate a drawn flight: {file name: text} as ``replay simulate random`` writes it (the
+    scenario files plus truth.toml)."""
+    command = command or random_command(flight, 0, True, True)
+    scenario = scenario_of(flight)
+    files = simulation_files(scenario, flight.seed, flight.hours, progress, command)
+    files["truth.toml"] = truth_toml(flight, command)
     return dict(sorted(files.items()))
 
 
@@ -180,31 +237,84 @@ def progress_bar() -> Progress:
     )
 
 
+def _drawn(seed: int, hours: float | None, mode: str | None, gaps: int) -> DrawnFlight:
+    """The flight ``replay simulate random`` draws; typer.BadParameter naming the option."""
+    if mode is not None and mode not in MODES:
+        raise typer.BadParameter(
+            f"{mode!r}: expected one of {', '.join(MODES)}", param_hint="--mode"
+        )
+    if hours is not None and not 0 < hours <= MAX_RANDOM_HOURS:
+        raise typer.BadParameter(
+            f"expected 0 < hours <= {MAX_RANDOM_HOURS:g}, got {hours}", param_hint="--hours"
+        )
+    if gaps < 0:
+        raise typer.BadParameter(f"expected N >= 0, got {gaps}", param_hint="--gaps")
+    try:
+        return draw_flight(seed, None if mode is None else FlightMode(mode), hours, gaps)
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--gaps") from None
+
+
 def simulate(
     scenario: Annotated[
         str,
         typer.Argument(
-            help=f"Scenario: {', '.join(sorted(scenarios.SCENARIOS))}.", show_default=False
+            help=f"Scenario: {', '.join(sorted(scenarios.SCENARIOS))}, or {RANDOM} (a flight "
+            "drawn from the population of docs/simulator.md, seeded by --seed).",
+            show_default=False,
         ),
     ],
     output: Annotated[Path, typer.Option("-o", "--output", help="Output directory.")],
-    seed: Annotated[int, typer.Option(help="Seed of the sensor noise and sampling.")] = 0,
-    hours: Annotated[float, typer.Option(help="Length of the segment, hours.")] = 3.0,
+    seed: Annotated[
+        int, typer.Option(help="Seed of the sensor noise and sampling (random: of the whole draw).")
+    ] = 0,
+    hours: Annotated[
+        float | None,
+        typer.Option(help="Length of the segment, hours (default 3; random: drawn 40 min–24 h)."),
+    ] = None,
+    mode: Annotated[
+        str | None,
+        typer.Option(
+            help=f"random only: {' | '.join(MODES)} (default: drawn).", show_default=False
+        ),
+    ] = None,
+    gaps: Annotated[
+        int, typer.Option(help="random only: cut N gaps of 15–90 min from the magnetometer.")
+    ] = 0,
     force: Annotated[bool, typer.Option(help="Replace OUTPUT if it exists.")] = False,
 ) -> None:
-    """Simulate a flight segment: mag.csv, gyro.csv, orbit file, spacecraft.toml, truth.csv."""
-    try:
-        sc = scenarios.get(scenario)
-    except ValueError as exc:
-        raise typer.BadParameter(str(exc), param_hint="SCENARIO") from None
-    if not 0 < hours <= 48:
-        raise typer.BadParameter(f"expected 0 < hours <= 48, got {hours}", param_hint="--hours")
+    """Simulate a flight segment: mag.csv, gyro.csv, orbit file, spacecraft.toml, truth.csv
+    (random: and truth.toml, every drawn parameter)."""
     if seed < 0:
         raise typer.BadParameter(f"expected a seed >= 0, got {seed}", param_hint="--seed")
+    flight = None
+    if scenario == RANDOM:
+        flight = _drawn(seed, hours, mode, gaps)
+        hours, name = flight.hours, f"{RANDOM} ({flight.mode})"
+    else:
+        try:
+            sc = scenarios.get(scenario)
+        except ValueError as exc:
+            raise typer.BadParameter(f"{exc}, or {RANDOM}", param_hint="SCENARIO") from None
+        for given, option in ((mode is not None, "--mode"), (gaps != 0, "--gaps")):
+            if given:
+                raise typer.BadParameter(
+                    f"only with the scenario {RANDOM}, not {scenario}", param_hint=option
+                )
+        hours = 3.0 if hours is None else hours
+        if not 0 < hours <= MAX_HOURS:
+            raise typer.BadParameter(
+                f"expected 0 < hours <= {MAX_HOURS:g}, got {hours}", param_hint="--hours"
+            )
+        name = sc.name
     try:
         check_directory(output, force)
         with progress_bar() as progress:
-            files = simulation_files(sc, seed, hours, progress)
+            if flight is None:
+                files = simulation_files(sc, seed, hours, progress)
+            else:
+                command = random_command(flight, gaps, mode is not None, hours is not None)
+                files = random_files(flight, progress, command)
         write_directory(output, files, force)
     except FileExistsError as exc:
         raise typer.BadParameter(str(exc), param_hint="--output") from None
@@ -212,4 +322,4 @@ def simulate(
         typer.echo(f"error: {exc}", err=True)
         raise typer.Exit(2) from None
     sizes = ", ".join(f"{n} {len(t.encode()) / 1e3:.0f} kB" for n, t in files.items())
-    typer.echo(f"{sc.name}: {hours:g} h, seed {seed} → {output} ({sizes})")
+    typer.echo(f"{name}: {hours:g} h, seed {seed} → {output} ({sizes})")

@@ -1,0 +1,494 @@
+"""A population of randomized flights (``replay simulate random``), docs/simulator.md.
+
+:func:`draw_flight` draws every parameter of a flight segment from the documented ranges below
+(module constants, each with where the range comes from) with one seed; :func:`scenario_of`
+turns a draw into a :class:`~simulator.scenarios.Scenario` that ``simulator.simulate.run``
+simulates (``replay.commands.simulate.random_files`` writes it as files). What an operator
+would know (λ, μ, the nominal ξ, c, the mode, the nominal mounting, the indices, the points)
+goes to spacecraft.toml; the rest of the draw is
+the truth (``truth.toml``).
+
+The draws are taken in a fixed order from one generator, so an override (``**overrides`` of
+:func:`draw_flight`) changes only the overridden field, never the other draws; the long gaps
+(``gaps``) come from a stream of their own.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from estimator.astro.frames import nominal_matrix
+from estimator.astro.timescale import format_iso
+from estimator.spacecraft import AtmosphereIndices, FlightMode, Point
+from simulator.scenarios import GyroSpec, MagnetometerSpec, Scenario, TleOrbitSpec
+from simulator.simulate import Controller, FieldError, RigidBody, Wheels
+
+# --------------------------------------------------------------------------- ranges
+
+#: Modes drawn when none is asked for (the generic model is an estimator choice, not a flight).
+MODES = (FlightMode.UNCONTROLLED, FlightMode.ORBITAL, FlightMode.SOLAR)
+#: Segment length, h, log-uniform: from the 35–40 min passes of real downlinks to a day of
+#: recorded telemetry (issue 8).
+HOURS_RANGE = (40.0 / 60.0, 24.0)
+#: Start instant, whole seconds, uniform: years IGRF-14 covers with definitive or predictive
+#: coefficients and with NRLMSIS indices in the ranges below.
+START_RANGE = ("2005-01-01T00:00:00", "2025-12-31T00:00:00")
+#: Perigee and apogee heights above the WGS-72 equatorial radius, km: low Earth orbit from
+#: the Foton/Bion capsules (≈ 250 km) to sun-synchronous small satellites (≈ 1000 km).
+HEIGHT_RANGE_KM = (250.0, 1000.0)
+#: Eccentricity, uniform: near-circular LEO orbits (issue 8: e ≤ 0.02).
+ECCENTRICITY_MAX = 0.02
+#: Inclination, degrees, uniform: Baikonur/Plesetsk launches (50–65°) to sun-synchronous (≈ 98°).
+INCLINATION_RANGE_DEG = (50.0, 100.0)
+#: Mass, kg, log-uniform: a micro-satellite to a Foton-M capsule (6,400 kg).
+MASS_RANGE_KG = (300.0, 7000.0)
+#: Radius of gyration of the largest moment, m, uniform: I3 = m·r² (Foton ≈ 0.8 m).
+GYRATION_RANGE_M = (0.4, 1.2)
+#: I1/I3 and I2/I3, log-uniform, then the triangle inequality (each moment below the sum of the
+#: other two, with a 2 % margin) and the moments at least 3 % apart (a principal-axis body
+#: that is not exactly axisymmetric): λ = I1/I3 in (0.1, 1.9) covers the §7 spacecraft
+#: (λ = 0.16) and the Foton (λ = 0.63).
+RATIO_RANGE = (0.12, 1.9)
+#: Ballistic coefficient c = Cd·A/(2m), m²/kg, log-uniform: Foton 0.0017, §7 0.004, light
+#: satellites with large panels 0.01.
+BALLISTIC_RANGE = (0.001, 0.01)
+#: Centre-of-pressure offset from the centre of mass, each body component, m, uniform.
+CP_OFFSET_MAX_M = 0.2
+#: Internal rotor momentum of uncontrolled flights (fans, pumps), |h| N·m·s, drawn in half of
+#: them: up to about twice the Foton M-3 value (0.85 N·m·s), model (2) of the paper.
+ROTOR_MOMENTUM_MAX = 1.5
+ROTOR_PROBABILITY = 0.5
+#: |ω| of uncontrolled flights, deg/s, log-uniform: the slow tumbling the method is for (Foton
+#: M-2/M-3 0.1–0.3 °/s).
+SPIN_RANGE_DEG_S = (0.02, 0.3)
+#: Nominal ξ (spacecraft.toml), s⁻¹, log-uniform around the paper's 0.01.
+XI_RANGE = (0.005, 0.02)
+#: True ξ per body axis as a fraction of the nominal one, log-uniform in (1/2, 1); with
+#: LOOSE_PROBABILITY one random axis is loose, in (1/8, 1/2) (issue 8: each axis ξ/8…ξ).
+XI_FACTOR_RANGE = (0.5, 1.0)
+XI_LOOSE_RANGE = (0.125, 0.5)
+LOOSE_PROBABILITY = 0.5
+#: Motor torque limit per wheel, N·m, log-uniform (small-satellite to Foton-class wheels).
+TORQUE_LIMIT_RANGE = (0.02, 0.2)
+#: Wheel layouts: three along the body axes or four in a pyramid about Ox2 (the §7 layout).
+WHEEL_LAYOUTS = ("orthogonal", "pyramid")
+#: Momentum stored in the wheels that the controller does not compensate, |h| N·m·s,
+#: uniform, random direction (issue 8: 0–5 N·m·s).
+WHEEL_MOMENTUM_MAX = 5.0
+#: Control period, s (ZOH): 0.5–2 s as flight controllers run; values that divide the 10 s
+#: truth step and the gyro periods.
+CONTROL_PERIODS_S = (0.5, 1.0, 2.0)
+#: Orbital-mode nominal orientations (body axis j along the named orbital axis): the Foton one
+#: and the identity.
+NOMINALS = (("+X1", "+X3", "-X2"), ("+X1", "+X2", "+X3"))
+#: Initial attitude error of controlled flights, rad, each component uniform (≤ 3°); in solar
+#: mode the rotation about the Sun line is uniform in (−π, π) on top.
+INITIAL_ERROR_MAX_RAD = math.radians(3.0)
+#: Initial rate error of controlled flights, each component, rad/s, uniform.
+INITIAL_RATE_ERROR_MAX = 3e-5
+#: Nominal magnetometer mountings (sensor → body, scalar first): identity, the foton-orbital
+#: axis permutation and a 90° turn about z.
+MOUNTINGS = (
+    (1.0, 0.0, 0.0, 0.0),
+    (0.5, 0.5, 0.5, 0.5),
+    (math.sqrt(0.5), 0.0, 0.0, math.sqrt(0.5)),
+)
+#: True mounting off the nominal, rotation angle, degrees, uniform, random axis: alignment
+#: errors of a few degrees (issue 8).
+MOUNTING_ERROR_MAX_DEG = 3.0
+#: Constant magnetometer bias, each sensor component, nT, uniform (issue 8: up to 500 nT).
+BIAS_MAX_NT = 500.0
+#: White noise σ, nT, log-uniform (issue 8: 30–500 nT; the paper's 200 nT inside).
+NOISE_RANGE_NT = (30.0, 500.0)
+#: Mean sampling interval, s, log-uniform (issue 8: 1–30 s) ...
+SAMPLING_RANGE_S = (1.0, 30.0)
+#: ... with jitter: each interval uniform-ish (Beta(2, 2)) within ±jitter × the mean.
+JITTER_RANGE = (0.05, 0.5)
+#: Short outages of the drawn flight: count uniform in 0..3, each 1–8 min long (within the
+#: 600 s the pseudo-measurements accept), anywhere in the segment.
+OUTAGE_COUNT_MAX = 3
+OUTAGE_RANGE_S = (60.0, 480.0)
+#: Outages (short and long) are at least this far apart, s (no two merge into one longer gap).
+OUTAGE_SEPARATION_S = 600.0
+#: Long gaps (``gaps`` = N): N non-overlapping cuts of 15–90 min (for the batch engine).
+LONG_GAP_RANGE_S = (15.0 * 60.0, 90.0 * 60.0)
+#: Field-model error, RMS of |ΔH| over an orbit, nT, uniform: real flights show 20–50 nT
+#: against IGRF (issue 8); harmonics k = 1..FIELD_ERROR_HARMONICS of the argument of
+#: latitude, coefficients N(0, 1/k²) per orbital axis, scaled to the drawn RMS.
+FIELD_ERROR_RANGE_NT = (10.0, 60.0)
+FIELD_ERROR_HARMONICS = 3
+#: Gyro on controlled flights with this probability; period s, noise rad/s, bias rad/s.
+GYRO_PROBABILITY = 0.5
+GYRO_PERIODS_S = (2.0, 4.0, 10.0)
+GYRO_NOISE_RANGE = (1e-6, 2e-5)
+GYRO_BIAS_MAX = 3e-5
+#: Solar and geomagnetic indices: F10.7 (and its 81-day mean within ±15 %), Ap.
+F107_RANGE = (68.0, 220.0)
+AP_RANGE = (2.0, 40.0)
+#: Points where the microacceleration is wanted: 1–2, each body component uniform, m.
+POINT_MAX_M = 1.5
+
+
+# --------------------------------------------------------------------------- the draw
+
+
+@dataclass(frozen=True)
+class DrawnFlight:
+    """Every drawn parameter of one flight (SI units unless the name says otherwise).
+
+    Vectors are in body axes except ``mag_bias_nt`` and ``mounting_error_rotvec`` (sensor
+    frame) and ``field_error_coefficients_nt`` (orbital frame, (K, 2, 3) as nested tuples).
+    """
+
+    seed: int
+    mode: str
+    hours: float
+    start: str
+    perigee_km: float
+    apogee_km: float
+    inclination_deg: float
+    raan_deg: float
+    argp_deg: float
+    nu_deg: float
+    mass_kg: float
+    inertia: tuple[float, float, float]
+    ballistic_coefficient: float
+    cp_offset: tuple[float, float, float]
+    rotor_momentum: tuple[float, float, float]
+    xi_nominal: float
+    xi_factors: tuple[float, float, float]
+    loose_axis: int
+    """The loose body axis (0, 1, 2) or −1 when none."""
+    control_period_s: float
+    torque_limit: float
+    wheel_layout: str
+    wheel_momentum: tuple[float, float, float]
+    nominal: tuple[str, str, str]
+    initial_rotvec: tuple[float, float, float]
+    initial_omega: tuple[float, float, float]
+    """Uncontrolled: ω0; controlled: ω0 minus the reference rate (orbital), rad/s."""
+    mounting_nominal: tuple[float, float, float, float]
+    mounting_error_rotvec: tuple[float, float, float]
+    mag_bias_nt: tuple[float, float, float]
+    mag_noise_nt: float
+    sampling_s: float
+    sampling_jitter: float
+    outages: tuple[tuple[float, float], ...]
+    """(start s, length s) of the magnetometer outages (short ones and long gaps)."""
+    field_error_rms_nt: float
+    field_error_coefficients_nt: tuple
+    gyro: bool
+    gyro_period_s: float
+    gyro_noise: float
+    gyro_bias: tuple[float, float, float]
+    f107: float
+    f107a: float
+    ap: float
+    points: tuple[tuple[str, tuple[float, float, float]], ...]
+
+    @property
+    def xi_axes(self) -> tuple[float, float, float]:
+        """True ξ per body axis, s⁻¹."""
+        return tuple(self.xi_nominal * f for f in self.xi_factors)
+
+    @property
+    def mounting_error_deg(self) -> float:
+        """Angle between the true and the nominal mounting, degrees."""
+        return math.degrees(float(np.linalg.norm(self.mounting_error_rotvec)))
+
+
+def _log_uniform(rng: np.random.Generator, lo: float, hi: float) -> float:
+    return float(math.exp(rng.uniform(math.log(lo), math.log(hi))))
+
+
+def _vec(x) -> tuple[float, ...]:
+    return tuple(float(v) for v in np.asarray(x, dtype=float).ravel())
+
+
+def _random_direction(rng: np.random.Generator) -> np.ndarray:
+    v = rng.standard_normal(3)
+    return v / np.linalg.norm(v)
+
+
+def _moments(rng: np.random.Generator, mass: float) -> tuple[float, float, float]:
+    """Principal moments: I3 = m r², I1, I2 by ratio, triangle inequality with a margin."""
+    i3 = mass * rng.uniform(*GYRATION_RANGE_M) ** 2
+    for _ in range(1000):
+        r1, r2 = (_log_uniform(rng, *RATIO_RANGE) for _ in range(2))
+        m = sorted((r1, r2, 1.0))
+        apart = min(m[1] / m[0], m[2] / m[1]) >= 1.03
+        if apart and m[0] + m[1] >= 1.02 * m[2]:
+            return (r1 * i3, r2 * i3, i3)
+    raise RuntimeError("no physical inertia drawn in 1000 tries")  # pragma: no cover
+
+
+def _outages(rng, duration_s: float, count: int, lo: float, hi: float, taken=()) -> list:
+    """``count`` (start, length) cuts within the inner 90 % of the segment, at least
+    OUTAGE_SEPARATION_S apart from each other and from ``taken`` (rejection sampling)."""
+    out = list(taken)
+    first, last = 0.05 * duration_s, 0.95 * duration_s
+    for _ in range(count):
+        for _ in range(1000):
+            length = rng.uniform(lo, hi)
+            start = first + rng.uniform() * (last - length - first)
+            sep = OUTAGE_SEPARATION_S
+            apart = all(start + length + sep < s0 or start > s0 + l0 + sep for s0, l0 in out)
+            if start >= first and apart:
+                out.append((round(float(start), 3), round(float(length), 3)))
+                break
+        else:
+            raise ValueError(
+                f"cannot fit {count} gaps of {lo / 60:g}–{hi / 60:g} min in a "
+                f"{duration_s / 3600:g} h segment (use more --hours or fewer --gaps)"
+            )
+    return out[len(taken) :]
+
+
+def draw_flight(
+    seed: int,
+    mode: FlightMode | str | None = None,
+    hours: float | None = None,
+    gaps: int = 0,
+    **overrides,
+) -> DrawnFlight:
+    """Draw a flight from the documented ranges (module constants) with ``seed``.
+
+    ``mode`` (None: drawn among uncontrolled, orbital, solar), ``hours`` (None: drawn
+    40 min–24 h), ``gaps``: that many long magnetometer gaps (15–90 min) on top of the
+    drawn short outages. ``overrides``: any field of :class:`DrawnFlight` pinned to a value
+    (e.g. ``xi_factors=(1, 0.25, 1)``); an unknown name is a ValueError.
+    """
+    known = {f.name for f in dataclasses.fields(DrawnFlight)}
+    unknown = sorted(set(overrides) - known)
+    if unknown:
+        raise ValueError(f"unknown flight parameter(s) {unknown}: expected some of {sorted(known)}")
+    if seed < 0:
+        raise ValueError(f"seed: expected an integer >= 0, got {seed}")
+    if gaps < 0:
+        raise ValueError(f"gaps: expected an integer >= 0, got {gaps}")
+    streams = np.random.SeedSequence(seed).spawn(3)
+    rng_main, rng_outages, rng_gaps = (np.random.default_rng(s) for s in streams)
+    rng = rng_main
+    drawn_mode = MODES[int(rng.integers(len(MODES)))]
+    if mode is not None and str(mode) not in MODES:
+        raise ValueError(f"mode {str(mode)!r}: expected one of {', '.join(MODES)}")
+    mode = FlightMode(mode) if mode is not None else drawn_mode
+    drawn_hours = _log_uniform(rng, *HOURS_RANGE)
+    hours = float(hours) if hours is not None else round(drawn_hours, 4)
+    if not hours > 0:
+        raise ValueError(f"hours: expected > 0, got {hours}")
+    t_lo, t_hi = (np.datetime64(x, "s") for x in START_RANGE)
+    start = t_lo + np.timedelta64(int(rng.integers(0, int((t_hi - t_lo).astype(int)))), "s")
+
+    # orbit: e, then the semi-major axis so that perigee and apogee stay in HEIGHT_RANGE_KM
+    radius = 6378.135  # WGS-72, the TLE's (scenarios.tle_lines)
+    e = rng.uniform(0.0, ECCENTRICITY_MAX)
+    lo_km, hi_km = HEIGHT_RANGE_KM
+    a = rng.uniform((radius + lo_km) / (1 - e), (radius + hi_km) / (1 + e))
+    angles = rng.uniform(0.0, 360.0, size=3)
+    incl = rng.uniform(*INCLINATION_RANGE_DEG)
+
+    mass = _log_uniform(rng, *MASS_RANGE_KG)
+    inertia = _moments(rng, mass)
+    c = _log_uniform(rng, *BALLISTIC_RANGE)
+    cp = rng.uniform(-CP_OFFSET_MAX_M, CP_OFFSET_MAX_M, size=3)
+    has_rotor = rng.uniform() < ROTOR_PROBABILITY
+    rotor = _random_direction(rng) * rng.uniform(0.0, ROTOR_MOMENTUM_MAX)
+    spin = math.radians(_log_uniform(rng, *SPIN_RANGE_DEG_S)) * _random_direction(rng)
+
+    xi = _log_uniform(rng, *XI_RANGE)
+    factors = np.array([_log_uniform(rng, *XI_FACTOR_RANGE) for _ in range(3)])
+    loose = int(rng.integers(3)) if rng.uniform() < LOOSE_PROBABILITY else -1
+    loose_factor = _log_uniform(rng, *XI_LOOSE_RANGE)
+    if loose >= 0:
+        factors[loose] = loose_factor
+    period = float(CONTROL_PERIODS_S[int(rng.integers(len(CONTROL_PERIODS_S)))])
+    torque = _log_uniform(rng, *TORQUE_LIMIT_RANGE)
+    layout = WHEEL_LAYOUTS[int(rng.integers(len(WHEEL_LAYOUTS)))]
+    wheel_h = _random_direction(rng) * rng.uniform(0.0, WHEEL_MOMENTUM_MAX)
+    nominal = NOMINALS[int(rng.integers(len(NOMINALS)))]
+    err0 = rng.uniform(-INITIAL_ERROR_MAX_RAD, INITIAL_ERROR_MAX_RAD, size=3)
+    about_sun = rng.uniform(-math.pi, math.pi)
+    rate0 = rng.uniform(-INITIAL_RATE_ERROR_MAX, INITIAL_RATE_ERROR_MAX, size=3)
+    tumble0 = _random_direction(rng) * rng.uniform(0.0, math.pi)
+
+    mount = MOUNTINGS[int(rng.integers(len(MOUNTINGS)))]
+    mount_err = _random_direction(rng) * math.radians(rng.uniform(0.0, MOUNTING_ERROR_MAX_DEG))
+    bias = rng.uniform(-BIAS_MAX_NT, BIAS_MAX_NT, size=3)
+    noise = _log_uniform(rng, *NOISE_RANGE_NT)
+    sampling = _log_uniform(rng, *SAMPLING_RANGE_S)
+    jitter = rng.uniform(*JITTER_RANGE)
+    n_out = int(rng.integers(OUTAGE_COUNT_MAX + 1))
+    field_rms = rng.uniform(*FIELD_ERROR_RANGE_NT)
+    k = np.arange(1, FIELD_ERROR_HARMONICS + 1)
+    coef = rng.standard_normal((len(k), 2, 3)) / k[:, None, None]
+    coef *= field_rms / FieldError(coef).rms()
+    has_gyro = rng.uniform() < GYRO_PROBABILITY
+    gyro_period = float(GYRO_PERIODS_S[int(rng.integers(len(GYRO_PERIODS_S)))])
+    gyro_noise = _log_uniform(rng, *GYRO_NOISE_RANGE)
+    gyro_bias = rng.uniform(-GYRO_BIAS_MAX, GYRO_BIAS_MAX, size=3)
+    f107 = rng.uniform(*F107_RANGE)
+    f107a = f107 * rng.uniform(0.85, 1.15)
+    ap = rng.uniform(*AP_RANGE)
+    n_points = int(rng.integers(1, 3))
+    points = rng.uniform(-POINT_MAX_M, POINT_MAX_M, size=(2, 3))[:n_points]
+
+    controlled = mode != FlightMode.UNCONTROLLED
+    if mode == FlightMode.SOLAR:
+        rotvec0 = err0 + np.array([0.0, about_sun, 0.0])
+    elif mode == FlightMode.ORBITAL:
+        rotvec0 = err0
+    else:
+        rotvec0 = tumble0
+    duration = hours * 3600.0
+    try:
+        short = _outages(rng_outages, duration, n_out, *OUTAGE_RANGE_S)
+    except ValueError:  # a short segment: no outages
+        short = []
+    long_gaps = _outages(rng_gaps, duration, gaps, *LONG_GAP_RANGE_S, taken=short)
+    values = dict(
+        seed=seed,
+        mode=str(mode),
+        hours=hours,
+        start=str(format_iso(start.astype("datetime64[ns]"), "s")).rstrip("Z"),
+        perigee_km=round(a * (1 - e) - radius, 6),
+        apogee_km=round(a * (1 + e) - radius, 6),
+        inclination_deg=incl,
+        raan_deg=float(angles[0]),
+        argp_deg=float(angles[1]),
+        nu_deg=float(angles[2]),
+        mass_kg=mass,
+        inertia=inertia,
+        ballistic_coefficient=c,
+        cp_offset=_vec(cp),
+        rotor_momentum=_vec(rotor if has_rotor and not controlled else np.zeros(3)),
+        xi_nominal=xi if controlled else 0.0,
+        xi_factors=_vec(factors) if controlled else (1.0, 1.0, 1.0),
+        loose_axis=loose if controlled else -1,
+        control_period_s=period if controlled else 1.0,
+        torque_limit=torque if controlled else 0.0,
+        wheel_layout=layout if controlled else "none",
+        wheel_momentum=_vec(wheel_h if controlled else np.zeros(3)),
+        nominal=nominal,
+        initial_rotvec=_vec(rotvec0),
+        initial_omega=_vec(rate0 if controlled else spin),
+        mounting_nominal=mount,
+        mounting_error_rotvec=_vec(mount_err),
+        mag_bias_nt=_vec(bias),
+        mag_noise_nt=noise,
+        sampling_s=sampling,
+        sampling_jitter=jitter,
+        outages=tuple(sorted(short + long_gaps)),
+        field_error_rms_nt=field_rms,
+        field_error_coefficients_nt=tuple(tuple(_vec(row) for row in kc) for kc in coef),
+        gyro=bool(has_gyro and controlled),
+        gyro_period_s=gyro_period,
+        gyro_noise=gyro_noise,
+        gyro_bias=_vec(gyro_bias),
+        f107=f107,
+        f107a=f107a,
+        ap=ap,
+        points=tuple((f"P{i + 1}", _vec(d)) for i, d in enumerate(points)),
+    )
+    values.update(overrides)
+    flight = DrawnFlight(**values)
+    _check(flight)
+    return flight
+
+
+def _check(f: DrawnFlight) -> None:
+    """Overrides must still describe a physical flight."""
+    i = sorted(f.inertia)
+    if min(i) <= 0 or i[0] + i[1] < i[2]:
+        raise ValueError(f"inertia {f.inertia}: expected positive moments, triangle inequality")
+    if f.mode not in MODES:
+        raise ValueError(f"mode {f.mode!r}: expected one of {', '.join(MODES)}")
+    if f.mode != FlightMode.UNCONTROLLED and not (f.xi_nominal > 0 and min(f.xi_factors) > 0):
+        raise ValueError(f"a controlled flight needs xi > 0 on every axis, got {f.xi_axes}")
+    if f.control_period_s not in CONTROL_PERIODS_S:
+        raise ValueError(
+            f"control_period_s {f.control_period_s}: expected one of {CONTROL_PERIODS_S}"
+        )
+    nominal_matrix(f.nominal)
+
+
+# --------------------------------------------------------------------------- simulation
+
+
+def _pyramid() -> np.ndarray:
+    beta = math.atan(math.sqrt(2.0))  # 54.7°: equal authority on all three axes
+    alpha = np.radians([45.0, 135.0, 225.0, 315.0])
+    return np.column_stack(
+        [np.sin(beta) * np.cos(alpha), np.full(4, np.cos(beta)), np.sin(beta) * np.sin(alpha)]
+    )
+
+
+def scenario_of(flight: DrawnFlight) -> Scenario:
+    """The :class:`Scenario` of a draw (TLE orbit with B* = c·ρ0/2 of SGP4's reference
+    density ρ0 = 0.15696615 kg/m²/ER, the drawn truth in body, controller and sensors)."""
+    controlled = flight.mode != FlightMode.UNCONTROLLED
+    wheels = None
+    if controlled:
+        axes = np.eye(3) if flight.wheel_layout == "orthogonal" else _pyramid()
+        h0 = np.linalg.pinv(axes.T) @ np.asarray(flight.wheel_momentum)
+        wheels = Wheels(axes=axes, torque_limit=flight.torque_limit, initial_momentum=h0)
+    reference = "solar" if flight.mode == FlightMode.SOLAR else "orbital"
+    gyro = None
+    if flight.gyro:
+        gyro = GyroSpec(
+            period_s=flight.gyro_period_s, noise=flight.gyro_noise, bias=flight.gyro_bias
+        )
+    jitter = flight.sampling_jitter * flight.sampling_s
+    return Scenario(
+        name=f"random-{flight.seed}",
+        description=f"drawn flight, seed {flight.seed}, {flight.mode}",
+        start=flight.start,
+        orbit=TleOrbitSpec(
+            perigee_km=flight.perigee_km,
+            apogee_km=flight.apogee_km,
+            inclination_deg=flight.inclination_deg,
+            raan_deg=flight.raan_deg,
+            argp_deg=flight.argp_deg,
+            nu_deg=flight.nu_deg,
+            bstar=0.15696615 * flight.ballistic_coefficient,
+            satnum=90000 + flight.seed % 10000,
+        ),
+        body=RigidBody(
+            inertia=np.asarray(flight.inertia, dtype=float),
+            mass=flight.mass_kg,
+            ballistic_coefficient=flight.ballistic_coefficient,
+            cp_offset=np.asarray(flight.cp_offset, dtype=float),
+            rotor_momentum=np.asarray(flight.rotor_momentum, dtype=float),
+        ),
+        controller=Controller(
+            flight.mode,
+            xi=flight.xi_nominal,
+            nominal=flight.nominal,
+            period_s=flight.control_period_s,
+            gains=flight.xi_axes if controlled else None,
+        ),
+        wheels=wheels,
+        atmosphere=AtmosphereIndices(f107=flight.f107, f107a=flight.f107a, ap=flight.ap),
+        points=tuple(Point(name, np.asarray(d, dtype=float)) for name, d in flight.points),
+        initial_reference=reference,
+        initial_rotvec=flight.initial_rotvec,
+        initial_omega=flight.initial_omega,
+        magnetometer=MagnetometerSpec(
+            sensor_to_body=flight.mounting_nominal,
+            mounting_error=flight.mounting_error_rotvec,
+            bias=flight.mag_bias_nt,
+            noise=flight.mag_noise_nt,
+            gap_min=flight.sampling_s - jitter,
+            gap_max=flight.sampling_s + jitter,
+            gap_mean=flight.sampling_s,
+            outages=flight.outages,
+        ),
+        gyro=gyro,
+        inertia_in_toml=False,
+        sample_seed=flight.seed,
+        field_error=FieldError(np.asarray(flight.field_error_coefficients_nt, dtype=float)),
+    )
