@@ -303,7 +303,8 @@ def atomic_directory(
         parent = path if existing else Path(os.path.abspath(path)).parent
         temp = Path(tempfile.mkdtemp(prefix=f".{path.resolve().name or 'out'}.", dir=parent))
     except OSError as exc:
-        raise OutputError(f"{os_error_message(exc, path)}; nothing written") from exc
+        where = exc.filename if isinstance(exc, FileExistsError) else parent
+        raise OutputError(f"{where}: cannot write the output ({_reason(exc)})") from exc
 
     def remove() -> None:
         shutil.rmtree(temp, ignore_errors=True)
