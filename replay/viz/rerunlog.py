@@ -324,24 +324,13 @@ def _log_truth(rec: rr.RecordingStream, scene: ReplayScene) -> None:
     truth = scene.truth
     assert truth is not None
     t = scene.t
-    _scalars(
-        rec,
-        "plots/omega/truth",
-        truth.t,
-        truth.omega,
-        [f"true ω{i}" for i in AXES],
-        DARK,
-        width=1.0,
-    )
-    _scalars(
-        rec,
-        "plots/omega_dot/truth",
-        truth.t,
-        truth.omega_dot,
-        [f"true ω̇{i}" for i in AXES],
-        DARK,
-        width=1.0,
-    )
+    for path, values, label in (
+        ("plots/omega/truth", truth.omega, "ω"),
+        ("plots/omega_dot/truth", truth.omega_dot, "ω̇"),
+    ):
+        if values is not None:  # a truth file without these columns overlays what it has
+            names = [f"true {label}{i}" for i in AXES]
+            _scalars(rec, path, truth.t, values, names, DARK, width=1.0)
     on_grid = truth_on_grid(scene)
     _scalars(
         rec,
@@ -410,3 +399,54 @@ def write_rrd(scene: ReplayScene, path: str | Path) -> Path:
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def write_series_rrd(table, path: str | Path, title: str) -> Path:
+    """Write the difference series of ``replay score``/``replay compare`` (a ``pyarrow.Table``
+    with a ``time`` column, units in the field metadata) to an .rrd under the entity ``title``,
+    one plot per quantity: columns ``name1..3`` share a plot, any other column has its own."""
+    import rerun.blueprint as rrb
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    t = table.column("time").to_numpy().astype("datetime64[ns]")
+    names = table.column_names[1:]
+    groups: dict[str, list[str]] = {}
+    for name in names:
+        stem = name[:-1] if name[-1:] in AXES and f"{name[:-1]}1" in names else name
+        groups.setdefault(stem, []).append(name)
+    digest = hashlib.sha256(np.ascontiguousarray(t.view("int64")).tobytes())
+    digest.update(title.encode())
+    rec = rr.RecordingStream(
+        APPLICATION_ID, recording_id=str(uuid.UUID(bytes=digest.digest()[:16]))
+    )
+    rr.set_log_time_enabled(False, recording=rec)
+    views = []
+    for stem, members in groups.items():
+        unit = (table.schema.field(members[0]).metadata or {}).get(b"unit", b"").decode()
+        views.append(
+            rrb.TimeSeriesView(
+                origin=f"{title}/{stem}",
+                name=f"{stem} ({unit})" if unit and unit != "1" else stem,
+                plot_legend=rrb.PlotLegend(corner=rrb.Corner2D.RightTop, visible=len(members) > 1),
+            )
+        )
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        rec.save(tmp, default_blueprint=rrb.Blueprint(rrb.Vertical(*views), collapse_panels=True))
+        for (stem, members), colors in zip(groups.items(), _palette(groups), strict=True):
+            values = np.column_stack([table.column(n).to_numpy() for n in members])
+            _scalars(rec, f"{title}/{stem}", t, values, members, colors)
+        rec.flush()
+        rec.disconnect()
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def _palette(groups: dict[str, list[str]]) -> list[np.ndarray]:
+    """Red, green, blue for the three components of a group; a single series in grey."""
+    single = np.array([[200, 200, 200]], dtype=np.uint8)
+    return [RGB[: len(m)] if len(m) > 1 else single for m in groups.values()]

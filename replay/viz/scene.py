@@ -34,7 +34,7 @@ from estimator.astro.frames import (
 from estimator.astro.timescale import NS, add_seconds, gmst, parse_iso, seconds_since
 from estimator.dynamics.microaccel import drag_term, microacceleration, moving_mean, radial_unit
 from estimator.environment.sun import sun_direction_greenwich
-from replay.mcapfile.mcapio import Flight, Vectors
+from replay.mcapfile.flight import Flight, Vectors
 
 ESTIMATE_TOPICS = (
     "/estimate/pseudo",
@@ -47,12 +47,13 @@ MICROACCEL_PREFIX = "/estimate/microaccel/"
 
 @dataclass
 class Truth:
-    """Reference motion (``truth.csv`` of ``replay simulate``): quaternion g, ω, ω̇, b per point."""
+    """Reference motion (``truth.csv`` of ``replay simulate``, or any file with at least
+    ``time,qw,qx,qy,qz``): quaternion g, and where the file has them ω, ω̇, b per point."""
 
     t: np.ndarray
     q: np.ndarray
-    omega: np.ndarray
-    omega_dot: np.ndarray
+    omega: np.ndarray | None = None
+    omega_dot: np.ndarray | None = None
     microaccel: dict[str, np.ndarray] = field(default_factory=dict)
     microaccel_mean: dict[str, np.ndarray] = field(default_factory=dict)
     """The quasi-static value: 200 s moving mean of ``microaccel`` (method.md §1)."""
@@ -224,7 +225,7 @@ def _summary_vector(summary: dict[str, Any], key: str) -> np.ndarray | None:
 def scene_from_flight(
     flight: Flight, truth: Truth | None = None, smoothed: bool = True
 ) -> ReplayScene:
-    """Build the scene from a read estimate MCAP (``replay.mcapfile.mcapio.read_flight``).
+    """Build the scene from a read estimate MCAP (``replay.mcapfile.reader.read_flight``).
 
     ``smoothed`` picks /estimate/smoothed (13) or /estimate/filtered (12) for the state.
     """
@@ -290,27 +291,40 @@ def scene_from_flight(
     return scene
 
 
-_TRUTH_REQUIRED = "time qw qx qy qz wx wy wz wdx wdy wdz".split()
+_TRUTH_REQUIRED = "time qw qx qy qz".split()
+_TRUTH_GROUPS = {"omega": ("wx", "wy", "wz"), "omega_dot": ("wdx", "wdy", "wdz")}
 _POINT_COLUMN = re.compile(r"^(?P<point>.+)_(?P<kind>[bm])(?P<axis>[123])$")
 
 
 def read_truth(path: str | Path) -> Truth:
-    """Read ``truth.csv`` of ``replay simulate``.
+    """Read a truth CSV: ``time,qw,qx,qy,qz[,wx,wy,wz]``, other columns optional.
 
-    Columns: time, qw..qz (body → Greenwich), wx..wz, wdx..wdz, then per point ``<point>_b1..3``
-    (formula (1)) and optionally ``<point>_m1..3`` (its 200 s moving mean; computed with
-    ``estimator.dynamics.microaccel.moving_mean`` when absent). Raises ValueError naming the file,
-    line and field on a missing column or a bad value.
+    Quaternion body → Greenwich (scalar first), ω rad/s body axes. ``replay simulate`` also
+    writes wdx..wdz (ω̇, s⁻²) and per point ``<point>_b1..3`` (formula (1), m/s²) and
+    ``<point>_m1..3`` (its 200 s moving mean; computed with
+    ``estimator.dynamics.microaccel.moving_mean`` when absent); any other column is ignored.
+    Raises ValueError naming the file, line and field on a missing column or a bad value.
     """
     path = Path(path)
-    with path.open(newline="") as f:
-        rows = [row for row in csv.reader(f) if row and not row[0].startswith("#")]
+    try:
+        with path.open(newline="") as f:
+            rows = [row for row in csv.reader(f) if row and not row[0].startswith("#")]
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path}: cannot read the truth file: {exc}") from exc
     if not rows:
         raise ValueError(f"{path}: empty file, expected a header {','.join(_TRUTH_REQUIRED)},...")
     header = [h.strip() for h in rows[0]]
     missing = [c for c in _TRUTH_REQUIRED if c not in header]
     if missing:
-        raise ValueError(f"{path}: line 1: missing columns {missing}")
+        raise ValueError(
+            f"{path}: line 1: missing columns {missing} "
+            "(expected a header time,qw,qx,qy,qz[,wx,wy,wz],...)"
+        )
+    for group in _TRUTH_GROUPS.values():
+        present = [c for c in group if c in header]
+        if present and len(present) < 3:
+            missing = [c for c in group if c not in header]
+            raise ValueError(f"{path}: line 1: columns {present} without {missing}")
     body = rows[1:]
     if not body:
         raise ValueError(f"{path}: no data rows after the header")
@@ -318,9 +332,10 @@ def read_truth(path: str | Path) -> Truth:
         t = parse_iso([row[header.index("time")] for row in body])
     except ValueError as exc:
         raise ValueError(f"{path}: field 'time': {exc}") from exc
+    wanted = {*_TRUTH_REQUIRED, *(c for g in _TRUTH_GROUPS.values() for c in g)}
     cols: dict[str, np.ndarray] = {}
     for j, name in enumerate(header):
-        if name == "time":
+        if name == "time" or not (name in wanted or _POINT_COLUMN.match(name)):
             continue
         values = np.empty(len(body))
         for i, row in enumerate(body):
@@ -331,10 +346,13 @@ def read_truth(path: str | Path) -> Truth:
                     f"{path}: line {i + 2}: field {name!r}: expected a number"
                 ) from exc
         cols[name] = values
+    if np.any(np.diff(t) <= np.timedelta64(0, "ns")):
+        line = int(np.argmax(np.diff(t) <= np.timedelta64(0, "ns"))) + 3
+        raise ValueError(f"{path}: line {line}: field 'time': not after the previous row")
     points: dict[str, dict[str, np.ndarray]] = {}
     for name, values in cols.items():
         match = _POINT_COLUMN.match(name)
-        if match:
+        if match and name not in wanted:
             points.setdefault(match["point"], {})[match["kind"] + match["axis"]] = values
     microaccel, mean = {}, {}
     for point, axes in points.items():
@@ -345,14 +363,15 @@ def read_truth(path: str | Path) -> Truth:
             else:
                 mean[point] = moving_mean(t, microaccel[point], 200.0)
     q = np.stack([cols[c] for c in ("qw", "qx", "qy", "qz")], axis=-1)
-    return Truth(
-        t=t,
-        q=q / np.linalg.norm(q, axis=1, keepdims=True),
-        omega=np.stack([cols[c] for c in ("wx", "wy", "wz")], axis=-1),
-        omega_dot=np.stack([cols[c] for c in ("wdx", "wdy", "wdz")], axis=-1),
-        microaccel=microaccel,
-        microaccel_mean=mean,
-    )
+    norm = np.linalg.norm(q, axis=1, keepdims=True)
+    if np.any(norm == 0):
+        line = int(np.argmax(norm[:, 0] == 0)) + 2
+        raise ValueError(f"{path}: line {line}: fields qw..qz: a zero quaternion")
+    groups = {
+        key: np.stack([cols[c] for c in names], axis=-1) if names[0] in cols else None
+        for key, names in _TRUTH_GROUPS.items()
+    }
+    return Truth(t=t, q=q / norm, **groups, microaccel=microaccel, microaccel_mean=mean)
 
 
 def example_scene(
@@ -462,7 +481,7 @@ class TruthOnGrid:
 
     inside: np.ndarray
     q: np.ndarray
-    omega: np.ndarray
+    omega: np.ndarray | None
     microaccel_mean: dict[str, np.ndarray]
     attitude_error: np.ndarray
     """δθ (rad, body axes) with g_true = g_est · exp([δθ]×), the project's error convention."""
@@ -488,7 +507,7 @@ def truth_on_grid(scene: ReplayScene) -> TruthOnGrid:
     return TruthOnGrid(
         inside=inside,
         q=q,
-        omega=at(truth.omega),
+        omega=None if truth.omega is None else at(truth.omega),
         microaccel_mean={p: at(b) for p, b in truth.microaccel_mean.items()},
         attitude_error=error,
     )
@@ -508,12 +527,13 @@ def accuracy(scene: ReplayScene, margin_s: float = 600.0) -> dict[str, float]:
         raise ValueError("the truth does not cover the segment away from its ends")
     error = on_grid.attitude_error[keep]
     sigma = scene.sig_theta[on_grid.inside][keep]
-    omega_error = scene.omega[on_grid.inside][keep] - on_grid.omega[keep]
     out = {
         "attitude_rms_deg": float(np.degrees(np.sqrt(np.mean(np.sum(error**2, axis=1))))),
         "attitude_within_3sigma": float(np.mean(np.all(np.abs(error) <= 3 * sigma, axis=1))),
-        "omega_rms": float(np.sqrt(np.mean(np.sum(omega_error**2, axis=1)))),
     }
+    if on_grid.omega is not None:
+        omega_error = scene.omega[on_grid.inside][keep] - on_grid.omega[keep]
+        out["omega_rms"] = float(np.sqrt(np.mean(np.sum(omega_error**2, axis=1))))
     for point, b in scene.microaccel.items():
         if point in on_grid.microaccel_mean:
             ref = on_grid.microaccel_mean[point][keep]

@@ -1,0 +1,130 @@
+"""``replay score``: an estimate MCAP against a truth file (CSV or CCSDS AEM), docs/api.md.
+
+Prints the attitude error (RMS, 90th percentile, maximum), the 3σ fraction and mean NEES of
+the attitude error against the reported σ, the ω error and the microacceleration error where
+the truth has them; ``--json`` prints them as one JSON object, ``--rrd`` writes the errors as
+time series. The numerics are in :mod:`replay.scoring`.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from replay import console
+from replay.console import UserError
+
+Trim = Annotated[
+    float,
+    typer.Option(
+        "--trim",
+        help="Seconds left out at each end of the estimate (filter start-up); the README's "
+        "accuracy table uses 600.",
+    ),
+]
+Rrd = Annotated[
+    Path | None,
+    typer.Option("--rrd", help="Also write the difference as time series into this .rrd file."),
+]
+Filtered = Annotated[
+    bool, typer.Option("--filtered", help="Score the forward filter (12), not the smoother (13).")
+]
+
+#: labels of the human table: key → (label, format)
+LABELS = {
+    "points": ("grid points compared", "{:d}"),
+    "attitude_error_rms_deg": ("attitude error RMS", "{:.4f}°"),
+    "attitude_error_p90_deg": ("attitude error 90th percentile", "{:.4f}°"),
+    "attitude_error_max_deg": ("attitude error max", "{:.4f}°"),
+    "within_3sigma_fraction": ("points with |δθᵢ| ≤ 3σᵢ (diagonal σ)", "{:.1%}"),
+    "nees_mean": ("mean NEES of δθ (3 dof, expect 3)", "{:.2f}"),
+    "omega_error_rms_rad_s": ("|ω error| RMS", "{:.2e} s⁻¹"),
+    "omega_error_p90_rad_s": ("|ω error| 90th percentile", "{:.2e} s⁻¹"),
+    "omega_error_max_rad_s": ("|ω error| max", "{:.2e} s⁻¹"),
+    "attitude_difference_rms_deg": ("attitude difference RMS", "{:.4f}°"),
+    "attitude_difference_p90_deg": ("attitude difference 90th percentile", "{:.4f}°"),
+    "attitude_difference_max_deg": ("attitude difference max", "{:.4f}°"),
+    "omega_difference_rms_rad_s": ("|ω difference| RMS", "{:.2e} s⁻¹"),
+    "omega_difference_p90_rad_s": ("|ω difference| 90th percentile", "{:.2e} s⁻¹"),
+    "omega_difference_max_rad_s": ("|ω difference| max", "{:.2e} s⁻¹"),
+}
+
+
+def figures_table(title: str, figures: dict[str, object]):
+    """The human table of a score or comparison (rich ``Table``)."""
+    from rich.table import Table
+
+    table = Table(title=title)
+    table.add_column("quantity")
+    table.add_column("value", justify="right")
+    table.add_row("span", f"{figures['start']} .. {figures['end']}")
+    for key, value in figures.items():
+        if key in LABELS:
+            label, fmt = LABELS[key]
+            table.add_row(label, fmt.format(value))
+        elif key.startswith("microaccel_") and key.endswith("_error_rms_m_s2"):
+            point = key[len("microaccel_") : -len("_error_rms_m_s2")]
+            truth_rms = figures.get(f"microaccel_{point}_truth_rms_m_s2")
+            share = f" ({value / truth_rms:.1%} of {truth_rms:.2e})" if truth_rms else ""
+            table.add_row(
+                f"b at {point} vs the truth's 200 s mean, RMS", f"{value:.2e} m/s²{share}"
+            )
+    return table
+
+
+def check_rrd_output(rrd: Path | None, force: bool) -> None:
+    """Refuse an existing --rrd file before any work (nothing written)."""
+    if rrd is not None and rrd.exists() and not force:
+        raise UserError("exists (use --force to overwrite)", option="--rrd", value=str(rrd))
+    if rrd is not None and rrd.suffix != ".rrd":
+        raise UserError("expected a file name ending in .rrd", option="--rrd", value=str(rrd))
+
+
+def score(
+    estimate: Annotated[
+        Path, typer.Argument(help="Estimate MCAP (`replay estimate` output).", show_default=False)
+    ],
+    truth: Annotated[
+        Path,
+        typer.Option(
+            "--truth",
+            help="Truth file: CSV time,qw,qx,qy,qz[,wx,wy,wz] (other columns optional, e.g. "
+            "the truth.csv of `replay simulate`) or a CCSDS AEM (.aem).",
+            show_default=False,
+        ),
+    ],
+    trim: Trim = 600.0,
+    rrd: Rrd = None,
+    filtered: Filtered = False,
+    force: console.Force = False,
+    json_output: console.Json = False,
+) -> None:
+    """Score an estimate against a truth: attitude, ω and microacceleration errors, 3σ, NEES."""
+    console.set_json(json_output)
+    from replay import scoring
+
+    check_rrd_output(rrd, force)
+    try:
+        est = scoring.read_estimate(estimate, smoothed=not filtered)
+    except ValueError as exc:
+        raise UserError(str(exc), option="ESTIMATE") from None
+    try:
+        reference = scoring.read_reference(truth)
+    except ValueError as exc:
+        raise UserError(str(exc), option="--truth") from None
+    try:
+        result = scoring.score(est, reference, trim_s=trim)
+    except ValueError as exc:
+        raise UserError(str(exc), option="--truth", value=str(truth)) from None
+    if rrd is not None:
+        from replay.viz.rerunlog import write_series_rrd
+
+        write_series_rrd(result.series, rrd, "score")
+    if not console.quiet():
+        console.out().print(figures_table(f"{estimate.name} vs {truth.name}", result.figures))
+    if rrd is not None:
+        console.result(f"wrote {rrd}")
+    if json_output:
+        console.emit_json(result.figures)
