@@ -18,13 +18,15 @@ import time
 from pathlib import Path
 
 import numpy as np
-from foxglove import messages as fgm
+from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from mcap.reader import make_reader
 from mcap_protobuf.writer import Writer as ProtobufWriter
 
 from replay.commands.convert import run_convert
-from replay.formats.rawlogs import write_csv
-from replay.mcapfile.mcapio import FlightWriter, _message_class, read_flight
+from replay.formats.csvwrite import write_csv
+from replay.mcapfile.codec import message_class
+from replay.mcapfile.reader import read_flight
+from replay.mcapfile.writer import FlightWriter
 
 SAMPLES = 1_000_000
 BASELINE = 100_000
@@ -94,13 +96,12 @@ def main() -> dict[str, float]:
         m = BASELINE
 
         def naive_write() -> None:
-            schema = fgm.Vector3.get_schema()
-            cls = _message_class(schema.name, schema.data)
             ns = t[:m].astype("int64").tolist()
             with open(d / "naive.mcap", "wb") as f:
                 w = ProtobufWriter(f)
                 for k, (x, y, z) in enumerate(xyz[:m].tolist()):
-                    w.write_message("/mag", cls(x=x, y=y, z=z), log_time=ns[k], publish_time=ns[k])
+                    msg = Vector3(x=x, y=y, z=z)
+                    w.write_message("/mag", msg, log_time=ns[k], publish_time=ns[k])
                 w.finish()
 
         naive_write_s = _timed(naive_write)
@@ -112,7 +113,7 @@ def main() -> dict[str, float]:
                 ts, vs = [], []
                 for schema, _, msg in reader.iter_messages(topics=["/mag"]):
                     if cls is None:
-                        cls = _message_class(schema.name, schema.data)
+                        cls = message_class(schema.name, schema.data)
                     v = cls.FromString(msg.data)
                     ts.append(msg.log_time)
                     vs.append((v.x, v.y, v.z))

@@ -17,7 +17,10 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
-from replay.mcapfile.mcapio import FlightWriter, OrbitSamples, orbit_columns, read_flight
+from replay.formats.spacecraft_toml import spacecraft_from_toml
+from replay.mcapfile.flight import OrbitSamples
+from replay.mcapfile.reader import read_flight
+from replay.mcapfile.writer import FlightWriter, orbit_columns
 from replay.viz.rerunlog import TIMELINE, new_recording, write_rrd
 from replay.viz.scene import ReplayScene, example_scene, scene_from_flight
 
@@ -109,7 +112,8 @@ def main() -> dict[str, float]:
         size_mb = path.stat().st_size / 1e6
         mcap = _write_estimate_mcap(scene, tmp / "estimate.mcap")
         start = time.perf_counter()
-        write_rrd(scene_from_flight(read_flight(mcap)), tmp / "from_mcap.rrd")
+        flight = read_flight(mcap, parse_spacecraft=spacecraft_from_toml)
+        write_rrd(scene_from_flight(flight), tmp / "from_mcap.rrd")
         mcap_s = time.perf_counter() - start
         baseline_s = _per_row(scene, tmp / "per_row.rrd", BASELINE_ROWS)
     baseline_full_s = baseline_s * GRID_POINTS / BASELINE_ROWS

@@ -16,7 +16,8 @@ from sgp4.api import Satrec
 from typer.testing import CliRunner
 
 from replay.cli import app
-from replay.mcapfile.mcapio import read_flight
+from replay.formats.spacecraft_toml import spacecraft_from_toml
+from replay.mcapfile.reader import read_flight
 
 iers.conf.auto_download = False
 runner = CliRunner()
@@ -87,7 +88,7 @@ def test_convert_holds_the_inputs(tmp_path):
     result = convert(files, out)
     assert result.exit_code == 0, result.output
     assert "wrote" in result.output and "300 magnetometer samples" in result.output
-    flight = read_flight(out)
+    flight = read_flight(out, parse_spacecraft=spacecraft_from_toml)
     t, b = parse_by_hand(files["mag"])
     assert np.array_equal(flight.mag.t, t) and flight.mag.xyz.tobytes() == b.tobytes()
     tg, w = parse_by_hand(files["gyro"])
@@ -291,7 +292,7 @@ def test_other_time_formats_columns_and_units(tmp_path):
         files, out, "--time-format", "gps", "--columns", "time=T,bx=Bx,by=By,bz=Bz", "--units", "uT"
     )
     assert result.exit_code == 0, result.output
-    flight = read_flight(out)
+    flight = read_flight(out, parse_spacecraft=spacecraft_from_toml)
     assert np.array_equal(flight.mag.t, t)
     np.testing.assert_allclose(flight.mag.xyz, b, rtol=1e-15)
 

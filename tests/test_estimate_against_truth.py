@@ -20,7 +20,7 @@ from estimator.estimation.pipeline import Options
 from replay.commands.convert import run_convert
 from replay.commands.estimate import run_estimate
 from replay.commands.export import run_export
-from replay.mcapfile.mcapio import read_flight
+from replay.mcapfile.reader import read_flight
 from replay.viz.scene import read_truth, scene_from_flight
 from simulator import scenarios
 

@@ -10,7 +10,8 @@ import pytest
 from typer.testing import CliRunner
 
 from replay.cli import app
-from replay.mcapfile.mcapio import FlightWriter, read_flight
+from replay.mcapfile.reader import read_flight
+from replay.mcapfile.writer import FlightWriter
 
 runner = CliRunner()
 SAMPLES = Path(__file__).resolve().parent.parent / "samples"

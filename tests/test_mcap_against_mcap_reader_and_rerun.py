@@ -1,6 +1,6 @@
-"""replay.mcapfile.mcapio against the official ``mcap`` reader (CRCs validated, protobuf decoded by
-mcap-protobuf-support), against files written by mcap-protobuf-support, and against Rerun's
-MCAP loader; truncated files against mcap's non-seeking reader."""
+"""replay.mcapfile (writer, reader) against the official ``mcap`` reader (CRCs validated,
+protobuf decoded by mcap-protobuf-support), against files written by mcap-protobuf-support,
+and against Rerun's MCAP loader; truncated files against mcap's non-seeking reader."""
 
 import struct
 from pathlib import Path
@@ -14,8 +14,11 @@ from mcap.writer import Writer as McapWriter
 from mcap_protobuf.decoder import DecoderFactory
 from mcap_protobuf.writer import Writer as ProtobufWriter
 
-from replay.mcapfile import mcapio
-from replay.mcapfile.mcapio import FlightWriter, McapFileError, read_flight
+from replay.mcapfile import reader
+from replay.mcapfile.codec import message_class
+from replay.mcapfile.flight import McapFileError
+from replay.mcapfile.reader import read_flight
+from replay.mcapfile.writer import FlightWriter
 
 T0 = np.datetime64("2007-03-21T12:00:00", "ns")
 
@@ -143,8 +146,8 @@ def test_topic_and_time_filter_read_only_needed_chunks(example, monkeypatch):
     ]
     assert 0 < len(needed) < len(summary.chunk_indexes) / 4
     calls = []
-    original = mcapio._decompress_chunk
-    monkeypatch.setattr(mcapio, "_decompress_chunk", lambda b, p: calls.append(1) or original(b, p))
+    original = reader.decompress_chunk
+    monkeypatch.setattr(reader, "decompress_chunk", lambda b, p: calls.append(1) or original(b, p))
     flight = read_flight(path, topics=["/mag"], start=start, end=end)
     assert len(calls) == len(needed)
     assert flight.gyro is None and flight.tables == {}
@@ -155,7 +158,7 @@ def test_topic_and_time_filter_read_only_needed_chunks(example, monkeypatch):
 def test_files_of_another_writer(tmp_path, example):
     """Per-message protobuf from mcap-protobuf-support (proto3 leaves zero fields out)."""
     _, ref = example
-    vec_cls = mcapio._message_class("foxglove.Vector3", _vector3_schema())
+    vec_cls = message_class("foxglove.Vector3", _vector3_schema())
     t = ref["t"][:500]
     xyz = ref["xyz"][:500].copy()
     xyz[::7, 1] = 0.0  # omitted on the wire
@@ -184,9 +187,10 @@ def test_files_of_another_writer(tmp_path, example):
 
 
 def _vector3_schema() -> bytes:
-    from foxglove import messages
+    from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
+    from mcap_protobuf.schema import build_file_descriptor_set
 
-    return messages.Vector3.get_schema().data
+    return build_file_descriptor_set(Vector3).SerializeToString()
 
 
 def test_truncated_file_error_and_recovery(tmp_path, example):
@@ -282,7 +286,7 @@ def test_not_an_mcap(tmp_path):
 def test_truncated_file_of_another_writer(tmp_path, example):
     """mcap's writer puts schemas and channels inside the chunks; a cut file still recovers."""
     _, ref = example
-    vec_cls = mcapio._message_class("foxglove.Vector3", _vector3_schema())
+    vec_cls = message_class("foxglove.Vector3", _vector3_schema())
     t, xyz = ref["t"][:40_000], ref["xyz"][:40_000]
     other = tmp_path / "other.mcap"
     with open(other, "wb") as f:

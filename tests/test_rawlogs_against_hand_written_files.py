@@ -13,8 +13,8 @@ from astropy.time import Time
 from astropy.utils import iers
 from scipy.spatial.transform import Rotation
 
-from replay.formats import rawlogs
-from replay.formats.rawlogs import RawLogError
+from replay.formats import orbitfiles, spacecraft_toml, times, timeseries
+from replay.formats.errors import RawLogError
 
 iers.conf.auto_download = False
 
@@ -83,7 +83,7 @@ def test_iso_with_offsets_comments_and_exact_floats(tmp_path):
         "# gap\n"
         "2007-03-21T15:00:07.123456789+03:00,1e-300,-0.0,12345.678901234567\n",
     )
-    ts = rawlogs.read_timeseries(p, "mag")
+    ts = timeseries.read_timeseries(p, "mag")
     assert ts.t.view("int64").tolist() == [
         ns("2007-03-21T12:00:02.5"),
         ns("2007-03-21T12:00:07.123456789"),
@@ -102,7 +102,7 @@ def test_delimiters_and_column_mapping(tmp_path, delim):
         "1174478401{0}4{0}5{0}6{0}y",
     ]
     p = write(tmp_path, "mag.csv", "\n".join(r.format(delim) for r in rows) + "\n")
-    ts = rawlogs.read_timeseries(
+    ts = timeseries.read_timeseries(
         p, "mag", time_format="unix", columns={"time": "t", "bx": "Bx", "by": "By", "bz": "Bz"}
     )
     # 1174478400 s = 13593 days (1970-01-01 → 2007-03-21) × 86400 s + 12 h
@@ -119,18 +119,18 @@ def test_delimiters_and_column_mapping(tmp_path, delim):
 def test_unix_seconds_are_exact_to_the_nanosecond(tmp_path):
     # float64 cannot hold 1174478400.123456789 (spacing 2.4e-7 s); the parser must not round
     p = write(tmp_path, "mag.csv", "time,bx,by,bz\n1174478400.123456789,1,2,3\n1.2e3,1,1,1\n")
-    ts = rawlogs.read_timeseries(p, "mag", time_format="unix", sort=True)
+    ts = timeseries.read_timeseries(p, "mag", time_format="unix", sort=True)
     assert ts.t.view("int64").tolist() == [1_200_000_000_000, 1174478400_123456789]
 
 
 def test_epoch_seconds(tmp_path):
     p = write(tmp_path, "mag.csv", "time,bx,by,bz\n0,1,2,3\n2.5,1,2,3\n-1,1,2,3\n")
-    ts = rawlogs.read_timeseries(
+    ts = timeseries.read_timeseries(
         p, "mag", time_format="epoch", time_epoch="2007-03-21T12:00:00Z", sort=True
     )
     base = ns("2007-03-21T12:00:00")
     assert ts.t.view("int64").tolist() == [base - 10**9, base, base + 2_500_000_000]
-    e = error(rawlogs.read_timeseries, p, "mag", time_format="epoch")
+    e = error(timeseries.read_timeseries, p, "mag", time_format="epoch")
     assert "--time-epoch" in str(e)
 
 
@@ -141,15 +141,15 @@ def test_epoch_seconds(tmp_path):
 def test_gps_seconds_against_astropy(tmp_path, utc):
     gps = float(Time(utc, scale="utc").gps)  # seconds since 1980-01-06 on the GPS scale
     p = write(tmp_path, "mag.csv", f"time,bx,by,bz\n{gps!r},1,2,3\n")
-    ts = rawlogs.read_timeseries(p, "mag", time_format="gps")
+    ts = timeseries.read_timeseries(p, "mag", time_format="gps")
     assert ts.t[0] == np.datetime64(utc, "ns")
-    assert rawlogs.utc_to_gps(ts.t)[0] == round(gps * 1e9)
+    assert times.utc_to_gps(ts.t)[0] == round(gps * 1e9)
 
 
 def test_leap_second_table():
     # GPS − UTC = 13 s in 1999, 14 s in 2007, 17 s in 2016 and 18 s since 2017-01-01
     t = np.array(["1999-06-01", "2007-03-21", "2016-12-31T23:59:59", "2017-01-01"], "M8[ns]")
-    assert rawlogs.gps_minus_utc(t).tolist() == [13, 14, 17, 18]
+    assert times.gps_minus_utc(t).tolist() == [13, 14, 17, 18]
 
 
 @pytest.mark.parametrize(("unit", "factor"), [("nT", 1.0), ("uT", 1e3), ("G", 1e5), ("T", 1e9)])
@@ -162,7 +162,7 @@ def test_units(tmp_path, unit, factor):
     if unit == "T":
         values = [2e-9, 3e-5, -5e-9]
         p.write_text("time,bx,by,bz\n2007-03-21T12:00:00Z," + ",".join(map(repr, values)) + "\n")
-    ts = rawlogs.read_timeseries(p, "mag", units=unit, max_field_nt=1e12)
+    ts = timeseries.read_timeseries(p, "mag", units=unit, max_field_nt=1e12)
     assert ts.values[0].tolist() == [v * factor for v in values]
 
 
@@ -187,23 +187,23 @@ def test_errors_name_file_line_and_field(tmp_path):
     }
     for name, (text, line, field, words) in cases.items():
         p = write(tmp_path, f"{name.replace(' ', '_')}.csv", text)
-        e = error(rawlogs.read_timeseries, p, "mag")
+        e = error(timeseries.read_timeseries, p, "mag")
         assert (e.file, e.line, e.field) == (str(p), line, field), (name, str(e))
         assert str(p) in str(e) and f"line {line}" in str(e) and words in str(e), (name, str(e))
 
 
 def test_missing_column_empty_file_and_no_rows(tmp_path):
     p = write(tmp_path, "mag.csv", "time,bx,B_y,bz\n2007-03-21T12:00:00Z,1,2,3\n")
-    e = error(rawlogs.read_timeseries, p, "mag")
+    e = error(timeseries.read_timeseries, p, "mag")
     assert (e.line, e.field) == (1, "by")
     assert "missing column 'by'" in str(e) and "--columns by=NAME" in str(e)
     assert "did you mean 'B_y'" in str(e)
     p = write(tmp_path, "empty.csv", "")
-    assert "empty file" in str(error(rawlogs.read_timeseries, p, "mag"))
+    assert "empty file" in str(error(timeseries.read_timeseries, p, "mag"))
     p = write(tmp_path, "comments.csv", "# only\n# comments\n")
-    assert "empty file" in str(error(rawlogs.read_timeseries, p, "mag"))
+    assert "empty file" in str(error(timeseries.read_timeseries, p, "mag"))
     p = write(tmp_path, "header.csv", "time,bx,by,bz\n")
-    e = error(rawlogs.read_timeseries, p, "mag")
+    e = error(timeseries.read_timeseries, p, "mag")
     assert "no data rows" in str(e) and e.line == 1
 
 
@@ -217,9 +217,9 @@ def test_sort_and_dedupe_counts(tmp_path):
         "2007-03-21T12:00:05Z,2,2,2\n"
         "2007-03-21T12:00:05Z,9,9,9\n",
     )
-    e = error(rawlogs.read_timeseries, p, "mag", sort=True)
+    e = error(timeseries.read_timeseries, p, "mag", sort=True)
     assert "duplicated time 2007-03-21T12:00:05Z" in str(e) and "--dedupe" in str(e)
-    ts = rawlogs.read_timeseries(p, "mag", sort=True, dedupe=True)
+    ts = timeseries.read_timeseries(p, "mag", sort=True, dedupe=True)
     assert ts.values[:, 0].tolist() == [1, 2, 3]
     assert ts.sorted_count == 4 and ts.duplicates_removed == 1
     assert ts.lines.tolist() == [3, 4, 2]
@@ -231,11 +231,11 @@ def test_ephemeris_csv_optional_velocity(tmp_path):
         f"2007-03-21T12:00:{s:02d}Z,{7000 + s},0,{s * 7.5},0.0,7.5,0.1\n" for s in range(0, 60, 10)
     )
     p = write(tmp_path, "orbit.csv", "time,x,y,z,vx,vy,vz\n" + rows)
-    orbit = rawlogs.read_orbit(p)
+    orbit = orbitfiles.read_orbit(p)
     r, v = orbit.orbit.state(np.datetime64("2007-03-21T12:00:20", "ns"))
     assert np.allclose(r, [7020e3, 0, 150e3]) and np.allclose(v, [0, 7500, 100])
     p = write(tmp_path, "partial.csv", "time,x,y,z,vx\n2007-03-21T12:00:00Z,1,2,3,4\n")
-    e = error(rawlogs.read_orbit, p)
+    e = error(orbitfiles.read_orbit, p)
     assert "vy, vz missing" in str(e) and e.line == 1
 
 
@@ -244,27 +244,27 @@ def test_ephemeris_csv_optional_velocity(tmp_path):
 
 def test_tle_checksum_error_names_the_line(tmp_path):
     bad = TLE.replace("0  2927", "0  2928")
-    e = error(rawlogs.read_orbit, write(tmp_path, "orbit.tle", bad))
+    e = error(orbitfiles.read_orbit, write(tmp_path, "orbit.tle", bad))
     assert e.line == 2 and "checksum" in str(e) and "orbit.tle, line 2" in str(e)
 
 
 def test_tle_without_its_second_line_is_read_as_a_tle(tmp_path):
     line1 = TLE.splitlines()[1]
     assert line1.startswith("1 ")
-    e = error(rawlogs.read_orbit, write(tmp_path, "orbit.tle", line1 + "\n"))
+    e = error(orbitfiles.read_orbit, write(tmp_path, "orbit.tle", line1 + "\n"))
     assert "orbit.tle, line 1" in str(e) and "line 2" in str(e) and "column" not in str(e)
 
 
 def test_tle_epoch_and_seven_day_warning(tmp_path):
-    orbit = rawlogs.read_orbit(write(tmp_path, "orbit.tle", TLE))
+    orbit = orbitfiles.read_orbit(write(tmp_path, "orbit.tle", TLE))
     # epoch 08264.51782528: day 264 of 2008 (a leap year) is September 20
     day = 0.51782528 * 86400
     expected = np.datetime64("2008-09-20", "ns") + np.timedelta64(round(day * 1e9), "ns")
     assert abs(int((orbit.epochs[0] - expected).astype("int64"))) < 1000
     near = np.datetime64("2008-09-25T00:00:00", "ns")
-    assert rawlogs.tle_epoch_warnings(orbit, near, near) == []
+    assert orbitfiles.tle_epoch_warnings(orbit, near, near) == []
     far = np.datetime64("2008-10-01T00:00:00", "ns")
-    warnings = rawlogs.tle_epoch_warnings(orbit, near, far)
+    warnings = orbitfiles.tle_epoch_warnings(orbit, near, far)
     assert len(warnings) == 1 and "10.5 days from the data end" in warnings[0]
 
 
@@ -272,7 +272,7 @@ def test_tle_epoch_and_seven_day_warning(tmp_path):
 
 
 def test_spacecraft_toml_parsed():
-    cfg = rawlogs.parse_spacecraft_toml(TOML)
+    cfg = spacecraft_toml.parse_spacecraft_toml(TOML)
     sc = cfg.spacecraft
     assert (sc.name, sc.lam, sc.mu, sc.ballistic_coefficient) == ("sat", 0.16, -0.45, 0.004)
     assert (sc.mode.type, sc.mode.xi) == ("solar", 0.01)
@@ -298,7 +298,7 @@ def test_inertia_and_matrix_forms():
         "sensor_to_body = [0.9238795325112867, 0.0, 0.0, 0.3826834323650898]",
         "sensor_to_body = [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]",
     )
-    sc = rawlogs.parse_spacecraft_toml(text).spacecraft
+    sc = spacecraft_toml.parse_spacecraft_toml(text).spacecraft
     assert sc.lam == 60 / 100 and sc.mu == (80 - 100) / 60
     assert sc.sensor_to_body.tolist() == [[0, -1, 0], [1, 0, 0], [0, 0, 1]]
 
@@ -328,7 +328,7 @@ def test_inertia_and_matrix_forms():
 )
 def test_spacecraft_toml_errors(old, new, line, field, words):
     assert old in TOML
-    e = error(rawlogs.parse_spacecraft_toml, TOML.replace(old, new), "sc.toml")
+    e = error(spacecraft_toml.parse_spacecraft_toml, TOML.replace(old, new), "sc.toml")
     assert (e.line, e.field) == (line, field), str(e)
     assert words in str(e) and str(e).startswith(f"sc.toml, line {line}: ")
 
@@ -338,6 +338,6 @@ def test_naive_and_mixed_iso_times_are_utc(tmp_path):
     mixed = "time,bx,by,bz\n2007-03-21T12:00:02.5,1,2,3\n2007-03-21T14:00:03+02:00,1,2,3\n"
     expected = [ns("2007-03-21T12:00:02.5"), ns("2007-03-21T12:00:03")]
     for name, text in (("naive.csv", naive), ("mixed.csv", mixed)):
-        ts = rawlogs.read_timeseries(write(tmp_path, name, text), "mag")
+        ts = timeseries.read_timeseries(write(tmp_path, name, text), "mag")
         assert ts.t.view("int64").tolist() == expected, name
         assert ts.time_digits == 1 and ts.lines.tolist() == [2, 3]

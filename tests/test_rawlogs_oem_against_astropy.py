@@ -23,8 +23,8 @@ from astropy.utils import iers
 from sgp4.api import Satrec
 
 from estimator.astro.timescale import julian_date
-from replay.formats import rawlogs
-from replay.formats.rawlogs import RawLogError
+from replay.formats.errors import RawLogError
+from replay.formats.orbitfiles import read_orbit
 
 iers.conf.auto_download = False
 
@@ -89,7 +89,7 @@ def test_frames_against_astropy_itrs(tmp_path: Path, trajectory, frame):
     r, v = trajectory[frame]
     p = tmp_path / "orbit.oem"
     p.write_text(oem(t, r, v, frame))
-    orbit = rawlogs.read_orbit(p)
+    orbit = read_orbit(p)
     assert orbit.kind == "oem" and orbit.frame == frame
     rg, vg = orbit.orbit.state(t)
     r_ref, v_ref = trajectory["ITRF-93"]
@@ -107,7 +107,7 @@ def test_gps_time_system(tmp_path, trajectory):
     r, v = trajectory["ITRF-93"]
     p = tmp_path / "orbit.oem"
     p.write_text(oem(t + np.timedelta64(14, "s"), r, v, "ITRF", "GPS"))  # GPS − UTC = 14 s
-    orbit = rawlogs.read_orbit(p)
+    orbit = read_orbit(p)
     assert orbit.epochs[0] == t[0]
 
 
@@ -125,7 +125,7 @@ def test_oem_errors(tmp_path, trajectory):
         p = tmp_path / f"{name}.oem"
         p.write_text(bad)
         with pytest.raises(RawLogError) as info:
-            rawlogs.read_orbit(p)
+            read_orbit(p)
         assert (info.value.line, info.value.field) == (line, field), (name, str(info.value))
         assert f"{p}, line {line}" in str(info.value)
 
@@ -138,5 +138,5 @@ def test_day_of_year_epochs(tmp_path, trajectory):
     # 2007-03-21 is day 31 + 28 + 21 = 80 of 2007
     p.write_text(text.replace("2007-03-21T", "2007-080T"))
     assert "2007-080T12:01:00.000" in p.read_text()
-    orbit = rawlogs.read_orbit(p)
+    orbit = read_orbit(p)
     assert orbit.epochs[0] == t[0] and orbit.epochs[-1] == t[-1]

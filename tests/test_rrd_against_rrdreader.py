@@ -272,8 +272,9 @@ def test_two_runs_equal_and_a_change_is_seen(written, tmp_path):
 
 
 def _write_estimate_mcap(scene, path: Path) -> Path:
-    """The estimate layout of docs/ARCHITECTURE.md, written with replay.mcapfile.mcapio's writer."""
-    from replay.mcapfile.mcapio import FlightWriter, OrbitSamples, orbit_columns
+    """The estimate layout of docs/ARCHITECTURE.md, written with replay.mcapfile.writer."""
+    from replay.mcapfile.flight import OrbitSamples
+    from replay.mcapfile.writer import FlightWriter, orbit_columns
 
     def cols(names, x):
         return {n: x[:, i] for i, n in enumerate(names.split())}
@@ -311,12 +312,13 @@ def test_scene_from_estimate_mcap_and_rrd_command(tmp_path):
     from typer.testing import CliRunner
 
     from replay.cli import app
-    from replay.mcapfile.mcapio import read_flight
+    from replay.formats.spacecraft_toml import spacecraft_from_toml
+    from replay.mcapfile.reader import read_flight
     from replay.viz.scene import scene_from_flight
 
     scene = example_scene(61, 60.0, 200)
     mcap = _write_estimate_mcap(scene, tmp_path / "estimate.mcap")
-    back = scene_from_flight(read_flight(mcap))
+    back = scene_from_flight(read_flight(mcap, parse_spacecraft=spacecraft_from_toml))
     for name in (
         "q",
         "omega",
@@ -464,7 +466,7 @@ def test_find_truth_by_sha256_of_the_converted_file(tmp_path):
     import hashlib
 
     from replay.commands.view import find_truth
-    from replay.mcapfile.mcapio import Flight
+    from replay.mcapfile.flight import Flight
 
     (tmp_path / "mag.csv").write_text("time,bx,by,bz\n2007-03-21T12:00:00Z,1,2,3\n")
     (tmp_path / "truth.csv").write_text("time,qw\n")

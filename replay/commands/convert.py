@@ -14,20 +14,19 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from replay import __version__
-from replay.formats.rawlogs import (
+from replay.formats.errors import RawLogError
+from replay.formats.orbitfiles import OrbitInput, read_orbit, tle_epoch_warnings
+from replay.formats.spacecraft_toml import read_spacecraft
+from replay.formats.times import iso_text
+from replay.formats.timeseries import (
     MAX_FIELD_NT,
     TIME_FORMATS,
-    OrbitInput,
-    RawLogError,
     TimeSeries,
-    iso_text,
     parse_columns_option,
-    read_orbit,
-    read_spacecraft,
     read_timeseries,
-    tle_epoch_warnings,
 )
-from replay.mcapfile.mcapio import AttachmentData, OrbitSamples, Vectors, write_flight
+from replay.mcapfile.flight import AttachmentData, OrbitSamples, Vectors
+from replay.mcapfile.writer import write_flight
 
 ORBIT_STEP_S = 10.0
 _MEDIA = {".csv": "text/csv", ".toml": "application/toml", ".oem": "text/plain"}

@@ -27,7 +27,10 @@ from estimator.estimation.pipeline import (
     reconstruct,
 )
 from estimator.estimation.pseudo import DataGapError
-from replay.mcapfile.mcapio import FlightWriter, McapFileError, read_flight
+from replay.formats.spacecraft_toml import spacecraft_from_toml
+from replay.mcapfile.flight import McapFileError
+from replay.mcapfile.reader import read_flight
+from replay.mcapfile.writer import FlightWriter
 
 SUMMARY_NAME = "estimate_summary"
 _STATE = "qw qx qy qz wx wy wz k1 k2 k3 d1 d2 d3".split()
@@ -117,7 +120,9 @@ def run_estimate(
         transient=True,
     ) as bar:
         task = bar.add_task(f"reading {flight_path.name}", total=_STAGES)
-        flight = read_flight(flight_path, topics=["/mag", "/orbit"])
+        flight = read_flight(
+            flight_path, topics=["/mag", "/orbit"], parse_spacecraft=spacecraft_from_toml
+        )
         if flight.spacecraft is None or flight.mag is None or flight.orbit is None:
             raise ValueError(
                 f"{flight_path}: needs /mag, /orbit and the spacecraft metadata "

@@ -17,8 +17,9 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import typer
 
-from replay.formats.rawlogs import write_csv
-from replay.mcapfile.mcapio import Flight, McapFileError, Table, read_flight
+from replay.formats.csvwrite import write_csv
+from replay.mcapfile.flight import Flight, McapFileError, Table
+from replay.mcapfile.reader import read_flight
 
 FORMATS = ("csv", "parquet")
 

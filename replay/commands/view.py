@@ -22,7 +22,9 @@ import typer
 from rich.console import Console
 
 from replay.commands.samples import DEFAULT_DIR as SAMPLES_DIR
-from replay.mcapfile.mcapio import Flight, read_flight
+from replay.formats.spacecraft_toml import spacecraft_from_toml
+from replay.mcapfile.flight import Flight
+from replay.mcapfile.reader import read_flight
 from replay.viz.blueprint import default_blueprint
 from replay.viz.rerunlog import log_scene, new_recording, write_rrd
 from replay.viz.scene import (
@@ -73,7 +75,7 @@ def load_scene(mcap: Path, truth: Path | None = None, filtered: bool = False) ->
     if not mcap.is_file():
         raise typer.BadParameter(f"{mcap}: no such file", param_hint="MCAP")
     try:
-        flight = read_flight(mcap)
+        flight = read_flight(mcap, parse_spacecraft=spacecraft_from_toml)
         if truth is None:
             truth = find_truth(flight)
             if truth is not None:
@@ -85,7 +87,9 @@ def load_scene(mcap: Path, truth: Path | None = None, filtered: bool = False) ->
                 "(defaults from spacecraft.toml)"
             )
             with tempfile.TemporaryDirectory(prefix="replay-estimate-") as tmp:
-                flight = read_flight(estimate_into(mcap, Path(tmp)))
+                flight = read_flight(
+                    estimate_into(mcap, Path(tmp)), parse_spacecraft=spacecraft_from_toml
+                )
         return scene_from_flight(flight, truth=reference, smoothed=not filtered)
     except ValueError as exc:
         message = str(exc) if str(mcap) in str(exc) else f"{mcap}: {exc}"

@@ -1,0 +1,216 @@
+"""The protobuf codec of flight tables: schemas, the fixed message layout and decoding.
+
+Messages are written with a fixed protobuf layout (every field present, fixed64 wire type),
+so a whole batch is serialized by numpy in one go, and read back the same way; messages of
+other writers are decoded per message with the schema's FileDescriptorSet. The two Foxglove
+message types come from ``foxglove-schemas-protobuf``.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
+from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
+from google.protobuf.descriptor import Descriptor, FileDescriptor
+from google.protobuf.timestamp_pb2 import Timestamp
+from mcap.records import Schema
+
+from estimator.astro.timescale import NS
+from replay.mcapfile.flight import Transforms
+from replay.mcapfile.records import MSG_HEAD, OP_MESSAGE
+
+VECTOR3 = "foxglove.Vector3"
+FRAME_TRANSFORM = "foxglove.FrameTransform"
+TABLE_PACKAGE = "flight_replay"
+_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+
+
+def _descriptor_set(descriptor: Descriptor) -> bytes:
+    """The serialized FileDescriptorSet of a message type and every file it depends on."""
+    out = descriptor_pb2.FileDescriptorSet()
+    seen: set[str] = set()
+
+    def add(fd: FileDescriptor) -> None:
+        if fd.name in seen:
+            return
+        seen.add(fd.name)
+        for dep in fd.dependencies:
+            add(dep)
+        proto = descriptor_pb2.FileDescriptorProto()
+        fd.CopyToProto(proto)
+        out.file.append(proto)
+
+    add(descriptor.file)
+    return out.SerializeToString()
+
+
+VECTOR3_SCHEMA = (VECTOR3, _descriptor_set(Vector3.DESCRIPTOR))
+FRAME_TRANSFORM_SCHEMA = (FRAME_TRANSFORM, _descriptor_set(FrameTransform.DESCRIPTOR))
+
+
+def encode_frame_transforms(
+    t_ns: np.ndarray, q_wxyz: np.ndarray, translation: np.ndarray, parent: str, child: str
+) -> list[bytes]:
+    """``foxglove.FrameTransform`` payloads, one per row of ``q_wxyz`` (N, 4) scalar first."""
+    out = []
+    for ns, a, b in zip(t_ns.tolist(), translation.tolist(), q_wxyz.tolist(), strict=True):
+        m = FrameTransform(
+            timestamp=Timestamp(seconds=ns // 10**9, nanos=ns % 10**9),
+            parent_frame_id=parent,
+            child_frame_id=child,
+        )
+        m.translation.x, m.translation.y, m.translation.z = a
+        m.rotation.w, m.rotation.x, m.rotation.y, m.rotation.z = b
+        out.append(m.SerializeToString())
+    return out
+
+
+def _message_name(topic: str) -> str:
+    parts = [p for p in re.split(r"[^A-Za-z0-9]+", topic) if p]
+    name = "".join(p[:1].upper() + p[1:] for p in parts) or "Table"
+    return name if name[0].isalpha() else "T" + name
+
+
+def table_schema(topic: str, columns: Sequence[str]) -> tuple[str, bytes]:
+    """(schema name, serialized FileDescriptorSet) of a table topic: one double per column."""
+    for c in columns:
+        if not _NAME.match(c):
+            raise ValueError(f"table {topic}: column name {c!r} is not a valid identifier")
+    if len(set(columns)) != len(columns):
+        raise ValueError(f"table {topic}: duplicate column names in {list(columns)}")
+    msg_name = _message_name(topic)
+    fdp = descriptor_pb2.FileDescriptorProto(
+        name=f"{TABLE_PACKAGE}/{msg_name}.proto", package=TABLE_PACKAGE, syntax="proto3"
+    )
+    msg = fdp.message_type.add(name=msg_name)
+    for number, name in enumerate(columns, start=1):
+        msg.field.add(
+            name=name,
+            number=number,
+            type=descriptor_pb2.FieldDescriptorProto.TYPE_DOUBLE,
+            label=descriptor_pb2.FieldDescriptorProto.LABEL_OPTIONAL,
+        )
+    fds = descriptor_pb2.FileDescriptorSet(file=[fdp])
+    return f"{TABLE_PACKAGE}.{msg_name}", fds.SerializeToString()
+
+
+def varint(n: int) -> bytes:
+    out = bytearray()
+    while True:
+        b = n & 0x7F
+        n >>= 7
+        if n:
+            out.append(b | 0x80)
+        else:
+            out.append(b)
+            return bytes(out)
+
+
+def _fixed_layout(n_fields: int) -> np.dtype:
+    """Packed record dtype: MCAP message header + (tag, double) for fields 1..n_fields."""
+    fields = list(MSG_HEAD)
+    for j in range(1, n_fields + 1):
+        tag = varint((j << 3) | 1)
+        fields += [(f"tag{j}", f"S{len(tag)}"), (f"v{j}", "<f8")]
+    return np.dtype(fields)
+
+
+def fixed_records(
+    channel: int, t_ns: np.ndarray, values: np.ndarray, seq0: int
+) -> tuple[np.ndarray, int]:
+    """Serialized message records (a structured array) for rows of ``values`` (N, k)."""
+    n, k = values.shape
+    dt = _fixed_layout(k)
+    rec = np.empty(n, dtype=dt)
+    rec["op"] = OP_MESSAGE
+    rec["length"] = dt.itemsize - 9
+    rec["channel"] = channel
+    rec["sequence"] = (seq0 + np.arange(n)) & 0xFFFFFFFF
+    rec["log_time"] = t_ns
+    rec["publish_time"] = t_ns
+    for j in range(1, k + 1):
+        rec[f"tag{j}"] = varint((j << 3) | 1)
+        rec[f"v{j}"] = values[:, j - 1]
+    return rec, dt.itemsize
+
+
+def message_class(schema_name: str, data: bytes):
+    fds = descriptor_pb2.FileDescriptorSet.FromString(data)
+    pool = descriptor_pool.DescriptorPool()
+    for fdp in fds.file:
+        pool.Add(fdp)
+    return message_factory.GetMessageClass(pool.FindMessageTypeByName(schema_name))
+
+
+def double_fields(schema_name: str, data: bytes) -> list[tuple[int, str]] | None:
+    """(number, name) of every field if the message has only double fields, else None."""
+    fds = descriptor_pb2.FileDescriptorSet.FromString(data)
+    short = schema_name.rsplit(".", 1)[-1]
+    package = schema_name.rsplit(".", 1)[0] if "." in schema_name else ""
+    for fdp in fds.file:
+        if fdp.package != package:
+            continue
+        for m in fdp.message_type:
+            if m.name == short:
+                if all(f.type == descriptor_pb2.FieldDescriptorProto.TYPE_DOUBLE for f in m.field):
+                    return sorted((f.number, f.name) for f in m.field)
+                return None
+    return None
+
+
+@dataclass
+class RawMessages:
+    """One channel's messages: log times and payloads (fixed (N, w) uint8 or a list)."""
+
+    t_ns: np.ndarray
+    fixed: np.ndarray | None
+    payloads: list[bytes] | None
+
+    def __len__(self) -> int:
+        return len(self.t_ns)
+
+
+def decode_doubles(schema: Schema, raw: RawMessages) -> dict[str, np.ndarray]:
+    """Columns of an all-double message type; numpy on the fixed layout, else protobuf."""
+    fields = double_fields(schema.name, schema.data) or []
+    n = len(raw)
+    if raw.fixed is not None and n:
+        expected = b"".join(varint((num << 3) | 1) + b"\0" * 8 for num, _ in fields)
+        width = raw.fixed.shape[1]
+        if width == len(expected):
+            dtype = []
+            for num, name in fields:
+                dtype += [(f"tag{num}", f"S{len(varint((num << 3) | 1))}"), (name, "<f8")]
+            rec = raw.fixed.reshape(-1).view(np.dtype(dtype))
+            if all((rec[f"tag{num}"] == varint((num << 3) | 1)).all() for num, _ in fields):
+                return {name: rec[name].astype(float) for _, name in fields}
+    cls = message_class(schema.name, schema.data)
+    payloads = raw.payloads if raw.payloads is not None else [bytes(r) for r in raw.fixed]
+    cols = {name: np.empty(n) for _, name in fields}
+    for k, p in enumerate(payloads):
+        msg = cls.FromString(p)
+        for _, name in fields:
+            cols[name][k] = getattr(msg, name)
+    return cols
+
+
+def decode_transforms(schema: Schema, raw: RawMessages, first_only: bool = False) -> Transforms:
+    cls = message_class(schema.name, schema.data)
+    payloads = raw.payloads if raw.payloads is not None else [bytes(r) for r in raw.fixed]
+    if first_only:
+        payloads = payloads[:1]
+    n = len(payloads)
+    q = np.empty((n, 4))
+    tr = np.empty((n, 3))
+    parent = child = ""
+    for k, p in enumerate(payloads):
+        m = cls.FromString(p)
+        q[k] = (m.rotation.w, m.rotation.x, m.rotation.y, m.rotation.z)
+        tr[k] = (m.translation.x, m.translation.y, m.translation.z)
+        parent, child = m.parent_frame_id, m.child_frame_id
+    return Transforms(raw.t_ns[:n].view(NS), q, tr, parent, child)

@@ -1,0 +1,375 @@
+"""Read a flight MCAP file into numpy arrays (only the chunks of the wanted topics and range).
+
+Files from other writers are read too, through a slower per-message path; a truncated file
+keeps the messages before the cut when asked to.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import struct
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from mcap.data_stream import ReadDataStream
+from mcap.records import Attachment as McapAttachment
+from mcap.records import AttachmentIndex, Channel, ChunkIndex, Metadata, MetadataIndex, Schema
+
+from estimator.astro.timescale import NS, parse_iso
+from estimator.spacecraft import Spacecraft
+from replay.mcapfile.codec import (
+    FRAME_TRANSFORM,
+    VECTOR3,
+    RawMessages,
+    decode_doubles,
+    decode_transforms,
+    double_fields,
+)
+from replay.mcapfile.flight import (
+    AttachmentData,
+    Flight,
+    McapFileError,
+    OrbitSamples,
+    Table,
+    Vectors,
+)
+from replay.mcapfile.records import (
+    HDR,
+    MAGIC,
+    OP_ATTACHMENT,
+    OP_ATTACHMENT_INDEX,
+    OP_CHANNEL,
+    OP_CHUNK,
+    OP_CHUNK_INDEX,
+    OP_DATA_END,
+    OP_FOOTER,
+    OP_MESSAGE,
+    OP_METADATA,
+    OP_METADATA_INDEX,
+    OP_SCHEMA,
+    decompress_chunk,
+    parse_records,
+    partial_chunk,
+    split_messages,
+)
+
+_UNINDEXED = "no chunk index in the summary"
+
+
+def kind_of(schema: Schema, raw: RawMessages) -> tuple[str, tuple[str, ...] | None]:
+    if schema.name == VECTOR3:
+        return "vectors", ("x", "y", "z")
+    if schema.name == FRAME_TRANSFORM:
+        if len(raw):
+            msg = decode_transforms(schema, raw, first_only=True)
+            return "transforms", (msg.parent, msg.child)
+        return "transforms", ("", "")
+    fields = double_fields(schema.name, schema.data)
+    if fields is not None:
+        return "table", tuple(name for _, name in fields)
+    return "other", None
+
+
+class Source:
+    """Low-level access to one MCAP file: summary, chunk selection, raw message payloads."""
+
+    def __init__(self, path: Path, recover: bool = False) -> None:
+        self.path = path
+        self.recover = recover
+        self.schemas: dict[int, Schema] = {}
+        self.channels: dict[int, Channel] = {}
+        self.chunk_indexes: list[ChunkIndex] = []
+        self.attachment_indexes: list[AttachmentIndex] = []
+        self.metadata_indexes: list[MetadataIndex] = []
+        self.truncated: str | None = None
+        self._scan: dict[str, Any] | None = None
+        try:
+            self._data = path.read_bytes() if recover else None
+            with open(path, "rb") as f:
+                self._size = os.fstat(f.fileno()).st_size
+                if self._size < 8 or f.read(8) != MAGIC:
+                    raise McapFileError(f"{path}: not an MCAP file (bad magic bytes)")
+                problem = self._read_summary(f)
+        except FileNotFoundError as exc:
+            raise McapFileError(f"{path}: no such file") from exc
+        if problem == _UNINDEXED:
+            self._scan_file()  # a complete file without chunk indexes: read it in order
+        elif problem is not None:
+            if not recover:
+                raise McapFileError(
+                    f"{path}: truncated or corrupt MCAP file ({problem}); "
+                    "use --recover (recover=True) to keep the messages before the cut"
+                )
+            self.truncated = problem
+            self._scan_file()
+
+    # summary -----------------------------------------------------------------------
+    def _read_summary(self, f) -> str | None:
+        if self._size < 8 + 9 + 20 + 8:
+            return "file too short"
+        f.seek(self._size - 8 - 29)
+        tail = f.read(37)
+        if tail[-8:] != MAGIC:
+            return "no closing magic bytes: the file was cut or not finished"
+        op, length, summary_start, _, _ = struct.unpack("<BQQQI", tail[:29])
+        if op != OP_FOOTER or length != 20:
+            return "no footer record"
+        if summary_start == 0:
+            return "no summary section"
+        f.seek(summary_start)
+        summary = f.read(self._size - 37 - summary_start)
+        mv = memoryview(summary)
+        for op, start, length in parse_records(mv):
+            stream = ReadDataStream(io.BytesIO(mv[start : start + length]))
+            if op == OP_SCHEMA:
+                s = Schema.read(stream)
+                self.schemas[s.id] = s
+            elif op == OP_CHANNEL:
+                c = Channel.read(stream)
+                self.channels[c.id] = c
+            elif op == OP_CHUNK_INDEX:
+                self.chunk_indexes.append(ChunkIndex.read(stream))
+            elif op == OP_ATTACHMENT_INDEX:
+                self.attachment_indexes.append(AttachmentIndex.read(stream))
+            elif op == OP_METADATA_INDEX:
+                self.metadata_indexes.append(MetadataIndex.read(stream))
+        if self.channels and not self.chunk_indexes:
+            return _UNINDEXED
+        return None
+
+    # scanning (truncated files) ----------------------------------------------------
+    def _scan_file(self) -> None:
+        """Walk the records from the start, keeping complete ones and the readable part of a
+        chunk that was cut."""
+        if self._data is None:
+            self._data = self.path.read_bytes()
+        mv = memoryview(self._data)
+        chunks: list[bytes] = []
+        loose = bytearray()  # message records outside chunks (unchunked files)
+        metadata: dict[str, dict[str, str]] = {}
+        attachments: list[AttachmentData] = []
+        pos = 8
+        for op, start, length in parse_records(mv, 8):
+            pos = start + length
+            body = mv[start : start + length]
+            stream = ReadDataStream(io.BytesIO(body))
+            if op == OP_SCHEMA:
+                s = Schema.read(stream)
+                self.schemas[s.id] = s
+            elif op == OP_CHANNEL:
+                c = Channel.read(stream)
+                self.channels[c.id] = c
+            elif op == OP_CHUNK:
+                chunks.append(decompress_chunk(bytes(body), self.path))
+                self._register_inline(chunks[-1])
+            elif op == OP_MESSAGE:
+                loose += mv[start - 9 : start + length]
+            elif op == OP_METADATA:
+                m = Metadata.read(stream)
+                metadata[m.name] = dict(m.metadata)
+            elif op == OP_ATTACHMENT:
+                a = McapAttachment.read(stream)
+                attachments.append(AttachmentData(a.name, a.media_type, a.log_time, a.data))
+            elif op == OP_DATA_END:
+                break
+        lost_bytes = len(self._data) - pos
+        partial = b""
+        if lost_bytes > 9:
+            op, _ = HDR.unpack_from(mv, pos)
+            if op == OP_CHUNK:
+                partial = partial_chunk(bytes(mv[pos + 9 :]))
+        if partial:
+            self._register_inline(partial)
+            # keep only complete message records of the cut chunk
+            end = 0
+            for _, start, length in parse_records(memoryview(partial)):
+                end = start + length
+            chunks.append(partial[:end])
+        if loose:
+            chunks.append(bytes(loose))
+        self._scan = {"chunks": chunks, "metadata": metadata, "attachments": attachments}
+
+    def _register_inline(self, data: bytes) -> None:
+        """Schemas and channels written inside a chunk (other writers do that)."""
+        if len(data) < 9 or data[0] == OP_MESSAGE:
+            return
+        mv = memoryview(data)
+        for op, start, length in parse_records(mv):
+            if op in (OP_SCHEMA, OP_CHANNEL):
+                stream = ReadDataStream(io.BytesIO(mv[start : start + length]))
+                if op == OP_SCHEMA:
+                    schema = Schema.read(stream)
+                    self.schemas[schema.id] = schema
+                else:
+                    channel = Channel.read(stream)
+                    self.channels[channel.id] = channel
+
+    # messages ----------------------------------------------------------------------
+    def topic_ids(self, topics: Iterable[str] | None) -> dict[str, int]:
+        ids = {c.topic: cid for cid, c in self.channels.items()}
+        if topics is None:
+            return ids
+        return {t: ids[t] for t in topics if t in ids}
+
+    def channel_messages(
+        self, channel_ids: Iterable[int], start: int | None, end: int | None
+    ) -> dict[int, RawMessages]:
+        wanted = set(channel_ids)
+        parts: dict[int, list] = {cid: [] for cid in wanted}
+        if self._scan is not None:
+            datas: Iterable[bytes] = self._scan["chunks"]
+        else:
+            datas = self._selected_chunks(wanted, start, end)
+        for data in datas:
+            for cid, item in split_messages(data, wanted).items():
+                parts[cid].append(item)
+        out = {}
+        for cid, items in parts.items():
+            out[cid] = _merge(items, start, end)
+        return out
+
+    def _selected_chunks(self, wanted: set[int], start: int | None, end: int | None):
+        chosen = [
+            ci
+            for ci in self.chunk_indexes
+            if (not ci.message_index_offsets or wanted & set(ci.message_index_offsets))
+            and (start is None or ci.message_end_time >= start)
+            and (end is None or ci.message_start_time <= end)
+        ]
+        chosen.sort(key=lambda ci: ci.chunk_start_offset)
+        with open(self.path, "rb") as f:
+            for ci in chosen:
+                f.seek(ci.chunk_start_offset)
+                record = f.read(ci.chunk_length)
+                if len(record) < ci.chunk_length:
+                    raise McapFileError(f"{self.path}: chunk at byte {ci.chunk_start_offset} cut")
+                yield decompress_chunk(record[9:], self.path)
+
+    def metadata(self) -> dict[str, dict[str, str]]:
+        if self._scan is not None:
+            return self._scan["metadata"]
+        out = {}
+        with open(self.path, "rb") as f:
+            for mi in self.metadata_indexes:
+                f.seek(mi.offset + 9)
+                m = Metadata.read(ReadDataStream(io.BytesIO(f.read(mi.length - 9))))
+                out[m.name] = dict(m.metadata)
+        return out
+
+    def attachments(self) -> list[AttachmentData]:
+        if self._scan is not None:
+            return self._scan["attachments"]
+        out = []
+        with open(self.path, "rb") as f:
+            for ai in self.attachment_indexes:
+                f.seek(ai.offset + 9)
+                a = McapAttachment.read(ReadDataStream(io.BytesIO(f.read(ai.length - 9))))
+                out.append(AttachmentData(a.name, a.media_type, a.log_time, a.data))
+        return out
+
+
+def _merge(items: list, start: int | None, end: int | None) -> RawMessages:
+    if not items:
+        return RawMessages(np.empty(0, np.int64), np.empty((0, 0), np.uint8), None)
+    times = np.concatenate([np.concatenate(i[0]) for i in items])
+    fixed_all = all(i[1] is not None for i in items)
+    widths = {i[1][0].shape[1] for i in items if i[1] is not None}
+    if fixed_all and len(widths) == 1:
+        fixed = np.concatenate([np.concatenate(i[1]) for i in items])
+        payloads = None
+    else:
+        fixed = None
+        payloads = []
+        for i in items:
+            if i[1] is not None:
+                payloads += [bytes(row) for block in i[1] for row in block]
+            else:
+                payloads += i[2]
+    order = np.argsort(times, kind="stable")
+    if np.any(order != np.arange(len(order))):
+        times = times[order]
+        fixed = fixed[order] if fixed is not None else None
+        payloads = [payloads[k] for k in order] if payloads is not None else None
+    keep = np.ones(len(times), bool)
+    if start is not None:
+        keep &= times >= start
+    if end is not None:
+        keep &= times <= end
+    if not keep.all():
+        times = times[keep]
+        fixed = fixed[keep] if fixed is not None else None
+        payloads = [p for p, k in zip(payloads, keep, strict=True) if k] if payloads else payloads
+    return RawMessages(times, fixed, payloads)
+
+
+def _time_ns(t) -> int | None:
+    if t is None:
+        return None
+    if isinstance(t, str):
+        return int(parse_iso(t).astype("int64"))
+    return int(np.datetime64(t, "ns").astype("int64"))
+
+
+def read_flight(
+    path: str | os.PathLike,
+    topics: Iterable[str] | None = None,
+    start=None,
+    end=None,
+    recover: bool = False,
+    parse_spacecraft: Callable[[str, str], Spacecraft] | None = None,
+) -> Flight:
+    """Load a flight MCAP file into numpy arrays.
+
+    ``topics`` limits the topics read (``None``: all); ``start``/``end`` (``datetime64`` or
+    ISO strings, inclusive) limit the time range. Only the chunks that hold the wanted topics
+    and overlap the range are read and decompressed. A truncated file raises
+    :class:`McapFileError` naming it, unless ``recover``: then the messages before the cut
+    are kept, ``Flight.recovered`` holds their number and ``Flight.warnings`` says so.
+    ``parse_spacecraft(text, source)`` turns the ``spacecraft.toml`` text kept in the metadata
+    into ``Flight.spacecraft`` (``replay.formats.spacecraft_toml.spacecraft_from_toml``).
+    """
+    path = Path(path)
+    src = Source(path, recover=recover)
+    ids = src.topic_ids(topics)
+    raws = src.channel_messages(ids.values(), _time_ns(start), _time_ns(end))
+    flight = Flight(path=path, metadata=src.metadata(), attachments=src.attachments())
+    total = 0
+    for topic, cid in ids.items():
+        raw = raws[cid]
+        total += len(raw)
+        schema = src.schemas.get(src.channels[cid].schema_id)
+        if schema is None:
+            continue
+        t = raw.t_ns.view(NS)
+        if schema.name == VECTOR3:
+            cols = decode_doubles(schema, raw)
+            flight.vectors[topic] = Vectors(t, np.column_stack([cols["x"], cols["y"], cols["z"]]))
+        elif schema.name == FRAME_TRANSFORM:
+            flight.transforms[topic] = decode_transforms(schema, raw)
+        elif double_fields(schema.name, schema.data) is not None:
+            flight.tables[topic] = Table(t, decode_doubles(schema, raw))
+    flight.mag = flight.vectors.get("/mag")
+    flight.gyro = flight.vectors.get("/gyro")
+    orbit = flight.tables.get("/orbit")
+    if orbit is not None:
+        missing = {"x", "y", "z", "vx", "vy", "vz"} - set(orbit.columns)
+        if missing:
+            raise McapFileError(f"{path}: /orbit lacks the fields {', '.join(sorted(missing))}")
+        flight.orbit = OrbitSamples(
+            orbit.t, orbit.array(["x", "y", "z"]), orbit.array(["vx", "vy", "vz"])
+        )
+    sc = flight.metadata.get("spacecraft")
+    if sc is not None and "toml" in sc:
+        flight.spacecraft_toml = sc["toml"]
+        if parse_spacecraft is not None:
+            flight.spacecraft = parse_spacecraft(sc["toml"], f"{path}: spacecraft.toml (metadata)")
+    if src.truncated is not None:
+        flight.recovered = total
+        flight.warnings.append(
+            f"{path}: truncated MCAP file ({src.truncated}); recovered {total} messages "
+            "written before the cut"
+        )
+    return flight
