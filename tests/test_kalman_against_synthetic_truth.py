@@ -90,7 +90,7 @@ def test_residuals_and_bias_are_reported_in_nT(uncontrolled_runs):
 def test_bad_inputs_are_refused_with_the_field_named(uncontrolled_runs):
     case = uncontrolled_runs[0][0]
     g0, w0, p0, d0, cov0 = case.prior
-    with pytest.raises(ValueError, match=r"multiples of env\.dt"):
+    with pytest.raises(ValueError, match=r"multiple of env\.dt"):
         ekf_smoother(case.model, case.env, case.t + 1.0, case.h, *case.prior, case.noise)
     with pytest.raises(ValueError, match="h: expected shape"):
         ekf_smoother(case.model, case.env, case.t, case.h[:-1], *case.prior, case.noise)
