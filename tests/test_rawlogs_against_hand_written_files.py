@@ -1,4 +1,4 @@
-"""replay.formats.rawlogs against small hand-written files: every value and error checked by hand.
+"""replay.formats parsers against small hand-written files: every value and error checked by hand.
 
 References: the time stamps and nanoseconds are worked out by hand (or by astropy for GPS
 time), floats are compared with Python's own ``float`` of the same text, rotation matrices
