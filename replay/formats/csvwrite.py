@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import csv
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
+from replay.atomic import atomic_file
 from replay.formats.times import format_times
 
 
@@ -28,9 +31,11 @@ def write_csv(
     time_digits: int | None = None,
     extra: dict[str, list[str]] | None = None,
     value_format: str | None = None,
+    force: bool = False,
 ) -> Path:
     """A CSV ``time,<columns>`` with ISO ``...Z`` times and exactly round-tripping floats
-    (:func:`format_floats`), written to a temporary name and renamed."""
+    (:func:`format_floats`), written atomically (:func:`replay.atomic.atomic_file`, its rows
+    counted back before it is published; an existing ``path`` only with ``force``)."""
     path = Path(path)
     cols = [format_times(t, time_digits).tolist()]
     header = ["time"]
@@ -40,13 +45,20 @@ def write_csv(
     for name, values in columns.items():
         header.append(name)
         cols.append(format_floats(values, value_format))
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        with open(tmp, "w", newline="") as f:
-            f.write(",".join(header) + "\n")
-            f.writelines(",".join(row) + "\n" for row in zip(*cols, strict=True))
-        tmp.replace(path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    with atomic_file(path, force=force, text=True, verify=rows_check(len(cols[0]))) as out:
+        out.file.write(",".join(header) + "\n")
+        out.file.writelines(",".join(row) + "\n" for row in zip(*cols, strict=True))
     return path
+
+
+def rows_check(rows: int) -> Callable[[Path], None]:
+    """A check for :func:`replay.atomic.atomic_file`: the CSV has a header and ``rows`` rows
+    (counted by the ``csv`` reader, so quoted fields with line breaks count once)."""
+
+    def check(path: Path) -> None:
+        with open(path, newline="", encoding="utf-8") as f:
+            found = sum(1 for _ in csv.reader(f)) - 1
+        if found != rows:
+            raise ValueError(f"{path}: {found} rows read back, {rows} written")
+
+    return check

@@ -1,4 +1,4 @@
-"""Write a flight MCAP file: vectorized, zstd chunks, temporary name renamed on success.
+"""Write a flight MCAP file: vectorized, zstd chunks, published atomically (replay.atomic).
 
 Layout (docs/ARCHITECTURE.md, "MCAP layout"): every message is one sample, its MCAP log time
 is the sample time (ns since the UNIX epoch, UTC). Three kinds of topics:
@@ -16,10 +16,12 @@ the file.
 
 from __future__ import annotations
 
+import contextlib
 import io
 import itertools
 import os
 import struct
+import sys
 import zlib
 from collections.abc import Iterable, Sequence
 from pathlib import Path
@@ -27,6 +29,7 @@ from pathlib import Path
 import numpy as np
 import zstandard
 from mcap.data_stream import RecordBuilder
+from mcap.reader import make_reader
 from mcap.records import (
     AttachmentIndex,
     Channel,
@@ -43,6 +46,7 @@ from mcap.records import (
 
 from estimator.astro.timescale import NS
 from replay import __version__
+from replay.atomic import OutputError, OutputExistsError, atomic_file
 from replay.mcapfile.codec import (
     FRAME_TRANSFORM_SCHEMA,
     VECTOR3_SCHEMA,
@@ -96,20 +100,25 @@ class _ChannelState:
 
 
 class FlightWriter:
-    """Write a flight MCAP file: temporary name in the same directory, renamed on success.
+    """Write a flight MCAP file through :func:`replay.atomic.atomic_file`: an exclusive
+    temporary in the same directory, re-opened with the official MCAP reader and its summary
+    checked against what was written, then published (no-clobber unless ``force``).
 
-    Use as a context manager; an exception inside the block deletes the temporary file and
-    leaves no output. ``path`` must not exist unless ``force``. Times are ``datetime64[ns]``
-    (or int64 ns since the UNIX epoch) and must not decrease within a topic.
+    Use as a context manager; an exception (or a signal) inside the block deletes the
+    temporary and leaves any previous ``path`` as it was. ``path`` must not exist unless
+    ``force`` (:class:`replay.atomic.OutputExistsError`). Times are ``datetime64[ns]`` (or
+    int64 ns since the UNIX epoch) and must not decrease within a topic.
     """
 
     def __init__(self, path: str | os.PathLike, force: bool = False) -> None:
         self.path = Path(path)
-        if self.path.exists() and not force:
-            raise FileExistsError(f"{self.path} exists (use --force to overwrite)")
+        self.force = force
+        if os.path.lexists(self.path) and not force:
+            raise OutputExistsError(f"{self.path} exists (use --force to overwrite)")
         if not self.path.parent.is_dir():
-            raise FileNotFoundError(f"{self.path.parent}: output directory does not exist")
-        self._tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp")
+            raise OutputError(f"{self.path.parent}: output directory does not exist")
+        self._output = contextlib.ExitStack()
+        self._size = 0  # bytes written when the file is complete
         self._f: io.BufferedWriter | None = None
         self._schemas: dict[tuple[str, bytes], Schema] = {}
         self._channels: dict[str, _ChannelState] = {}
@@ -124,22 +133,46 @@ class FlightWriter:
 
     # context manager ---------------------------------------------------------------
     def __enter__(self) -> FlightWriter:
-        self._f = open(self._tmp, "wb")  # closed in __exit__
-        self._f.write(MAGIC)
-        self._write_record(Header(profile="", library=LIBRARY))
+        out = self._output.enter_context(
+            atomic_file(self.path, force=self.force, verify=self._verify)
+        )
+        try:
+            self._f = out.file
+            self._f.write(MAGIC)
+            self._write_record(Header(profile="", library=LIBRARY))
+        except BaseException:
+            self._output.__exit__(*sys.exc_info())
+            raise
         return self
 
-    def __exit__(self, exc_type, exc, tb) -> None:
+    def __exit__(self, exc_type, exc, tb) -> bool:
+        if exc_type is None:
+            try:
+                self._finish()
+            except BaseException as error:
+                self._output.__exit__(type(error), error, error.__traceback__)
+                raise
+        return bool(self._output.__exit__(exc_type, exc, tb))
+
+    def _verify(self, temp: Path) -> None:
+        """The written file re-opened with the official reader: its summary must list the
+        messages, chunks and attachments written, and the file end where the writer ended."""
         assert self._f is not None
         try:
-            if exc_type is None:
-                self._finish()
-        finally:
-            self._f.close()
-            if exc_type is None:
-                os.replace(self._tmp, self.path)
-            else:
-                self._tmp.unlink(missing_ok=True)
+            with open(temp, "rb") as f:
+                summary = make_reader(f).get_summary()
+        except Exception as exc:  # the official reader's errors on a broken file vary
+            raise McapFileError(f"{temp}: cannot be read back ({exc})") from exc
+        if summary is None or summary.statistics is None:
+            raise McapFileError(f"{temp}: no summary section")
+        stats = summary.statistics
+        found = (stats.message_count, len(summary.chunk_indexes), stats.attachment_count)
+        wrote = (self._message_count, len(self._chunk_indexes), len(self._attachment_indexes))
+        if found != wrote or temp.stat().st_size != self._size:
+            raise McapFileError(
+                f"{temp}: summary lists (messages, chunks, attachments) {found}, "
+                f"{temp.stat().st_size} bytes; written {wrote}, {self._size} bytes"
+            )
 
     # records -----------------------------------------------------------------------
     def _write_record(self, record) -> tuple[int, int]:
@@ -466,6 +499,7 @@ class FlightWriter:
             )
         )
         self._f.write(MAGIC)
+        self._size = self._f.tell()
 
 
 def write_flight(
