@@ -224,3 +224,25 @@ Quiet = Annotated[bool, typer.Option("-q", "--quiet", help="Errors and warnings 
 Verbose = Annotated[
     bool, typer.Option("-v", "--verbose", help="More detail; tracebacks of internal errors.")
 ]
+
+
+def announce_compilation(packages: tuple[str, ...] = ("estimator", "simulator")) -> None:
+    """Say ``compiling numerical kernels (first run only) ...`` on stderr when a numba kernel of
+    the loaded ``packages`` modules is not in numba's on-disk cache yet (the first run after an
+    install or an edit of the kernel's source)."""
+    if quiet() or "numba" not in sys.modules:
+        return
+    from numba.core.registry import CPUDispatcher
+
+    for name, module in list(sys.modules.items()):
+        if name.split(".", 1)[0] not in packages:
+            continue
+        for obj in list(vars(module).values()):
+            cache = getattr(obj, "_cache", None) if isinstance(obj, CPUDispatcher) else None
+            try:
+                missing = cache is not None and not cache._cache_file._load_index()
+            except Exception:  # numba internals moved: say nothing rather than fail
+                missing = False
+            if missing:
+                err().print("compiling numerical kernels (first run only) ...", markup=False)
+                return

@@ -8,29 +8,22 @@ summary as the metadata record ``estimate_summary``.
 from __future__ import annotations
 
 import json
+import math
+from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
 import typer
-from rich.console import Console
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-from rich.table import Table
 
-from estimator.astro.timescale import parse_iso
-from estimator.estimation.pipeline import (
-    EPS_FACTOR,
-    FREE_AXIS_FACTOR,
-    METHODS,
-    MODELS,
-    Options,
-    Reconstruction,
-    reconstruct,
-)
-from estimator.estimation.pseudo import DataGapError
-from replay.formats.spacecraft_toml import spacecraft_from_toml
-from replay.mcapfile.flight import McapFileError
-from replay.mcapfile.reader import read_flight
-from replay.mcapfile.writer import FlightWriter
+from estimator.estimation.choices import EPS_FACTOR, FREE_AXIS_FACTOR, METHODS, MODELS
+from replay import console
+from replay.console import UserError
+
+if TYPE_CHECKING:  # the numerics load when the command runs, not for --help
+    import numpy as np
+    from rich.table import Table
+
+    from estimator.estimation.pipeline import Options, Reconstruction
 
 SUMMARY_NAME = "estimate_summary"
 _STATE = "qw qx qy qz wx wy wz k1 k2 k3 d1 d2 d3".split()
@@ -48,6 +41,8 @@ def _columns(names: list[str], values: np.ndarray) -> dict[str, np.ndarray]:
 
 def _state_columns(state) -> dict[str, np.ndarray]:
     """The state table; q1..q3, sig_q1..3 appended when the model is the gyrostat (2)."""
+    import numpy as np
+
     values = np.hstack([state.q, state.omega, state.k, state.bias, state.std])
     columns = _columns(_STATE + _SIGMA, values)
     if state.gyrostat is not None:
@@ -62,6 +57,11 @@ def summary_metadata(summary: dict[str, object]) -> dict[str, str]:
 
 def write_estimate(source: Path, output: Path, rec: Reconstruction, force: bool = False) -> None:
     """Copy ``source`` (minus earlier /estimate/* results) and add the /estimate/* topics."""
+    import numpy as np
+
+    from replay.mcapfile.reader import read_flight
+    from replay.mcapfile.writer import FlightWriter
+
     old = read_flight(source)
     topics = {*old.tables, *old.vectors, *old.transforms}
     previous = sorted(t for t in topics if t.startswith("/estimate/"))
@@ -87,19 +87,129 @@ def write_estimate(source: Path, output: Path, rec: Reconstruction, force: bool 
         w.add_metadata(SUMMARY_NAME, summary_metadata(rec.summary))
 
 
-def _summary_table(rec: Reconstruction) -> Table:
-    table = Table(title=f"estimate: {rec.summary['method']}, model {rec.model.kind}")
+@dataclass(frozen=True)
+class Field:
+    """How a summary entry is shown: its label and unit in the table, its ``--json`` key (with
+    the unit as a suffix), and its shape: ``value``, ``range`` ([min, max] over the grid: JSON
+    ``<key>_min``, ``<key>_max``) or ``axes`` (one value per body axis 1, 2, 3: a JSON list)."""
+
+    label: str
+    unit: str
+    key: str
+    shape: str = "value"
+
+
+#: The summary entries of ``estimate_summary`` (docs/cli.md lists the JSON keys); an entry not
+#: listed is shown under its own name.
+SUMMARY_FIELDS: dict[str, Field] = {
+    "method": Field("method", "", "method"),
+    "model": Field("motion model", "", "model"),
+    "verdict": Field("verdict", "", "verdict"),
+    "start": Field("grid start (UTC)", "", "start_utc"),
+    "end": Field("grid end (UTC)", "", "end_utc"),
+    "step_s": Field("grid step", "s", "step_s"),
+    "grid_points": Field("grid points", "", "grid_points"),
+    "sigma_nT": Field("residual σ", "nT", "residual_sigma_nT"),
+    "pseudo_rms_nT": Field(
+        "pseudo-measurement fit RMS, axes 1, 2, 3", "nT", "pseudo_rms_nT", "axes"
+    ),
+    "pseudo_harmonics": Field("harmonics per axis", "", "pseudo_harmonics", "axes"),
+    "pseudo_trend_degree": Field("trend degree per axis", "", "pseudo_trend_degree", "axes"),
+    "pseudo_samples_used": Field("magnetometer samples used", "", "samples_used"),
+    "pseudo_samples_rejected": Field("magnetometer samples rejected", "", "samples_rejected"),
+    "std_attitude_deg": Field("attitude σ, min – max", "°", "attitude_sigma_deg", "range"),
+    "std_omega": Field("ω σ, min – max", "rad/s", "omega_sigma_rad_s", "range"),
+    "std_k": Field("parameter σ (p or ε), min – max", "", "params_sigma", "range"),
+    "std_bias_nT": Field("magnetometer bias σ, min – max", "nT", "bias_sigma_nT", "range"),
+    "std_gyrostat_q": Field("gyrostat q σ, min – max", "1/s", "gyrostat_q_sigma_1_s", "range"),
+    "gyrostat_q_final": Field("gyrostat q at the end", "1/s", "gyrostat_q_final_1_s", "axes"),
+    "free_axis_rotation_deg": Field("free-axis rotation found", "°", "free_axis_rotation_deg"),
+    "noise_sigma_meas_nT": Field("σ1 of K_n", "nT", "noise_sigma_meas_nT"),
+    "nis_mean": Field("NIS mean (expected 3)", "", "nis_mean"),
+    "nis_p95": Field("NIS 95th percentile", "", "nis_p95"),
+    "outliers_rejected": Field("pseudo-measurements rejected by the gate", "", "outliers_rejected"),
+}
+
+
+#: unit suffixes of summary keys → the unit shown in the table
+_UNITS = {"_deg": "°", "_nT": "nT", "_rad_s": "rad/s", "_m_s2": "m/s²", "_s": "s"}
+
+
+def _field(key: str) -> Field:
+    if key in SUMMARY_FIELDS:
+        return SUMMARY_FIELDS[key]
+    for suffix, unit in _UNITS.items():
+        if key.endswith(suffix):
+            return Field(key.removesuffix(suffix).replace("_", " "), unit, key)
+    return Field(key.replace("_", " "), "", key)
+
+
+def summary_json(summary: dict[str, Any]) -> dict[str, Any]:
+    """The summary with the ``--json`` keys of :data:`SUMMARY_FIELDS` (units in the keys)."""
+    out: dict[str, Any] = {}
+    for key, value in summary.items():
+        f = _field(key)
+        if f.shape == "range" and isinstance(value, list) and len(value) == 2:
+            out[f"{f.key}_min"], out[f"{f.key}_max"] = value
+        else:
+            out[f.key] = value
+    return out
+
+
+def _text(value: Any) -> str:
+    if hasattr(value, "item") and getattr(value, "ndim", None) == 0:  # a numpy scalar
+        value = value.item()
+    if isinstance(value, list | tuple) and any(isinstance(v, dict) for v in value):
+        return f"{len(value)} entries (see --json)"
+    if isinstance(value, list | tuple):
+        return ", ".join(_text(v) for v in value)
+    if isinstance(value, dict):
+        return ", ".join(f"{k} {_text(v)}" for k, v in value.items())
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return str(value)
+
+
+def summary_table(summary: dict[str, Any], title: str) -> Table:
+    """The summary as a table of readable labels, values and units."""
+    from rich.table import Table
+
+    table = Table(title=title)
     table.add_column("quantity")
     table.add_column("value", overflow="fold")
-    for key, value in rec.summary.items():
-        if isinstance(value, float):
-            text = f"{value:.6g}"
-        elif isinstance(value, list):
-            text = ", ".join(f"{v:.4g}" if isinstance(v, float) else str(v) for v in value)
+    table.add_column("unit")
+    for key, value in summary.items():
+        f = _field(key)
+        if f.shape == "range" and isinstance(value, list) and len(value) == 2:
+            text = f"{_text(value[0])} – {_text(value[1])}"
         else:
-            text = str(value)
-        table.add_row(key, text)
+            text = _text(value)
+        table.add_row(f.label, text, f.unit)
     return table
+
+
+def check_window(options: Options, t: np.ndarray) -> None:
+    """``--start``/``--end`` must overlap the magnetometer data ``t``; else a
+    :class:`UserError` that gives the data's span."""
+    from estimator.astro.timescale import format_iso
+
+    first, last = t[0], t[-1]
+    span = f"the data span {format_iso(first, 'ms')} .. {format_iso(last, 'ms')}"
+    start, end = options.start, options.end
+    if start is not None and end is not None and start >= end:
+        raise UserError(
+            f"not before --end {format_iso(end, 'ms')}", option="--start", value=_iso(start)
+        )
+    if start is not None and start >= last:
+        raise UserError(f"after the end of the data ({span})", option="--start", value=_iso(start))
+    if end is not None and end <= first:
+        raise UserError(f"before the start of the data ({span})", option="--end", value=_iso(end))
+
+
+def _iso(t: np.datetime64) -> str:
+    from estimator.astro.timescale import format_iso
+
+    return str(format_iso(t, "ms"))
 
 
 def run_estimate(
@@ -109,13 +219,24 @@ def run_estimate(
     force: bool = False,
     progress: bool = False,
 ) -> Reconstruction:
-    """Read, reconstruct and write; raises ValueError (bad input) or FileExistsError."""
+    """Read, reconstruct and write; raises ValueError (bad input), :class:`UserError` (a
+    ``--start``/``--end`` outside the data) or FileExistsError."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from estimator.environment.orbit import EphemerisOrbit
+    from estimator.estimation.pipeline import reconstruct
+    from replay.formats.spacecraft_toml import spacecraft_from_toml
+    from replay.mcapfile.reader import read_flight
+
+    flight_path, output = Path(flight_path), Path(output)
     if output.exists() and not force:
         raise FileExistsError(f"{output} exists (use --force to overwrite)")
+    console.announce_compilation()
     with Progress(
         TextColumn("{task.description}"),
         BarColumn(),
         TimeElapsedColumn(),
+        console=console.err(),
         disable=not progress,
         transient=True,
     ) as bar:
@@ -128,7 +249,7 @@ def run_estimate(
                 f"{flight_path}: needs /mag, /orbit and the spacecraft metadata "
                 "(a file written by `replay convert`)"
             )
-        from estimator.environment.orbit import EphemerisOrbit
+        check_window(options, flight.mag.t)
 
         orbit = EphemerisOrbit(flight.orbit.t, flight.orbit.r, flight.orbit.v)
 
@@ -151,12 +272,13 @@ _MODEL = typer.Option(
 )
 
 
-_FLIGHT = typer.Argument(..., help="Flight MCAP written by `replay convert`.")
+_FLIGHT = typer.Argument(
+    ..., help="Flight MCAP written by `replay convert`.", metavar="FLIGHT", show_default=False
+)
 _OUTPUT = typer.Option(..., "-o", "--output", help="Estimate MCAP to write.")
 _START = typer.Option(None, "--start", help="ISO-8601 start (default: the data's).")
 _END = typer.Option(None, "--end", help="ISO-8601 end (default: the data's).")
 _STEP = typer.Option(60.0, "--step", help="Pseudo-measurement step T/N, s.")
-_FORCE = typer.Option(False, "--force", help="Overwrite an existing output file.")
 _SIGMA_MEAS = typer.Option(None, "--sigma-meas", help="K_n = σ1² I, nT (default: the paper's).")
 _EPS = typer.Option(
     EPS_FACTOR, "--eps-factor", help="× the paper's ε variance of L_n (models (4), (5), generic)."
@@ -174,35 +296,68 @@ def estimate(
     start: str | None = _START,
     end: str | None = _END,
     step: float = _STEP,
-    force: bool = _FORCE,
+    force: console.Force = False,
     sigma_meas: float | None = _SIGMA_MEAS,
     eps_factor: float = _EPS,
     free_axis_factor: float = _FREE,
+    json_output: console.Json = False,
 ) -> None:
     """Reconstruct the attitude motion (pseudo-measurements (6), least squares (7), Kalman
     filter (12) and smoother (13)) and the microacceleration (1); write the /estimate/* topics."""
-    console = Console(stderr=True)
+    console.set_json(json_output)
+    if method not in METHODS:
+        raise UserError(f"expected one of {', '.join(METHODS)}", option="--method", value=method)
+    if model not in MODELS:
+        raise UserError(f"expected one of {', '.join(MODELS)}", option="--model", value=model)
+    _positive("--step", step, "a positive number of seconds")
+    _positive("--sigma-meas", sigma_meas, "a positive σ1 in nT")
+    _positive("--eps-factor", eps_factor, "a positive factor")
+    _positive("--free-axis-factor", free_axis_factor, "a positive factor")
+    from estimator.estimation.pipeline import Options
+    from estimator.estimation.pseudo import DataGapError
+    from replay.mcapfile.flight import McapFileError
+
     try:
-        if method not in METHODS:
-            raise typer.BadParameter(f"{method!r}: expected one of {', '.join(METHODS)}")
-        if model not in MODELS:
-            raise typer.BadParameter(f"{model!r}: expected one of {', '.join(MODELS)}")
         options = Options(
             method=method,
             model=model,
-            start=None if start is None else parse_iso(start),
-            end=None if end is None else parse_iso(end),
+            start=_time("--start", start),
+            end=_time("--end", end),
             step_s=step,
             sigma_meas=sigma_meas,
             eps_factor=eps_factor,
             free_axis_factor=free_axis_factor,
         )
-        rec = run_estimate(flight, output, options, force=force, progress=console.is_terminal)
+        rec = run_estimate(
+            flight, output, options, force=force, progress=console.progress_enabled()
+        )
     except (DataGapError, McapFileError, FileExistsError, FileNotFoundError, ValueError) as exc:
-        typer.echo(f"error: {exc}", err=True)
-        raise typer.Exit(2) from None
-    Console().print(_summary_table(rec))
-    typer.echo(
-        f"wrote {output}: {len(rec.t)} grid points {rec.summary['start']} .. {rec.summary['end']}, "
-        f"σ = {rec.summary['sigma_nT']:.0f} nT"
+        console.fail(str(exc))
+    summary = rec.summary
+    if json_output:
+        console.emit_json({"output": str(output), **summary_json(summary)})
+    if not console.quiet():
+        console.out().print(summary_table(summary, f"estimate of {flight.name}"))
+    console.result(
+        f"wrote {output}: {len(rec.t)} grid points {summary['start']} .. {summary['end']}, "
+        f"σ = {summary['sigma_nT']:.0f} nT"
     )
+
+
+def _positive(option: str, value: float | None, expected: str) -> None:
+    if value is not None and not (value > 0 and math.isfinite(value)):
+        raise UserError(f"expected {expected}", option=option, value=value)
+
+
+def _time(option: str, text: str | None) -> np.datetime64 | None:
+    """An ISO-8601 option as typed, or a :class:`UserError` naming it."""
+    if text is None:
+        return None
+    from estimator.astro.timescale import parse_iso
+
+    try:
+        return parse_iso(text)
+    except ValueError:
+        raise UserError(
+            "expected an ISO-8601 UTC time, e.g. 2007-03-21T12:00:00Z", option=option, value=text
+        ) from None
