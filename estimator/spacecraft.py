@@ -7,6 +7,8 @@ from enum import StrEnum
 
 import numpy as np
 
+from estimator.environment.atmosphere import AtmosphereIndices
+
 
 class FlightMode(StrEnum):
     """The attitude-control mode of a flight segment (``[mode] type`` of spacecraft.toml).
@@ -29,15 +31,6 @@ class Point:
 
     name: str
     d: np.ndarray
-
-
-@dataclass(frozen=True)
-class AtmosphereIndices:
-    """Solar and geomagnetic indices for NRLMSIS, constant over a segment."""
-
-    f107: float = 150.0
-    f107a: float = 150.0
-    ap: float = 12.0
 
 
 @dataclass(frozen=True)

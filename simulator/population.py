@@ -23,7 +23,8 @@ import numpy as np
 
 from estimator.astro.frames import nominal_matrix
 from estimator.astro.timescale import format_iso
-from estimator.spacecraft import AtmosphereIndices, FlightMode, Point
+from estimator.environment.atmosphere import AtmosphereIndices
+from estimator.spacecraft import FlightMode, Point
 from simulator.scenarios import GyroSpec, MagnetometerSpec, Scenario, TleOrbitSpec
 from simulator.simulate import Controller, FieldError, RigidBody, Wheels
 

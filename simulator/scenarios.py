@@ -25,8 +25,9 @@ from sgp4.exporter import export_tle
 
 from estimator.astro.frames import quat_to_matrix
 from estimator.astro.timescale import add_seconds, julian_date, parse_iso
+from estimator.environment.atmosphere import AtmosphereIndices
 from estimator.environment.orbit import propagate, section7_orbit
-from estimator.spacecraft import AtmosphereIndices, Mode, Point, Spacecraft, inertia_ratios
+from estimator.spacecraft import Mode, Point, Spacecraft, inertia_ratios
 from simulator.simulate import Controller, FieldError, RigidBody, Wheels
 
 

@@ -45,10 +45,9 @@ from estimator.astro.frames import (
     rotvec_to_quat,
 )
 from estimator.astro.timescale import add_seconds, gmst, parse_iso
-from estimator.environment.atmosphere import density
+from estimator.environment.atmosphere import AtmosphereIndices, density
 from estimator.environment.geomag import igrf_greenwich
 from estimator.environment.sun import sun_direction_greenwich
-from estimator.spacecraft import AtmosphereIndices
 
 if TYPE_CHECKING:
     from simulator.scenarios import Scenario

@@ -9,8 +9,7 @@ from pymsis import msis
 
 from estimator.astro.constants import MU_EARTH, WGS84_A
 from estimator.astro.geodesy import geocentric, geodetic
-from estimator.environment.atmosphere import density
-from estimator.spacecraft import AtmosphereIndices
+from estimator.environment.atmosphere import AtmosphereIndices, density
 
 iers.conf.auto_download = False
 T0 = np.datetime64("2007-03-21T12:00:00", "ns")

@@ -8,8 +8,9 @@ from estimator.astro.frames import inertial_velocity
 from estimator.astro.timescale import add_seconds
 from estimator.dynamics.models import MotionModel, flow, model_for
 from estimator.environment import geomag, orbit
+from estimator.environment.atmosphere import AtmosphereIndices
 from estimator.environment.grid import build_environment, mean_motion
-from estimator.spacecraft import AtmosphereIndices, Mode, Spacecraft
+from estimator.spacecraft import Mode, Spacecraft
 from simulator.analytic import circular_environment
 
 

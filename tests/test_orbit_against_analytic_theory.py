@@ -9,8 +9,7 @@ from estimator.astro.frames import argument_of_latitude, greenwich_to_teme, iner
 from estimator.astro.geodesy import geodetic
 from estimator.astro.timescale import add_seconds, parse_iso
 from estimator.environment import gravity, orbit
-from estimator.environment.atmosphere import density
-from estimator.spacecraft import AtmosphereIndices
+from estimator.environment.atmosphere import AtmosphereIndices, density
 
 T0 = parse_iso("2007-03-21T12:00:00")
 NO_DRAG = AtmosphereIndices()

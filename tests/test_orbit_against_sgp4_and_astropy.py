@@ -12,7 +12,7 @@ from sgp4.exporter import export_tle
 
 from estimator.astro.timescale import add_seconds, julian_date, parse_iso
 from estimator.environment import orbit
-from estimator.spacecraft import AtmosphereIndices
+from estimator.environment.atmosphere import AtmosphereIndices
 
 iers.conf.auto_download = False
 T0 = parse_iso("2007-03-21T06:00:00")

@@ -7,13 +7,23 @@ look indices up (that would download a file): they come from ``AtmosphereIndices
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from pymsis import msis
 
 from estimator.astro.geodesy import geodetic
-from estimator.spacecraft import AtmosphereIndices
 
 _MASS_DENSITY = 0
+
+
+@dataclass(frozen=True)
+class AtmosphereIndices:
+    """Solar and geomagnetic indices for NRLMSIS, constant over a segment."""
+
+    f107: float = 150.0
+    f107a: float = 150.0
+    ap: float = 12.0
 
 
 def density(t, r_g, indices: AtmosphereIndices) -> np.ndarray:

@@ -38,8 +38,7 @@ from estimator.astro.timescale import (
     unix_ns,
 )
 from estimator.environment import gravity
-from estimator.environment.atmosphere import density
-from estimator.spacecraft import AtmosphereIndices
+from estimator.environment.atmosphere import AtmosphereIndices, density
 
 _OMEGA = np.array([0.0, 0.0, OMEGA_EARTH])
 

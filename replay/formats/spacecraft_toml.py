@@ -12,14 +12,8 @@ from typing import Any
 import numpy as np
 
 from estimator.astro.frames import nominal_matrix, quat_to_matrix
-from estimator.spacecraft import (
-    AtmosphereIndices,
-    FlightMode,
-    Mode,
-    Point,
-    Spacecraft,
-    inertia_ratios,
-)
+from estimator.environment.atmosphere import AtmosphereIndices
+from estimator.spacecraft import FlightMode, Mode, Point, Spacecraft, inertia_ratios
 from replay.formats.errors import RawLogError, read_text
 from replay.formats.timeseries import MAG_UNITS
 
