@@ -1,3 +1,4 @@
 from replay.cli import app
 
-app(prog_name="replay")
+if __name__ == "__main__":  # worker processes of `replay batch` import this module again
+    app(prog_name="replay")

@@ -43,6 +43,11 @@ COMMANDS: dict[str, _Entry] = {
         "estimate",
         "Reconstruct the attitude and microacceleration → estimate MCAP.",
     ),
+    "batch": _Entry(
+        "replay.commands.batch",
+        "batch",
+        "A whole archive in segments on Dask → catalogue, segment estimates, timeline.mcap.",
+    ),
     "export": _Entry(
         "replay.commands.export", "export", "A flight or estimate MCAP → CSV or Parquet files."
     ),

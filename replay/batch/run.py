@@ -1,0 +1,238 @@
+"""The batch driver: archives → segments → Dask → catalogue → timeline (docs/batch.md).
+
+The driver reads only the archives' summaries and /mag time stamps (a day at a time); the
+workers read their slices. With no scheduler address a ``LocalCluster`` of worker processes
+(one thread each) is started on 127.0.0.1; a script that calls :func:`run_batch` that way
+needs the ``if __name__ == "__main__":`` guard (the workers are spawned).
+"""
+
+from __future__ import annotations
+
+import glob
+import itertools
+import logging
+import os
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from replay.batch import catalogue
+from replay.batch.segments import Segment, archive_span, plan_segments, scan_runs
+from replay.batch.stitch import stitch
+from replay.batch.tasks import EstimateSettings, SegmentTask, run_segment
+
+CATALOGUE = "segments.parquet"
+SEAMS = "seams.parquet"
+TIMELINE = "timeline.mcap"
+SEGMENT_DIR = "segments"
+#: a run between gaps shorter than this is not estimated (listed as skipped)
+MIN_LENGTH_S = 3600.0
+
+
+@dataclass
+class BatchResult:
+    """What a batch wrote: catalogue rows, seams, the timeline (None if nothing to stitch)."""
+
+    rows: list[dict[str, Any]]
+    seams: list[dict[str, Any]]
+    timeline: Path | None
+    summary: dict[str, Any] = field(default_factory=dict)
+    dashboard: str | None = None
+    wall_s: float = 0.0
+
+
+def find_archives(spec: str) -> list[Path]:
+    """ARCHIVE as given: one MCAP file, a directory of ``*.mcap``, or a glob pattern."""
+    path = Path(spec)
+    if path.is_file():
+        return [path]
+    if path.is_dir():
+        found = sorted(p for p in path.glob("*.mcap") if not p.name.startswith("."))
+    else:
+        found = sorted(Path(p) for p in glob.glob(spec) if Path(p).is_file())
+    if not found:
+        raise FileNotFoundError(f"ARCHIVE {spec!r}: no such MCAP file, directory or glob match")
+    return found
+
+
+def plan(
+    archives: list[Path],
+    segment_s: float,
+    overlap_s: float,
+    settings: EstimateSettings,
+    min_length_s: float = MIN_LENGTH_S,
+) -> list[Segment]:
+    """Segments of every archive, in time order; archives must not overlap in time."""
+    spans = sorted((archive_span(a), a) for a in archives)
+    for (s0, a0), (s1, a1) in itertools.pairwise(spans):
+        if s1[0] <= s0[1]:
+            raise ValueError(f"ARCHIVE: {a1} overlaps {a0} in time (expected one span each)")
+    out: list[Segment] = []
+    for _, archive in spans:
+        runs = scan_runs(archive, settings.max_gap_s)
+        out += plan_segments(
+            str(archive.resolve()),
+            runs,
+            segment_s,
+            overlap_s,
+            settings.step_s,
+            min_length_s,
+            first_index=len(out),
+        )
+    return out
+
+
+def _client(scheduler: str | None, workers: int | None):
+    """(client, cluster or None): a LocalCluster of processes, or the given scheduler."""
+    from dask.distributed import Client, LocalCluster
+
+    if scheduler:
+        try:
+            return Client(scheduler, timeout="10s"), None
+        except (OSError, TimeoutError) as exc:
+            raise ConnectionError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
+    cluster = LocalCluster(
+        n_workers=workers or os.cpu_count() or 1,
+        threads_per_worker=1,
+        processes=True,
+        host="127.0.0.1",
+        dashboard_address="127.0.0.1:0",
+        silence_logs=logging.ERROR,
+    )
+    return Client(cluster), cluster
+
+
+def _row(seg: Segment, outdir: Path, result: dict[str, Any] | None) -> dict[str, Any]:
+    row: dict[str, Any] = {
+        "segment": seg.index,
+        "archive": seg.archive,
+        "run": seg.run,
+        "start": seg.start,
+        "end": seg.end,
+        "core_start": seg.core_start,
+        "core_end": seg.core_end,
+        "in_timeline": False,
+    }
+    if result is None:
+        return row | {"status": "skipped", "reused": False, "error": seg.skip}
+    row |= result
+    for key in ("started_at", "finished_at"):
+        if row.get(key) is not None:
+            row[key] = round(row[key] * 1e9)
+    output = outdir / SEGMENT_DIR / f"{seg.name}.mcap"
+    row["output"] = str(output.relative_to(outdir)) if row["status"] == "done" else None
+    return row
+
+
+def run_batch(
+    archives: list[Path],
+    outdir: Path,
+    settings: EstimateSettings,
+    segment_s: float = 3 * 3600.0,
+    overlap_s: float = 1200.0,
+    min_length_s: float = MIN_LENGTH_S,
+    scheduler: str | None = None,
+    workers: int | None = None,
+    force: bool = False,
+    on_start: Callable[[list[Segment], str | None], None] | None = None,
+    on_progress: Callable[[int, int, int, int], None] | None = None,
+) -> BatchResult:
+    """Plan, estimate every segment on Dask, write the catalogue, the seams and the timeline.
+
+    ``on_start(segments, dashboard link)`` is called once the cluster is up;
+    ``on_progress(done, running, failed, total)`` as segments finish (skipped count as done).
+    """
+    import time
+
+    from dask.distributed import wait
+
+    began = time.perf_counter()
+    if overlap_s < 0 or segment_s <= 0 or segment_s < min_length_s:
+        raise ValueError(
+            f"expected --segment ≥ --min-length ({min_length_s:g} s) and --overlap ≥ 0, got "
+            f"{segment_s:g} s and {overlap_s:g} s"
+        )
+    segments = plan(archives, segment_s, overlap_s, settings, min_length_s)
+    outdir.mkdir(parents=True, exist_ok=True)
+    (outdir / SEGMENT_DIR).mkdir(exist_ok=True)
+    todo = [s for s in segments if s.skip is None]
+    tasks = [
+        SegmentTask(s, str((outdir / SEGMENT_DIR / f"{s.name}.mcap").resolve()), settings, force)
+        for s in todo
+    ]
+    results: dict[int, dict[str, Any]] = {}
+    skipped = len(segments) - len(todo)
+    client, cluster = _client(scheduler, workers)
+    try:
+        dashboard = client.dashboard_link
+        if on_start is not None:
+            on_start(segments, dashboard)
+        futures = client.map(run_segment, tasks, pure=False)
+        index_of = {f.key: t.segment.index for f, t in zip(futures, tasks, strict=True)}
+        pending = set(futures)
+        failed = 0
+        while pending:
+            try:
+                done, pending = wait(pending, timeout=0.5, return_when="FIRST_COMPLETED")
+            except TimeoutError:  # nothing finished in that time: only refresh the progress
+                done = set()
+            for f in done:
+                if f.status == "finished":
+                    row = f.result()
+                else:  # the worker died or the task could not run
+                    exc = f.exception()
+                    row = {"status": "failed", "reused": False}
+                    row["error"] = f"{type(exc).__name__}: {exc}"
+                results[index_of[f.key]] = row
+                failed += row["status"] == "failed"
+            if on_progress is not None:
+                processing = client.processing()
+                running = min(len(pending), sum(len(v) for v in processing.values()))
+                on_progress(skipped + len(results) - failed, running, failed, len(segments))
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    rows = [_row(s, outdir, results.get(s.index)) for s in segments]
+    _keep_run_times(rows, outdir / CATALOGUE)
+    timeline, seam_rows, summary = _stitch(archives, outdir, rows, settings.step_s)
+    catalogue.write_table(rows, catalogue.SEGMENT_COLUMNS, outdir / CATALOGUE)
+    catalogue.write_table(seam_rows, catalogue.SEAM_COLUMNS, outdir / SEAMS)
+    return BatchResult(rows, seam_rows, timeline, summary, dashboard, time.perf_counter() - began)
+
+
+def _keep_run_times(rows: list[dict[str, Any]], previous: Path) -> None:
+    """Reused segments keep the run time of the run that estimated them (previous catalogue)."""
+    if not previous.is_file():
+        return
+    try:
+        old = {
+            (r["output"], r["input_hash"]): r["run_time_s"] for r in catalogue.read_rows(previous)
+        }
+    except (OSError, ValueError, KeyError):
+        return  # an unreadable or foreign catalogue: the run times stay unknown
+    for row in rows:
+        if row.get("reused"):
+            row["run_time_s"] = old.get((row["output"], row.get("input_hash")))
+
+
+def _stitch(archives, outdir: Path, rows, step_s: float):
+    """The timeline from the done segments (unreliable ones left out); marks the rows."""
+    used = [
+        r | {"output": str(outdir / r["output"])}
+        for r in rows
+        if r["status"] == "done" and r.get("verdict") != "unreliable"
+    ]
+    if not used:
+        return None, [], {}
+    path = outdir / TIMELINE
+    spans = sorted(archives, key=lambda a: archive_span(a)[0])
+    seam_rows, summary, owners = stitch(spans, used, step_s, path)
+    by_index = {r["segment"]: r for r in rows}
+    for s in seam_rows:
+        after = by_index[s["segment_after"]]
+        after["seam_jump_deg"], after["seam_sigma_deg"] = s["jump_deg"], s["sigma_deg"]
+    for index in owners:
+        by_index[index]["in_timeline"] = True
+    return path, seam_rows, summary

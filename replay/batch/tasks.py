@@ -1,0 +1,215 @@
+"""One segment on a Dask worker (docs/batch.md, "Tasks").
+
+A task reads only its slice of the archive (/mag, /gyro and /orbit between the segment's ends,
+the orbit with a margin; the reader decompresses only the chunks that overlap), hashes it,
+and either reuses an existing estimate MCAP whose recorded input hash and options hash match,
+or writes the slice to a hidden file next to the output and runs ``replay estimate``'s
+:func:`~replay.commands.estimate.run_estimate` on it (the output is renamed into place when
+complete). Every error is caught and returned in the row: one segment never stops the batch.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import resource
+import socket
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from estimator.astro.timescale import from_unix_ns, parse_iso, unix_ns
+from replay.batch.segments import Segment
+from replay.formats.spacecraft_toml import spacecraft_from_toml
+from replay.mcapfile.reader import read_flight
+from replay.mcapfile.writer import FlightWriter, orbit_columns
+
+#: metadata record of a segment estimate MCAP with the hashes a rerun compares
+BATCH_RECORD = "batch_segment"
+#: /orbit is read this much beyond the segment's ends (the ephemeris is interpolated)
+ORBIT_MARGIN_S = 600.0
+_INPUT_TOPICS = ["/mag", "/gyro", "/orbit"]
+
+
+@dataclass(frozen=True)
+class EstimateSettings:
+    """The ``replay estimate`` options a batch passes to every segment (pipeline Options)."""
+
+    method: str = "ekf"
+    model: str = "auto"
+    step_s: float = 60.0
+    max_gap_s: float = 600.0
+
+    def digest(self, segment: Segment) -> str:
+        """sha256 of these options, the segment's span and the software version."""
+        from replay import __version__
+
+        text = json.dumps(
+            {**asdict(self), "start": segment.start, "end": segment.end, "version": __version__},
+            sort_keys=True,
+        )
+        return hashlib.sha256(text.encode()).hexdigest()
+
+
+@dataclass(frozen=True)
+class SegmentTask:
+    """Everything a worker needs for one segment (picklable, paths absolute)."""
+
+    segment: Segment
+    output: str
+    settings: EstimateSettings
+    force: bool = False
+
+
+def input_hash(flight) -> str:
+    """sha256 of the slice the estimate reads: times and values of /mag, /orbit, the toml."""
+    h = hashlib.sha256()
+    for series in (flight.mag, flight.orbit):
+        if series is not None:
+            h.update(np.ascontiguousarray(series.t.view("int64")).tobytes())
+            for values in [series.xyz] if hasattr(series, "xyz") else [series.r, series.v]:
+                h.update(np.ascontiguousarray(values, dtype="<f8").tobytes())
+    h.update((flight.spacecraft_toml or "").encode())
+    return h.hexdigest()
+
+
+def _peak_rss_mb() -> float:
+    """Peak resident memory of this worker process so far, MB."""
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return peak / 2**20 if sys.platform == "darwin" else peak / 1024.0
+
+
+def _summary_fields(summary: dict[str, Any]) -> dict[str, Any]:
+    """The catalogue's columns from an estimate summary (as returned or as MCAP metadata)."""
+
+    def value(key):
+        v = summary.get(key)
+        if isinstance(v, str) and key not in ("method", "model", "verdict", "start", "end"):
+            try:
+                return json.loads(v)
+            except json.JSONDecodeError:
+                return None
+        return v
+
+    def number(key):
+        v = value(key)
+        return float(v) if isinstance(v, int | float) else None
+
+    att = value("std_attitude_deg")
+    return {
+        "method": value("method"),
+        "model": value("model"),
+        "verdict": value("verdict"),
+        "grid_start": value("start"),
+        "grid_end": value("end"),
+        "sigma_nT": number("sigma_nT"),
+        "nis_mean": number("nis_mean"),
+        "nis_p95": number("nis_p95"),
+        "attitude_sigma_max_deg": float(att[1]) if isinstance(att, list) else None,
+    }
+
+
+def _reuse(task: SegmentTask, digest: str, options_digest: str) -> dict[str, Any] | None:
+    """The row of an existing output that matches the input and the options, else None."""
+    output = Path(task.output)
+    if task.force or not output.is_file():
+        return None
+    try:
+        meta = read_flight(output, topics=[]).metadata
+    except ValueError:
+        return None  # unreadable: redo it
+    record = meta.get(BATCH_RECORD, {})
+    if record.get("input_hash") != digest or record.get("options_hash") != options_digest:
+        return None
+    if "estimate_summary" not in meta:
+        return None
+    return {
+        **_summary_fields(meta["estimate_summary"]),
+        "status": "done",
+        "reused": True,
+        "run_time_s": None,  # the driver keeps the run time of the run that wrote it
+    }
+
+
+def _write_slice(flight, path: Path, record: dict[str, str]) -> None:
+    """The slice as a flight MCAP (/mag, /gyro, /orbit, the archive's metadata + ``record``)."""
+    with FlightWriter(path, force=True) as w:
+        w.add_vectors("/mag", flight.mag.t, flight.mag.xyz)
+        if flight.gyro is not None and len(flight.gyro):
+            w.add_vectors("/gyro", flight.gyro.t, flight.gyro.xyz)
+        w.add_table("/orbit", flight.orbit.t, orbit_columns(flight.orbit))
+        for name, data in flight.metadata.items():
+            if name not in ("estimate_summary", BATCH_RECORD):
+                w.add_metadata(name, data)
+        w.add_metadata(BATCH_RECORD, record)
+
+
+def run_segment(task: SegmentTask) -> dict[str, Any]:
+    """Estimate one segment (module docstring); returns its catalogue row (never raises)."""
+    from estimator.estimation.pipeline import Options
+    from replay.commands.estimate import run_estimate
+
+    seg = task.segment
+    began = time.time()
+    row: dict[str, Any] = {
+        "segment": seg.index,
+        "worker": f"{socket.gethostname()}:{os.getpid()}",
+        "started_at": began,
+        "reused": False,
+        "error": None,
+    }
+    options_digest = task.settings.digest(seg)
+    row["options_hash"] = options_digest
+    output = Path(task.output)
+    tmp = output.with_name(f".{output.stem}.{os.getpid()}.input.mcap")
+    try:
+        margin = np.timedelta64(round(ORBIT_MARGIN_S * 1e9), "ns")
+        flight = read_flight(
+            seg.archive,
+            topics=_INPUT_TOPICS,
+            start=from_unix_ns(seg.start) - margin,
+            end=from_unix_ns(seg.end) + margin,
+            parse_spacecraft=spacecraft_from_toml,
+        )
+        if flight.mag is None or flight.orbit is None or flight.spacecraft is None:
+            raise ValueError(
+                f"{seg.archive}: needs /mag, /orbit and the spacecraft metadata "
+                "(a file written by `replay convert`)"
+            )
+        digest = input_hash(flight)
+        row["input_hash"] = digest
+        reused = _reuse(task, digest, options_digest)
+        if reused is not None:
+            row.update(reused)
+        else:
+            s = task.settings
+            options = Options(
+                method=s.method,
+                model=s.model,
+                start=from_unix_ns(seg.start),
+                end=from_unix_ns(seg.end),
+                step_s=s.step_s,
+                max_gap_s=s.max_gap_s,
+            )
+            record = {"input_hash": digest, "options_hash": options_digest, "segment": seg.name}
+            _write_slice(flight, tmp, record)
+            del flight
+            rec = run_estimate(tmp, output, options, force=True)
+            row.update(_summary_fields(rec.summary), status="done")
+            row["run_time_s"] = time.time() - began
+    except Exception as exc:  # one failed segment must not stop the batch
+        row.update(status="failed", error=f"{type(exc).__name__}: {exc}")
+        row.setdefault("run_time_s", time.time() - began)
+    finally:
+        tmp.unlink(missing_ok=True)
+    row["finished_at"] = time.time()
+    row["peak_rss_mb"] = _peak_rss_mb()
+    if row["status"] == "done" and row.get("grid_start"):
+        row["grid_start"] = int(unix_ns(parse_iso(row["grid_start"])))
+        row["grid_end"] = int(unix_ns(parse_iso(row["grid_end"])))
+    return row

@@ -1,0 +1,189 @@
+"""``replay batch ARCHIVE -o OUTDIR``: a whole mission archive, segment by segment on Dask.
+
+Writes ``OUTDIR/segments/*.mcap`` (one estimate MCAP per segment), ``segments.parquet`` (the
+catalogue), ``seams.parquet`` and the stitched ``timeline.mcap`` (docs/batch.md).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from estimator.astro.timescale import format_iso, from_unix_ns
+from estimator.estimation.choices import METHODS, MODELS
+from replay import console
+from replay.console import UserError
+
+
+def _seconds(text: str, option: str) -> float:
+    from replay.batch.segments import parse_duration
+
+    try:
+        return parse_duration(text, option)
+    except ValueError as exc:
+        raise UserError(str(exc).split(": ", 1)[1], option=option, value=text) from None
+
+
+def _table(rows: list[dict]):
+    from rich.table import Table
+
+    table = Table(title="segments")
+    for name in ("#", "start", "end", "status", "model", "verdict", "σ nT", "att σ°", "jump°", "s"):
+        table.add_column(name)
+
+    def num(v, fmt):
+        return "" if v is None else format(v, fmt)
+
+    for r in rows:
+        table.add_row(
+            str(r["segment"]),
+            str(format_iso(from_unix_ns(r["start"]), "s")),
+            str(format_iso(from_unix_ns(r["end"]), "s")),
+            r["status"] + (" (reused)" if r.get("reused") else ""),
+            r.get("model") or "",
+            r.get("verdict") or "",
+            num(r.get("sigma_nT"), ".0f"),
+            num(r.get("attitude_sigma_max_deg"), ".2f"),
+            num(r.get("seam_jump_deg"), ".3f"),
+            num(r.get("run_time_s"), ".1f"),
+        )
+    return table
+
+
+def batch(
+    archive: Annotated[
+        str,
+        typer.Argument(
+            help="Flight MCAP written by `replay convert` (any length), a directory or a glob.",
+            show_default=False,
+        ),
+    ],
+    output: Annotated[Path, typer.Option("-o", "--output", help="Output directory.")],
+    segment: Annotated[str, typer.Option("--segment", help="Segment length (s|m|h|d).")] = "3h",
+    overlap: Annotated[
+        str, typer.Option("--overlap", help="Overlap on each side of a segment.")
+    ] = "20m",
+    min_length: Annotated[
+        str, typer.Option("--min-length", help="Skip runs between gaps shorter than this.")
+    ] = "1h",
+    scheduler: Annotated[
+        str | None,
+        typer.Option("--scheduler", help="Dask scheduler, e.g. tcp://host:8786 (default: local)."),
+    ] = None,
+    workers: Annotated[
+        int | None, typer.Option("--workers", help="Local worker processes (default: cores).")
+    ] = None,
+    method: Annotated[str, typer.Option("--method", help=f"{' | '.join(METHODS)}.")] = "ekf",
+    model: Annotated[
+        str, typer.Option("--model", help=f"{' | '.join(MODELS)} (as `replay estimate`).")
+    ] = "auto",
+    step: Annotated[float, typer.Option("--step", help="Pseudo-measurement step T/N, s.")] = 60.0,
+    force: Annotated[
+        bool, typer.Option("--force", help="Redo segments whose outputs exist and match.")
+    ] = False,
+    json_output: console.Json = False,
+) -> None:
+    """Estimate a whole archive in segments on Dask: one estimate MCAP per segment, the
+    catalogue segments.parquet, seams.parquet and the stitched timeline.mcap (docs/batch.md)."""
+    from rich import progress as rp
+
+    from replay.batch.run import CATALOGUE, find_archives, run_batch
+    from replay.batch.tasks import EstimateSettings
+
+    console.set_json(json_output)
+    if method not in METHODS:
+        raise UserError(f"expected one of {', '.join(METHODS)}", option="--method", value=method)
+    if model not in MODELS:
+        raise UserError(f"expected one of {', '.join(MODELS)}", option="--model", value=model)
+    if workers is not None and workers < 1:
+        raise UserError("expected at least 1 worker", option="--workers", value=workers)
+    if scheduler is not None and workers is not None:
+        raise UserError("--workers is for the local cluster; not with --scheduler")
+    if not step > 0:
+        raise UserError("expected a positive step in seconds", option="--step", value=step)
+    segment_s, overlap_s = _seconds(segment, "--segment"), _seconds(overlap, "--overlap")
+    min_s = _seconds(min_length, "--min-length")
+    if segment_s < min_s:
+        raise UserError(
+            f"shorter than --min-length {min_length}", option="--segment", value=segment
+        )
+    if output.exists() and not output.is_dir():
+        raise UserError("exists and is not a directory", option="--output", value=str(output))
+    try:
+        archives = find_archives(archive)
+    except FileNotFoundError as exc:
+        raise UserError(str(exc)) from None
+    bar = rp.Progress(
+        rp.TextColumn("{task.description}"),
+        rp.BarColumn(),
+        rp.MofNCompleteColumn(),
+        rp.TextColumn("running {task.fields[running]}, failed {task.fields[failed]}"),
+        rp.TimeElapsedColumn(),
+        console=console.err(),
+        disable=not console.progress_enabled(),
+    )
+    task = None
+
+    def on_start(segments, dashboard):
+        nonlocal task
+        todo = sum(s.skip is None for s in segments)
+        console.info(f"{len(segments)} segments ({len(segments) - todo} skipped), {todo} to run")
+        console.info(f"Dask dashboard: {dashboard}")
+        task = bar.add_task("segments", total=len(segments), running=0, failed=0)
+
+    def on_progress(done, running, failed, total):
+        bar.update(task, completed=done + failed, running=running, failed=failed)
+
+    try:
+        with bar:
+            result = run_batch(
+                archives,
+                output,
+                EstimateSettings(method=method, model=model, step_s=step),
+                segment_s,
+                overlap_s,
+                min_s,
+                scheduler=scheduler,
+                workers=workers,
+                force=force,
+                on_start=on_start,
+                on_progress=on_progress,
+            )
+    except (ValueError, ConnectionError) as exc:
+        raise UserError(str(exc)) from None
+    for r in result.rows:
+        if r["status"] in ("failed", "skipped"):
+            console.warn(f"segment {r['segment']} {r['status']}: {r['error']}")
+    if not console.quiet():
+        console.out().print(_table(result.rows))
+    failed = sum(r["status"] == "failed" for r in result.rows)
+    timeline = result.timeline or "no timeline (no estimated segment)"
+    console.result(
+        f"wrote {output / CATALOGUE}, {timeline}: {len(result.rows)} segments, {failed} failed, "
+        f"{len(result.seams)} seams, {result.wall_s:.1f} s"
+    )
+    if json_output:
+        console.emit_json(
+            {
+                "catalogue": str(output / CATALOGUE),
+                "timeline": None if result.timeline is None else str(result.timeline),
+                "dashboard": result.dashboard,
+                "wall_s": result.wall_s,
+                "segments": [_json_row(r) for r in result.rows],
+                "seams": [_json_row(s) for s in result.seams],
+            }
+        )
+
+
+_TIMES = ("start", "end", "core_start", "core_end", "grid_start", "grid_end", "time")
+_TIMES += ("started_at", "finished_at")
+
+
+def _json_row(row: dict) -> dict:
+    """A catalogue or seam row with its times as ISO-8601 text."""
+    return {
+        k: str(format_iso(from_unix_ns(v))) if k in _TIMES and v is not None else v
+        for k, v in row.items()
+    }
