@@ -97,7 +97,7 @@ def demo(scenario: str = _SCENARIO, out: Path = _OUT) -> None:
         f"σ = {rec.summary['sigma_nT']:.0f} nT → {estimate_mcap}"
     )
     scene = load_scene(estimate_mcap, truth=files["truth"])
-    rrd_path = write_rrd(scene, out / "flight.rrd")
+    rrd_path = write_rrd(scene, out / "flight.rrd", force=True)
     console.print(_summary_table(scene, accuracy(scene)))
     console.print(f"done in {time.perf_counter() - start:.1f} s; open the replay with:")
     typer.echo(f"rerun {rrd_path}")

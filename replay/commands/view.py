@@ -11,17 +11,20 @@ import hashlib
 import os
 import shlex
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
-from urllib.parse import quote
+from urllib.parse import quote, urlsplit
 
 import typer
 from rich.console import Console
 
+from replay.atomic import check_output
 from replay.commands.samples import DEFAULT_DIR as SAMPLES_DIR
+from replay.console import UserError
 from replay.formats.spacecraft_toml import spacecraft_from_toml
 from replay.mcapfile.flight import Flight
 from replay.mcapfile.reader import read_flight
@@ -72,6 +75,10 @@ def load_scene(mcap: Path, truth: Path | None = None, filtered: bool = False) ->
 
     Without ``truth``, a simulated flight's truth.csv is looked for (:func:`find_truth`).
     """
+    if mcap.is_dir():
+        raise typer.BadParameter(
+            f"{mcap}: is a directory, expected an MCAP file", param_hint="MCAP"
+        )
     if not mcap.is_file():
         raise typer.BadParameter(f"{mcap}: no such file", param_hint="MCAP")
     try:
@@ -125,11 +132,10 @@ def rrd(
     Deterministic: the recording id comes from the content and there is no log_time timeline,
     so two runs on the same MCAP give files that `rerun rrd compare` finds equal.
     """
-    if output.exists() and not force:
-        raise typer.BadParameter(f"{output} exists (use --force to overwrite)", param_hint="-o")
+    check_output(output, force=force, inputs=[mcap])
     start = time.perf_counter()
     scene = load_scene(mcap, truth, filtered)
-    write_rrd(scene, output)
+    write_rrd(scene, output, force=force)
     console.print(
         f"wrote {output} ({len(scene)} grid points, {time.perf_counter() - start:.2f} s); "
         f"open it with `rerun {output}`"
@@ -182,6 +188,52 @@ def _serve_web(scene: ReplayScene, grpc_port: int, web_port: int) -> None:
             raise typer.BadParameter(f"the web viewer exited with code {code}: {error[-500:]}")
 
 
+#: seconds to wait for a running viewer to accept the --connect connection
+CONNECT_TIMEOUT_S = 5.0
+
+
+def _check_port_free(option: str, port: int) -> None:
+    """A --web port must be free on 127.0.0.1, else the printed URL would be another
+    program's (a viewer started earlier)."""
+    if not 0 < port < 65536:
+        raise UserError("expected a TCP port 1..65535", option=option, value=port)
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+        try:
+            probe.bind(("127.0.0.1", port))
+        except OSError as exc:
+            raise UserError(
+                f"port {port} is in use on 127.0.0.1 ({exc.strerror or exc}; another viewer?): "
+                f"choose another with {option}",
+                option=option,
+                value=port,
+            ) from None
+
+
+def _check_viewer(url: str) -> None:
+    """--connect: a ``rerun+http://HOST:PORT/proxy`` URL with a viewer listening on it."""
+    parts = urlsplit(url)
+    try:
+        port = parts.port
+    except ValueError:
+        port = None
+    if parts.scheme not in ("rerun", "rerun+http", "rerun+https") or not parts.hostname or not port:
+        raise UserError(
+            "expected a viewer URL such as rerun+http://127.0.0.1:9876/proxy",
+            option="--connect",
+            value=url,
+        )
+    try:
+        socket.create_connection((parts.hostname, port), timeout=CONNECT_TIMEOUT_S).close()
+    except OSError as exc:
+        reason = "timed out" if isinstance(exc, TimeoutError) else exc.strerror or str(exc)
+        raise UserError(
+            f"no viewer is listening at {parts.hostname}:{port} ({reason}); start one with "
+            "`rerun` or use --web",
+            option="--connect",
+            value=url,
+        ) from None
+
+
 def _interrupt(signum: int, frame: object) -> None:
     raise KeyboardInterrupt
 
@@ -209,6 +261,11 @@ def view(
             "no display found: use --web (web viewer on 127.0.0.1), --connect URL, "
             "or `replay rrd MCAP -o flight.rrd` and open the file elsewhere"
         )
+    if web:
+        for option, number in (("--port", port), ("--web-port", web_port)):
+            _check_port_free(option, number)
+    if connect:
+        _check_viewer(connect)
     scene = load_scene(mcap, truth, filtered)
     if web:
         _serve_web(scene, port, web_port)

@@ -9,7 +9,6 @@ static data. The 3D scene is in the inertial frame of date (Greenwich turned bac
 from __future__ import annotations
 
 import hashlib
-import os
 import uuid
 from pathlib import Path
 
@@ -24,6 +23,7 @@ from estimator.astro.frames import (
     rotation_z,
 )
 from estimator.astro.timescale import gmst, seconds_since
+from replay.atomic import atomic_file
 from replay.viz.blueprint import default_blueprint
 from replay.viz.scene import ReplayScene, truth_on_grid
 
@@ -383,21 +383,30 @@ def new_recording(scene: ReplayScene) -> rr.RecordingStream:
     return rec
 
 
-def write_rrd(scene: ReplayScene, path: str | Path) -> Path:
-    """Write the scene and its default blueprint to ``path`` (temporary name, then rename)."""
+def check_rrd(path: Path) -> None:
+    """Read the .rrd back with Rerun's own reader to its end (a check for
+    :func:`replay.atomic.atomic_file`); ``ValueError`` if it is cut or empty."""
+    from rerun.chunk import RrdReader
+
+    try:
+        chunks = sum(1 for _ in RrdReader(path).stream())
+    except Exception as exc:  # Rerun's decoder errors on a damaged file vary
+        raise ValueError(f"{path}: cannot be read back ({exc})") from exc
+    if chunks == 0:
+        raise ValueError(f"{path}: no data was written")
+
+
+def write_rrd(scene: ReplayScene, path: str | Path, force: bool = False) -> Path:
+    """Write the scene and its default blueprint to ``path`` atomically
+    (:func:`replay.atomic.atomic_file`, read back before it is published)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
+    with atomic_file(path, force=force, verify=check_rrd) as out:
         rec = new_recording(scene)
-        rec.save(tmp, default_blueprint=default_blueprint(scene))
+        rec.save(out.temp, default_blueprint=default_blueprint(scene))
         log_scene(rec, scene)
         rec.flush()
         rec.disconnect()
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     return path
 
 
@@ -431,18 +440,14 @@ def write_series_rrd(table, path: str | Path, title: str) -> Path:
                 plot_legend=rrb.PlotLegend(corner=rrb.Corner2D.RightTop, visible=len(members) > 1),
             )
         )
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        rec.save(tmp, default_blueprint=rrb.Blueprint(rrb.Vertical(*views), collapse_panels=True))
+    with atomic_file(path, force=True, verify=check_rrd) as out:
+        blueprint = rrb.Blueprint(rrb.Vertical(*views), collapse_panels=True)
+        rec.save(out.temp, default_blueprint=blueprint)
         for (stem, members), colors in zip(groups.items(), _palette(groups), strict=True):
             values = np.column_stack([table.column(n).to_numpy() for n in members])
             _scalars(rec, f"{title}/{stem}", t, values, members, colors)
         rec.flush()
         rec.disconnect()
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     return path
 
 
