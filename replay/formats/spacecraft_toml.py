@@ -244,6 +244,15 @@ def _spacecraft_table(doc: _Document, raw: dict[str, Any]) -> _Body:
     mu = doc.number("spacecraft", s, "mu")
     if abs(mu) >= 1:
         raise doc.err(f"expected |mu| < 1 for a rigid body, got {mu!r}", "spacecraft", "mu")
+    moments = np.array([lam, 1.0 + lam * mu, 1.0])  # I1 : I2 : I3 from λ = I1/I3, μ = (I2 − I3)/I1
+    if moments[1] <= 0 or np.any(2 * moments > moments.sum()):
+        raise doc.err(
+            f"lambda = {lam!r} and mu = {mu!r} give principal moments I1 : I2 : I3 = "
+            f"{moments[0]:.6g} : {moments[1]:.6g} : 1, which are not a rigid body's (each must "
+            "be positive and at most the sum of the other two)",
+            "spacecraft",
+            "mu",
+        )
     return _Body(s["name"], lam, mu, None, c)
 
 

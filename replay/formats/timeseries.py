@@ -23,12 +23,14 @@ import pyarrow.compute as pc
 import pyarrow.csv as pacsv
 
 from estimator.astro.timescale import NS, parse_iso
-from replay.formats.errors import RawLogError
+from replay.formats.errors import RawLogError, read_bytes
 from replay.formats.times import gps_to_utc, iso_text
 
 MAG_UNITS: dict[str, float] = {"nT": 1.0, "uT": 1e3, "µT": 1e3, "G": 1e5, "T": 1e9}
 TIME_FORMATS = ("iso", "unix", "epoch", "gps")
 MAX_FIELD_NT = 100_000.0
+#: Longest header line accepted, characters.
+MAX_HEADER_CHARS = 10_000
 _SEC = 10**9
 
 KINDS: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
@@ -128,6 +130,22 @@ def _data_lines(
     return kept[0][0], kept[0][1], numbers, "\n".join(s for _, s in kept[1:]).encode()
 
 
+def _check_unique(path: Path, names: list[str], line: int, wanted: set[str]) -> None:
+    """A column the parser uses must appear once (else which one is meant?)."""
+    seen: dict[str, int] = {}
+    for k, name in enumerate(names):
+        key = name.lower()
+        if key in seen and key in {w.lower() for w in wanted}:
+            raise RawLogError(
+                path,
+                f"column {name!r} appears twice in the header (columns {seen[key] + 1} and "
+                f"{k + 1}): rename or drop one",
+                line=line,
+                field=name,
+            )
+        seen.setdefault(key, k)
+
+
 def _decode(path: Path, data: bytes) -> str:
     try:
         return data.decode("utf-8")
@@ -160,18 +178,23 @@ def read_timeseries(
         raise RawLogError(path, "--time-format epoch needs --time-epoch ISO-8601")
     required, optional = KINDS[kind]
     mapping = {"time": "time", **{c: c for c in required + optional}, **(columns or {})}
-    try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise RawLogError(path, f"cannot read file ({exc.strerror})") from exc
+    raw = read_bytes(path)
     if not raw.strip():
         raise RawLogError(path, "empty file: expected a header line and data rows")
     header_line, header, numbers, body = _data_lines(path, raw)
     if not header:
         raise RawLogError(path, "empty file: only comments, no header line")
+    if len(header) > MAX_HEADER_CHARS:
+        raise RawLogError(
+            path,
+            f"header line of {len(header):,} characters (at most {MAX_HEADER_CHARS:,}): "
+            "not a telemetry CSV header",
+            line=header_line,
+        )
     delim = _delimiter(header)
     names = [h.strip() for h in header.split(delim)]
     lower = {n.lower(): k for k, n in enumerate(names)}
+    _check_unique(path, names, header_line, {mapping.get(c, c) for c in mapping})
     index: dict[str, int] = {}
     for canon in ("time", *required, *optional):
         wanted = mapping.get(canon, canon)

@@ -1,0 +1,132 @@
+"""Input checks at the edge (docs/reliability.md, "Input checks"), in the user's words.
+
+* :func:`number` — a numeric option finite and in range (the option named as typed);
+* :func:`mag_units` — the median |B| of magnetometer data against the low-Earth-orbit range,
+  naming the likely unit (``--units``, ``[magnetometer] units``) and the override
+  ``--allow-implausible-field``;
+* :func:`screen_mag` / :func:`check_orbit` — stuck/clipped/saturated samples and the orbit
+  against the data (:mod:`estimator.estimation.sanity`) for ``replay estimate``;
+* :func:`terminal_text` — a name taken from a file, safe to print (no escape sequences).
+"""
+
+from __future__ import annotations
+
+import math
+import re
+
+import numpy as np
+
+from estimator.estimation import sanity
+from replay.console import UserError
+
+ALLOW_FIELD = "--allow-implausible-field"
+ALLOW_ORBIT = "--allow-implausible-orbit"
+_CONTROL = re.compile(r"[\x00-\x1f\x7f-\x9f\u200b-\u200f\u202a-\u202e\u2066-\u2069]")
+
+
+def number(
+    option: str,
+    value: float | None,
+    *,
+    low: float,
+    high: float = math.inf,
+    low_open: bool = True,
+    unit: str = "",
+) -> float | None:
+    """``value`` if finite and within (low, high] (or [low, high] when not ``low_open``),
+    else a :class:`UserError` naming ``option`` and the range. None passes."""
+    if value is None:
+        return None
+    above = value > low if low_open else value >= low
+    if not (math.isfinite(value) and above and value <= high):
+        lo = f"{'>' if low_open else '≥'} {low:g}"
+        hi = "" if math.isinf(high) else f" and ≤ {high:g}"
+        raise UserError(f"expected a finite number {lo}{hi}{unit}", option=option, value=value)
+    return value
+
+
+def _median_text(check: sanity.FieldUnits) -> str:
+    low, high = sanity.LEO_FIELD_NT
+    return (
+        f"median |B| = {check.median_nt:,.4g} nT, far outside the {low:,.0f}–{high:,.0f} nT "
+        "of low Earth orbit"
+    )
+
+
+def mag_units(where: str, b_nt, read_as: str, *, allow: bool, at_convert: bool) -> str | None:
+    """Refuse magnetometer data (nT, converted from ``read_as``) whose median |B| is outside
+    ``sanity.PLAUSIBLE_FIELD_NT``; with ``allow`` return the warning instead."""
+    check = sanity.field_units(b_nt, read_as)
+    if check.plausible:
+        return None
+    if check.likely_unit is None:
+        hint = "no unit of nT, uT, G, T brings it into range"
+    elif at_convert:
+        hint = (
+            f"the file looks like {check.likely_unit}: pass --units {check.likely_unit} "
+            f'(or units = "{check.likely_unit}" in [magnetometer] of spacecraft.toml)'
+        )
+    else:
+        hint = (
+            f"the raw file (read as {read_as}) looks like {check.likely_unit}: convert it "
+            f"again with --units {check.likely_unit}"
+        )
+    message = f"{where}: {_median_text(check)} (read as {read_as}); {hint}"
+    if allow:
+        return message
+    raise UserError(f"{message}; {ALLOW_FIELD} to go on anyway")
+
+
+def screen_mag(where: str, t, b) -> sanity.SampleScreen:
+    """Stuck, clipped and saturated magnetometer samples; an error when none is left."""
+    screen = sanity.screen_samples(t, b)
+    if screen.keep.size and screen.keep.sum() < sanity.STUCK_MIN_SAMPLES:
+        raise UserError(
+            f"{where}: {screen.excluded:,} of {screen.keep.size:,} magnetometer samples are "
+            f"stuck ({screen.stuck:,}) or clipped at a range limit "
+            f"({', '.join(f'{n:,}' for n in screen.clipped)} per axis): nothing left to "
+            "estimate from"
+        )
+    return screen
+
+
+def screen_notes(screen: sanity.SampleScreen) -> list[str]:
+    """What the screen left out, as warnings (empty when nothing)."""
+    if not screen.excluded:
+        return []
+    return [
+        f"{screen.excluded:,} of {screen.keep.size:,} magnetometer samples left out of the fit: "
+        f"{screen.stuck:,} stuck (a component unchanged for ≥ {sanity.STUCK_MIN_SAMPLES} samples "
+        f"and {sanity.STUCK_MIN_S:g} s), clipped per axis "
+        f"{'/'.join(f'{n:,}' for n in screen.clipped)}, {screen.saturated:,} saturated"
+    ]
+
+
+def check_orbit(where: str, orbit, t, b_nt, *, allow: bool) -> sanity.OrbitCheck:
+    """The orbit against the data; ``unreliable`` reasons are an error unless ``allow``."""
+    check = sanity.orbit_reasons(orbit, t, b_nt)
+    bad = [r.text for r in check.reasons if r.level == "unreliable"]
+    if bad and not allow:
+        raise UserError(
+            f"{where}: {'; '.join(bad)}; check the orbit file given to `replay convert` "
+            f"(or {ALLOW_ORBIT} to estimate anyway)"
+        )
+    return check
+
+
+def terminal_text(name: str) -> str:
+    """``name`` with control characters (escape sequences, newlines, bidi overrides) shown as
+    ``\\xNN`` / ``\\uNNNN``, so printing it cannot move the cursor or recolour the terminal."""
+    return _CONTROL.sub(lambda m: m.group().encode("unicode_escape").decode("ascii"), name)
+
+
+def finite_tables(where: str, tables: dict[str, np.ndarray]) -> None:
+    """Refuse to write results with NaN or infinity (named by table)."""
+    for name, values in tables.items():
+        bad = ~np.isfinite(np.asarray(values, dtype=float))
+        if bad.any():
+            share = bad.mean()
+            raise UserError(
+                f"{where}: the estimate has non-finite values in {name} "
+                f"({share:.0%} of its entries); nothing written"
+            )
