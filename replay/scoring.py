@@ -20,8 +20,8 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from estimator.astro.frames import matrix_to_rotvec, quat_to_matrix
 from estimator.astro.timescale import NS, format_iso, seconds_since
+from replay.mcapfile import reader
 from replay.mcapfile.flight import Flight
-from replay.mcapfile.reader import read_flight
 from replay.viz.scene import Truth, read_truth
 
 #: the README's accuracy table and ``replay demo`` leave out 10 min at each end
@@ -79,12 +79,31 @@ def estimate_series(flight: Flight, smoothed: bool = True) -> AttitudeSeries:
     )
 
 
+REFERENCE_TOPIC = "/reference/attitude"
+
+
 def read_estimate(path: str | Path, smoothed: bool = True) -> AttitudeSeries:
     """:func:`estimate_series` of the MCAP file at ``path``."""
+    return estimate_series(read_flight(path), smoothed)
+
+
+def read_flight(path: str | Path) -> Flight:
+    """The MCAP at ``path`` (a missing file is a ValueError naming it)."""
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"{path}: no such file")
-    return estimate_series(read_flight(path), smoothed)
+    return reader.read_flight(path)
+
+
+def stored_reference(flight: Flight) -> Truth | None:
+    """The reference attitude kept by ``replay convert --attitude`` (/reference/attitude)."""
+    table = flight.tables.get(REFERENCE_TOPIC)
+    if table is None:
+        return None
+    omega = None
+    if all(c in table.columns for c in ("wx", "wy", "wz")):
+        omega = table.array(["wx", "wy", "wz"])
+    return Truth(t=np.asarray(table.t, NS), q=table.array(["qw", "qx", "qy", "qz"]), omega=omega)
 
 
 def read_reference(path: str | Path) -> Truth:

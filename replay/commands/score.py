@@ -32,6 +32,8 @@ Filtered = Annotated[
     bool, typer.Option("--filtered", help="Score the forward filter (12), not the smoother (13).")
 ]
 
+REFERENCE = "its /reference/attitude"
+
 #: labels of the human table: key → (label, format)
 LABELS = {
     "points": ("grid points compared", "{:d}"),
@@ -87,14 +89,15 @@ def score(
         Path, typer.Argument(help="Estimate MCAP (`replay estimate` output).", show_default=False)
     ],
     truth: Annotated[
-        Path,
+        Path | None,
         typer.Option(
             "--truth",
             help="Truth file: CSV time,qw,qx,qy,qz[,wx,wy,wz] (other columns optional, e.g. "
-            "the truth.csv of `replay simulate`) or a CCSDS AEM (.aem).",
+            "the truth.csv of `replay simulate`) or a CCSDS AEM (.aem). Default: the "
+            "/reference/attitude kept by `replay convert --attitude`.",
             show_default=False,
         ),
-    ],
+    ] = None,
     trim: Trim = 600.0,
     rrd: Rrd = None,
     filtered: Filtered = False,
@@ -107,23 +110,37 @@ def score(
 
     check_rrd_output(rrd, force)
     try:
-        est = scoring.read_estimate(estimate, smoothed=not filtered)
+        flight = scoring.read_flight(estimate)
+        est = scoring.estimate_series(flight, smoothed=not filtered)
     except ValueError as exc:
         raise UserError(str(exc), option="ESTIMATE") from None
+    if truth is None:
+        reference = scoring.stored_reference(flight)
+        if reference is None:
+            raise UserError(
+                f"{estimate} has no /reference/attitude (from `replay convert --attitude`): "
+                "give the truth file",
+                option="--truth",
+            )
+        what = "reference attitude"
+    else:
+        try:
+            reference = scoring.read_reference(truth)
+        except ValueError as exc:
+            raise UserError(str(exc), option="--truth") from None
+        what = "truth"
     try:
-        reference = scoring.read_reference(truth)
+        result = scoring.score(est, reference, trim_s=trim, what=what)
     except ValueError as exc:
-        raise UserError(str(exc), option="--truth") from None
-    try:
-        result = scoring.score(est, reference, trim_s=trim)
-    except ValueError as exc:
-        raise UserError(str(exc), option="--truth", value=str(truth)) from None
+        option = "--trim" if "--trim" in str(exc) else "--truth"
+        raise UserError(str(exc), option=option) from None
     if rrd is not None:
         from replay.viz.rerunlog import write_series_rrd
 
         write_series_rrd(result.series, rrd, "score")
     if not console.quiet():
-        console.out().print(figures_table(f"{estimate.name} vs {truth.name}", result.figures))
+        against = REFERENCE if truth is None else truth.name
+        console.out().print(figures_table(f"{estimate.name} vs {against}", result.figures))
     if rrd is not None:
         console.result(f"wrote {rrd}")
     if json_output:

@@ -54,7 +54,7 @@ from replay.mcapfile.codec import (
     fixed_records,
     table_schema,
 )
-from replay.mcapfile.flight import AttachmentData, McapFileError, OrbitSamples, Vectors
+from replay.mcapfile.flight import AttachmentData, McapFileError, OrbitSamples, Table, Vectors
 from replay.mcapfile.reader import Source, kind_of
 from replay.mcapfile.records import (
     HDR,
@@ -511,13 +511,17 @@ def write_flight(
     metadata: dict[str, dict[str, str]] | None = None,
     attachments: Sequence[AttachmentData] = (),
     force: bool = False,
+    tables: dict[str, Table] | None = None,
 ) -> Path:
-    """Write an ingest flight file (``/mag``, ``/gyro``, ``/orbit``, metadata, attachments)."""
+    """Write an ingest flight file (``/mag``, ``/gyro``, ``/orbit``, further ``tables`` such
+    as ``/reference/attitude``, metadata, attachments)."""
     with FlightWriter(path, force=force) as w:
         w.add_vectors("/mag", mag.t, mag.xyz)
         if gyro is not None:
             w.add_vectors("/gyro", gyro.t, gyro.xyz)
         w.add_table("/orbit", orbit.t, orbit_columns(orbit))
+        for topic, table in (tables or {}).items():
+            w.add_table(topic, table.t, table.columns)
         for name, data in (metadata or {}).items():
             w.add_metadata(name, data)
         for a in attachments:
