@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import re
 from collections.abc import Callable
 from pathlib import Path
 
@@ -11,12 +12,16 @@ import numpy as np
 from replay.atomic import atomic_file
 from replay.formats.times import format_times
 
+#: The value formats an input can have (``timeseries._value_format``): ``.Nf`` / ``.Ne``,
+#: N ≤ 20; anything else (a crafted provenance value) falls back to ``repr``.
+_SPEC = re.compile(r"\.(1?\d|20)[fe]")
+
 
 def format_floats(x: np.ndarray, spec: str | None = None) -> list[str]:
     """Text of each float64 that parses back to the same bits: ``format(v, spec)`` when that
     round-trips for every value (how the input was written), else ``repr``."""
     values = np.asarray(x, dtype=float).tolist()
-    if spec:
+    if spec and _SPEC.fullmatch(spec):
         fmt = f"{{:{spec}}}".format
         text = list(map(fmt, values))
         if np.array_equal(np.array(text, dtype=float), np.asarray(x, dtype=float)):
@@ -46,8 +51,9 @@ def write_csv(
         header.append(name)
         cols.append(format_floats(values, value_format))
     with atomic_file(path, force=force, text=True, verify=rows_check(len(cols[0]))) as out:
-        out.file.write(",".join(header) + "\n")
-        out.file.writelines(",".join(row) + "\n" for row in zip(*cols, strict=True))
+        writer = csv.writer(out.file, lineterminator="\n")  # quotes names with , " or newlines
+        writer.writerow(header)
+        writer.writerows(zip(*cols, strict=True))
     return path
 
 

@@ -63,7 +63,9 @@ def format_times(t, digits: int | None = None) -> np.ndarray:
     ns = np.asarray(t, dtype=NS).view("int64")
     rem = ns % _SEC
     exact = next(d for d in (0, 3, 6, 9) if not np.any(rem % 10 ** (9 - d)))
-    if digits is None or np.any(rem % 10 ** (9 - min(max(digits, 0), 9))):
+    if digits is not None:
+        digits = min(max(int(digits), 0), 9)  # a value read from a file: at most ns digits
+    if digits is None or np.any(rem % 10 ** (9 - digits)):
         digits = exact
     base = np.datetime_as_string(ns.view(NS), unit="ns")  # ...T12:00:02.500000000
     width = 19 + (digits + 1 if digits else 0)  # YYYY-MM-DDTHH:MM:SS[.fff...]
