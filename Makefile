@@ -2,14 +2,25 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+LOCK := requirements.lock
 
-.PHONY: demo test lint bench samples clean
+.PHONY: demo test lint bench bench-robust samples clean
 
-$(STAMP): pyproject.toml
+# exact versions from the lock file (runtime and test dependencies), then the package itself
+$(STAMP): $(LOCK) pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -e '.[test]'
+	$(BIN)/python -m pip install -q -r $(LOCK)
+	$(BIN)/python -m pip install -q --no-deps -e .
 	touch $(STAMP)
+
+# regenerate the lock from the ranges in pyproject.toml (pins kept where they still fit;
+# make lock LOCK_ARGS=--upgrade for the newest versions); uv is a tool, not a dependency
+lock:
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/python -m pip install -q uv
+	$(BIN)/uv pip compile -q --universal --python-version 3.11 --extra test $(LOCK_ARGS) \
+		pyproject.toml -o $(LOCK)
 
 demo: $(STAMP)
 	$(BIN)/replay demo
@@ -21,9 +32,14 @@ test: $(STAMP)
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
+	$(BIN)/lint-imports
+	$(BIN)/mypy
 
 bench: $(STAMP)
 	$(BIN)/python -m bench
+
+bench-robust: $(STAMP)
+	$(BIN)/python -m bench.robustness
 
 samples: $(STAMP)
 	$(BIN)/python -m replay.commands.samples

@@ -57,11 +57,13 @@ RATIO_RANGE = (0.12, 1.9)
 #: Ballistic coefficient c = Cd·A/(2m), m²/kg, log-uniform: Foton 0.0017, §7 0.004, light
 #: satellites with large panels 0.01.
 BALLISTIC_RANGE = (0.001, 0.01)
-#: Centre-of-pressure offset from the centre of mass, each body component, m, uniform.
-CP_OFFSET_MAX_M = 0.2
-#: Internal rotor momentum of uncontrolled flights (fans, pumps), |h| N·m·s, drawn in half of
-#: them: up to about twice the Foton M-3 value (0.85 N·m·s), model (2) of the paper.
-ROTOR_MOMENTUM_MAX = 1.5
+#: Centre-of-pressure offset from the centre of mass, each body component uniform within this
+#: fraction of the radius of gyration (Foton: 7 cm of 0.8 m).
+CP_OFFSET_MAX_FRACTION = 0.1
+#: Internal rotor momentum of uncontrolled flights (fans, pumps), drawn in half of them, as
+#: |q| = |h|/I1 of model (2), s⁻¹, uniform: up to about 1.5 × the Foton M-3 value
+#: (|q| = 0.31·10⁻³ s⁻¹ published, 0.30·10⁻³ in foton-gyrostat).
+ROTOR_Q_MAX = 4.5e-4
 ROTOR_PROBABILITY = 0.5
 #: |ω| of uncontrolled flights, deg/s, log-uniform: the slow tumbling the method is for (Foton
 #: M-2/M-3 0.1–0.3 °/s).
@@ -78,8 +80,10 @@ TORQUE_LIMIT_RANGE = (0.02, 0.2)
 #: Wheel layouts: three along the body axes or four in a pyramid about Ox2 (the §7 layout).
 WHEEL_LAYOUTS = ("orthogonal", "pyramid")
 #: Momentum stored in the wheels that the controller does not compensate, |h| N·m·s,
-#: uniform, random direction (issue 8: 0–5 N·m·s).
+#: uniform, random direction: 0–5 N·m·s (issue 8) for a Foton-class body (I3 = 4300 kg·m²),
+#: in proportion to I3 for smaller ones (wheels are sized to the body).
 WHEEL_MOMENTUM_MAX = 5.0
+WHEEL_MOMENTUM_I3 = 4300.0
 #: Control period, s (ZOH): 0.5–2 s as flight controllers run; values that divide the 10 s
 #: truth step and the gyro periods.
 CONTROL_PERIODS_S = (0.5, 1.0, 2.0)
@@ -215,9 +219,9 @@ def _random_direction(rng: np.random.Generator) -> np.ndarray:
     return v / np.linalg.norm(v)
 
 
-def _moments(rng: np.random.Generator, mass: float) -> tuple[float, float, float]:
+def _moments(rng: np.random.Generator, mass: float, gyration: float) -> tuple[float, float, float]:
     """Principal moments: I3 = m r², I1, I2 by ratio, triangle inequality with a margin."""
-    i3 = mass * rng.uniform(*GYRATION_RANGE_M) ** 2
+    i3 = mass * gyration**2
     for _ in range(1000):
         r1, r2 = (_log_uniform(rng, *RATIO_RANGE) for _ in range(2))
         m = sorted((r1, r2, 1.0))
@@ -294,11 +298,12 @@ def draw_flight(
     incl = rng.uniform(*INCLINATION_RANGE_DEG)
 
     mass = _log_uniform(rng, *MASS_RANGE_KG)
-    inertia = _moments(rng, mass)
+    gyration = rng.uniform(*GYRATION_RANGE_M)
+    inertia = _moments(rng, mass, gyration)
     c = _log_uniform(rng, *BALLISTIC_RANGE)
-    cp = rng.uniform(-CP_OFFSET_MAX_M, CP_OFFSET_MAX_M, size=3)
+    cp = rng.uniform(-1.0, 1.0, size=3) * CP_OFFSET_MAX_FRACTION * gyration
     has_rotor = rng.uniform() < ROTOR_PROBABILITY
-    rotor = _random_direction(rng) * rng.uniform(0.0, ROTOR_MOMENTUM_MAX)
+    rotor = _random_direction(rng) * rng.uniform(0.0, ROTOR_Q_MAX) * inertia[0]
     spin = math.radians(_log_uniform(rng, *SPIN_RANGE_DEG_S)) * _random_direction(rng)
 
     xi = _log_uniform(rng, *XI_RANGE)
@@ -310,7 +315,8 @@ def draw_flight(
     period = float(CONTROL_PERIODS_S[int(rng.integers(len(CONTROL_PERIODS_S)))])
     torque = _log_uniform(rng, *TORQUE_LIMIT_RANGE)
     layout = WHEEL_LAYOUTS[int(rng.integers(len(WHEEL_LAYOUTS)))]
-    wheel_h = _random_direction(rng) * rng.uniform(0.0, WHEEL_MOMENTUM_MAX)
+    wheel_max = WHEEL_MOMENTUM_MAX * min(1.0, inertia[2] / WHEEL_MOMENTUM_I3)
+    wheel_h = _random_direction(rng) * rng.uniform(0.0, wheel_max)
     nominal = NOMINALS[int(rng.integers(len(NOMINALS)))]
     err0 = rng.uniform(-INITIAL_ERROR_MAX_RAD, INITIAL_ERROR_MAX_RAD, size=3)
     about_sun = rng.uniform(-math.pi, math.pi)

@@ -1,0 +1,337 @@
+"""Robustness benchmark: drawn flights through the whole path, scored against their truth.
+
+``make bench-robust`` = ``python -m bench.robustness``. Each flight is drawn by
+:func:`simulator.population.draw_flight` from a FIXED list of seeds, simulated
+(``replay.commands.simulate.random_files``), converted (``run_convert``) and estimated
+(``run_estimate``, default options) by every method of its mode (uncontrolled: ``lsq`` and
+``ekf``; orbital, solar: ``ekf``), in parallel over ``--workers`` processes. Seeds: mode j
+(uncontrolled, orbital, solar) uses ``seeds_from + 1000·j + i``, i < n: by default
+uncontrolled 1000–1099, orbital 2000–2099, solar 3000–3099; the hold-out set is
+``--seeds-from 11000`` (11000–, 12000–, 13000–), never used to choose a default.
+
+Per flight (``replay.scoring``, the first and last 10 min left out): the attitude error RMS
+(deg) and |ω error| RMS (s⁻¹) of the smoothed estimate against truth.csv (slerp to the
+estimate grid), the fraction of points whose |δθ_i| ≤ 3σ_i on all
+three axes, the mean NEES δθᵀ diag(σ²)⁻¹ δθ (δθ body axes, 3 dof; the estimate MCAP carries
+only the diagonal sig_th1..3, so the correlations of the attitude covariance are left out),
+the filter's mean NIS, the verdict of ``estimate_summary`` (``n/a`` when absent) and the wall
+time. A flight that fails (any exception) is a row with its error, counted in the summary.
+
+``--perfect-mounting`` (a diagnostic) pins the magnetometer's true mounting to the nominal
+one: with a magnetometer alone the body attitude is off by the mounting error unless the
+estimator estimates it (docs/robustness.md).
+
+Writes out/robustness/flights.csv (one row per flight and method) and
+out/robustness/summary.md, and prints the summary with the issue-8 targets.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import shutil
+import sys
+import time
+import traceback
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+
+import numpy as np
+
+MODES = ("uncontrolled", "orbital", "solar")
+METHODS = {"uncontrolled": ("lsq", "ekf"), "orbital": ("ekf",), "solar": ("ekf",)}
+OUT = Path("out/robustness")
+#: issue 8: p90 of the attitude RMS (deg) per mode and method, p90 of |ω error| RMS (s⁻¹),
+#: no flight above 1° unless unreliable, NEES in [1, 9] in ≥ 90 % of the flights
+ATTITUDE_P90_DEG = {("uncontrolled", "lsq"): 0.1, ("orbital", "ekf"): 0.2, ("solar", "ekf"): 0.2}
+OMEGA_P90 = 1e-5
+WORST_DEG = 1.0
+NEES_RANGE = (1.0, 9.0)
+NEES_FRACTION = 0.9
+
+FIELDS = [
+    "mode", "seed", "method", "status", "error", "hours", "wall_s", "model", "verdict",
+    "attitude_rms_deg", "attitude_max_deg", "omega_rms", "within_3sigma", "nees_mean",
+    "nis_mean", "sigma_nt", "points", "noise_nt", "sampling_s", "field_error_rms_nt",
+    "mounting_error_deg", "xi_nominal", "loose_axis", "wheel_momentum_nms", "rotor_momentum_nms",
+]  # fmt: skip
+
+
+def seeds_for(mode: str, n: int, seeds_from: int) -> list[int]:
+    """The fixed seeds of ``mode`` (module docstring)."""
+    return [seeds_from + 1000 * MODES.index(mode) + i for i in range(n)]
+
+
+def score(estimate_path: Path, truth_path: Path) -> dict[str, float]:
+    """The per-flight figures of the module docstring: ``replay.scoring.score`` of the smoothed
+    estimate against truth.csv, plus the figures of ``estimate_summary``."""
+    from replay.mcapfile.reader import read_flight
+    from replay.scoring import TRIM_S, estimate_series, read_reference
+    from replay.scoring import score as score_estimate
+
+    flight = read_flight(estimate_path)
+    fig = score_estimate(estimate_series(flight), read_reference(truth_path), TRIM_S).figures
+    summary = flight.metadata.get("estimate_summary", {})
+
+    def number(key: str) -> float:
+        try:
+            return float(json.loads(summary[key]))
+        except (KeyError, TypeError, ValueError):
+            return math.nan
+
+    return {
+        "model": summary.get("model", "n/a"),
+        "verdict": summary.get("verdict", "n/a"),
+        "attitude_rms_deg": fig["attitude_error_rms_deg"],
+        "attitude_max_deg": fig["attitude_error_max_deg"],
+        "omega_rms": fig["omega_error_rms_rad_s"],
+        "within_3sigma": fig["within_3sigma_fraction"],
+        "nees_mean": fig["nees_mean"],
+        "nis_mean": number("nis_mean"),
+        "sigma_nt": number("sigma_nT"),
+        "points": fig["points"],
+    }
+
+
+def _init_worker() -> None:
+    """One BLAS thread per worker process (the workers are the parallelism)."""
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1)
+
+
+def run_flight(
+    mode: str, seed: int, hours: float | None, methods, workdir: str, overrides: dict
+) -> list[dict]:
+    """Draw (with ``overrides``), simulate, convert and estimate one flight; one row per
+    method (errors as rows)."""
+    from estimator.estimation.pipeline import Options
+    from replay.commands.convert import run_convert
+    from replay.commands.estimate import run_estimate
+    from replay.commands.simulate import random_files
+    from simulator.population import draw_flight
+
+    base = {"mode": mode, "seed": seed, "status": "error", "error": ""}
+    d = Path(workdir) / f"{mode}-{seed}"
+    shutil.rmtree(d, ignore_errors=True)
+    d.mkdir(parents=True)
+    rows = []
+    try:
+        t0 = time.perf_counter()
+        flight = draw_flight(seed, mode, hours, **overrides)
+        base |= {
+            "hours": flight.hours,
+            "noise_nt": flight.mag_noise_nt,
+            "sampling_s": flight.sampling_s,
+            "field_error_rms_nt": flight.field_error_rms_nt,
+            "mounting_error_deg": flight.mounting_error_deg,
+            "xi_nominal": flight.xi_nominal,
+            "loose_axis": flight.loose_axis,
+            "wheel_momentum_nms": float(np.linalg.norm(flight.wheel_momentum)),
+            "rotor_momentum_nms": float(np.linalg.norm(flight.rotor_momentum)),
+        }
+        for name, text in random_files(flight).items():
+            (d / name).write_text(text, encoding="utf-8")
+        gyro = d / "gyro.csv"
+        run_convert(
+            d / "mag.csv", d / "orbit.tle", d / "spacecraft.toml", d / "flight.mcap",
+            gyro=gyro if gyro.exists() else None,
+        )  # fmt: skip
+        prep = time.perf_counter() - t0
+    except Exception as exc:
+        shutil.rmtree(d, ignore_errors=True)
+        return [base | {"method": m, "error": _error(exc)} for m in methods]
+    for method in methods:
+        row = base | {"method": method}
+        t1 = time.perf_counter()
+        try:
+            out = d / f"estimate-{method}.mcap"
+            run_estimate(d / "flight.mcap", out, Options(method=method), force=True)
+            row |= score(out, d / "truth.csv") | {"status": "ok"}
+        except Exception as exc:
+            row["error"] = _error(exc)
+        row["wall_s"] = round(prep + time.perf_counter() - t1, 2)
+        rows.append(row)
+    shutil.rmtree(d, ignore_errors=True)
+    return rows
+
+
+def _error(exc: BaseException) -> str:
+    where = traceback.extract_tb(exc.__traceback__)[-1]
+    text = f"{type(exc).__name__}: {exc} ({Path(where.filename).name}:{where.lineno})"
+    return " ".join(text.split())[:300]
+
+
+def _pct(values, q: float) -> float:
+    return float(np.percentile(values, q)) if len(values) else math.nan
+
+
+def summarize(rows: list[dict]) -> list[dict]:
+    """Per mode and method: counts, percentiles, NEES/NIS, verdicts, wall time, targets."""
+    out = []
+    for mode in MODES:
+        for method in ("lsq", "ekf", "ukf"):
+            group = [r for r in rows if r["mode"] == mode and r["method"] == method]
+            if not group:
+                continue
+            ok = [r for r in group if r["status"] == "ok"]
+            att = np.array([r["attitude_rms_deg"] for r in ok])
+            omega = np.array([r["omega_rms"] for r in ok])
+            nees = np.array([r["nees_mean"] for r in ok])
+            nis = np.array([r["nis_mean"] for r in ok], dtype=float)
+            verdicts: dict[str, int] = {}
+            for r in ok:
+                key = str(r.get("verdict", "n/a"))
+                verdicts[key] = verdicts.get(key, 0) + 1
+            bad = [r for r in ok if r["attitude_rms_deg"] > WORST_DEG]
+            bad_hidden = [r for r in bad if r.get("verdict") != "unreliable"]
+            in_range = np.mean((nees >= NEES_RANGE[0]) & (nees <= NEES_RANGE[1])) if ok else 0
+            limit = ATTITUDE_P90_DEG.get((mode, method))
+            s = {
+                "mode": mode,
+                "method": method,
+                "flights": len(group),
+                "failed": len(group) - len(ok),
+                "att_median_deg": _pct(att, 50),
+                "att_p90_deg": _pct(att, 90),
+                "att_max_deg": float(att.max()) if len(att) else math.nan,
+                "omega_median": _pct(omega, 50),
+                "omega_p90": _pct(omega, 90),
+                "omega_max": float(omega.max()) if len(omega) else math.nan,
+                "within_3sigma_median": _pct([r["within_3sigma"] for r in ok], 50),
+                "nis_median": float(np.nanmedian(nis)) if np.isfinite(nis).any() else math.nan,
+                "nees_median": _pct(nees, 50),
+                "nees_in_1_9": float(in_range),
+                "over_1deg": len(bad),
+                "over_1deg_not_unreliable": len(bad_hidden),
+                "verdicts": ", ".join(f"{k} {v}" for k, v in sorted(verdicts.items())) or "n/a",
+                "wall_median_s": _pct([r["wall_s"] for r in group if "wall_s" in r], 50),
+                "wall_total_s": float(sum(r.get("wall_s", 0.0) for r in group)),
+            }
+            targets = [
+                s["failed"] == 0,
+                limit is None or s["att_p90_deg"] <= limit,
+                s["omega_p90"] <= OMEGA_P90,
+                s["over_1deg_not_unreliable"] == 0,
+                s["nees_in_1_9"] >= NEES_FRACTION,
+            ]
+            s["targets_met"] = "yes" if all(targets) else "no"
+            out.append(s)
+    return out
+
+
+def _fmt(v) -> str:
+    if isinstance(v, float):
+        if math.isnan(v):
+            return "n/a"
+        return f"{v:.3g}" if abs(v) < 1e4 else f"{v:.0f}"
+    return str(v)
+
+
+COLUMNS = [
+    ("mode", "mode"), ("method", "method"), ("flights", "n"), ("failed", "failed"),
+    ("att_median_deg", "att. RMS median °"), ("att_p90_deg", "p90 °"), ("att_max_deg", "max °"),
+    ("omega_median", "|ω err| median s⁻¹"), ("omega_p90", "p90"), ("omega_max", "max"),
+    ("within_3sigma_median", "within 3σ (median)"), ("nis_median", "NIS (median of means)"),
+    ("nees_median", "NEES (median of means)"), ("nees_in_1_9", "NEES in [1, 9]"),
+    ("over_1deg", "> 1°"), ("over_1deg_not_unreliable", "> 1° not unreliable"),
+    ("verdicts", "verdicts"), ("wall_median_s", "wall s (median)"), ("targets_met", "targets"),
+]  # fmt: skip
+
+
+def markdown(summary: list[dict], command: str, wall_s: float, workers: int) -> str:
+    head = "| " + " | ".join(title for _, title in COLUMNS) + " |"
+    rule = "|" + "---|" * len(COLUMNS)
+    body = ["| " + " | ".join(_fmt(s[k]) for k, _ in COLUMNS) + " |" for s in summary]
+    return "\n".join(
+        [
+            f"`{command}` — {wall_s / 60:.1f} min wall with {workers} workers.",
+            "",
+            head,
+            rule,
+            *body,
+            "",
+            "Targets (issue 8): attitude p90 ≤ 0.2° (orbital, solar), ≤ 0.1° (uncontrolled LSQ); "
+            "|ω err| p90 ≤ 1e-5 s⁻¹; no flight > 1° unless `unreliable`; mean NEES in [1, 9] in "
+            "≥ 90 % of flights; no failed flight.",
+            "",
+        ]
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        prog="python -m bench.robustness", description=__doc__.splitlines()[0]
+    )
+    p.add_argument("--n", type=int, default=100, help="flights per mode (default 100)")
+    p.add_argument("--hours", type=float, default=None, help="segment length (default drawn)")
+    p.add_argument("--modes", default=",".join(MODES), help="comma-separated modes")
+    p.add_argument("--methods", default=None, help="comma-separated methods for every mode")
+    p.add_argument("--seeds-from", type=int, default=1000, help="base seed (hold-out: 11000)")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument(
+        "--perfect-mounting",
+        action="store_true",
+        help="diagnostic: the true magnetometer mounting = the nominal one (no mounting error)",
+    )
+    p.add_argument("--out", type=Path, default=OUT)
+    args = p.parse_args(argv)
+    modes = [m.strip() for m in args.modes.split(",") if m.strip()]
+    for m in modes:
+        if m not in MODES:
+            p.error(f"--modes: {m!r}, expected some of {', '.join(MODES)}")
+    if args.n < 1:
+        p.error(f"--n: expected >= 1, got {args.n}")
+    methods = None if args.methods is None else tuple(args.methods.split(","))
+    command = "python -m bench.robustness " + " ".join(argv if argv is not None else sys.argv[1:])
+    args.out.mkdir(parents=True, exist_ok=True)
+    work = args.out / "work"
+    overrides = {"mounting_error_rotvec": (0.0, 0.0, 0.0)} if args.perfect_mounting else {}
+    jobs = [
+        (mode, seed, args.hours, methods or METHODS[mode], str(work), overrides)
+        for mode in modes
+        for seed in seeds_for(mode, args.n, args.seeds_from)
+    ]
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+
+    rows: list[dict] = []
+    t0 = time.perf_counter()
+    with (
+        ProcessPoolExecutor(max_workers=args.workers, initializer=_init_worker) as pool,
+        Progress(
+            "{task.description}", BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+            console=Console(stderr=True),
+        ) as bar,
+    ):  # fmt: skip
+        task = bar.add_task("drawn flights", total=len(jobs))
+        futures = [pool.submit(run_flight, *job) for job in jobs]
+        for fut in as_completed(futures):
+            rows.extend(fut.result())
+            bar.advance(task)
+    wall = time.perf_counter() - t0
+    shutil.rmtree(work, ignore_errors=True)
+    rows.sort(key=lambda r: (MODES.index(r["mode"]), r["seed"], r["method"]))
+    with open(args.out / "flights.csv", "w", newline="", encoding="utf-8") as f:
+        w = csv.DictWriter(f, fieldnames=FIELDS, extrasaction="ignore")
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: _fmt(v) if isinstance(v, float) else v for k, v in r.items()})
+    summary = summarize(rows)
+    text = markdown(summary, command.strip(), wall, args.workers)
+    (args.out / "summary.md").write_text(text, encoding="utf-8")
+    print(text)
+    for r in rows:
+        if r["status"] != "ok":
+            print(f"failed: {r['mode']} seed {r['seed']} {r['method']}: {r['error']}")
+    print(f"wrote {args.out / 'flights.csv'} ({len(rows)} rows), {args.out / 'summary.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    sys.exit(main())
