@@ -16,6 +16,12 @@ class McapFileError(ValueError):
     """A flight MCAP file that cannot be read (truncated, corrupt, or not a flight file)."""
 
 
+class TruncatedMcapError(McapFileError):
+    """A truncated or corrupt MCAP file whose messages before the cut can be read with
+    ``recover=True`` (``replay export --recover``); the message names no option, the command
+    that has one adds it."""
+
+
 @dataclass
 class Table:
     """One topic's samples: ``t`` (``datetime64[ns]``, N) and named float64 columns (N,)."""
@@ -77,6 +83,7 @@ class AttachmentData:
     media_type: str
     log_time_ns: int
     data: bytes
+    crc_ok: bool = True  # False: the stored CRC does not match the bytes read
 
 
 @dataclass

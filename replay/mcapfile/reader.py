@@ -6,9 +6,11 @@ keeps the messages before the cut when asked to.
 
 from __future__ import annotations
 
+import hashlib
 import io
 import os
 import struct
+import zlib
 from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
@@ -34,6 +36,7 @@ from replay.mcapfile.flight import (
     McapFileError,
     OrbitSamples,
     Table,
+    TruncatedMcapError,
     Vectors,
 )
 from replay.mcapfile.records import (
@@ -99,10 +102,7 @@ class Source:
             self._scan_file()  # a complete file without chunk indexes: read it in order
         elif problem is not None:
             if not recover:
-                raise McapFileError(
-                    f"{path}: truncated or corrupt MCAP file ({problem}); "
-                    "use --recover (recover=True) to keep the messages before the cut"
-                )
+                raise TruncatedMcapError(f"{path}: truncated or corrupt MCAP file ({problem})")
             self.truncated = problem
             self._scan_file()
 
@@ -119,9 +119,25 @@ class Source:
             return "no footer record"
         if summary_start == 0:
             return "no summary section"
+        if summary_start > self._size - 37:
+            return "corrupt footer (summary offset beyond the end)"
         f.seek(summary_start)
         summary = f.read(self._size - 37 - summary_start)
-        mv = memoryview(summary)
+        try:
+            self._parse_summary(memoryview(summary))
+        except (UnicodeDecodeError, struct.error, ValueError, EOFError, IndexError) as exc:
+            return f"corrupt summary section ({type(exc).__name__})"
+        for ci in self.chunk_indexes:
+            if ci.chunk_start_offset + ci.chunk_length > summary_start or ci.chunk_length < 9:
+                return f"corrupt chunk index (chunk at byte {ci.chunk_start_offset})"
+        for index in (*self.attachment_indexes, *self.metadata_indexes):
+            if index.offset + index.length > summary_start or index.length < 9:
+                return f"corrupt attachment or metadata index (record at byte {index.offset})"
+        if self.channels and not self.chunk_indexes:
+            return _UNINDEXED
+        return None
+
+    def _parse_summary(self, mv: memoryview) -> None:
         for op, start, length in parse_records(mv):
             stream = ReadDataStream(io.BytesIO(mv[start : start + length]))
             if op == OP_SCHEMA:
@@ -136,9 +152,6 @@ class Source:
                 self.attachment_indexes.append(AttachmentIndex.read(stream))
             elif op == OP_METADATA_INDEX:
                 self.metadata_indexes.append(MetadataIndex.read(stream))
-        if self.channels and not self.chunk_indexes:
-            return _UNINDEXED
-        return None
 
     # scanning (truncated files) ----------------------------------------------------
     def _scan_file(self) -> None:
@@ -171,8 +184,7 @@ class Source:
                 m = Metadata.read(stream)
                 metadata[m.name] = dict(m.metadata)
             elif op == OP_ATTACHMENT:
-                a = McapAttachment.read(stream)
-                attachments.append(AttachmentData(a.name, a.media_type, a.log_time, a.data))
+                attachments.append(_attachment(bytes(body), self.path, start))
             elif op == OP_DATA_END:
                 break
         lost_bytes = len(self._data) - pos
@@ -266,9 +278,46 @@ class Source:
         with open(self.path, "rb") as f:
             for ai in self.attachment_indexes:
                 f.seek(ai.offset + 9)
-                a = McapAttachment.read(ReadDataStream(io.BytesIO(f.read(ai.length - 9))))
-                out.append(AttachmentData(a.name, a.media_type, a.log_time, a.data))
+                out.append(_attachment(f.read(ai.length - 9), self.path, ai.offset))
         return out
+
+
+def _attachment(body: bytes, path: Path, offset: int) -> AttachmentData:
+    """An attachment record's content; ``crc_ok`` False when its stored CRC (0: none) differs
+    from the CRC-32 of the fields before it (MCAP specification)."""
+    try:
+        a = McapAttachment.read(ReadDataStream(io.BytesIO(body)))
+    except (UnicodeDecodeError, struct.error, ValueError, EOFError) as exc:
+        raise McapFileError(f"{path}: corrupt attachment record at byte {offset}") from exc
+    (crc,) = struct.unpack_from("<I", body, len(body) - 4)
+    ok = crc == 0 or crc == zlib.crc32(body[:-4])
+    return AttachmentData(a.name, a.media_type, a.log_time, a.data, crc_ok=ok)
+
+
+def check_attachments(flight: Flight, recover: bool) -> None:
+    """Each attachment's CRC, and its sha256 against the provenance (``ROLE.sha256`` for an
+    attachment ``ROLE/NAME``, written by ``replay convert``): a mismatch raises
+    :class:`McapFileError` naming the attachment; with ``recover`` it is left out of
+    ``flight.attachments`` with a warning."""
+    provenance = flight.metadata.get("provenance", {})
+    kept = []
+    for a in flight.attachments:
+        digest = provenance.get(f"{a.name.split('/', 1)[0]}.sha256") if "/" in a.name else None
+        problem = None
+        if not a.crc_ok:
+            problem = "CRC mismatch (its bytes are corrupt)"
+        elif digest and hashlib.sha256(a.data).hexdigest() != digest:
+            problem = "sha256 differs from the one recorded at conversion (its bytes changed)"
+        if problem is None:
+            kept.append(a)
+        elif recover:
+            flight.warnings.append(f"{flight.path}: attachment {a.name!r}: {problem}; left out")
+        else:
+            raise McapFileError(
+                f"{flight.path}: attachment {a.name!r}: {problem}; "
+                "`replay export --recover` exports the rest"
+            )
+    flight.attachments = kept
 
 
 def _merge(items: list, start: int | None, end: int | None) -> RawMessages:
@@ -336,6 +385,7 @@ def read_flight(
     ids = src.topic_ids(topics)
     raws = src.channel_messages(ids.values(), _time_ns(start), _time_ns(end))
     flight = Flight(path=path, metadata=src.metadata(), attachments=src.attachments())
+    check_attachments(flight, recover)
     total = 0
     for topic, cid in ids.items():
         raw = raws[cid]
