@@ -4,7 +4,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 LOCK := requirements.lock
 
-.PHONY: demo test lint bench bench-robust samples clean
+.PHONY: demo test lint lock bench bench-robust samples clean
 
 # exact versions from the lock file (runtime and test dependencies), then the package itself
 $(STAMP): $(LOCK) pyproject.toml
