@@ -13,7 +13,7 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-from replay import __version__
+from replay import __version__, checks
 from replay.formats.errors import RawLogError
 from replay.formats.orbitfiles import OrbitInput, read_orbit, tle_epoch_warnings
 from replay.formats.spacecraft_toml import read_spacecraft
@@ -29,6 +29,8 @@ from replay.mcapfile.flight import AttachmentData, OrbitSamples, Vectors
 from replay.mcapfile.writer import write_flight
 
 ORBIT_STEP_S = 10.0
+#: Most /orbit states one conversion writes (--orbit-step over the data's span).
+MAX_ORBIT_SAMPLES = 1_000_000
 _MEDIA = {".csv": "text/csv", ".toml": "application/toml", ".oem": "text/plain"}
 
 
@@ -49,9 +51,16 @@ class ConvertResult:
 def sample_orbit(
     orbit: OrbitInput, start: np.datetime64, end: np.datetime64, step_s: float = ORBIT_STEP_S
 ) -> OrbitSamples:
-    """Greenwich states every ``step_s`` over [start, end], both ends included."""
+    """Greenwich states every ``step_s`` over [start, end], both ends included (at most
+    ``MAX_ORBIT_SAMPLES``: a ValueError beyond)."""
     span = int((end - start).astype("int64"))
     step = int(step_s * 1e9)
+    if step <= 0 or span // step + 2 > MAX_ORBIT_SAMPLES:
+        raise ValueError(
+            f"--orbit-step {step_s:g}: {span / 1e9 / step_s + 1:,.0f} orbit states over the "
+            f"data's {span / 3.6e12:.3g} h, more than the {MAX_ORBIT_SAMPLES:,} allowed; "
+            f"expected a step of at least {span / 1e9 / (MAX_ORBIT_SAMPLES - 2):.3g} s"
+        )
     ns = np.arange(0, span, step, dtype=np.int64) if span > 0 else np.zeros(1, np.int64)
     if ns[-1] != span:
         ns = np.append(ns, span)
@@ -103,6 +112,7 @@ def run_convert(
     units: str | None = None,
     max_field_nt: float = MAX_FIELD_NT,
     orbit_step_s: float = ORBIT_STEP_S,
+    allow_implausible_field: bool = False,
     progress: bool = False,
     command: str = "",
 ) -> ConvertResult:
@@ -114,10 +124,8 @@ def run_convert(
     output = Path(output)
     if output.exists() and not force:
         raise FileExistsError(f"{output} exists (use --force to overwrite)")
-    if not (orbit_step_s > 0 and np.isfinite(orbit_step_s)):
-        raise ValueError(f"--orbit-step: expected a positive number of seconds, got {orbit_step_s}")
-    if not max_field_nt > 0:
-        raise ValueError(f"--max-field: expected a positive field in nT, got {max_field_nt}")
+    checks.number("--orbit-step", orbit_step_s, low=0.0, unit=" s")
+    checks.number("--max-field", max_field_nt, low=0.0, unit=" nT")
     mag_columns, gyro_columns = _split_columns(columns)
     stages = ["spacecraft", "mag", "gyro", "orbit", "write"]
     with _Stages(progress, len(stages)) as step:
@@ -135,6 +143,10 @@ def run_convert(
             dedupe=dedupe,
             max_field_nt=max_field_nt,
         )
+        read_as = units or config.spacecraft.mag_units
+        unit_warning = checks.mag_units(
+            mag.name, mag_ts.values, read_as, allow=allow_implausible_field, at_convert=True
+        )
         step(f"reading {gyro.name}" if gyro else "no gyro")
         gyro_ts: TimeSeries | None = None
         if gyro is not None:
@@ -147,10 +159,13 @@ def run_convert(
                 sort=sort,
                 dedupe=dedupe,
             )
+            _check_overlap(gyro, gyro_ts, mag_ts)
         step(f"orbit from {orbit.name}")
         orbit_in = read_orbit(orbit)
         start, end = mag_ts.t[0], mag_ts.t[-1]
         warnings = tle_epoch_warnings(orbit_in, start, end)
+        if unit_warning:
+            warnings.append(unit_warning)
         samples = sample_orbit(orbit_in, start, end, orbit_step_s)
         step(f"writing {output.name}")
         inputs = {"mag": mag, "orbit": orbit, "spacecraft": spacecraft}
@@ -209,6 +224,18 @@ def run_convert(
         notes,
         warnings,
     )
+
+
+def _check_overlap(path: Path, gyro: TimeSeries, mag: TimeSeries) -> None:
+    """A gyro file must share some time with the magnetometer data (else it is from another
+    flight or another clock)."""
+    if gyro.t[-1] < mag.t[0] or gyro.t[0] > mag.t[-1]:
+        raise RawLogError(
+            path,
+            f"the gyro data ({iso_text(gyro.t[0])} .. {iso_text(gyro.t[-1])}) do not overlap "
+            f"the magnetometer data ({iso_text(mag.t[0])} .. {iso_text(mag.t[-1])}): "
+            "another flight, or another time scale (--time-format)?",
+        )
 
 
 class _Stages:
@@ -287,6 +314,13 @@ def convert(
     orbit_step: Annotated[
         float, typer.Option("--orbit-step", help="/orbit sampling, s.")
     ] = ORBIT_STEP_S,
+    allow_implausible_field: Annotated[
+        bool,
+        typer.Option(
+            checks.ALLOW_FIELD,
+            help="Convert even when the median |B| is outside 1,000–100,000 nT (wrong --units?).",
+        ),
+    ] = False,
 ) -> None:
     """Convert raw telemetry to a flight MCAP file (/mag, /gyro, /orbit, metadata, inputs)."""
     console = Console(stderr=True)
@@ -306,6 +340,7 @@ def convert(
             units=units,
             max_field_nt=max_field,
             orbit_step_s=orbit_step,
+            allow_implausible_field=allow_implausible_field,
             progress=console.is_terminal,
             command=_command_line(),
         )
