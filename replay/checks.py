@@ -68,8 +68,8 @@ def mag_units(where: str, b_nt, read_as: str, *, allow: bool, at_convert: bool) 
         )
     else:
         hint = (
-            f"the raw file (read as {read_as}) looks like {check.likely_unit}: convert it "
-            f"again with --units {check.likely_unit}"
+            f"the raw file looks like {check.likely_unit}: convert it again with "
+            f"--units {check.likely_unit}"
         )
     message = f"{where}: {_median_text(check)} (read as {read_as}); {hint}"
     if allow:
@@ -120,9 +120,12 @@ def terminal_text(name: str) -> str:
     return _CONTROL.sub(lambda m: m.group().encode("unicode_escape").decode("ascii"), name)
 
 
-def finite_tables(where: str, tables: dict[str, np.ndarray]) -> None:
-    """Refuse to write results with NaN or infinity (named by table)."""
+def finite_tables(where: str, tables: dict[str, np.ndarray | dict[str, np.ndarray]]) -> None:
+    """Refuse to write results with NaN or infinity (named by table; a table is an array or
+    a dict of columns)."""
     for name, values in tables.items():
+        if isinstance(values, dict):
+            values = np.column_stack(list(values.values()))
         bad = ~np.isfinite(np.asarray(values, dtype=float))
         if bad.any():
             share = bad.mean()

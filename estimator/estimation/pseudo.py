@@ -55,7 +55,7 @@ MAX_GRID_POINTS = 5000
 #: Design cells (rows × columns, 8 bytes each, about three copies at the peak) of the fit.
 FIT_CELLS = 2**26
 #: Fewest magnetometer samples inside the interval (the trend alone has N_TREND columns).
-MIN_SAMPLES = 2 * N_TREND
+MIN_SAMPLES = N_TREND + 3
 _BLOCK = 2**16
 _geqrf, _ormqr = get_lapack_funcs(("geqrf", "ormqr"), (np.empty(0),))
 
@@ -479,8 +479,8 @@ def pseudo_measurements(
         raise ValueError(f"magnetometer sample {int(np.argmax(bad))} is not finite")
     if t.size and np.any(np.diff(t.view("int64")) <= 0):
         raise ValueError("magnetometer times must be strictly increasing")
-    if not (step_s > 0 and np.isfinite(step_s)):
-        raise ValueError(f"step must be a positive number of seconds, got {step_s}")
+    if not (step_s >= 1e-9 and np.isfinite(step_s)):
+        raise ValueError(f"step must be a finite number of seconds ≥ 1 ns, got {step_s}")
     if t.size < 10:
         raise ValueError(f"need at least 10 magnetometer samples, got {t.size}")
     if start is None:  # the first whole multiple of the step (UTC) at or after the first sample

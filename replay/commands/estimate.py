@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 import typer
 
 from estimator.estimation.choices import EPS_FACTOR, FREE_AXIS_FACTOR, METHODS, MODELS
-from replay import console
+from replay import checks, console
 from replay.console import UserError
 
 if TYPE_CHECKING:  # the numerics load when the command runs, not for --help
@@ -62,6 +62,19 @@ def write_estimate(source: Path, output: Path, rec: Reconstruction, force: bool 
     from replay.mcapfile.reader import read_flight
     from replay.mcapfile.writer import FlightWriter
 
+    results = {
+        "pseudo-measurements": rec.pseudo.h,
+        "filtered state": _state_columns(rec.filtered),
+        "smoothed state": _state_columns(rec.smoothed),
+        "angles": rec.angles,
+        "model field": rec.model_field,
+        "residuals": rec.residuals,
+        "angular acceleration": rec.omega_dot,
+        **{f"microacceleration at {checks.terminal_text(n)}": b for n, b in rec.microaccel.items()},
+        **{f"σ of the microacceleration at {checks.terminal_text(n)}": b
+           for n, b in rec.microaccel_std.items()},
+    }  # fmt: skip
+    checks.finite_tables(str(output), results)
     old = read_flight(source)
     topics = {*old.tables, *old.vectors, *old.transforms}
     previous = sorted(t for t in topics if t.startswith("/estimate/"))
@@ -218,9 +231,13 @@ def run_estimate(
     options: Options,
     force: bool = False,
     progress: bool = False,
+    allow_implausible_field: bool = False,
+    allow_implausible_orbit: bool = False,
 ) -> Reconstruction:
-    """Read, reconstruct and write; raises ValueError (bad input), :class:`UserError` (a
-    ``--start``/``--end`` outside the data) or FileExistsError."""
+    """Read, check the input (magnetometer units, stuck/clipped samples left out, the orbit
+    against the data: ``replay.checks``), reconstruct and write; raises ValueError (bad
+    input), :class:`UserError` (a ``--start``/``--end`` outside the data, an implausible
+    input) or FileExistsError."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     from estimator.environment.orbit import EphemerisOrbit
@@ -250,13 +267,32 @@ def run_estimate(
                 "(a file written by `replay convert`)"
             )
         check_window(options, flight.mag.t)
+        read_as = flight.metadata.get("provenance", {}).get("mag.units_in", "nT")
+        where = flight_path.name
+        notes = [
+            checks.mag_units(
+                where, flight.mag.xyz, read_as, allow=allow_implausible_field, at_convert=False
+            )
+        ]
+        screen = checks.screen_mag(where, flight.mag.t, flight.mag.xyz)
+        t_mag, b_mag = flight.mag.t[screen.keep], flight.mag.xyz[screen.keep]
+        notes += checks.screen_notes(screen)
 
         orbit = EphemerisOrbit(flight.orbit.t, flight.orbit.r, flight.orbit.v)
+        orbit_check = checks.check_orbit(where, orbit, t_mag, b_mag, allow=allow_implausible_orbit)
+        reasons = [f"{r.level}: {r.text}" for r in orbit_check.reasons]
+        for note in [*notes, *reasons]:
+            if note:
+                console.warn(note)
 
         def stage(name: str) -> None:
             bar.update(task, description=name, advance=1)
 
-        rec = reconstruct(flight.spacecraft, orbit, flight.mag.t, flight.mag.xyz, options, stage)
+        rec = reconstruct(flight.spacecraft, orbit, t_mag, b_mag, options, stage)
+        rec.summary.update(screen.summary())
+        rec.summary.update(orbit_check.summary())
+        if reasons:
+            rec.summary["input_reasons"] = reasons
         bar.update(task, description=f"writing {output.name}", advance=1)
         write_estimate(flight_path, output, rec, force=force)
         bar.update(task, advance=1)
@@ -286,6 +322,16 @@ _EPS = typer.Option(
 _FREE = typer.Option(
     FREE_AXIS_FACTOR, "--free-axis-factor", help="× more ε variance on the free axis of (4), (5)."
 )
+_ALLOW_FIELD = typer.Option(
+    False,
+    checks.ALLOW_FIELD,
+    help="Estimate even when the median |B| is outside 1,000–100,000 nT (wrong units?).",
+)
+_ALLOW_ORBIT = typer.Option(
+    False,
+    checks.ALLOW_ORBIT,
+    help="Estimate even when the orbit does not fit the data (altitude, |B| against IGRF).",
+)
 
 
 def estimate(
@@ -301,6 +347,8 @@ def estimate(
     eps_factor: float = _EPS,
     free_axis_factor: float = _FREE,
     json_output: console.Json = False,
+    allow_implausible_field: bool = _ALLOW_FIELD,
+    allow_implausible_orbit: bool = _ALLOW_ORBIT,
 ) -> None:
     """Reconstruct the attitude motion (pseudo-measurements (6), least squares (7), Kalman
     filter (12) and smoother (13)) and the microacceleration (1); write the /estimate/* topics."""
@@ -310,6 +358,7 @@ def estimate(
     if model not in MODELS:
         raise UserError(f"expected one of {', '.join(MODELS)}", option="--model", value=model)
     _positive("--step", step, "a positive number of seconds")
+    checks.number("--step", step, low=1e-3, low_open=False, unit=" s")
     _positive("--sigma-meas", sigma_meas, "a positive σ1 in nT")
     _positive("--eps-factor", eps_factor, "a positive factor")
     _positive("--free-axis-factor", free_axis_factor, "a positive factor")
@@ -329,7 +378,13 @@ def estimate(
             free_axis_factor=free_axis_factor,
         )
         rec = run_estimate(
-            flight, output, options, force=force, progress=console.progress_enabled()
+            flight,
+            output,
+            options,
+            force=force,
+            progress=console.progress_enabled(),
+            allow_implausible_field=allow_implausible_field,
+            allow_implausible_orbit=allow_implausible_orbit,
         )
     except (DataGapError, McapFileError, FileExistsError, FileNotFoundError, ValueError) as exc:
         console.fail(str(exc))
