@@ -462,26 +462,6 @@ def test_view_web_serves_on_localhost_and_stops(tmp_path):
         urllib.request.urlopen(f"http://127.0.0.1:{web_port}/", timeout=2)
 
 
-def test_find_truth_by_sha256_of_the_converted_file(tmp_path):
-    import hashlib
-
-    from replay.commands.view import find_truth
-    from replay.mcapfile.flight import Flight
-
-    (tmp_path / "mag.csv").write_text("time,bx,by,bz\n2007-03-21T12:00:00Z,1,2,3\n")
-    (tmp_path / "truth.csv").write_text("time,qw\n")
-    digest = hashlib.sha256((tmp_path / "mag.csv").read_bytes()).hexdigest()
-    provenance = {
-        "command": f"replay convert --mag '{tmp_path / 'mag.csv'}' --orbit o.tle -o f.mcap",
-        "mag.file": "mag.csv",
-        "mag.sha256": digest,
-    }
-    flight = Flight(path=tmp_path / "f.mcap", metadata={"provenance": provenance})
-    assert find_truth(flight) == tmp_path / "truth.csv"
-    (tmp_path / "mag.csv").write_text("time,bx,by,bz\n2007-03-21T12:00:00Z,1,2,4\n")
-    assert find_truth(flight) is None
-
-
 @pytest.mark.slow
 def test_rrd_runs_the_estimator_first_on_a_converted_flight(tmp_path):
     from typer.testing import CliRunner
@@ -495,12 +475,17 @@ def test_rrd_runs_the_estimator_first_on_a_converted_flight(tmp_path):
     flight = tmp_path / "flight.mcap"
     run_convert(files["mag"], files["orbit"], files["spacecraft"], flight)
     out = tmp_path / "flight.rrd"
+    # the sample's truth.csv lies next to its mag.csv: still no overlay unless --truth names it
     result = CliRunner().invoke(app, ["rrd", str(flight), "-o", str(out)])
     assert result.exit_code == 0, result.output
     assert "running `replay estimate` first" in result.output
-    assert "overlaying the simulated truth" in result.output  # found by the mag.csv sha256
     entities = {c.entity_path for c in RrdReader(out).stream()}
-    assert {"/world/spacecraft", "/world/truth", "/plots/residuals"} <= entities
+    assert {"/world/spacecraft", "/plots/residuals"} <= entities
+    assert not any("truth" in e for e in entities)
+    args = ["rrd", str(flight), "-o", str(out), "--force", "--truth", str(files["truth"])]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    assert "/world/truth" in {c.entity_path for c in RrdReader(out).stream()}
 
 
 def test_rrd_bad_input_names_the_file_and_writes_nothing(tmp_path):

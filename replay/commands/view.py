@@ -1,15 +1,14 @@
 """``replay rrd`` (headless .rrd file) and ``replay view`` (native viewer, web viewer, or a
-running viewer), both from an estimate MCAP.
+running viewer), both from an estimate MCAP; ``replay view`` also opens a .rrd file.
 
 When the MCAP holds no /estimate/* topics yet, the estimator runs first (``replay estimate``
-with its defaults from spacecraft.toml) and the command says so.
+with its defaults from spacecraft.toml) and the command says so. A truth is overlaid only when
+asked for with ``--truth FILE`` (docs/cli.md: the CSV layout).
 """
 
 from __future__ import annotations
 
-import hashlib
 import os
-import shlex
 import signal
 import socket
 import subprocess
@@ -17,27 +16,19 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 from urllib.parse import quote, urlsplit
 
 import typer
-from rich.console import Console
 
-from replay.atomic import check_output
-from replay.commands.samples import DEFAULT_DIR as SAMPLES_DIR
+from replay import console
 from replay.console import UserError
-from replay.formats.spacecraft_toml import spacecraft_from_toml
-from replay.mcapfile.flight import Flight
-from replay.mcapfile.reader import read_flight
-from replay.viz.blueprint import default_blueprint
-from replay.viz.rerunlog import log_scene, new_recording, write_rrd
-from replay.viz.scene import (
-    ReplayScene,
-    has_estimate,
-    read_truth,
-    scene_from_flight,
-)
 
-console = Console(stderr=True)
+if TYPE_CHECKING:
+    from replay.viz.scene import ReplayScene
+
+#: the first bytes of a Rerun recording file
+RRD_MAGIC = b"RRF"
 
 
 def estimate_into(mcap: Path, folder: Path) -> Path:
@@ -47,49 +38,36 @@ def estimate_into(mcap: Path, folder: Path) -> Path:
     from replay.commands.estimate import run_estimate
 
     output = folder / "estimate.mcap"
-    run_estimate(mcap, output, Options(), force=True, progress=console.is_terminal)
+    run_estimate(mcap, output, Options(), force=True, progress=console.progress_enabled())
     return output
 
 
-def find_truth(flight: Flight) -> Path | None:
-    """The truth.csv of a simulated flight: next to the magnetometer file the MCAP was converted
-    from (``replay simulate`` output or a bundled sample), if that file is still there with the
-    same sha256 (MCAP provenance)."""
-    provenance = flight.metadata.get("provenance", {})
-    digest, name = provenance.get("mag.sha256"), provenance.get("mag.file")
-    if not digest or not name:
-        return None
-    words = shlex.split(provenance.get("command", ""))
-    dirs = [Path(words[i + 1]).parent for i, w in enumerate(words[:-1]) if w == "--mag"]
-    dirs += sorted(p for p in SAMPLES_DIR.glob("*") if p.is_dir())
-    for folder in dirs:
-        mag, truth = folder / name, folder / "truth.csv"
-        if truth.is_file() and mag.is_file():
-            if hashlib.sha256(mag.read_bytes()).hexdigest() == digest:
-                return truth
-    return None
+def _check_input(path: Path, what: str) -> None:
+    if path.is_dir():
+        raise UserError(f"is a directory, expected {what}", option=str(path))
+    if not path.is_file():
+        raise UserError(f"no such file, expected {what}", option=str(path))
 
 
 def load_scene(mcap: Path, truth: Path | None = None, filtered: bool = False) -> ReplayScene:
-    """Read ``mcap`` (estimating first if it has no /estimate/* topics) and build the scene.
+    """Read ``mcap`` (estimating first if it has no /estimate/* topics) and build the scene,
+    with the truth overlay of ``truth`` (a truth CSV) if given, none otherwise."""
+    from replay.formats.spacecraft_toml import spacecraft_from_toml
+    from replay.mcapfile.reader import read_flight
+    from replay.viz.scene import has_estimate, read_truth, scene_from_flight
 
-    Without ``truth``, a simulated flight's truth.csv is looked for (:func:`find_truth`).
-    """
-    if mcap.is_dir():
-        raise typer.BadParameter(
-            f"{mcap}: is a directory, expected an MCAP file", param_hint="MCAP"
-        )
-    if not mcap.is_file():
-        raise typer.BadParameter(f"{mcap}: no such file", param_hint="MCAP")
+    mcap = Path(mcap)
+    _check_input(mcap, "an MCAP file")
+    if truth is not None:
+        _check_input(Path(truth), "a truth CSV (time,qw,qx,qy,qz[,wx,wy,wz])")
+    try:
+        reference = None if truth is None else read_truth(truth)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
     try:
         flight = read_flight(mcap, parse_spacecraft=spacecraft_from_toml)
-        if truth is None:
-            truth = find_truth(flight)
-            if truth is not None:
-                console.print(f"overlaying the simulated truth {truth}")
-        reference = read_truth(truth) if truth else None
         if not has_estimate(flight):
-            console.print(
+            console.info(
                 f"{mcap} has no /estimate/* topics: running `replay estimate` first "
                 "(defaults from spacecraft.toml)"
             )
@@ -100,20 +78,33 @@ def load_scene(mcap: Path, truth: Path | None = None, filtered: bool = False) ->
         return scene_from_flight(flight, truth=reference, smoothed=not filtered)
     except ValueError as exc:
         message = str(exc) if str(mcap) in str(exc) else f"{mcap}: {exc}"
-        raise typer.BadParameter(message, param_hint="MCAP") from exc
+        raise UserError(message) from None
+
+
+def is_rrd(path: Path) -> bool:
+    """Whether ``path`` is a Rerun recording (by its first bytes, whatever its name)."""
+    try:
+        with open(path, "rb") as f:
+            return f.read(len(RRD_MAGIC)) == RRD_MAGIC
+    except OSError:
+        return False
 
 
 _MCAP = typer.Argument(
     ..., help="Estimate MCAP (`replay estimate` output).", metavar="MCAP", show_default=False
 )
+_MCAP_OR_RRD = typer.Argument(
+    ...,
+    help="Estimate MCAP (`replay estimate` output) or a .rrd file (`replay rrd` output).",
+    metavar="MCAP|RRD",
+    show_default=False,
+)
 _OUTPUT = typer.Option(..., "-o", "--output", help="The .rrd file to write.")
 _TRUTH = typer.Option(
     None,
     "--truth",
-    exists=True,
-    dir_okay=False,
-    help="truth.csv of a simulated segment, to overlay (default: found next to the "
-    "converted mag.csv when its sha256 matches).",
+    help="Truth CSV to overlay: time,qw,qx,qy,qz[,wx,wy,wz], other columns optional "
+    "(`replay simulate` writes one). No overlay without it.",
 )
 _FILTERED = typer.Option(
     False, "--filtered", help="Show the forward filter (12), not the smoother (13)."
@@ -125,21 +116,46 @@ def rrd(
     output: Path = _OUTPUT,
     truth: Path | None = _TRUTH,
     filtered: bool = _FILTERED,
-    force: bool = typer.Option(False, "--force", help="Overwrite an existing output."),
+    force: console.Force = False,
+    json_output: console.Json = False,
 ) -> None:
     """Write the Rerun recording (with its default layout) to a .rrd file, headless.
 
     Deterministic: the recording id comes from the content and there is no log_time timeline,
     so two runs on the same MCAP give files that `rerun rrd compare` finds equal.
     """
+    from replay.atomic import check_output
+    from replay.viz.rerunlog import write_rrd
+
+    console.set_json(json_output)
     check_output(output, force=force, inputs=[mcap])
     start = time.perf_counter()
     scene = load_scene(mcap, truth, filtered)
     write_rrd(scene, output, force=force)
-    console.print(
-        f"wrote {output} ({len(scene)} grid points, {time.perf_counter() - start:.2f} s); "
-        f"open it with `rerun {output}`"
+    seconds = time.perf_counter() - start
+    if json_output:
+        console.emit_json(
+            {
+                "output": str(output),
+                "grid_points": len(scene),
+                "start_utc": _iso(scene.t[0]),
+                "end_utc": _iso(scene.t[-1]),
+                "truth_overlay": scene.truth is not None,
+                "state": "filtered" if filtered else "smoothed",
+                "rrd_bytes": output.stat().st_size,
+                "wall_time_s": round(seconds, 3),
+            }
+        )
+    console.result(
+        f"wrote {output} ({len(scene)} grid points, {seconds:.2f} s); "
+        f"open it with `rerun {output}` or `replay view {output}`"
     )
+
+
+def _iso(t) -> str:
+    from estimator.astro.timescale import format_iso
+
+    return str(format_iso(t, "ms"))
 
 
 def _has_display() -> bool:
@@ -152,40 +168,38 @@ def _rerun_executable() -> str:
     return str(Path(sys.executable).with_name("rerun"))
 
 
-def _serve_web(scene: ReplayScene, grpc_port: int, web_port: int) -> None:
-    """Serve the web viewer and the recording on 127.0.0.1 until Ctrl-C."""
-    with tempfile.TemporaryDirectory(prefix="replay-view-") as tmp:
-        path = write_rrd(scene, Path(tmp) / "flight.rrd")
-        command = [
-            _rerun_executable(),
-            "--bind",
-            "127.0.0.1",
-            "--serve-web",
-            "--port",
-            str(grpc_port),
-            "--web-viewer-port",
-            str(web_port),
-            str(path),
-        ]
-        proc = subprocess.Popen(
-            command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True
-        )
-        source = quote(f"rerun+http://127.0.0.1:{grpc_port}/proxy", safe="")
-        typer.echo(f"http://127.0.0.1:{web_port}/?url={source}")
-        console.print("serving the web viewer on 127.0.0.1 (Ctrl-C to stop)")
-        previous = signal.signal(signal.SIGTERM, _interrupt)
-        try:
-            code = proc.wait()
-        except KeyboardInterrupt:
-            code = 0
-        finally:
-            signal.signal(signal.SIGTERM, previous)
-            if proc.poll() is None:
-                os.killpg(proc.pid, signal.SIGTERM)
-                proc.wait()
-        if code:
-            error = proc.stderr.read().decode(errors="replace") if proc.stderr else ""
-            raise typer.BadParameter(f"the web viewer exited with code {code}: {error[-500:]}")
+def _serve_web(path: Path, grpc_port: int, web_port: int) -> None:
+    """Serve the web viewer and the recording ``path`` (.rrd) on 127.0.0.1 until Ctrl-C."""
+    command = [
+        _rerun_executable(),
+        "--bind",
+        "127.0.0.1",
+        "--serve-web",
+        "--port",
+        str(grpc_port),
+        "--web-viewer-port",
+        str(web_port),
+        str(path),
+    ]
+    proc = subprocess.Popen(
+        command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True
+    )
+    source = quote(f"rerun+http://127.0.0.1:{grpc_port}/proxy", safe="")
+    typer.echo(f"http://127.0.0.1:{web_port}/?url={source}")
+    console.info("serving the web viewer on 127.0.0.1 (Ctrl-C to stop)")
+    previous = signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        code = proc.wait()
+    except KeyboardInterrupt:
+        code = 0
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGTERM)
+            proc.wait()
+    if code:
+        error = proc.stderr.read().decode(errors="replace") if proc.stderr else ""
+        raise UserError(f"the web viewer exited with code {code}: {error[-500:]}")
 
 
 #: seconds to wait for a running viewer to accept the --connect connection
@@ -239,7 +253,7 @@ def _interrupt(signum: int, frame: object) -> None:
 
 
 def view(
-    mcap: Path = _MCAP,
+    mcap: Path = _MCAP_OR_RRD,
     web: bool = typer.Option(
         False, "--web", help="Serve the web viewer on 127.0.0.1 and print its URL."
     ),
@@ -253,22 +267,49 @@ def view(
     port: int = typer.Option(9876, "--port", help="gRPC port of the --web server."),
     web_port: int = typer.Option(9090, "--web-port", help="HTTP port of the --web viewer."),
 ) -> None:
-    """Open the replay in the Rerun viewer: native (needs a display), --web, or --connect."""
+    """Open the replay in the Rerun viewer: native (needs a display), --web, or --connect.
+
+    MCAP may also be a .rrd file (``replay rrd`` output), opened as it is."""
     if web and connect:
-        raise typer.BadParameter("use either --web or --connect, not both")
+        raise UserError("use either --web or --connect, not both", option="--connect")
     if not (web or connect or _has_display()):
-        raise typer.BadParameter(
+        raise UserError(
             "no display found: use --web (web viewer on 127.0.0.1), --connect URL, "
             "or `replay rrd MCAP -o flight.rrd` and open the file elsewhere"
+        )
+    recording = is_rrd(mcap)
+    if recording and (truth is not None or filtered):
+        option = "--truth" if truth is not None else "--filtered"
+        raise UserError(
+            f"{mcap} is a .rrd recording, shown as it was written; give the estimate MCAP "
+            f"to choose {option} (or write the .rrd with `replay rrd ... {option}`)",
+            option=option,
+        )
+    if recording and connect:
+        raise UserError(
+            f"{mcap} is a .rrd recording: open it natively or with --web; --connect streams "
+            "an estimate MCAP",
+            option="--connect",
         )
     if web:
         for option, number in (("--port", port), ("--web-port", web_port)):
             _check_port_free(option, number)
     if connect:
         _check_viewer(connect)
+    if recording:
+        _check_input(mcap, "a .rrd file")
+        if web:
+            _serve_web(mcap, port, web_port)
+        else:
+            _spawn_viewer(mcap)
+        return
     scene = load_scene(mcap, truth, filtered)
+    from replay.viz.blueprint import default_blueprint
+    from replay.viz.rerunlog import log_scene, new_recording, write_rrd
+
     if web:
-        _serve_web(scene, port, web_port)
+        with tempfile.TemporaryDirectory(prefix="replay-view-") as tmp:
+            _serve_web(write_rrd(scene, Path(tmp) / "flight.rrd"), port, web_port)
         return
     rec = new_recording(scene)
     if connect:
@@ -280,5 +321,16 @@ def view(
         rec.spawn(default_blueprint=default_blueprint(scene))
     log_scene(rec, scene)
     rec.flush()
-    console.print(f"sent {len(scene)} grid points to the viewer")
+    console.info(f"sent {len(scene)} grid points to the viewer")
     rec.disconnect()
+
+
+def _spawn_viewer(path: Path) -> None:
+    """Start the native viewer on a .rrd file (it runs on after the command returns)."""
+    subprocess.Popen(
+        [_rerun_executable(), str(path)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    console.info(f"opened {path} in the Rerun viewer")
