@@ -25,29 +25,32 @@ if TYPE_CHECKING:  # the numerics load when the command runs, not for --help
 
     from estimator.estimation.pipeline import Options, Reconstruction
 
-SUMMARY_NAME = "estimate_summary"
-_STATE = "qw qx qy qz wx wy wz k1 k2 k3 d1 d2 d3".split()
-_SIGMA = [f"sig_{a}{i}" for a in ("th", "w", "k", "d") for i in (1, 2, 3)]
-#: extra columns of the gyrostat model (2): its q (s⁻¹) and their standard deviations
-_GYROSTAT = ["q1", "q2", "q3", "sig_q1", "sig_q2", "sig_q3"]
-_ANGLES = "gamma delta beta delta_prime gamma_g delta_g beta_g".split()
 #: stages reported by the pipeline, plus reading and writing
 _STAGES = 7
 
 
-def _columns(names: list[str], values: np.ndarray) -> dict[str, np.ndarray]:
-    return {n: values[:, i] for i, n in enumerate(names)}
-
-
 def _state_columns(state) -> dict[str, np.ndarray]:
-    """The state table; q1..q3, sig_q1..3 appended when the model is the gyrostat (2)."""
+    """The state table (``replay.mcapfile.schema.SMOOTHED``, the same columns as FILTERED);
+    q1..q3, sig_q1..3 when the model is the gyrostat (2)."""
     import numpy as np
 
-    values = np.hstack([state.q, state.omega, state.k, state.bias, state.std])
-    columns = _columns(_STATE + _SIGMA, values)
-    if state.gyrostat is not None:
-        columns |= _columns(_GYROSTAT, np.hstack([state.gyrostat, state.gyrostat_std]))
-    return columns
+    from replay.mcapfile.schema import SMOOTHED
+
+    sig_theta, sig_omega, sig_k, sig_bias = np.split(state.std, 4, axis=1)
+    return SMOOTHED.columns(
+        {
+            "q": state.q,
+            "omega": state.omega,
+            "k": state.k,
+            "bias": state.bias,
+            "sig_theta": sig_theta,
+            "sig_omega": sig_omega,
+            "sig_k": sig_k,
+            "sig_bias": sig_bias,
+            "gyrostat_q": state.gyrostat,
+            "sig_gyrostat_q": state.gyrostat_std,
+        }
+    )
 
 
 def summary_metadata(summary: dict[str, object]) -> dict[str, str]:
@@ -57,8 +60,7 @@ def summary_metadata(summary: dict[str, object]) -> dict[str, str]:
 
 def write_estimate(source: Path, output: Path, rec: Reconstruction, force: bool = False) -> None:
     """Copy ``source`` (minus earlier /estimate/* results) and add the /estimate/* topics."""
-    import numpy as np
-
+    from replay.mcapfile import schema as s
     from replay.mcapfile.reader import read_flight
     from replay.mcapfile.writer import FlightWriter
 
@@ -77,27 +79,29 @@ def write_estimate(source: Path, output: Path, rec: Reconstruction, force: bool 
     checks.finite_tables(str(output), results)
     old = read_flight(source)
     topics = {*old.tables, *old.vectors, *old.transforms}
-    previous = sorted(t for t in topics if t.startswith("/estimate/"))
+    previous = sorted(t for t in topics if t.startswith(s.ESTIMATE_PREFIX))
+    angles = {"orbital": rec.angles[:, 0:3], "delta_prime": rec.angles[:, 3:4]}
+    angles["greenwich"] = rec.angles[:, 4:7]
     with FlightWriter(output, force=force) as w:
-        w.copy_from(source, exclude_topics=[*previous, SUMMARY_NAME])
+        w.copy_from(source, exclude_topics=[*previous, s.SUMMARY_METADATA])
         t = rec.t
-        w.add_table("/estimate/pseudo", t, _columns(["h1", "h2", "h3"], rec.pseudo.h))
-        w.add_table("/estimate/filtered", t, _state_columns(rec.filtered))
-        w.add_table("/estimate/smoothed", t, _state_columns(rec.smoothed))
-        w.add_frame_transforms("/estimate/attitude", t, rec.smoothed.q, "greenwich", "body")
-        w.add_table("/estimate/angles", t, _columns(_ANGLES, rec.angles))
-        w.add_table("/estimate/model_field", t, _columns(["h1", "h2", "h3"], rec.model_field))
-        w.add_table("/estimate/residuals", t, _columns(["r1", "r2", "r3"], rec.residuals))
-        w.add_table("/estimate/omega_dot", t, _columns(["x", "y", "z"], rec.omega_dot))
-        for name, b in rec.microaccel.items():
-            values = np.hstack([b, rec.microaccel_std[name]])
-            names = ["b1", "b2", "b3", "sig_b1", "sig_b2", "sig_b3"]
-            w.add_table(f"/estimate/microaccel/{name}", t, _columns(names, values))
-        env_names = [f"{x}{i}" for x in ("e", "ba", "s") for i in (1, 2, 3)]
-        w.add_table(
-            "/estimate/environment", t, _columns(env_names, np.hstack([rec.e, rec.ba, rec.sun]))
+        w.add_table(s.PSEUDO.topic, t, s.PSEUDO.columns({"h": rec.pseudo.h}))
+        w.add_table(s.FILTERED.topic, t, _state_columns(rec.filtered))
+        w.add_table(s.SMOOTHED.topic, t, _state_columns(rec.smoothed))
+        w.add_frame_transforms(
+            s.ATTITUDE, t, rec.smoothed.q, s.ATTITUDE_PARENT, s.ATTITUDE_CHILD
         )
-        w.add_metadata(SUMMARY_NAME, summary_metadata(rec.summary))
+        w.add_table(s.ANGLES.topic, t, s.ANGLES.columns(angles))
+        w.add_table(s.MODEL_FIELD.topic, t, s.MODEL_FIELD.columns({"h": rec.model_field}))
+        w.add_table(s.RESIDUALS.topic, t, s.RESIDUALS.columns({"r": rec.residuals}))
+        w.add_table(s.OMEGA_DOT.topic, t, s.OMEGA_DOT.columns({"omega_dot": rec.omega_dot}))
+        for name, b in rec.microaccel.items():
+            point = s.microaccel(name)
+            values = {"b": b, "sig_b": rec.microaccel_std[name]}
+            w.add_table(point.topic, t, point.columns(values))
+        env = {"e": rec.e, "ba": rec.ba, "sun": rec.sun}
+        w.add_table(s.ENVIRONMENT.topic, t, s.ENVIRONMENT.columns(env))
+        w.add_metadata(s.SUMMARY_METADATA, summary_metadata(rec.summary))
 
 
 @dataclass(frozen=True)

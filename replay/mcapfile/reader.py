@@ -22,6 +22,7 @@ from mcap.records import AttachmentIndex, Channel, ChunkIndex, Metadata, Metadat
 
 from estimator.astro.timescale import NS, parse_iso
 from estimator.spacecraft import Spacecraft
+from replay.mcapfile import schema as mcap_schema
 from replay.mcapfile.codec import (
     FRAME_TRANSFORM,
     VECTOR3,
@@ -401,17 +402,17 @@ def read_flight(
             flight.transforms[topic] = decode_transforms(schema, raw)
         elif double_fields(schema.name, schema.data) is not None:
             flight.tables[topic] = Table(t, decode_doubles(schema, raw))
-    flight.mag = flight.vectors.get("/mag")
-    flight.gyro = flight.vectors.get("/gyro")
-    orbit = flight.tables.get("/orbit")
+    flight.mag = flight.vectors.get(mcap_schema.MAG)
+    flight.gyro = flight.vectors.get(mcap_schema.GYRO)
+    orbit = flight.tables.get(mcap_schema.ORBIT.topic)
     if orbit is not None:
-        missing = {"x", "y", "z", "vx", "vy", "vz"} - set(orbit.columns)
+        missing = set(mcap_schema.ORBIT.names) - set(orbit.columns)
         if missing:
             raise McapFileError(f"{path}: /orbit lacks the fields {', '.join(sorted(missing))}")
         flight.orbit = OrbitSamples(
-            orbit.t, orbit.array(["x", "y", "z"]), orbit.array(["vx", "vy", "vz"])
+            orbit.t, mcap_schema.ORBIT.values(orbit, "r"), mcap_schema.ORBIT.values(orbit, "v")
         )
-    sc = flight.metadata.get("spacecraft")
+    sc = flight.metadata.get(mcap_schema.SPACECRAFT_METADATA)
     if sc is not None and "toml" in sc:
         flight.spacecraft_toml = sc["toml"]
         if parse_spacecraft is not None:

@@ -47,6 +47,7 @@ from mcap.records import (
 from estimator.astro.timescale import NS
 from replay import __version__
 from replay.atomic import OutputError, OutputExistsError, atomic_file
+from replay.mcapfile import schema as mcap_schema
 from replay.mcapfile.codec import (
     FRAME_TRANSFORM_SCHEMA,
     VECTOR3_SCHEMA,
@@ -516,10 +517,10 @@ def write_flight(
     """Write an ingest flight file (``/mag``, ``/gyro``, ``/orbit``, further ``tables`` such
     as ``/reference/attitude``, metadata, attachments)."""
     with FlightWriter(path, force=force) as w:
-        w.add_vectors("/mag", mag.t, mag.xyz)
+        w.add_vectors(mcap_schema.MAG, mag.t, mag.xyz)
         if gyro is not None:
-            w.add_vectors("/gyro", gyro.t, gyro.xyz)
-        w.add_table("/orbit", orbit.t, orbit_columns(orbit))
+            w.add_vectors(mcap_schema.GYRO, gyro.t, gyro.xyz)
+        w.add_table(mcap_schema.ORBIT.topic, orbit.t, orbit_columns(orbit))
         for topic, table in (tables or {}).items():
             w.add_table(topic, table.t, table.columns)
         for name, data in (metadata or {}).items():
@@ -530,13 +531,5 @@ def write_flight(
 
 
 def orbit_columns(orbit: OrbitSamples) -> dict[str, np.ndarray]:
-    """The ``/orbit`` table columns: x y z (m), vx vy vz (m/s), Greenwich."""
-    r, v = np.asarray(orbit.r, float), np.asarray(orbit.v, float)
-    return {
-        "x": r[:, 0],
-        "y": r[:, 1],
-        "z": r[:, 2],
-        "vx": v[:, 0],
-        "vy": v[:, 1],
-        "vz": v[:, 2],
-    }
+    """The ``/orbit`` table columns (:data:`~replay.mcapfile.mcap_schema.ORBIT`), Greenwich."""
+    return mcap_schema.ORBIT.columns({"r": orbit.r, "v": orbit.v})
