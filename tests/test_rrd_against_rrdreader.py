@@ -397,7 +397,7 @@ def test_demo_end_to_end(tmp_path):
 
     from replay.cli import app
 
-    result = CliRunner().invoke(app, ["demo", "--out", str(tmp_path)])
+    result = CliRunner().invoke(app, ["demo", "-o", str(tmp_path)])
     assert result.exit_code == 0, result.output
     assert "attitude error RMS" in result.output
     rrd = tmp_path / "flight.rrd"

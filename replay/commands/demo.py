@@ -8,19 +8,18 @@ from pathlib import Path
 
 import numpy as np
 import typer
-from rich.console import Console
 from rich.table import Table
 
 from estimator.estimation.pipeline import Options
+from replay import console
 from replay.commands.convert import run_convert
 from replay.commands.estimate import run_estimate
 from replay.commands.samples import DEFAULT_DIR
 from replay.commands.view import load_scene
+from replay.console import UserError
 from replay.viz.rerunlog import write_rrd
 from replay.viz.scene import ReplayScene, accuracy
 from simulator.scenarios import SCENARIOS
-
-console = Console()
 
 
 def sample_inputs(sample: Path) -> dict[str, Path]:
@@ -33,7 +32,7 @@ def sample_inputs(sample: Path) -> dict[str, Path]:
     }
     missing = [str(p) for p in files.values() if not p.is_file()] + ([] if orbits else ["orbit.*"])
     if missing:
-        raise typer.BadParameter(f"{sample}: missing {', '.join(missing)} (run `make samples`)")
+        raise UserError(f"{sample}: missing {', '.join(missing)} (run `make samples`)")
     files["orbit"] = orbits[0]
     if (sample / "gyro.csv").is_file():
         files["gyro"] = sample / "gyro.csv"
@@ -62,14 +61,22 @@ def _summary_table(scene: ReplayScene, figures: dict[str, float]) -> Table:
 _SCENARIO = typer.Option(
     "solar-flywheel", "--scenario", help=f"Bundled sample: {' | '.join(SCENARIOS)}."
 )
-_OUT = typer.Option(Path("out/demo"), "--out", help="Output directory.")
+_OUT = typer.Option(
+    Path("out/demo"),
+    "-o",
+    "--output",
+    help="Output directory (its flight.mcap, estimate.mcap and flight.rrd are replaced).",
+)
 
 
 def demo(scenario: str = _SCENARIO, out: Path = _OUT) -> None:
     """Bundled sample → MCAP → attitude estimate → .rrd, printing the accuracy vs truth.csv."""
     if scenario not in SCENARIOS:
-        raise typer.BadParameter(f"{scenario!r}: expected one of {', '.join(SCENARIOS)}")
+        raise UserError(
+            f"expected one of {', '.join(SCENARIOS)}", option="--scenario", value=scenario
+        )
     files = sample_inputs(DEFAULT_DIR / scenario)
+    progress = console.progress_enabled()
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
 
@@ -81,23 +88,22 @@ def demo(scenario: str = _SCENARIO, out: Path = _OUT) -> None:
         flight_mcap,
         gyro=files.get("gyro"),
         force=True,
-        progress=console.is_terminal,
+        progress=progress,
         command=f"replay demo --scenario {scenario}",
     )
-    console.print(
+    console.info(
         f"converted {scenario}: {converted.mag_samples} magnetometer samples, "
         f"{converted.gyro_samples} gyro samples → {flight_mcap}"
     )
     estimate_mcap = out / "estimate.mcap"
-    rec = run_estimate(
-        flight_mcap, estimate_mcap, Options(), force=True, progress=console.is_terminal
-    )
-    console.print(
+    rec = run_estimate(flight_mcap, estimate_mcap, Options(), force=True, progress=progress)
+    console.info(
         f"estimated: {rec.summary['method']}, model {rec.model.kind}, {len(rec.t)} grid points, "
         f"σ = {rec.summary['sigma_nT']:.0f} nT → {estimate_mcap}"
     )
     scene = load_scene(estimate_mcap, truth=files["truth"])
     rrd_path = write_rrd(scene, out / "flight.rrd", force=True)
-    console.print(_summary_table(scene, accuracy(scene)))
-    console.print(f"done in {time.perf_counter() - start:.1f} s; open the replay with:")
-    typer.echo(f"rerun {rrd_path}")
+    if not console.quiet():
+        console.out().print(_summary_table(scene, accuracy(scene)))
+    console.info(f"done in {time.perf_counter() - start:.1f} s; open the replay with:")
+    console.result(f"rerun {rrd_path}")
