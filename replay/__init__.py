@@ -1,5 +1,27 @@
-"""Edges of the flight replay: raw logs, MCAP, Rerun, the ``replay`` command line."""
+"""Edges of the flight replay: raw logs, MCAP, Rerun, the ``replay`` command line, and the
+Python API of docs/api.md (``replay.load_flight``, ``replay.estimate``, ``replay.score``, ...),
+imported on first use so that the command line starts fast."""
 
 from estimator import __version__
 
-__all__ = ["__version__"]
+#: the public API (replay/api.py), loaded lazily
+API = (
+    "Estimate",
+    "load_flight",
+    "load_estimate",
+    "convert",
+    "estimate",
+    "score",
+    "compare",
+    "write_rrd",
+)
+
+__all__ = ["__version__", *API]
+
+
+def __getattr__(name: str):
+    if name in API:
+        from replay import api
+
+        return getattr(api, name)
+    raise AttributeError(f"module 'replay' has no attribute {name!r}")

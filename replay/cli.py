@@ -43,6 +43,16 @@ COMMANDS: dict[str, _Entry] = {
         "estimate",
         "Reconstruct the attitude and microacceleration → estimate MCAP.",
     ),
+    "score": _Entry(
+        "replay.commands.score",
+        "score",
+        "An estimate MCAP against a truth file: attitude, ω, microacceleration errors.",
+    ),
+    "compare": _Entry(
+        "replay.commands.compare",
+        "compare",
+        "Two estimate MCAPs: their attitude difference over the common span.",
+    ),
     "batch": _Entry(
         "replay.commands.batch",
         "batch",

@@ -177,7 +177,52 @@ def test_estimate_tables(tmp_path):
     assert float(micro[1].split(",")[2]) == -cols["k1"][0]
     res = (out / "residuals.csv").read_text().splitlines()
     assert [float(r.split(",")[1]) for r in res[1:]] == (cols["qw"] / 3).tolist()
-    assert (out / "estimate_smoothed.csv").exists()
+    # one file per quantity: the smoothed state is attitude.csv + parameters.csv, the points
+    # are in microaccel.csv, the residuals in residuals.csv
+    names = sorted(p.name for p in out.iterdir())
+    assert names == [
+        "README.txt",
+        "attitude.csv",
+        "metadata.json",
+        "microaccel.csv",
+        "parameters.csv",
+        "residuals.csv",
+        "units.json",
+    ]
+
+
+def test_units_and_readme_list_every_file_and_column(orbital_estimate, tmp_path):
+    """A real estimate: every exported file and column has a unit in units.json, README.txt
+    and (Parquet) the field metadata; no topic is exported twice."""
+    import json
+
+    import pyarrow.parquet as pq
+
+    _, _, estimate = orbital_estimate
+    for fmt in ("csv", "parquet"):
+        out = tmp_path / fmt
+        run("export", str(estimate), "-o", str(out), "--format", fmt)
+        units = json.loads((out / "units.json").read_text())
+        readme = (out / "README.txt").read_text()
+        data = sorted(p.name for p in out.iterdir() if p.suffix == f".{fmt}")
+        assert sorted(units) == data
+        assert not [n for n in data if n.startswith("estimate_")]  # the old duplicates
+        for name in data:
+            if fmt == "csv":
+                header = (out / name).read_text().splitlines()[0].split(",")
+            else:
+                schema = pq.read_schema(out / name)
+                header = schema.names
+                for f in schema:
+                    assert f.metadata[b"unit"].decode() == units[name][f.name], (name, f.name)
+            assert list(units[name]) == header, name
+            assert all(units[name].values()), (name, units[name])
+            assert f"\n{name}: " in readme
+            block = readme.split(f"\n{name}: ")[1].split("\n")[1 : 1 + len(header)]
+            assert [line.split()[0] for line in block] == header
+        assert units["attitude." + fmt]["sig_th1"] == "rad"
+        assert units["parameters." + fmt]["k1"] == "s^-2"  # ε of the orbital model (4)
+        assert units["microaccel." + fmt]["b1"] == "m/s^2"
 
 
 def test_refuses_existing_files_and_recovers_truncated(tmp_path):

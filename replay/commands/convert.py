@@ -115,6 +115,7 @@ def run_convert(
     allow_implausible_field: bool = False,
     progress: bool = False,
     command: str = "",
+    attitude: Path | None = None,
 ) -> ConvertResult:
     """Parse and check every input, then write the flight MCAP (temp name + rename).
 
@@ -162,6 +163,7 @@ def run_convert(
             _check_overlap(gyro, gyro_ts, mag_ts)
         step(f"orbit from {orbit.name}")
         orbit_in = read_orbit(orbit)
+        reference = None if attitude is None else _reference_attitude(attitude)
         start, end = mag_ts.t[0], mag_ts.t[-1]
         warnings = tle_epoch_warnings(orbit_in, start, end)
         if unit_warning:
@@ -171,6 +173,8 @@ def run_convert(
         inputs = {"mag": mag, "orbit": orbit, "spacecraft": spacecraft}
         if gyro is not None:
             inputs["gyro"] = gyro
+        if attitude is not None:
+            inputs["attitude"] = attitude
         blobs = {role: p.read_bytes() for role, p in inputs.items()}
         provenance = {
             "tool": "flight-replay",
@@ -212,6 +216,7 @@ def run_convert(
             metadata={"spacecraft": config.metadata(), "provenance": provenance},
             attachments=attachments,
             force=force,
+            tables=None if reference is None else {REFERENCE_TOPIC: reference},
         )
     notes = mag_ts.notes + (gyro_ts.notes if gyro_ts is not None else []) + orbit_in.notes
     return ConvertResult(
@@ -224,6 +229,22 @@ def run_convert(
         notes,
         warnings,
     )
+
+
+#: the reference attitude of ``--attitude`` (a CCSDS AEM): qw..qz body → Greenwich, wx..wz
+REFERENCE_TOPIC = "/reference/attitude"
+
+
+def _reference_attitude(path: Path):
+    """``--attitude``: a CCSDS AEM as the /reference/attitude table (docs/api.md)."""
+    from replay.formats.aem import read_aem
+    from replay.mcapfile.flight import Table
+
+    aem = read_aem(path)
+    columns = dict(zip(("qw", "qx", "qy", "qz"), aem.q.T, strict=True))
+    if aem.omega is not None:
+        columns |= dict(zip(("wx", "wy", "wz"), aem.omega.T, strict=True))
+    return Table(aem.t, columns)
 
 
 def _check_overlap(path: Path, gyro: TimeSeries, mag: TimeSeries) -> None:
@@ -321,6 +342,14 @@ def convert(
             help="Convert even when the median |B| is outside 1,000–100,000 nT (wrong --units?).",
         ),
     ] = False,
+    attitude: Annotated[
+        Path | None,
+        typer.Option(
+            "--attitude",
+            help="A reference attitude (CCSDS AEM) to keep as /reference/attitude, for "
+            "`replay score`, `replay rrd` and `replay view`.",
+        ),
+    ] = None,
 ) -> None:
     """Convert raw telemetry to a flight MCAP file (/mag, /gyro, /orbit, metadata, inputs)."""
     console = Console(stderr=True)
@@ -343,6 +372,7 @@ def convert(
             allow_implausible_field=allow_implausible_field,
             progress=console.is_terminal,
             command=_command_line(),
+            attitude=attitude,
         )
     except (RawLogError, FileExistsError, FileNotFoundError, ValueError) as exc:
         typer.echo(f"error: {exc}", err=True)

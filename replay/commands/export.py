@@ -17,11 +17,12 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import typer
 
+from replay import console
 from replay.formats.csvwrite import write_csv
-from replay.mcapfile.flight import Flight, McapFileError, Table
+from replay.mcapfile.flight import Flight, McapFileError, Table, TruncatedMcapError
 from replay.mcapfile.reader import read_flight
 
-FORMATS = ("csv", "parquet")
+FORMATS = ("csv", "parquet", "aem")
 
 
 def _format(flight: Flight, role: str) -> tuple[int | None, str | None]:
@@ -33,9 +34,23 @@ def _format(flight: Flight, role: str) -> tuple[int | None, str | None]:
 
 Exported = tuple[Table, dict[str, list[str]], int | None, str | None]
 
+#: /estimate/* tables exported under their own file name (what they hold: README.txt)
+_ESTIMATE_FILES = {
+    "/estimate/filtered": "filtered",
+    "/estimate/pseudo": "pseudo",
+    "/estimate/model_field": "model_field",
+    "/estimate/angles": "angles",
+    "/estimate/omega_dot": "omega_dot",
+    "/estimate/environment": "environment",
+}
+#: topics whose content is already in another file (no duplicates)
+_COVERED = {"/estimate/smoothed", "/estimate/attitude", "/estimate/residuals"}
+REFERENCE_TOPIC = "/reference/attitude"
+
 
 def export_tables(flight: Flight) -> dict[str, Exported]:
-    """Output file stem → (table, extra string columns, time digits, value format)."""
+    """Output file stem → (table, extra string columns, time digits, value format); one file
+    per quantity (docs/ingest.md, README.txt of the export)."""
     out: dict[str, Exported] = {}
     if flight.mag is not None:
         xyz = flight.mag.xyz
@@ -87,13 +102,103 @@ def export_tables(flight: Flight) -> dict[str, Exported]:
         table = Table(t[order], {c: np.concatenate(v)[order] for c, v in cols.items()})
         out["microaccel"] = (table, {"point": [points[k] for k in order]}, None, None)
     for topic, table in flight.tables.items():
-        if topic.startswith("/estimate/") and topic != "/estimate/residuals":  # residuals.csv
-            out[topic.strip("/").replace("/", "_")] = (table, {}, None, None)
+        if topic in _COVERED or topic in micro or topic == "/orbit":
+            continue
+        stem = _ESTIMATE_FILES.get(topic) or topic.strip("/").replace("/", "_")
+        out[stem] = (table, {}, None, None)
     for topic, tr in flight.transforms.items():
+        if topic in _COVERED:
+            continue
         cols = dict(zip(("qw", "qx", "qy", "qz"), tr.q_wxyz.T, strict=True))
         cols.update(zip(("tx", "ty", "tz"), tr.translation.T, strict=True))
         out[topic.strip("/").replace("/", "_")] = (Table(tr.t, cols), {}, None, None)
     return out
+
+
+#: what each file holds (README.txt of the export)
+FILE_DESCRIPTIONS = {
+    "mag": "magnetometer samples, sensor frame (the converted input)",
+    "gyro": "gyro samples, body frame",
+    "orbit": "orbit on its sampling grid, Greenwich frame, velocity relative to the Earth",
+    "attitude": "attitude of the smoother (13): quaternion body -> Greenwich (scalar first), "
+    "absolute angular velocity in body axes, 1-sigma of the body-frame attitude error and of w",
+    "parameters": "parameters of the smoother (13): k = p of models (2), (3) or eps of (4), (5), "
+    "generic; d = magnetometer biases Delta of (7); q = gyrostat q of (2); 1-sigma",
+    "residuals": "pseudo-measurement residuals h - h_model - Delta, body frame",
+    "microaccel": "quasi-static microacceleration (1) at each point, body frame, 1-sigma",
+    "filtered": "the forward filter (12): attitude, angular velocity, parameters and 1-sigma",
+    "pseudo": "pseudo-measurements h of (6), body frame",
+    "model_field": "model field h_model of (7), body frame",
+    "angles": "angles gamma, delta, beta of method.md section 3 (delta_prime = delta + u), "
+    "and the Greenwich-frame angles *_g",
+    "omega_dot": "angular acceleration of the model, body axes",
+    "environment": "e = r/|r|, b_a = c rho |v| v, Sun direction s, body axes",
+    "reference_attitude": "reference attitude read by `replay convert --attitude` (CCSDS AEM): "
+    "quaternion body -> Greenwich, absolute angular velocity in body axes",
+}
+
+
+def column_units(stem: str, columns: list[str], model: str) -> dict[str, str]:
+    """The unit of each column of the export file ``stem`` (``1``: dimensionless)."""
+    k_unit = "m/kg" if model in ("uncontrolled", "gyrostat") else "s^-2"
+    fixed = {
+        "mag": "nT",
+        "gyro": "rad/s",
+        "residuals": "nT",
+        "pseudo": "nT",
+        "model_field": "nT",
+        "angles": "rad",
+        "omega_dot": "s^-2",
+        "microaccel": "m/s^2",
+    }
+    units = {}
+    for c in columns:
+        base = c[4:] if c.startswith("sig_") else c
+        if c == "time":
+            unit = "UTC"
+        elif c == "point":
+            unit = "name"
+        elif stem == "orbit":
+            unit = "km/s" if c.startswith("v") else "km"
+        elif stem == "environment":
+            unit = "m/s^2" if c.startswith("ba") else "1"
+        elif base[:1] == "q" and base[1:] in ("w", "x", "y", "z"):
+            unit = "1"
+        elif base.startswith("th"):
+            unit = "rad"
+        elif base[:1] == "w" or (base[:1] == "q" and base[1:].isdigit()):
+            unit = "rad/s" if base[:1] == "w" else "s^-1"
+        elif base[:1] == "k" and base[1:].isdigit():
+            unit = k_unit
+        elif base[:1] == "d" and base[1:].isdigit():
+            unit = "nT"
+        elif base[:1] == "t" and base[1:] in ("x", "y", "z"):
+            unit = "m"
+        else:
+            unit = fixed.get(stem, "")
+        units[c] = unit
+    return units
+
+
+def _readme(files: dict[str, dict[str, str]]) -> str:
+    lines = [
+        "Export of a flight-replay MCAP (`replay export`). Times are UTC (ISO-8601 in CSV,",
+        "timestamp[ns, UTC] in Parquet); quaternions are scalar first [w, x, y, z], body ->",
+        "Greenwich; body-frame attitude errors use g_true = g_est exp([dtheta]x).",
+        "units.json holds the same units as this list (and Parquet files in their field",
+        "metadata, key 'unit').",
+        "",
+    ]
+    for name, units in files.items():
+        stem = name.split(".")[0]
+        lines.append(f"{name}: {FILE_DESCRIPTIONS.get(stem, 'MCAP topic ' + stem)}")
+        lines += [f"  {c} [{u}]" if u else f"  {c}" for c, u in units.items()]
+    lines += [
+        "inputs/: the original input files, byte for byte (MCAP attachments)",
+        "metadata.json: the MCAP metadata records (spacecraft, provenance, estimate summary)",
+        "",
+    ]
+    return "\n".join(lines)
 
 
 def run_export(
@@ -101,24 +206,29 @@ def run_export(
 ) -> tuple[list[Path], list[str]]:
     """Write every table of the flight into ``out_dir``; returns (files, warnings)."""
     if fmt not in FORMATS:
-        raise ValueError(f"--format {fmt!r}: expected csv or parquet")
+        raise ValueError(f"--format {fmt!r}: expected csv, parquet or aem")
     flight = read_flight(flight_path, recover=recover)
+    if fmt == "aem":
+        return [write_attitude_aem(flight, out_dir / "attitude.aem", force)], flight.warnings
     tables = export_tables(flight)
     targets = [out_dir / f"{stem}.{fmt}" for stem in tables]
     targets += [out_dir / "inputs" / a.name for a in flight.attachments]
-    targets.append(out_dir / "metadata.json")
+    targets += [out_dir / n for n in ("metadata.json", "units.json", "README.txt")]
     if not force:
         existing = [p for p in targets if p.exists()]
         if existing:
             raise FileExistsError(f"{existing[0]} exists (use --force to overwrite)")
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []
+    model = str(flight.metadata.get("estimate_summary", {}).get("model", "uncontrolled"))
+    units: dict[str, dict[str, str]] = {}
     for stem, (table, extra, digits, value_format) in tables.items():
         path = out_dir / f"{stem}.{fmt}"
+        units[path.name] = column_units(stem, ["time", *extra, *table.columns], model)
         if fmt == "csv":
             write_csv(path, table.t, table.columns, digits, extra, value_format)
         else:
-            _write_parquet(path, table, extra)
+            _write_parquet(path, table, extra, units[path.name])
         written.append(path)
     for a in flight.attachments:
         path = out_dir / "inputs" / a.name
@@ -130,7 +240,48 @@ def run_export(
     meta = json.dumps(flight.metadata, indent=1, sort_keys=True, ensure_ascii=False) + "\n"
     _atomic_write(out_dir / "metadata.json", meta.encode())
     written.append(out_dir / "metadata.json")
+    text = json.dumps(units, indent=1, ensure_ascii=False) + "\n"
+    _atomic_write(out_dir / "units.json", text.encode())
+    _atomic_write(out_dir / "README.txt", _readme(units).encode())
+    written += [out_dir / "units.json", out_dir / "README.txt"]
     return written, flight.warnings
+
+
+def object_id(flight: Flight) -> str:
+    """The international designator (``2007-029A``) from line 1 of a TLE input, else ''."""
+    for a in flight.attachments:
+        if a.name.lower().endswith(".tle"):
+            for line in a.data.decode(errors="replace").splitlines():
+                if line.startswith("1 ") and len(line) >= 17 and line[9:11].strip().isdigit():
+                    yy, rest = int(line[9:11]), line[11:17].strip()
+                    return f"{1900 + yy if yy >= 57 else 2000 + yy}-{rest}"
+    return ""
+
+
+def write_attitude_aem(flight: Flight, path: Path, force: bool = False) -> Path:
+    """The smoothed attitude (13) as a CCSDS AEM (``replay.formats.aem``)."""
+    from replay.formats.aem import aem_text
+
+    smoothed = flight.tables.get("/estimate/smoothed")
+    if smoothed is None:
+        raise ValueError(
+            f"{flight.path}: --format aem needs /estimate/smoothed (run `replay estimate` first)"
+        )
+    if path.exists() and not force:
+        raise FileExistsError(f"{path} exists (use --force to overwrite)")
+    name = flight.metadata.get("spacecraft", {}).get("name", "")
+    text = aem_text(
+        smoothed.t,
+        smoothed.array(["qw", "qx", "qy", "qz"]),
+        smoothed.array(["wx", "wy", "wz"]),
+        object_name=name,
+        object_id=object_id(flight),
+        creation_date=np.datetime64("now", "ns"),
+        comments=(f"Attitude of {flight.path.name} (smoother (13) of flight-replay).",),
+    )
+    path.parent.mkdir(parents=True, exist_ok=True)
+    _atomic_write(path, text.encode())
+    return path
 
 
 def _atomic_write(path: Path, data: bytes) -> None:
@@ -143,13 +294,18 @@ def _atomic_write(path: Path, data: bytes) -> None:
         raise
 
 
-def _write_parquet(path: Path, table: Table, extra: dict[str, list[str]]) -> None:
+def _write_parquet(
+    path: Path, table: Table, extra: dict[str, list[str]], units: dict[str, str]
+) -> None:
     arrays = {"time": pa.array(table.t.astype("datetime64[ns]"), pa.timestamp("ns", tz="UTC"))}
     arrays.update({k: pa.array(v, pa.string()) for k, v in extra.items()})
     arrays.update({k: pa.array(np.asarray(v, float)) for k, v in table.columns.items()})
+    schema = pa.schema(
+        [pa.field(k, a.type, metadata={"unit": units[k]}) for k, a in arrays.items()]
+    )
     tmp = path.with_name(f".{path.name}.tmp")
     try:
-        pq.write_table(pa.table(arrays), tmp)
+        pq.write_table(pa.Table.from_arrays(list(arrays.values()), schema=schema), tmp)
         tmp.replace(path)
     except BaseException:
         tmp.unlink(missing_ok=True)
@@ -157,24 +313,33 @@ def _write_parquet(path: Path, table: Table, extra: dict[str, list[str]]) -> Non
 
 
 def export(
-    flight: Annotated[Path, typer.Argument(help="Flight MCAP file.")],
+    flight: Annotated[
+        Path, typer.Argument(help="Flight MCAP file.", metavar="FLIGHT", show_default=False)
+    ],
     output: Annotated[Path, typer.Option("-o", "--output", help="Directory to write into.")],
-    fmt: Annotated[str, typer.Option("--format", help="csv | parquet.")] = "csv",
+    fmt: Annotated[
+        str,
+        typer.Option(
+            "--format",
+            help="csv | parquet | aem (the attitude as a CCSDS AEM, DIR/attitude.aem).",
+        ),
+    ] = "csv",
     recover: Annotated[
         bool,
         typer.Option(
             "--recover", help="Read a truncated MCAP, keeping the messages before the cut."
         ),
     ] = False,
-    force: Annotated[bool, typer.Option("--force", help="Overwrite existing files.")] = False,
+    force: console.Force = False,
 ) -> None:
     """Export telemetry, orbit and estimation results of a flight MCAP as CSV or Parquet."""
     try:
         written, warnings = run_export(flight, output, fmt, recover, force)
+    except TruncatedMcapError as exc:
+        console.fail(f"{exc}; use --recover to keep the messages before the cut")
     except (McapFileError, FileExistsError, ValueError) as exc:
-        typer.echo(f"error: {exc}", err=True)
-        raise typer.Exit(2) from None
+        console.fail(str(exc))
     for w in warnings:
-        typer.echo(f"warning: {w}", err=True)
+        console.warn(w)
     names = ", ".join(str(p.relative_to(output)) for p in written)
-    typer.echo(f"wrote {len(written)} files to {output}: {names}")
+    console.result(f"wrote {len(written)} files to {output}: {names}")
