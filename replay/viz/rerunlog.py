@@ -401,12 +401,14 @@ def write_rrd(scene: ReplayScene, path: str | Path, force: bool = False) -> Path
     (:func:`replay.atomic.atomic_file`, read back before it is published)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    rec = new_recording(scene)
+    stream = rec.binary_stream()  # Rerun's own file sink hangs when a write fails (disk full)
+    rec.send_blueprint(default_blueprint(scene), make_active=False, make_default=True)
+    log_scene(rec, scene)
+    data = stream.read(flush=True) or b""
+    rec.disconnect()
     with atomic_file(path, force=force, verify=check_rrd) as out:
-        rec = new_recording(scene)
-        rec.save(out.temp, default_blueprint=default_blueprint(scene))
-        log_scene(rec, scene)
-        rec.flush()
-        rec.disconnect()
+        out.file.write(data)
     return path
 
 
@@ -440,14 +442,16 @@ def write_series_rrd(table, path: str | Path, title: str) -> Path:
                 plot_legend=rrb.PlotLegend(corner=rrb.Corner2D.RightTop, visible=len(members) > 1),
             )
         )
+    stream = rec.binary_stream()
+    blueprint = rrb.Blueprint(rrb.Vertical(*views), collapse_panels=True)
+    rec.send_blueprint(blueprint, make_active=False, make_default=True)
+    for (stem, members), colors in zip(groups.items(), _palette(groups), strict=True):
+        values = np.column_stack([table.column(n).to_numpy() for n in members])
+        _scalars(rec, f"{title}/{stem}", t, values, members, colors)
+    data = stream.read(flush=True) or b""
+    rec.disconnect()
     with atomic_file(path, force=True, verify=check_rrd) as out:
-        blueprint = rrb.Blueprint(rrb.Vertical(*views), collapse_panels=True)
-        rec.save(out.temp, default_blueprint=blueprint)
-        for (stem, members), colors in zip(groups.items(), _palette(groups), strict=True):
-            values = np.column_stack([table.column(n).to_numpy() for n in members])
-            _scalars(rec, f"{title}/{stem}", t, values, members, colors)
-        rec.flush()
-        rec.disconnect()
+        out.file.write(data)
     return path
 
 
