@@ -17,14 +17,14 @@ from typing import Annotated
 import numpy as np
 import tomli_w
 import typer
-from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from estimator.astro.timescale import format_iso, parse_iso
 from estimator.environment.orbit import EphemerisOrbit, TleOrbit, parse_tle_text
 from estimator.spacecraft import FlightMode
-from replay import __version__
+from replay import __version__, console
 from replay.atomic import OutputError, atomic_directory, check_output
+from replay.console import UserError
 from simulator import scenarios
 from simulator.population import MODES, DrawnFlight, draw_flight, scenario_of
 from simulator.scenarios import Scenario, TleOrbitSpec
@@ -232,27 +232,26 @@ def progress_bar() -> Progress:
         TextColumn("{task.description}"),
         BarColumn(),
         TimeElapsedColumn(),
-        console=Console(stderr=True),
+        console=console.err(),
+        disable=not console.progress_enabled(),
         transient=True,
     )
 
 
 def _drawn(seed: int, hours: float | None, mode: str | None, gaps: int) -> DrawnFlight:
-    """The flight ``replay simulate random`` draws; typer.BadParameter naming the option."""
+    """The flight ``replay simulate random`` draws; a UserError naming the option."""
     if mode is not None and mode not in MODES:
-        raise typer.BadParameter(
-            f"{mode!r}: expected one of {', '.join(MODES)}", param_hint="--mode"
-        )
+        raise UserError(f"expected one of {', '.join(MODES)}", option="--mode", value=mode)
     if hours is not None and not 0 < hours <= MAX_RANDOM_HOURS:
-        raise typer.BadParameter(
-            f"expected 0 < hours <= {MAX_RANDOM_HOURS:g}, got {hours}", param_hint="--hours"
+        raise UserError(
+            f"expected 0 < hours <= {MAX_RANDOM_HOURS:g}", option="--hours", value=hours
         )
     if gaps < 0:
-        raise typer.BadParameter(f"expected N >= 0, got {gaps}", param_hint="--gaps")
+        raise UserError("expected N >= 0", option="--gaps", value=gaps)
     try:
         return draw_flight(seed, None if mode is None else FlightMode(mode), hours, gaps)
     except ValueError as exc:
-        raise typer.BadParameter(str(exc), param_hint="--gaps") from None
+        raise UserError(str(exc), option="--gaps") from None
 
 
 def simulate(
@@ -261,32 +260,39 @@ def simulate(
         typer.Argument(
             help=f"Scenario: {', '.join(sorted(scenarios.SCENARIOS))}, or {RANDOM} (a flight "
             "drawn from the population of docs/simulator.md, seeded by --seed).",
+            metavar="SCENARIO",
             show_default=False,
         ),
     ],
     output: Annotated[Path, typer.Option("-o", "--output", help="Output directory.")],
     seed: Annotated[
-        int, typer.Option(help="Seed of the sensor noise and sampling (random: of the whole draw).")
+        int,
+        typer.Option(
+            "--seed", help="Seed of the sensor noise and sampling (random: of the whole draw)."
+        ),
     ] = 0,
     hours: Annotated[
         float | None,
-        typer.Option(help="Length of the segment, hours (default 3; random: drawn 40 min–24 h)."),
+        typer.Option(
+            "--hours", help="Length of the segment, hours (default 3; random: drawn 40 min–24 h)."
+        ),
     ] = None,
     mode: Annotated[
         str | None,
         typer.Option(
-            help=f"random only: {' | '.join(MODES)} (default: drawn).", show_default=False
+            "--mode", help=f"random only: {' | '.join(MODES)} (default: drawn).", show_default=False
         ),
     ] = None,
     gaps: Annotated[
-        int, typer.Option(help="random only: cut N gaps of 15–90 min from the magnetometer.")
+        int,
+        typer.Option("--gaps", help="random only: cut N gaps of 15–90 min from the magnetometer."),
     ] = 0,
-    force: Annotated[bool, typer.Option(help="Replace OUTPUT if it exists.")] = False,
+    force: Annotated[bool, typer.Option("--force", help="Replace OUTPUT if it exists.")] = False,
 ) -> None:
     """Simulate a flight segment: mag.csv, gyro.csv, orbit file, spacecraft.toml, truth.csv
     (random: and truth.toml, every drawn parameter)."""
     if seed < 0:
-        raise typer.BadParameter(f"expected a seed >= 0, got {seed}", param_hint="--seed")
+        raise UserError("expected a seed >= 0", option="--seed", value=seed)
     flight = None
     if scenario == RANDOM:
         flight = _drawn(seed, hours, mode, gaps)
@@ -295,17 +301,13 @@ def simulate(
         try:
             sc = scenarios.get(scenario)
         except ValueError as exc:
-            raise typer.BadParameter(f"{exc}, or {RANDOM}", param_hint="SCENARIO") from None
+            raise UserError(f"{exc}, or {RANDOM}") from None
         for given, option in ((mode is not None, "--mode"), (gaps != 0, "--gaps")):
             if given:
-                raise typer.BadParameter(
-                    f"only with the scenario {RANDOM}, not {scenario}", param_hint=option
-                )
+                raise UserError(f"only with the scenario {RANDOM}, not {scenario}", option=option)
         hours = 3.0 if hours is None else hours
         if not 0 < hours <= MAX_HOURS:
-            raise typer.BadParameter(
-                f"expected 0 < hours <= {MAX_HOURS:g}, got {hours}", param_hint="--hours"
-            )
+            raise UserError(f"expected 0 < hours <= {MAX_HOURS:g}", option="--hours", value=hours)
         name = sc.name
     try:
         check_directory(output, force)
@@ -317,9 +319,8 @@ def simulate(
                 files = random_files(flight, progress, command)
         write_directory(output, files, force)
     except FileExistsError as exc:
-        raise typer.BadParameter(str(exc), param_hint="--output") from None
+        raise UserError(str(exc)) from None
     except OutputError as exc:
-        typer.echo(f"error: {exc}", err=True)
-        raise typer.Exit(2) from None
+        console.fail(exc)
     sizes = ", ".join(f"{n} {len(t.encode()) / 1e3:.0f} kB" for n, t in files.items())
-    typer.echo(f"{name}: {hours:g} h, seed {seed} → {output} ({sizes})")
+    console.result(f"{name}: {hours:g} h, seed {seed} → {output} ({sizes})")
