@@ -10,10 +10,9 @@ from typing import Annotated
 
 import numpy as np
 import typer
-from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-from replay import __version__, checks
+from replay import __version__, checks, console
 from replay.formats.errors import RawLogError
 from replay.formats.orbitfiles import OrbitInput, read_orbit, tle_epoch_warnings
 from replay.formats.spacecraft_toml import read_spacecraft
@@ -272,7 +271,7 @@ class _Stages:
                 TextColumn("{task.description:<32}"),
                 BarColumn(),
                 TimeElapsedColumn(),
-                console=Console(stderr=True),
+                console=console.err(),
                 transient=True,
             )
             self._progress.start()
@@ -301,9 +300,7 @@ def convert(
     gyro: Annotated[
         Path | None, typer.Option("--gyro", help="Gyro CSV (time,wx,wy,wz; rad/s).")
     ] = None,
-    force: Annotated[
-        bool, typer.Option("--force", help="Overwrite an existing output file.")
-    ] = False,
+    force: console.Force = False,
     sort: Annotated[
         bool, typer.Option("--sort", help="Sort samples by time instead of failing.")
     ] = False,
@@ -350,9 +347,10 @@ def convert(
             "`replay score`, `replay rrd` and `replay view`.",
         ),
     ] = None,
+    json_output: console.Json = False,
 ) -> None:
     """Convert raw telemetry to a flight MCAP file (/mag, /gyro, /orbit, metadata, inputs)."""
-    console = Console(stderr=True)
+    console.set_json(json_output)
     try:
         result = run_convert(
             mag,
@@ -370,18 +368,31 @@ def convert(
             max_field_nt=max_field,
             orbit_step_s=orbit_step,
             allow_implausible_field=allow_implausible_field,
-            progress=console.is_terminal,
+            progress=console.progress_enabled(),
             command=_command_line(),
             attitude=attitude,
         )
     except (RawLogError, FileExistsError, FileNotFoundError, ValueError) as exc:
-        typer.echo(f"error: {exc}", err=True)
-        raise typer.Exit(2) from None
+        console.fail(str(exc))
     for note in result.notes:
-        typer.echo(note)
+        console.info(note)
     for warning in result.warnings:
-        typer.echo(f"warning: {warning}", err=True)
-    typer.echo(
+        console.warn(warning)
+    if json_output:
+        console.emit_json(
+            {
+                "output": str(result.path),
+                "mag_samples": result.mag_samples,
+                "gyro_samples": result.gyro_samples,
+                "orbit_states": result.orbit_samples,
+                "start_utc": iso_text(result.start),
+                "end_utc": iso_text(result.end),
+                "span_s": (result.end - result.start) / np.timedelta64(1, "s"),
+                "notes": result.notes,
+                "warnings": result.warnings,
+            }
+        )
+    console.result(
         f"wrote {result.path}: {result.mag_samples} magnetometer samples "
         f"{iso_text(result.start)} .. {iso_text(result.end)}, "
         f"{result.gyro_samples} gyro samples, {result.orbit_samples} orbit states"
