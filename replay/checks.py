@@ -12,16 +12,15 @@
 from __future__ import annotations
 
 import math
-import re
 
 import numpy as np
 
 from estimator.estimation import sanity
+from replay import console
 from replay.console import UserError
 
 ALLOW_FIELD = "--allow-implausible-field"
 ALLOW_ORBIT = "--allow-implausible-orbit"
-_CONTROL = re.compile(r"[\x00-\x1f\x7f-\x9f\u200b-\u200f\u202a-\u202e\u2066-\u2069]")
 
 
 def number(
@@ -115,9 +114,8 @@ def check_orbit(where: str, orbit, t, b_nt, *, allow: bool) -> sanity.OrbitCheck
 
 
 def terminal_text(name: str) -> str:
-    """``name`` with control characters (escape sequences, newlines, bidi overrides) shown as
-    ``\\xNN`` / ``\\uNNNN``, so printing it cannot move the cursor or recolour the terminal."""
-    return _CONTROL.sub(lambda m: m.group().encode("unicode_escape").decode("ascii"), name)
+    """``name`` (from a file) on one line and without escape sequences (``console.safe_text``)."""
+    return console.safe_text(name, newlines=False)
 
 
 def finite_tables(where: str, tables: dict[str, np.ndarray | dict[str, np.ndarray]]) -> None:

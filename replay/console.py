@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import shlex
 import sys
 import traceback
@@ -124,27 +125,40 @@ def out() -> Console:
     return _console(stderr=_State.json)
 
 
+#: Characters that can drive a terminal (C0 but tab and newline, DEL, C1, bidi overrides).
+_CONTROL = re.compile(r"[\x00-\x08\x0b-\x1f\x7f-\x9f\u200b-\u200f\u202a-\u202e\u2066-\u2069]")
+_CONTROL_LINE = re.compile(r"[\t\n" + _CONTROL.pattern[1:])
+
+
+def safe_text(text: str, newlines: bool = True) -> str:
+    """``text`` with the characters that could move the cursor, recolour or retitle the
+    terminal shown as ``\\xNN`` / ``\\uNNNN`` (names from files are printed this way);
+    ``newlines=False`` escapes tab and newline too."""
+    pattern = _CONTROL if newlines else _CONTROL_LINE
+    return pattern.sub(lambda m: m.group().encode("unicode_escape").decode("ascii"), text)
+
+
 def info(message: str) -> None:
     """A note on stderr (suppressed by -q)."""
     if not quiet():
-        err().print(message, markup=False)
+        err().print(safe_text(message), markup=False)
 
 
 def debug(message: str) -> None:
     """A line on stderr with -v only."""
     if verbose():
-        err().print(message, markup=False)
+        err().print(safe_text(message), markup=False)
 
 
 def warn(message: str) -> None:
     """``warning: ...`` on stderr (also with -q)."""
-    err().print(f"warning: {message}", markup=False)
+    err().print(f"warning: {safe_text(message)}", markup=False)
 
 
 def result(message: str) -> None:
     """The human result line ("wrote ..."): stdout, stderr under ``--json``, none with -q."""
     if not quiet():
-        out().print(message, markup=False)
+        out().print(safe_text(message), markup=False)
 
 
 def progress_enabled() -> bool:
@@ -156,7 +170,7 @@ def fail(error: UserError | str, code: ExitCode = ExitCode.BAD_INPUT) -> NoRetur
     """Print ``error: ...`` on stderr and exit with the error's code."""
     if isinstance(error, UserError):
         code = error.code
-    err().print(f"error: {error}", markup=False)
+    err().print(f"error: {safe_text(str(error))}", markup=False)
     raise typer.Exit(int(code))
 
 
