@@ -16,7 +16,7 @@ from mcap_protobuf.writer import Writer as ProtobufWriter
 
 from replay.mcapfile import reader
 from replay.mcapfile.codec import message_class
-from replay.mcapfile.flight import McapFileError
+from replay.mcapfile.flight import McapFileError, TruncatedMcapError
 from replay.mcapfile.reader import read_flight
 from replay.mcapfile.writer import FlightWriter
 
@@ -201,7 +201,8 @@ def test_truncated_file_error_and_recovery(tmp_path, example):
     with pytest.raises(McapFileError) as info:
         read_flight(cut)
     assert str(cut) in str(info.value) and "truncated" in str(info.value)
-    assert "recover" in str(info.value)
+    # recoverable (the command that has --recover says so); the message names no option
+    assert isinstance(info.value, TruncatedMcapError) and "--" not in str(info.value)
     # the official non-seeking reader yields the messages of the complete chunks, then fails
     official = _official_count_before_cut(cut)
     flight = read_flight(cut, recover=True)
