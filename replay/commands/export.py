@@ -3,7 +3,9 @@
 CSV times are ISO-8601 ``...Z`` with the input's sub-second digits, floats are written with
 ``repr`` (shortest text that parses back to the same float64), so exporting a converted file
 reproduces the raw values exactly. The original input files come back byte for byte from
-the MCAP attachments into ``DIR/inputs/``.
+the MCAP attachments into ``DIR/inputs/`` (their CRC and sha256 checked on read). Everything
+is written atomically, and no name taken from the file can lead outside DIR
+(docs/reliability.md).
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import pyarrow.parquet as pq
 import typer
 
 from replay import console
+from replay.atomic import atomic_directory, atomic_file, check_output, safe_relative_name
 from replay.formats.csvwrite import write_csv
 from replay.mcapfile.flight import Flight, McapFileError, Table, TruncatedMcapError
 from replay.mcapfile.reader import read_flight
@@ -204,47 +207,80 @@ def _readme(files: dict[str, dict[str, str]]) -> str:
 def run_export(
     flight_path: Path, out_dir: Path, fmt: str = "csv", recover: bool = False, force: bool = False
 ) -> tuple[list[Path], list[str]]:
-    """Write every table of the flight into ``out_dir``; returns (files, warnings)."""
+    """Write every table of the flight into ``out_dir``; returns (files, warnings).
+
+    The files are built in a private temporary directory and moved in
+    (:func:`replay.atomic.atomic_directory`): a new ``out_dir`` appears whole, an existing one
+    keeps every file this export does not write. Names taken from the file (attachments,
+    topics) are checked before anything is written (:func:`export_names`)."""
     if fmt not in FORMATS:
         raise ValueError(f"--format {fmt!r}: expected csv, parquet or aem")
+    flight_path, out_dir = Path(flight_path), Path(out_dir)
+    if flight_path.is_dir():
+        raise McapFileError(f"{flight_path}: is a directory, expected an MCAP file")
+    check_output(out_dir, force=force, directory=True)
     flight = read_flight(flight_path, recover=recover)
     if fmt == "aem":
         return [write_attitude_aem(flight, out_dir / "attitude.aem", force)], flight.warnings
     tables = export_tables(flight)
-    targets = [out_dir / f"{stem}.{fmt}" for stem in tables]
-    targets += [out_dir / "inputs" / a.name for a in flight.attachments]
-    targets += [out_dir / n for n in ("metadata.json", "units.json", "README.txt")]
-    if not force:
-        existing = [p for p in targets if p.exists()]
-        if existing:
-            raise FileExistsError(f"{existing[0]} exists (use --force to overwrite)")
-    out_dir.mkdir(parents=True, exist_ok=True)
-    written = []
+    inputs = export_names(flight, tables)
+    files = [f"{stem}.{fmt}" for stem in tables]
+    files += [f"inputs/{name}" for name in inputs]
+    files += ["metadata.json", "units.json", "README.txt"]
     model = str(flight.metadata.get("estimate_summary", {}).get("model", "uncontrolled"))
     units: dict[str, dict[str, str]] = {}
-    for stem, (table, extra, digits, value_format) in tables.items():
-        path = out_dir / f"{stem}.{fmt}"
-        units[path.name] = column_units(stem, ["time", *extra, *table.columns], model)
-        if fmt == "csv":
-            write_csv(path, table.t, table.columns, digits, extra, value_format)
-        else:
-            _write_parquet(path, table, extra, units[path.name])
-        written.append(path)
+    for stem, (table, extra, _, _) in tables.items():
+        units[f"{stem}.{fmt}"] = column_units(stem, ["time", *extra, *table.columns], model)
+
+    def check_inputs(tmp: Path) -> None:
+        for name, data in inputs.items():
+            if (tmp / "inputs" / name).read_bytes() != data:
+                raise ValueError(f"inputs/{name}: read back different from the attachment")
+
+    with atomic_directory(out_dir, files, force=force, verify=check_inputs) as tmp:
+        for stem, (table, extra, digits, value_format) in tables.items():
+            path = tmp / f"{stem}.{fmt}"
+            if fmt == "csv":
+                write_csv(path, table.t, table.columns, digits, extra, value_format)
+            else:
+                _write_parquet(path, table, extra, units[path.name])
+        for name, data in inputs.items():
+            path = tmp / "inputs" / name
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_bytes(data)  # a fresh name in the private temporary directory
+        meta = json.dumps(flight.metadata, indent=1, sort_keys=True, ensure_ascii=False) + "\n"
+        (tmp / "metadata.json").write_text(meta, encoding="utf-8")
+        text = json.dumps(units, indent=1, ensure_ascii=False) + "\n"
+        (tmp / "units.json").write_text(text, encoding="utf-8")
+        (tmp / "README.txt").write_text(_readme(units), encoding="utf-8")
+    return [out_dir / name for name in files], flight.warnings
+
+
+def export_names(flight: Flight, tables: dict[str, Exported]) -> dict[str, bytes]:
+    """The attachments as {relative name under inputs/: bytes}, after checking every name
+    taken from the file: table stems one plain file name, attachment names ``ROLE/NAME`` or
+    ``NAME`` (:func:`replay.atomic.safe_relative_name`: no absolute path, ``..``, NUL,
+    backslash), none twice (also not differing in case only). Raises :class:`McapFileError`
+    naming the offending name, before anything is written."""
+    where = flight.path
+    try:
+        for stem in tables:
+            safe_relative_name(stem, max_parts=1, what=f"{where}: topic file name")
+        for a in flight.attachments:
+            safe_relative_name(a.name, max_parts=2, what=f"{where}: attachment name")
+    except ValueError as exc:
+        raise McapFileError(str(exc)) from None
+    inputs: dict[str, bytes] = {}
+    seen: set[str] = set()
     for a in flight.attachments:
-        path = out_dir / "inputs" / a.name
-        if path.resolve().parent != (out_dir / "inputs").resolve() / Path(a.name).parent:
-            raise McapFileError(f"{flight_path}: attachment name {a.name!r} leaves the directory")
-        path.parent.mkdir(parents=True, exist_ok=True)
-        _atomic_write(path, a.data)
-        written.append(path)
-    meta = json.dumps(flight.metadata, indent=1, sort_keys=True, ensure_ascii=False) + "\n"
-    _atomic_write(out_dir / "metadata.json", meta.encode())
-    written.append(out_dir / "metadata.json")
-    text = json.dumps(units, indent=1, ensure_ascii=False) + "\n"
-    _atomic_write(out_dir / "units.json", text.encode())
-    _atomic_write(out_dir / "README.txt", _readme(units).encode())
-    written += [out_dir / "units.json", out_dir / "README.txt"]
-    return written, flight.warnings
+        if a.name.casefold() in seen:
+            raise McapFileError(
+                f"{where}: attachment name {a.name!r} appears twice (refused: one would "
+                "replace the other in the export)"
+            )
+        seen.add(a.name.casefold())
+        inputs[a.name] = a.data
+    return inputs
 
 
 def object_id(flight: Flight) -> str:
@@ -267,8 +303,7 @@ def write_attitude_aem(flight: Flight, path: Path, force: bool = False) -> Path:
         raise ValueError(
             f"{flight.path}: --format aem needs /estimate/smoothed (run `replay estimate` first)"
         )
-    if path.exists() and not force:
-        raise FileExistsError(f"{path} exists (use --force to overwrite)")
+    check_output(path, force=force)
     name = flight.metadata.get("spacecraft", {}).get("name", "")
     text = aem_text(
         smoothed.t,
@@ -280,18 +315,9 @@ def write_attitude_aem(flight: Flight, path: Path, force: bool = False) -> Path:
         comments=(f"Attitude of {flight.path.name} (smoother (13) of flight-replay).",),
     )
     path.parent.mkdir(parents=True, exist_ok=True)
-    _atomic_write(path, text.encode())
+    with atomic_file(path, force=force, text=True) as out:
+        out.file.write(text)
     return path
-
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        tmp.write_bytes(data)
-        tmp.replace(path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
 
 
 def _write_parquet(
@@ -303,13 +329,15 @@ def _write_parquet(
     schema = pa.schema(
         [pa.field(k, a.type, metadata={"unit": units[k]}) for k, a in arrays.items()]
     )
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        pq.write_table(pa.Table.from_arrays(list(arrays.values()), schema=schema), tmp)
-        tmp.replace(path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    rows = len(table)
+
+    def check(written: Path) -> None:
+        found = pq.read_metadata(written).num_rows
+        if found != rows:
+            raise ValueError(f"{written}: {found} rows read back, {rows} written")
+
+    with atomic_file(path, verify=check) as out:
+        pq.write_table(pa.Table.from_arrays(list(arrays.values()), schema=schema), out.file)
 
 
 def export(
