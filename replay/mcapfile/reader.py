@@ -402,6 +402,7 @@ def read_flight(
             flight.transforms[topic] = decode_transforms(schema, raw)
         elif double_fields(schema.name, schema.data) is not None:
             flight.tables[topic] = Table(t, decode_doubles(schema, raw))
+    _check_finite(flight)
     flight.mag = flight.vectors.get(mcap_schema.MAG)
     flight.gyro = flight.vectors.get(mcap_schema.GYRO)
     orbit = flight.tables.get(mcap_schema.ORBIT.topic)
@@ -424,3 +425,18 @@ def read_flight(
             "written before the cut"
         )
     return flight
+
+
+def _check_finite(flight: Flight) -> None:
+    """No topic may hold NaN or infinity (the tool never writes them: such a file is crafted
+    or the output of a diverged run, and its values must not reach a CSV or a .rrd)."""
+    arrays = {topic: list(table.columns.values()) for topic, table in flight.tables.items()}
+    arrays |= {topic: [v.xyz] for topic, v in flight.vectors.items()}
+    arrays |= {topic: [tr.q_wxyz, tr.translation] for topic, tr in flight.transforms.items()}
+    for topic, values in arrays.items():
+        bad = sum(int(np.count_nonzero(~np.isfinite(v))) for v in values)
+        if bad:
+            raise McapFileError(
+                f"{flight.path}: {topic} holds {bad:,} non-finite values (NaN or infinity); "
+                "refused (the output of a diverged estimate, or a damaged file)"
+            )
