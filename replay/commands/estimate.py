@@ -88,15 +88,13 @@ def write_estimate(source: Path, output: Path, rec: Reconstruction, force: bool 
         w.add_table(s.PSEUDO.topic, t, s.PSEUDO.columns({"h": rec.pseudo.h}))
         w.add_table(s.FILTERED.topic, t, _state_columns(rec.filtered))
         w.add_table(s.SMOOTHED.topic, t, _state_columns(rec.smoothed))
-        w.add_frame_transforms(
-            s.ATTITUDE, t, rec.smoothed.q, s.ATTITUDE_PARENT, s.ATTITUDE_CHILD
-        )
+        w.add_frame_transforms(s.ATTITUDE, t, rec.smoothed.q, s.ATTITUDE_PARENT, s.ATTITUDE_CHILD)
         w.add_table(s.ANGLES.topic, t, s.ANGLES.columns(angles))
         w.add_table(s.MODEL_FIELD.topic, t, s.MODEL_FIELD.columns({"h": rec.model_field}))
         w.add_table(s.RESIDUALS.topic, t, s.RESIDUALS.columns({"r": rec.residuals}))
         w.add_table(s.OMEGA_DOT.topic, t, s.OMEGA_DOT.columns({"omega_dot": rec.omega_dot}))
         for name, b in rec.microaccel.items():
-            point = s.microaccel(name)
+            point = s.microaccel_table(name)
             values = {"b": b, "sig_b": rec.microaccel_std[name]}
             w.add_table(point.topic, t, point.columns(values))
         env = {"e": rec.e, "ba": rec.ba, "sun": rec.sun}

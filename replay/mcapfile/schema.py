@@ -170,7 +170,7 @@ _MICROACCEL_GROUPS = (_axes("b", "b", "m/s^2"), _axes("sig_b", "sig_b", "m/s^2",
 SUMMARY_METADATA = "estimate_summary"
 
 
-def microaccel(point: str) -> TableSchema:
+def microaccel_table(point: str) -> TableSchema:
     """``/estimate/microaccel/<point>``: formula (1) at the point and its 1σ, body frame."""
     return TableSchema(
         MICROACCEL_PREFIX + point, _MICROACCEL_GROUPS, f"microacceleration (1) at {point}"

@@ -34,15 +34,23 @@ from estimator.astro.frames import (
 from estimator.astro.timescale import NS, add_seconds, gmst, parse_iso, seconds_since
 from estimator.dynamics.microaccel import drag_term, microacceleration, moving_mean, radial_unit
 from estimator.environment.sun import sun_direction_greenwich
-from replay.mcapfile.flight import Flight, Vectors
-
-ESTIMATE_TOPICS = (
-    "/estimate/pseudo",
-    "/estimate/smoothed",
-    "/estimate/model_field",
-    "/estimate/residuals",
+from replay.mcapfile.flight import Flight, Table, Vectors
+from replay.mcapfile.schema import (
+    ANGLES,
+    ENVIRONMENT,
+    FILTERED,
+    MODEL_FIELD,
+    OMEGA_DOT,
+    PSEUDO,
+    RESIDUALS,
+    SMOOTHED,
+    SUMMARY_METADATA,
+    TableSchema,
+    microaccel_point,
+    microaccel_table,
 )
-MICROACCEL_PREFIX = "/estimate/microaccel/"
+
+ESTIMATE_TOPICS = tuple(s.topic for s in (PSEUDO, SMOOTHED, MODEL_FIELD, RESIDUALS))
 
 
 @dataclass
@@ -140,26 +148,22 @@ class ReplayScene:
                     raise ValueError(f"scene.{name}[{point!r}]: expected ({n}, 3), got {b.shape}")
 
 
-def _columns(flight: Flight, topic: str, names: list[str]) -> tuple[np.ndarray, np.ndarray]:
-    tables = flight.tables
-    if topic not in tables:
-        raise ValueError(f"the MCAP has no topic {topic} (run `replay estimate` first)")
-    table = tables[topic]
-    missing = [c for c in names if c not in table.columns]
-    if missing:
-        raise ValueError(f"topic {topic}: missing fields {missing}, expected {names}")
+def _table(flight: Flight, schema: TableSchema) -> Table:
+    if schema.topic not in flight.tables:
+        raise ValueError(f"the MCAP has no topic {schema.topic} (run `replay estimate` first)")
+    return flight.tables[schema.topic]
+
+
+def _on_grid(flight: Flight, schema: TableSchema, key: str, grid: np.ndarray) -> np.ndarray:
+    """The column group ``key`` of a table that must lie on the estimation grid."""
+    table = _table(flight, schema)
     t = np.asarray(table.t, dtype=NS)
-    return t, np.stack([np.asarray(table.columns[c], dtype=float) for c in names], axis=-1)
-
-
-def _on_grid(flight: Flight, topic: str, names: list[str], grid: np.ndarray) -> np.ndarray:
-    t, x = _columns(flight, topic, names)
     if t.shape != grid.shape or np.any(t != grid):
         raise ValueError(
-            f"topic {topic}: {len(t)} time stamps that differ from the "
+            f"topic {schema.topic}: {len(t)} time stamps that differ from the "
             f"{len(grid)} of /estimate/smoothed (expected the same grid t_n)"
         )
-    return x
+    return schema.values(table, key)
 
 
 def has_estimate(flight: Flight) -> bool:
@@ -229,55 +233,55 @@ def scene_from_flight(
 
     ``smoothed`` picks /estimate/smoothed (13) or /estimate/filtered (12) for the state.
     """
-    state_topic = "/estimate/smoothed" if smoothed else "/estimate/filtered"
-    names = "qw qx qy qz wx wy wz k1 k2 k3 d1 d2 d3".split()
-    sig = [f"sig_{a}{i}" for a in ("th", "w", "k", "d") for i in (1, 2, 3)]
-    t, state = _columns(flight, state_topic, names + sig)
-    q = state[:, 0:4] / np.linalg.norm(state[:, 0:4], axis=1, keepdims=True)
+    schema = SMOOTHED if smoothed else FILTERED
+    t = np.asarray(_table(flight, schema).t, dtype=NS)
+
+    def state(key: str) -> np.ndarray:
+        return _on_grid(flight, schema, key, t)
+
+    q = state("q") / np.linalg.norm(state("q"), axis=1, keepdims=True)
     context = _from_flight(flight, t)
     r, v = context["r"], context["v"]
 
-    if "/estimate/angles" in flight.tables:
-        angles = _on_grid(flight, "/estimate/angles", ["gamma", "delta", "delta_prime", "beta"], t)
+    if ANGLES.topic in flight.tables:
+        gamma, delta, beta = _on_grid(flight, ANGLES, "orbital", t).T
+        delta_prime = _on_grid(flight, ANGLES, "delta_prime", t)[:, 0]
+        angles = np.stack([gamma, delta, delta_prime, beta], axis=-1)
     else:
         a = orbital_frame(r, v) @ quat_to_matrix(q)
         gamma, delta, beta = angles_from_matrix(a)
         angles = np.stack([gamma, delta, delta + argument_of_latitude(r, v), beta], axis=-1)
 
-    env = _on_grid(
-        flight, "/estimate/environment", [f"{x}{i}" for x in "e ba s".split() for i in (1, 2, 3)], t
-    )
     microaccel, sig_microaccel = {}, {}
     for topic in sorted(flight.tables):
-        if topic.startswith(MICROACCEL_PREFIX):
-            point = topic[len(MICROACCEL_PREFIX) :]
-            microaccel[point] = _on_grid(flight, topic, ["b1", "b2", "b3"], t)
-            sig = ["sig_b1", "sig_b2", "sig_b3"]
-            if all(c in flight.tables[topic].columns for c in sig):
-                sig_microaccel[point] = _on_grid(flight, topic, sig, t)
-    summary = flight.metadata.get("estimate_summary", {})
+        point = microaccel_point(topic)
+        if point is not None:
+            at = microaccel_table(point)
+            microaccel[point] = _on_grid(flight, at, "b", t)
+            if at.has(flight.tables[topic], "sig_b"):
+                sig_microaccel[point] = _on_grid(flight, at, "sig_b", t)
+    summary = flight.metadata.get(SUMMARY_METADATA, {})
     gyrostat_q = sig_gyrostat_q = None
-    q_names = ["q1", "q2", "q3", "sig_q1", "sig_q2", "sig_q3"]
-    if all(c in flight.tables[state_topic].columns for c in q_names):
-        gyrostat_q, sig_gyrostat_q = np.split(_columns(flight, state_topic, q_names)[1], 2, axis=1)
+    if schema.has(flight.tables[schema.topic], "gyrostat_q"):
+        gyrostat_q, sig_gyrostat_q = state("gyrostat_q"), state("sig_gyrostat_q")
     scene = ReplayScene(
         **context,
         q=q,
-        omega=state[:, 4:7],
-        k=state[:, 7:10],
-        bias=state[:, 10:13],
-        sig_theta=state[:, 13:16],
-        sig_omega=state[:, 16:19],
-        sig_k=state[:, 19:22],
-        sig_bias=state[:, 22:25],
+        omega=state("omega"),
+        k=state("k"),
+        bias=state("bias"),
+        sig_theta=state("sig_theta"),
+        sig_omega=state("sig_omega"),
+        sig_k=state("sig_k"),
+        sig_bias=state("sig_bias"),
         angles=angles,
-        pseudo=_on_grid(flight, "/estimate/pseudo", ["h1", "h2", "h3"], t),
-        model_field=_on_grid(flight, "/estimate/model_field", ["h1", "h2", "h3"], t),
-        residuals=_on_grid(flight, "/estimate/residuals", ["r1", "r2", "r3"], t),
-        omega_dot=_on_grid(flight, "/estimate/omega_dot", ["x", "y", "z"], t),
-        e=env[:, 0:3],
-        ba=env[:, 3:6],
-        sun_body=env[:, 6:9],
+        pseudo=_on_grid(flight, PSEUDO, "h", t),
+        model_field=_on_grid(flight, MODEL_FIELD, "h", t),
+        residuals=_on_grid(flight, RESIDUALS, "r", t),
+        omega_dot=_on_grid(flight, OMEGA_DOT, "omega_dot", t),
+        e=_on_grid(flight, ENVIRONMENT, "e", t),
+        ba=_on_grid(flight, ENVIRONMENT, "ba", t),
+        sun_body=_on_grid(flight, ENVIRONMENT, "sun", t),
         microaccel=microaccel,
         sig_microaccel=sig_microaccel,
         model=str(summary.get("model", "uncontrolled")),
