@@ -9,9 +9,15 @@ from __future__ import annotations
 from typing import Literal
 
 Method = Literal["ekf", "lsq", "ukf"]
-ModelChoice = Literal["auto", "uncontrolled", "gyrostat", "orbital", "solar", "generic"]
+ModelChoice = Literal[
+    "auto", "uncontrolled", "gyrostat", "orbital", "solar", "generic", "orbital-pd"
+]
 METHODS = ("ekf", "lsq", "ukf")
-MODELS = ("auto", "uncontrolled", "gyrostat", "orbital", "solar", "generic")
+#: "auto" and the values of ``estimator.dynamics.models.ModelKind`` (tested equal).
+MODELS = ("auto", "uncontrolled", "gyrostat", "orbital", "solar", "generic", "orbital-pd")
+#: ``--noise``: K_n, L_n tuned by the innovation likelihood, or the paper's (method.md §8, §10.8).
+NoisePolicy = Literal["tuned", "paper"]
+NOISE_POLICIES = ("tuned", "paper")
 
 #: Factor on the paper's ε variance of L_n for the controlled models (4), (5) and the generic
 #: one: σ_ε per 60 s step 10⁻⁹ → 10⁻⁷ s⁻², the control-acceleration variations the reduced

@@ -136,8 +136,9 @@ class KalmanResult:
     ``cov_pred`` holds P'_n of the forward pass (P'_0 = P0), needed by the smoother (13);
     it is None for smoothed results. ``innovations`` are d_n − G_n(x'_n) of the forward pass
     (nT, NaN where h is missing), ``nis`` their normalized squares, ``rejected`` the gated
-    steps (a smoothed result carries those of its forward pass); ``residuals`` are
-    h − G(x) at the result's own estimates; ``measurements`` the h processed.
+    steps (a smoothed result carries those of its forward pass), ``logdet_s`` ln det S_n of
+    the innovation covariance (NaN where h is missing); ``residuals`` are h − G(x) at the
+    result's own estimates; ``measurements`` the h processed.
     """
 
     t: np.ndarray
@@ -149,6 +150,7 @@ class KalmanResult:
     nis: np.ndarray
     rejected: np.ndarray
     innovations: np.ndarray
+    logdet_s: np.ndarray | None = None
     residuals: np.ndarray | None = None
     measurements: np.ndarray | None = None
     cov_pred: np.ndarray | None = None
@@ -162,6 +164,20 @@ class KalmanResult:
     def n_rejected(self) -> int:
         """Number of measurements rejected by the NIS gate."""
         return int(np.count_nonzero(self.rejected))
+
+    def loglik(self, scale: float = 1.0) -> float:
+        """Innovation (prediction-error) log-likelihood of the forward pass (method.md §10.8),
+        ℓ = −½ Σ_n (ln det S_n + ν_nᵀS_n⁻¹ν_n + 3 ln 2π), with every S_n × ``scale`` (the
+        filter's K_n, L_n and P0 all × scale leave ν_n unchanged and scale S_n)."""
+        ok = np.isfinite(self.nis) & np.isfinite(self.logdet_s)
+        m = int(np.count_nonzero(ok))
+        terms = self.logdet_s[ok] + 3.0 * np.log(scale) + self.nis[ok] / scale
+        return float(-0.5 * (np.sum(terms) + 3 * m * np.log(2 * np.pi)))
+
+    def best_scale(self) -> float:
+        """The ``scale`` that maximizes :meth:`loglik`: Σ NIS / (3 × measurements)."""
+        nis = self.nis[np.isfinite(self.nis)]
+        return float(np.sum(nis) / (3 * nis.size)) if nis.size else 1.0
 
 
 def field_at_grid(env: Environment, t_grid: np.ndarray) -> np.ndarray:
@@ -281,6 +297,7 @@ def ekf(
     out_p = np.empty((k_n, n_st, n_st))
     out_pp = np.empty((k_n, n_st, n_st))
     nis = np.full(k_n, np.nan)
+    logdet = np.full(k_n, np.nan)
     rejected = np.zeros(k_n, dtype=bool)
     innov = np.full((k_n, 3), np.nan)
 
@@ -303,6 +320,8 @@ def ekf(
             s_inv_nu = np.linalg.solve(s, nu)
             innov[n] = nu
             nis[n] = float(nu @ s_inv_nu)
+            with np.errstate(all="ignore"):  # a diverged filter: inf, counted by the verdict
+                logdet[n] = np.linalg.slogdet(s)[1]
             if nis[n] > noise.nis_gate and run < noise.max_rejected_run:
                 rejected[n] = True
                 run += 1
@@ -329,6 +348,7 @@ def ekf(
         nis=nis,
         rejected=rejected,
         innovations=innov,
+        logdet_s=logdet,
         residuals=_residuals(env, t_grid, h, out_g, out_x[:, bi]),
         measurements=h,
         cov_pred=out_pp,
@@ -410,6 +430,7 @@ def smooth(
         nis=filtered.nis.copy(),
         rejected=filtered.rejected.copy(),
         innovations=filtered.innovations.copy(),
+        logdet_s=None if filtered.logdet_s is None else filtered.logdet_s.copy(),
         residuals=_residuals(env, t, h, out_g, out_x[:, bi]),
         measurements=h,
     )

@@ -1,30 +1,36 @@
-"""The reconstruction pipeline (method.md §5–§7, §2): magnetometer samples → motion → (1).
+"""The reconstruction pipeline (method.md §5–§7, §2, §10): magnetometer samples → motion → (1).
 
-Pure functions, no I/O. Given the spacecraft, an orbit source and the magnetometer samples:
+Pure functions, no I/O. :func:`reconstruct` runs named steps:
 
-1. sensor → body rotation (``spacecraft.sensor_to_body``);
-2. pseudo-measurements (6) on t_n = t0 + n·step (:mod:`estimator.estimation.pseudo`);
-3. the environment along the orbit (``build_environment`` with dt = step/6, so every grid
+1. ``_pseudo``: sensor → body rotation (``spacecraft.sensor_to_body``) and the
+   pseudo-measurements (6) on t_n = t0 + n·step (:mod:`estimator.estimation.pseudo`);
+2. the environment along the orbit (``build_environment`` with dt = step/6, so every grid
    step is three RK4 steps of 2·dt);
-4. the initial state:
+3. ``_initial_state`` (the :class:`Prior` of the filter):
    * uncontrolled flight: least squares (7) of model (2) with no prior attitude (coarse search,
      then Gauss–Newton), dim z = 12; the filter runs the gyrostat (2) (15-state) when the fit
      finds a significant q (some |q_i| > 3σ_i) and model (3) (q = 0, 12-state) otherwise;
      x̂0 = (z*, Δ*), P0 = the joint covariance of (z*, Δ*) (without q for (3));
-     generic: the same with constant ε, dim z = 9;
-   * orbital (4): the nominal orientation g = Oᵀ a_nom with ω = ω0·u (u = +OX2 in body axes);
-     solar (5): Ox2 along the Sun; in both the rotation ψ about the free axis is searched
-     (misfit over the first 30 min), and P0 is large on that axis;
-5. ``method``: ``ekf`` — filter (12) + smoother (13) (:mod:`estimator.estimation.kalman`); ``ukf`` —
-   filterpy's UKF + unscented RTS (:mod:`estimator.estimation.ukf`); ``lsq`` — least squares only
-   (for
-   the uncontrolled model the paper's §3 form: model (2) with the gyrostat q, dim z = 12,
-   started from the dim-9 solution), the state along the grid with covariance J_n K J_nᵀ;
-6. derived quantities on the grid with standard deviations from the covariances.
+   * orbital (4), solar (5), orbital-pd (and generic on a controlled flight): the nominal
+     orientation (orbital g = Oᵀ a_nom, ω = ω0·u; solar Ox2 along the Sun) turned by the
+     rotation ψ about the free axis that best fits the first 30 min, P0 large on that axis;
+     generic on an uncontrolled flight: least squares with constant ε, dim z = 9;
+4. ``_estimate``: ``method`` ``ekf`` — filter (12) + smoother (13)
+   (:mod:`estimator.estimation.kalman`); ``ukf`` — filterpy's UKF + unscented RTS
+   (:mod:`estimator.estimation.ukf`); ``lsq`` — least squares only (uncontrolled: the paper's
+   §3 form, model (2) with q, dim z = 12), the state along the grid with covariance J_n K J_nᵀ.
+   The noise policy (``Options.noise_policy``): ``tuned`` (default) chooses K_n and L_n by the
+   innovation likelihood (:mod:`estimator.estimation.tuning`, method.md §10.8) and, for a
+   controlled flight with ``model="auto"``, the model among (4)/(5), the PD variant with
+   gains fitted from the data, and generic by BIC (method.md §10.9); ``paper`` keeps the
+   paper's K_n, L_n (× the ε factor for the controlled models);
+5. ``_derived``: derived quantities on the grid with standard deviations from the covariances;
+6. ``_summary`` and the verdict (:mod:`estimator.estimation.verdict`, method.md §10.10).
 """
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
@@ -41,33 +47,53 @@ from estimator.astro.frames import (
 from estimator.astro.timescale import NS, format_iso, seconds_since
 from estimator.dynamics import models
 from estimator.dynamics.microaccel import drag_term, microacceleration, radial_unit
+from estimator.dynamics.models import ModelKind
 from estimator.environment.grid import Environment, build_environment
-from estimator.estimation import kalman, lsq
+from estimator.estimation import kalman, lsq, tuning, verdict
 from estimator.estimation.choices import (
     EPS_FACTOR,
     FREE_AXIS_FACTOR,
     METHODS,
     MODELS,
+    NOISE_POLICIES,
     Method,
     ModelChoice,
+    NoisePolicy,
 )
 from estimator.estimation.pseudo import PseudoMeasurements, pseudo_measurements
+from estimator.estimation.tuning import Prior
 from estimator.spacecraft import Spacecraft
 
 #: For uncontrolled flight (``model="auto"``) the filter uses the gyrostat (2) when some
 #: |q_i| of the dim-12 least squares exceeds this many standard deviations, else (3).
 GYROSTAT_SIGNIFICANCE = 3.0
 
+# Prior of the controlled models (method.md §7: "x̂0 the nominal state, the parameters and P0
+# close to typical uncontrolled values"; §10.6):
+#: σ of the attitude across the free axis: the control holds the nominal to a few degrees.
+PRIOR_TILT_SD = np.radians(3.0)
+#: σ about the free axis after the 10°/1° search of ψ (a wrong 10° cell is still covered).
+PRIOR_FREE_AXIS_SD = np.radians(30.0)
+#: σ of ω (rad/s): rates of a held attitude are ~1e-5 s⁻¹, one decade of room.
+PRIOR_OMEGA_SD = 1e-4
+#: σ of ε (s⁻²): the control accelerations of a ξ = 0.01 s⁻¹ law at a 1° error are ~2e-6.
+PRIOR_EPS_SD = 1e-6
+#: σ of the magnetometer biases Δ (nT): the population draws constant biases up to 500 nT.
+PRIOR_BIAS_SD = 500.0
+
 
 @dataclass(frozen=True)
 class Options:
     """Run options. ``model``: ``auto`` = ``[mode] type`` of spacecraft.toml (for uncontrolled
-    flight the filter model (2) or (3) by the significance of the least-squares q);
-    ``uncontrolled`` forces the filter model (3), ``gyrostat`` the filter model (2) (both with
-    the dim-12 least squares of (2)). ``start``/``end`` (datetime64 or None: the data's span),
-    ``step_s`` = T/N;
-    ``noise`` None → the paper's K_n, L_n for the model (σ1 = ``sigma_meas`` nT if given) with
-    the ε variance × ``eps_factor`` (× ``free_axis_factor`` more on the free axis);
+    flight the filter model (2) or (3) by the significance of the least-squares q; for a
+    controlled flight with ``noise_policy="tuned"`` the model chosen by BIC among (4)/(5), the
+    PD variant with fitted gains and generic); any :class:`ModelKind` forces that model
+    (``uncontrolled``/``gyrostat`` after the dim-12 least squares of (2)).
+    ``start``/``end`` (datetime64 or None: the data's span), ``step_s`` = T/N;
+    ``noise_policy``: ``tuned`` (K_n, L_n by the innovation likelihood, starting from the
+    preset below) or ``paper`` (the preset itself): the paper's K_n, L_n for the model
+    (σ1 = ``sigma_meas`` nT if given) with the ε variance × ``eps_factor`` (× ``free_axis_factor``
+    more on the free axis); ``noise`` (explicit NoiseSettings) overrides both;
     ``max_gap_s``: longest magnetometer gap accepted (see ``pseudo``)."""
 
     method: Method = "ekf"
@@ -76,6 +102,7 @@ class Options:
     end: np.datetime64 | None = None
     step_s: float = 60.0
     noise: kalman.NoiseSettings | None = None
+    noise_policy: NoisePolicy = "tuned"
     sigma_meas: float | None = None
     eps_factor: float = EPS_FACTOR
     free_axis_factor: float = FREE_AXIS_FACTOR
@@ -141,25 +168,25 @@ def default_noise(
 ) -> kalman.NoiseSettings:
     """The paper's K_n, L_n for the model (§5–§7); for (4), (5) and generic the ε variance
     × eps_factor, and × free_axis_factor more on the free axis of (4), (5)."""
-    if model.kind in ("orbital", "generic"):
+    if model.kind.orbital or model.kind == ModelKind.GENERIC:
         noise = kalman.NoiseSettings.paper_orbital()
-    elif model.kind == "solar":
+    elif model.kind == ModelKind.SOLAR:
         noise = kalman.NoiseSettings.paper_solar()
     else:
         noise = kalman.NoiseSettings.paper_uncontrolled()
     if sigma_meas is not None:
         noise = replace(noise, sigma_meas=float(sigma_meas))
-    if model.kind not in ("orbital", "solar", "generic"):
+    if not (model.kind.controlled or model.kind == ModelKind.GENERIC):
         return noise
     q = np.asarray(noise.q_params, dtype=float) * eps_factor
-    if model.kind != "generic":
+    if model.kind != ModelKind.GENERIC:
         q = q * (1.0 + (free_axis_factor - 1.0) * free_axis(model) ** 2)
     return replace(noise, q_params=tuple(float(x) for x in q))
 
 
 def free_axis(model: models.MotionModel) -> np.ndarray:
     """Body axis the control leaves free: +OX2 (orbital) or Ox2 (solar, the Sun line)."""
-    if model.kind == "orbital":
+    if model.kind.orbital:
         return np.asarray(model.nominal[1], dtype=float)
     return np.array([0.0, 1.0, 0.0])
 
@@ -167,9 +194,9 @@ def free_axis(model: models.MotionModel) -> np.ndarray:
 def nominal_state(model: models.MotionModel, env: Environment) -> tuple[np.ndarray, np.ndarray]:
     """(g0, ω0) of the nominal controlled orientation at env.t0: orbital g = Oᵀ a_nom,
     ω = ω0·u; solar: Ox2 along the Sun (rotation about it arbitrary), ω = 0."""
-    if model.kind == "orbital":
+    if model.kind.orbital:
         return env.orbital[0].T @ model.nominal, env.omega0 * np.asarray(model.nominal[1])
-    if model.kind == "solar":
+    if model.kind == ModelKind.SOLAR:
         return rotation_between(np.array([0.0, 1.0, 0.0]), env.sun[0]), np.zeros(3)
     raise ValueError(f"the {model.kind} model has no nominal orientation")
 
@@ -279,19 +306,47 @@ def reconstruct(
     """Run the whole pipeline (module docstring). ``t_mag`` (M,) datetime64[ns], ``mag_sensor``
     (M,3) nT in the sensor frame; ``orbit`` any source with ``.state(t)``. ``progress`` is
     called with the name of each stage as it starts."""
-    options = options or Options()
-    if options.method not in METHODS:
-        raise ValueError(f"method {options.method!r}: expected one of {', '.join(METHODS)}")
-    if options.model not in MODELS:
-        raise ValueError(f"model {options.model!r}: expected one of {', '.join(MODELS)}")
+    options = _check_options(options or Options())
 
     def stage(name: str) -> None:
         if progress is not None:
             progress(name)
 
     stage("pseudo-measurements (6)")
+    pm = _pseudo(spacecraft, t_mag, mag_sensor, options)
+    t_grid = seconds_since(pm.t, pm.t[0])
+    stage("environment (orbit, IGRF, NRLMSIS, Sun)")
+    env = build_environment(orbit, pm.t[0], t_grid[-1], options.step_s / 6.0, spacecraft)
+    stage("initial state")
+    init = _initial_state(spacecraft, env, pm, t_grid, options)
+    stage(
+        {"ekf": "filter (12) and smoother (13)", "ukf": "UKF + RTS"}.get(
+            options.method, "least squares (7)"
+        )
+    )
+    est = _estimate(spacecraft, env, t_grid, pm.h, init, options)
+    stage("derived quantities (1)")
+    rec = _derived(spacecraft, env, pm, t_grid, est, options)
+    rec.summary = _summary(rec, est, options)
+    return rec
+
+
+def _check_options(options: Options) -> Options:
+    if options.method not in METHODS:
+        raise ValueError(f"method {options.method!r}: expected one of {', '.join(METHODS)}")
+    if options.model not in MODELS:
+        raise ValueError(f"model {options.model!r}: expected one of {', '.join(MODELS)}")
+    if options.noise_policy not in NOISE_POLICIES:
+        raise ValueError(
+            f"noise policy {options.noise_policy!r}: expected one of {', '.join(NOISE_POLICIES)}"
+        )
+    return options
+
+
+def _pseudo(spacecraft: Spacecraft, t_mag, mag_sensor, options: Options) -> PseudoMeasurements:
+    """Step 1: samples to body axes, then the pseudo-measurements (6)."""
     h_body = np.asarray(mag_sensor, dtype=float) @ sensor_rotation(spacecraft).T
-    pm = pseudo_measurements(
+    return pseudo_measurements(
         np.asarray(t_mag, dtype=NS),
         h_body,
         options.start,
@@ -299,81 +354,225 @@ def reconstruct(
         options.step_s,
         options.max_gap_s,
     )
-    t_grid = seconds_since(pm.t, pm.t[0])
 
-    stage("environment (orbit, IGRF, NRLMSIS, Sun)")
-    env = build_environment(orbit, pm.t[0], t_grid[-1], options.step_s / 6.0, spacecraft)
 
-    kind = spacecraft.mode.type if options.model == "auto" else options.model
-    uncontrolled_flight = kind in ("uncontrolled", "gyrostat")
-    model = models.model_for(spacecraft, kind)
+@dataclass
+class _Init:
+    """The initial state: the filter model, its prior, and the least squares if one ran."""
 
-    stage("initial state")
-    lsq_res = None
+    model: models.MotionModel
+    prior: Prior
+    lsq: lsq.LsqResult | None
+    fit_model: models.MotionModel | None
+    summary: dict[str, object]
+    choose: bool  # controlled flight with model "auto": choose the model by BIC
+    max_harmonics: int = 0  # of the pseudo-measurements (6): their error correlation
+
+
+def _initial_state(spacecraft, env, pm, t_grid, options: Options) -> _Init:
+    """Step 3 (module docstring)."""
+    flight = ModelKind(spacecraft.mode.type)
+    kind = flight if options.model == "auto" else ModelKind(options.model)
     summary: dict[str, object] = {}
-    if uncontrolled_flight or kind == "generic":
+    uncontrolled = kind in (ModelKind.UNCONTROLLED, ModelKind.GYROSTAT)
+    if uncontrolled or (kind == ModelKind.GENERIC and not flight.controlled):
         # (2) with the gyrostat q (dim 12) for the uncontrolled flight, constant ε for generic
-        fit_model = models.model_for(spacecraft, "gyrostat" if uncontrolled_flight else kind)
+        fit_model = models.model_for(
+            spacecraft, ModelKind.GYROSTAT if uncontrolled else ModelKind.GENERIC
+        )
         h_dot0 = pm.fit(pm.t[:1], derivative=1)[0]
-        lsq_res = lsq.solve(fit_model, env, t_grid, pm.h, h_dot0=h_dot0)
-        if uncontrolled_flight:
-            z_q = gyrostat_significance(lsq_res)
+        res = lsq.solve(fit_model, env, t_grid, pm.h, h_dot0=h_dot0)
+        model = models.model_for(spacecraft, kind)
+        if uncontrolled:
+            z_q = gyrostat_significance(res)
             summary["lsq_q_over_sigma"] = z_q.tolist()
             if options.model == "auto":
-                kind = "gyrostat" if np.max(z_q) > GYROSTAT_SIGNIFICANCE else "uncontrolled"
+                kind = (
+                    ModelKind.GYROSTAT
+                    if np.max(z_q) > GYROSTAT_SIGNIFICANCE
+                    else ModelKind.UNCONTROLLED
+                )
                 model = models.model_for(spacecraft, kind)
-        d = lsq_res.dim
+        d = res.dim
         n_keep = 6 + model.n_params  # (δθ, ω, p[, q]) or (δθ, ω, ε)
         keep = np.r_[0:n_keep, d : d + 3]  # … and Δ
-        g0, omega0 = lsq_res.g0, lsq_res.omega0
-        params0, bias0 = lsq_res.params[: model.n_params], lsq_res.bias
-        p0 = lsq_res.inflation * lsq_res.cov_bias[np.ix_(keep, keep)]
-    else:
-        g_nom, omega0 = nominal_state(model, env)
-        g0, psi = free_axis_search(model, env, t_grid, pm.h, g_nom, omega0)
-        summary["free_axis_rotation_deg"] = np.degrees(psi)
-        params0 = np.zeros(3)
-        bias0 = np.zeros(3)
-        axis = free_axis(model)
-        p0 = np.zeros((12, 12))
-        p0[:3, :3] = np.radians(3.0) ** 2 * np.eye(3) + np.radians(30.0) ** 2 * np.outer(axis, axis)
-        p0[3:6, 3:6] = np.eye(3) * 1e-4**2
-        p0[6:9, 6:9] = np.eye(3) * 1e-6**2
-        p0[9:, 9:] = np.eye(3) * 500.0**2
-    noise = options.noise or default_noise(
-        model, options.eps_factor, options.free_axis_factor, options.sigma_meas
-    )
-    if options.noise is None and kind == "uncontrolled":
-        noise = _uncontrolled_noise(spacecraft, env, lsq_res, options.step_s, options.sigma_meas)
+        prior = Prior(
+            g0=res.g0,
+            omega0=res.omega0,
+            params0=res.params[: model.n_params],
+            bias0=res.bias,
+            p0=res.inflation * res.cov_bias[np.ix_(keep, keep)],
+        )
+        return _Init(model, prior, res, fit_model, summary, False, int(np.max(pm.fit.harmonics)))
+    # controlled: the nominal orientation of the flight's mode, ψ about the free axis searched
+    model = models.model_for(spacecraft, kind)
+    ref = model if kind.controlled else models.model_for(spacecraft, flight)
+    g_nom, omega0 = nominal_state(ref, env)
+    g0, psi = free_axis_search(ref, env, t_grid, pm.h, g_nom, omega0)
+    summary["free_axis_rotation_deg"] = float(np.degrees(psi))
+    axis = free_axis(ref)
+    p0 = np.zeros((12, 12))
+    p0[:3, :3] = PRIOR_TILT_SD**2 * np.eye(3) + PRIOR_FREE_AXIS_SD**2 * np.outer(axis, axis)
+    p0[3:6, 3:6] = np.eye(3) * PRIOR_OMEGA_SD**2
+    p0[6:9, 6:9] = np.eye(3) * PRIOR_EPS_SD**2
+    p0[9:, 9:] = np.eye(3) * PRIOR_BIAS_SD**2
+    prior = Prior(g0=g0, omega0=omega0, params0=np.zeros(3), bias0=np.zeros(3), p0=p0)
+    choose = options.model == "auto" and options.noise_policy == "tuned" and options.noise is None
+    return _Init(model, prior, None, None, summary, choose, int(np.max(pm.fit.harmonics)))
 
+
+@dataclass
+class _Estimate:
+    """Step 4's result: the model, the filtered and smoothed series and their figures."""
+
+    model: models.MotionModel
+    filtered: StateSeries
+    smoothed: StateSeries
+    cov: np.ndarray
+    params: np.ndarray
+    lsq: lsq.LsqResult | None
+    kalman_filtered: kalman.KalmanResult | None
+    kalman_smoothed: kalman.KalmanResult | None
+    noise: kalman.NoiseSettings | None
+    summary: dict[str, object]
+
+
+def _estimate(spacecraft, env, t_grid, h, init: _Init, options: Options) -> _Estimate:
+    """Step 4: least squares, or the filter and smoother with the noise policy's K_n, L_n."""
+    summary = dict(init.summary)
     if options.method == "lsq":
-        stage("least squares (7)")
-        if lsq_res is None:
-            lsq_res = lsq.solve(model, env, t_grid, pm.h, g0=g0, omega0=omega0)
-        else:
-            model = fit_model
-        smoothed, primary_cov = _series_from_lsq(lsq_res)
-        filtered = smoothed
-        params_series = np.tile(lsq_res.params, (len(t_grid), 1))
-        summary.update(_lsq_summary(lsq_res))
+        res = init.lsq
+        model = init.fit_model
+        if res is None:
+            model = init.model
+            p = init.prior
+            res = lsq.solve(model, env, t_grid, h, g0=p.g0, omega0=p.omega0)
+        smoothed, cov = _series_from_lsq(res)
+        summary.update(_lsq_summary(res))
+        params = np.tile(res.params, (len(t_grid), 1))
+        return _Estimate(model, smoothed, smoothed, cov, params, res, None, None, None, summary)
+
+    model = init.model
+    if options.noise is not None:
+        noise, filt = options.noise, None
+        summary["noise_policy"] = "given"
     else:
-        stage("filter (12) and smoother (13)" if options.method == "ekf" else "UKF + RTS")
-        if options.method == "ekf":
-            runner = kalman.ekf_smoother
+        base = default_noise(
+            model, options.eps_factor, options.free_axis_factor, options.sigma_meas
+        )
+        if model.kind == ModelKind.UNCONTROLLED:
+            base = _uncontrolled_noise(
+                spacecraft, env, init.lsq, options.step_s, options.sigma_meas
+            )
+        summary["noise_policy"] = options.noise_policy
+        if options.noise_policy == "paper":
+            noise, filt = base, None
         else:
-            from estimator.estimation import ukf  # filterpy and scipy.stats load only for the UKF
+            began = time.perf_counter()
+            k = tuning.decimation(t_grid[-1] - t_grid[0], options.step_s, init.max_harmonics)
+            tuned = tuning.tune_noise(model, env, t_grid, h, init.prior, base, k=k)
+            if init.choose:
+                tuned, choice = _choose_model(env, t_grid, h, init.prior, tuned)
+                summary["model_choice"] = choice
+                model = tuned.model
+            noise, filt = tuned.noise, tuned.filtered
+            summary.update(
+                {
+                    "noise_factor": tuned.factor,
+                    "noise_scale": tuned.scale,
+                    "tuning_loglik": tuned.loglik,
+                    "tuning_runs": tuned.runs,
+                    "tuning_decimation": tuned.decimation,
+                    "tuning_s": time.perf_counter() - began,
+                }
+            )
+    p = init.prior
+    if options.method == "ekf":
+        if filt is None:
+            filt = kalman.ekf(
+                model, env, t_grid, h, p.g0, p.omega0, p.params0, p.bias0, p.p0, noise
+            )
+        smooth = kalman.smooth(model, env, filt, noise)
+    else:
+        from estimator.estimation import ukf  # filterpy and scipy.stats load only for the UKF
 
-            runner = ukf.ukf_smoother
-        filt, smooth = runner(model, env, t_grid, pm.h, g0, omega0, params0, bias0, p0, noise)
-        filtered, smoothed = _series_from_kalman(filt), _series_from_kalman(smooth)
-        primary_cov = smooth.cov
-        params_series = smooth.params
-        summary.update(_kalman_summary(filt, noise))
-        if lsq_res is not None:
-            summary.update(_lsq_summary(lsq_res))
+        filt, smooth = ukf.ukf_smoother(
+            model, env, t_grid, h, p.g0, p.omega0, p.params0, p.bias0, p.p0, noise
+        )
+    summary.update(_kalman_summary(filt, noise))
+    if model.kind.controlled:
+        summary["xi_per_axis"] = model.gains.tolist()
+    if init.lsq is not None:
+        summary.update(_lsq_summary(init.lsq))
+    return _Estimate(
+        model,
+        _series_from_kalman(filt),
+        _series_from_kalman(smooth),
+        smooth.cov,
+        smooth.params,
+        init.lsq,
+        filt,
+        smooth,
+        noise,
+        summary,
+    )
 
-    stage("derived quantities (1)")
-    nodes = np.rint(t_grid / env.dt).astype(np.int64)
+
+def _choose_model(env, t_grid, h, prior: Prior, first: tuning.Tuned):
+    """Model choice by BIC (method.md §10.9) on a controlled flight: the flight's (4) or (5)
+    (already tuned: ``first``), the three-axis variant (orbital-pd, or (5) with its own gain on
+    the Sun axis) with the free axis' gain chosen by likelihood, and generic. Returns the
+    winner and the table of candidates (best first)."""
+    base_model = first.model
+    axis = int(np.argmax(np.abs(free_axis(base_model))))
+    kind = ModelKind.ORBITAL_PD if base_model.kind.orbital else base_model.kind
+    start = float(np.log10(first.factor))
+    three_axis = replace(base_model, kind=kind)
+    three_axis, _ = tuning.best_gains(three_axis, env, t_grid, h, prior, first, axis)
+    k = first.decimation
+    candidates = [
+        (first, 0),
+        (
+            tuning.tune_noise(three_axis, env, t_grid, h, prior, first.base, start, k, first.scale),
+            1,
+        ),
+    ]
+    generic = models.MotionModel(ModelKind.GENERIC, base_model.lam, base_model.mu)
+    generic_start = start + FACTOR_GENERIC
+    candidates.append(
+        (
+            tuning.tune_noise(
+                generic, env, t_grid, h, prior, first.base, generic_start, k, first.scale
+            ),
+            0,
+        )
+    )
+    rows = [
+        {
+            "model": tuned.model.kind.value,
+            "xi_per_axis": tuned.model.gains.tolist(),
+            "loglik": tuned.loglik,
+            "bic": float(tuned.bic(extra)),
+            "noise_factor": tuned.factor,
+            "sigma_meas_nT": tuned.noise.sigma_meas,
+            "consistent": tuned.consistent,
+        }
+        for tuned, extra in candidates
+    ]
+    # a candidate whose full-grid filter diverged from its tuning runs is ranked last
+    order = np.lexsort(([r["bic"] for r in rows], [not r["consistent"] for r in rows]))
+    return candidates[int(order[0])][0], [rows[i] for i in order]
+
+
+#: Start of the generic model's noise search, decades above the flight model's tuned factor:
+#: generic carries the whole control acceleration in ε.
+FACTOR_GENERIC = 2.0
+
+
+def _derived(spacecraft, env, pm, t_grid, est: _Estimate, options: Options) -> Reconstruction:
+    """Step 5: angles, ĥ, residuals, ω̇, e, b_a, s and (1) with standard deviations."""
+    nodes = env.nodes(t_grid, "t_grid")
+    model, smoothed = est.model, est.smoothed
     g = smoothed.g
     r_g, v_g = env.r[nodes], env.v[nodes]
     gt = np.swapaxes(g, 1, 2)
@@ -384,41 +583,22 @@ def reconstruct(
     delta_prime = np.angle(np.exp(1j * (delta + argument_of_latitude(r_g, v_g))))
     gamma_g, delta_g, beta_g = angles_from_matrix(g)
     angles = np.column_stack([gamma, delta, beta, delta_prime, gamma_g, delta_g, beta_g])
-    omega_dot = models.angular_acceleration(model, env, nodes, g, smoothed.omega, params_series)
+    omega_dot = models.angular_acceleration(model, env, nodes, g, smoothed.omega, est.params)
     r_b = np.einsum("kij,kj->ki", gt, r_g)
     v_b = np.einsum("kij,kj->ki", gt, v_g)
     c = float(spacecraft.ballistic_coefficient)
     micro, micro_std = {}, {}
     for point in spacecraft.points:
         micro[point.name], micro_std[point.name] = _microaccel_and_std(
-            model, env, nodes, g, smoothed.omega, params_series, primary_cov, point.d, c
+            model, env, nodes, g, smoothed.omega, est.params, est.cov, point.d, c
         )
-
-    dim = lsq_res.dim if options.method == "lsq" else kalman.tangent_size(model)
-    sigma = float(np.sqrt(np.sum(residuals**2) / max(residuals.size - dim, 1)))
-    summary = {
-        "method": options.method,
-        "model": model.kind,
-        "start": str(format_iso(pm.t[0])),
-        "end": str(format_iso(pm.t[-1])),
-        "step_s": options.step_s,
-        "grid_points": len(t_grid),
-        "sigma_nT": sigma,
-        "pseudo_rms_nT": pm.rms.tolist(),
-        "pseudo_harmonics": pm.fit.harmonics.tolist(),
-        "pseudo_trend_degree": pm.fit.degrees.tolist(),
-        "pseudo_samples_used": pm.fit.n_used,
-        "pseudo_samples_rejected": pm.fit.n_rejected,
-        **_std_ranges(smoothed),
-        **summary,
-    }
     return Reconstruction(
         t=pm.t,
         method=options.method,
         model=model,
         pseudo=pm,
         environment=env,
-        filtered=filtered,
+        filtered=est.filtered,
         smoothed=smoothed,
         angles=angles,
         model_field=hhat,
@@ -429,9 +609,37 @@ def reconstruct(
         sun=np.einsum("kij,kj->ki", gt, env.sun[nodes]),
         microaccel=micro,
         microaccel_std=micro_std,
-        summary=summary,
-        lsq=lsq_res,
+        lsq=est.lsq,
     )
+
+
+def _summary(rec: Reconstruction, est: _Estimate, options: Options) -> dict[str, object]:
+    """Step 6: the run's figures and the verdict with its reasons."""
+    pm = rec.pseudo
+    dim = est.lsq.dim if options.method == "lsq" else kalman.tangent_size(est.model)
+    res = rec.residuals
+    sigma = float(np.sqrt(np.sum(res**2) / max(res.size - dim, 1)))
+    summary: dict[str, object] = {
+        "method": options.method,
+        "model": est.model.kind.value,
+        "start": str(format_iso(pm.t[0])),
+        "end": str(format_iso(pm.t[-1])),
+        "step_s": options.step_s,
+        "grid_points": len(rec.t),
+        "sigma_nT": sigma,
+        "pseudo_rms_nT": pm.rms.tolist(),
+        "pseudo_harmonics": pm.fit.harmonics.tolist(),
+        "pseudo_trend_degree": pm.fit.degrees.tolist(),
+        "pseudo_samples_used": pm.fit.n_used,
+        "pseudo_samples_rejected": pm.fit.n_rejected,
+        **_std_ranges(rec.smoothed),
+        **est.summary,
+    }
+    v = verdict.judge(rec, est.kalman_filtered, est.kalman_smoothed, est.lsq, est.noise, sigma)
+    summary["verdict"] = v.verdict
+    summary["verdict_reasons"] = list(v.reasons)
+    summary.update(v.figures)
+    return summary
 
 
 def _uncontrolled_noise(spacecraft, env, res: lsq.LsqResult, step_s: float, sigma_meas):
@@ -439,7 +647,7 @@ def _uncontrolled_noise(spacecraft, env, res: lsq.LsqResult, step_s: float, sigm
     acceleration that (3) leaves out: q_ω ≥ (max_n |ω̇_(2) − ω̇_(3)| · step)², evaluated along
     the least-squares solution of (2)."""
     base = default_noise(models.model_for(spacecraft, "uncontrolled"), sigma_meas=sigma_meas)
-    nodes = np.rint(res.t / env.dt).astype(np.int64)
+    nodes = env.nodes(res.t, "t_grid")
     full = models.angular_acceleration(
         models.model_for(spacecraft, "gyrostat"), env, nodes, res.g, res.omega, res.params
     )

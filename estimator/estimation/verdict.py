@@ -1,0 +1,131 @@
+"""A verdict on an estimate from its own statistics, without a truth (method.md §10.10).
+
+``good``, ``suspect`` or ``unreliable``, with one reason per test that is not passed. The
+tests and their thresholds (named constants below; "suspect" / "unreliable" levels):
+
+* **field magnitude**: the median |h| of the pseudo-measurements (6) against the median |H| of
+  the model field along the orbit: a ratio far from 1 means wrong units, a wrong scale factor
+  or the wrong orbit, and no attitude can fit;
+* **residual σ** of h − ĥ − Δ against |H|, as an angle (σ/|H| rad): the misfit the attitude
+  would need to explain;
+* **mean NIS** of the forward filter against χ²(3) (mean 3): far above, the filter is
+  inconsistent with its own noise; far below, its covariances are inflated;
+* **outliers**: the share of grid nodes rejected by the NIS gate;
+* **filter vs smoother**: the share of nodes (after the first tenth, the start from the prior)
+  where the forward filter's attitude lies outside 3σ of its own covariance from the smoothed
+  one (they differ by less than the filter's σ when the model holds);
+* **least squares**: convergence and the condition number of the correlation matrix of K_z;
+* **attitude σ**: the largest smoothed standard deviation of the attitude.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from estimator.astro.frames import matrix_to_rotvec
+from estimator.astro.timescale import seconds_since
+
+#: |h|/|H| outside [1/x, x]: suspect (1.25) / unreliable (2).
+FIELD_RATIO = (1.25, 2.0)
+#: residual σ/|H| in degrees: suspect above 0.7°, unreliable above 2°.
+RESIDUAL_ANGLE_DEG = (0.7, 2.0)
+#: mean NIS (χ²(3) mean 3): suspect outside [0.1, 9], unreliable above 30.
+NIS_SUSPECT = (0.1, 9.0)
+NIS_UNRELIABLE = 30.0
+#: share of nodes rejected by the NIS gate: suspect / unreliable.
+OUTLIER_SHARE = (0.05, 0.2)
+#: share of nodes with the filtered attitude outside 3σ_filter of the smoothed: suspect /
+#: unreliable.
+DISAGREEMENT_SHARE = (0.1, 0.3)
+#: condition number of the correlation matrix of K_z: suspect above.
+LSQ_CONDITION = 1e12
+#: largest attitude σ (degrees): suspect / unreliable.
+ATTITUDE_SD_DEG = (1.0, 5.0)
+
+LEVELS = ("good", "suspect", "unreliable")
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """``verdict`` one of LEVELS, ``reasons`` one line per failed test, ``figures`` the
+    statistics tested (for the summary)."""
+
+    verdict: str
+    reasons: tuple[str, ...]
+    figures: dict[str, object] = field(default_factory=dict)
+
+
+def judge(rec, filtered=None, smoothed=None, lsq_res=None, noise=None, sigma=None) -> Verdict:
+    """The verdict on a :class:`~estimator.estimation.pipeline.Reconstruction` (module
+    docstring); ``filtered``/``smoothed`` the Kalman results (None for least squares),
+    ``lsq_res`` the least squares if one ran, ``sigma`` the residual σ (nT)."""
+    level = 0
+    reasons: list[str] = []
+    figures: dict[str, object] = {}
+
+    def flag(severity: int, text: str) -> None:
+        nonlocal level
+        level = max(level, severity)
+        reasons.append(f"{LEVELS[severity]}: {text}")
+
+    nodes = rec.environment.nodes(seconds_since(rec.t, rec.environment.t0), "t")
+    h_med = float(np.median(np.linalg.norm(rec.pseudo.h, axis=1)))
+    big_h = float(np.median(np.linalg.norm(rec.environment.field[nodes], axis=1)))
+    ratio = h_med / big_h
+    figures["field_ratio"] = ratio
+    spread = max(ratio, 1.0 / ratio) if ratio > 0 else np.inf
+    if spread > FIELD_RATIO[0]:
+        sev = 2 if spread > FIELD_RATIO[1] else 1
+        flag(
+            sev,
+            f"measured |h| median {h_med:.4g} nT against the model field |H| {big_h:.4g} nT "
+            f"(ratio {ratio:.3g}): wrong units (µT read as nT?), scale or orbit",
+        )
+    if sigma is None:
+        sigma = float(np.sqrt(np.mean(rec.residuals**2)))
+    angle = float(np.degrees(sigma / big_h))
+    figures["residual_angle_deg"] = angle
+    if angle > RESIDUAL_ANGLE_DEG[0]:
+        sev = 2 if angle > RESIDUAL_ANGLE_DEG[1] else 1
+        flag(sev, f"residual σ {sigma:.0f} nT is {angle:.2f}° of |H| (limit {RESIDUAL_ANGLE_DEG})")
+    if filtered is not None:
+        nis = filtered.nis[np.isfinite(filtered.nis)]
+        mean_nis = float(np.mean(nis)) if nis.size else float("nan")
+        if not np.isfinite(mean_nis) or mean_nis > NIS_UNRELIABLE:
+            flag(2, f"mean NIS {mean_nis:.3g} (expected 3): the filter diverged from its noise")
+        elif not NIS_SUSPECT[0] <= mean_nis <= NIS_SUSPECT[1]:
+            flag(1, f"mean NIS {mean_nis:.3g} outside {NIS_SUSPECT} (expected 3)")
+        share = filtered.n_rejected / max(nis.size, 1)
+        figures["outlier_share"] = share
+        if share > OUTLIER_SHARE[0]:
+            sev = 2 if share > OUTLIER_SHARE[1] else 1
+            flag(sev, f"{100 * share:.1f} % of the nodes rejected by the NIS gate")
+    if filtered is not None and smoothed is not None:
+        k = len(filtered.t)
+        tail = slice(k // 10, k)
+        d = matrix_to_rotvec(np.einsum("kji,kjl->kil", smoothed.g[tail], filtered.g[tail]))
+        sd = filtered.sigma[tail, :3]
+        share = float(np.mean(np.any(np.abs(d) > 3 * sd, axis=1)))
+        figures["filter_smoother_outside_3sigma"] = share
+        if share > DISAGREEMENT_SHARE[0]:
+            sev = 2 if share > DISAGREEMENT_SHARE[1] else 1
+            flag(sev, f"filter and smoother differ by more than 3σ at {100 * share:.0f} % of nodes")
+    if lsq_res is not None:
+        cov = lsq_res.cov
+        sd = np.sqrt(np.clip(np.diag(cov), 1e-300, None))
+        cond = float(np.linalg.cond(cov / np.outer(sd, sd)))
+        figures["lsq_condition"] = cond
+        if not lsq_res.converged:
+            flag(1, f"least squares not converged after {lsq_res.iterations} iterations")
+        if not np.isfinite(cond) or cond > LSQ_CONDITION:
+            flag(1, f"least-squares correlation matrix ill-conditioned (condition {cond:.3g})")
+    k = len(rec.t)
+    inner = slice(k // 10, k - k // 10) if k >= 10 else slice(0, k)
+    sd_max = float(np.degrees(np.max(rec.smoothed.std[inner, 0:3])))
+    figures["attitude_sd_max_deg"] = sd_max
+    if not np.isfinite(sd_max) or sd_max > ATTITUDE_SD_DEG[0]:
+        sev = 2 if not np.isfinite(sd_max) or sd_max > ATTITUDE_SD_DEG[1] else 1
+        flag(sev, f"attitude σ up to {sd_max:.3g}°")
+    return Verdict(LEVELS[level], tuple(reasons), figures)
