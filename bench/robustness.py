@@ -17,6 +17,9 @@ only the diagonal sig_th1..3, so the correlations of the attitude covariance are
 the filter's mean NIS, the verdict of ``estimate_summary`` (``n/a`` when absent) and the wall
 time. A flight that fails (any exception) is a row with its error, counted in the summary.
 
+The attitude is also scored against the *apparent* truth g_true·S exp([e]×) Sᵀ, the body
+attitude that a magnetometer with the nominal mounting S (true S exp([e]×)) shows: the error
+of the estimator itself, without the mounting error it cannot see unless it estimates it.
 ``--perfect-mounting`` (a diagnostic) pins the magnetometer's true mounting to the nominal
 one: with a magnetometer alone the body attitude is off by the mounting error unless the
 estimator estimates it (docs/robustness.md).
@@ -29,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
 import math
 import os
@@ -54,7 +58,8 @@ NEES_FRACTION = 0.9
 
 FIELDS = [
     "mode", "seed", "method", "status", "error", "hours", "wall_s", "model", "verdict",
-    "attitude_rms_deg", "attitude_max_deg", "omega_rms", "within_3sigma", "nees_mean",
+    "attitude_rms_deg", "attitude_max_deg", "attitude_rms_apparent_deg", "nees_apparent",
+    "omega_rms", "within_3sigma", "nees_mean",
     "nis_mean", "sigma_nt", "points", "noise_nt", "sampling_s", "field_error_rms_nt",
     "mounting_error_deg", "xi_nominal", "loose_axis", "wheel_momentum_nms", "rotor_momentum_nms",
 ]  # fmt: skip
@@ -65,15 +70,35 @@ def seeds_for(mode: str, n: int, seeds_from: int) -> list[int]:
     return [seeds_from + 1000 * MODES.index(mode) + i for i in range(n)]
 
 
-def score(estimate_path: Path, truth_path: Path) -> dict[str, float]:
+def apparent_rotation(flight) -> np.ndarray:
+    """R with g_apparent = g_true · R: the body attitude a magnetometer-only estimate sees
+    when it assumes the nominal mounting S (true mounting S·exp([e]×)): R = S exp([e]×) Sᵀ
+    (B_sensor = (S exp([e]×))ᵀ gᵀ H is read as Sᵀ g_appᵀ H)."""
+    from estimator.astro.frames import quat_to_matrix, rotvec_to_matrix
+
+    s = quat_to_matrix(np.asarray(flight.mounting_nominal, dtype=float))
+    return s @ rotvec_to_matrix(np.asarray(flight.mounting_error_rotvec, dtype=float)) @ s.T
+
+
+def score(estimate_path: Path, truth_path: Path, apparent: np.ndarray) -> dict[str, float]:
     """The per-flight figures of the module docstring: ``replay.scoring.score`` of the smoothed
-    estimate against truth.csv, plus the figures of ``estimate_summary``."""
+    estimate against truth.csv (and against the apparent truth g_true·``apparent``), plus the
+    figures of ``estimate_summary``."""
+    from estimator.astro.frames import matrix_to_quat, quat_to_matrix
     from replay.mcapfile.reader import read_flight
     from replay.scoring import TRIM_S, estimate_series, read_reference
     from replay.scoring import score as score_estimate
 
     flight = read_flight(estimate_path)
-    fig = score_estimate(estimate_series(flight), read_reference(truth_path), TRIM_S).figures
+    series = estimate_series(flight)
+    truth = read_reference(truth_path)
+    fig = score_estimate(series, truth, TRIM_S).figures
+    seen = dataclasses.replace(
+        truth,
+        q=matrix_to_quat(quat_to_matrix(truth.q) @ apparent),
+        omega=None if truth.omega is None else truth.omega @ apparent,
+    )
+    fig_seen = score_estimate(series, seen, TRIM_S).figures
     summary = flight.metadata.get("estimate_summary", {})
 
     def number(key: str) -> float:
@@ -87,6 +112,8 @@ def score(estimate_path: Path, truth_path: Path) -> dict[str, float]:
         "verdict": summary.get("verdict", "n/a"),
         "attitude_rms_deg": fig["attitude_error_rms_deg"],
         "attitude_max_deg": fig["attitude_error_max_deg"],
+        "attitude_rms_apparent_deg": fig_seen["attitude_error_rms_deg"],
+        "nees_apparent": fig_seen["nees_mean"],
         "omega_rms": fig["omega_error_rms_rad_s"],
         "within_3sigma": fig["within_3sigma_fraction"],
         "nees_mean": fig["nees_mean"],
@@ -150,7 +177,7 @@ def run_flight(
         try:
             out = d / f"estimate-{method}.mcap"
             run_estimate(d / "flight.mcap", out, Options(method=method), force=True)
-            row |= score(out, d / "truth.csv") | {"status": "ok"}
+            row |= score(out, d / "truth.csv", apparent_rotation(flight)) | {"status": "ok"}
         except Exception as exc:
             row["error"] = _error(exc)
         row["wall_s"] = round(prep + time.perf_counter() - t1, 2)
@@ -179,6 +206,7 @@ def summarize(rows: list[dict]) -> list[dict]:
                 continue
             ok = [r for r in group if r["status"] == "ok"]
             att = np.array([r["attitude_rms_deg"] for r in ok])
+            att_seen = np.array([r["attitude_rms_apparent_deg"] for r in ok])
             omega = np.array([r["omega_rms"] for r in ok])
             nees = np.array([r["nees_mean"] for r in ok])
             nis = np.array([r["nis_mean"] for r in ok], dtype=float)
@@ -198,6 +226,8 @@ def summarize(rows: list[dict]) -> list[dict]:
                 "att_median_deg": _pct(att, 50),
                 "att_p90_deg": _pct(att, 90),
                 "att_max_deg": float(att.max()) if len(att) else math.nan,
+                "att_apparent_median_deg": _pct(att_seen, 50),
+                "att_apparent_p90_deg": _pct(att_seen, 90),
                 "omega_median": _pct(omega, 50),
                 "omega_p90": _pct(omega, 90),
                 "omega_max": float(omega.max()) if len(omega) else math.nan,
@@ -234,6 +264,7 @@ def _fmt(v) -> str:
 COLUMNS = [
     ("mode", "mode"), ("method", "method"), ("flights", "n"), ("failed", "failed"),
     ("att_median_deg", "att. RMS median °"), ("att_p90_deg", "p90 °"), ("att_max_deg", "max °"),
+    ("att_apparent_median_deg", "vs apparent: median °"), ("att_apparent_p90_deg", "p90 °"),
     ("omega_median", "|ω err| median s⁻¹"), ("omega_p90", "p90"), ("omega_max", "max"),
     ("within_3sigma_median", "within 3σ (median)"), ("nis_median", "NIS (median of means)"),
     ("nees_median", "NEES (median of means)"), ("nees_in_1_9", "NEES in [1, 9]"),
