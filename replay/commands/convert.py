@@ -13,6 +13,7 @@ import typer
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from replay import __version__, checks, console
+from replay.atomic import check_output
 from replay.formats.errors import RawLogError
 from replay.formats.orbitfiles import OrbitInput, read_orbit, tle_epoch_warnings
 from replay.formats.spacecraft_toml import read_spacecraft
@@ -116,14 +117,17 @@ def run_convert(
     command: str = "",
     attitude: Path | None = None,
 ) -> ConvertResult:
-    """Parse and check every input, then write the flight MCAP (temp name + rename).
+    """Parse and check every input, then write the flight MCAP (atomically: replay.atomic).
 
     Raises :class:`RawLogError` (file, line, field), ``ValueError`` (an option) or
     ``FileExistsError`` without writing.
     """
     output = Path(output)
-    if output.exists() and not force:
-        raise FileExistsError(f"{output} exists (use --force to overwrite)")
+    given = [p for p in (mag, orbit, spacecraft, gyro, attitude) if p is not None]
+    check_output(output, force=force, inputs=given)
+    for path in given:
+        if Path(path).is_dir():
+            raise ValueError(f"{path}: is a directory, expected a file")
     checks.number("--orbit-step", orbit_step_s, low=0.0, unit=" s")
     checks.number("--max-field", max_field_nt, low=0.0, unit=" nT")
     mag_columns, gyro_columns = _split_columns(columns)
