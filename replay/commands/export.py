@@ -24,6 +24,24 @@ from replay.atomic import atomic_directory, atomic_file, check_output, safe_rela
 from replay.formats.csvwrite import write_csv
 from replay.mcapfile.flight import Flight, McapFileError, Table, TruncatedMcapError
 from replay.mcapfile.reader import read_flight
+from replay.mcapfile.schema import (
+    ANGLES,
+    ATTITUDE,
+    ENVIRONMENT,
+    FILTERED,
+    GYRO_UNIT,
+    MAG_UNIT,
+    MODEL_FIELD,
+    OMEGA_DOT,
+    ORBIT,
+    PSEUDO,
+    RESIDUALS,
+    SMOOTHED,
+    TableSchema,
+    k_unit,
+    microaccel_point,
+    microaccel_table,
+)
 
 FORMATS = ("csv", "parquet", "aem")
 
@@ -39,15 +57,18 @@ Exported = tuple[Table, dict[str, list[str]], int | None, str | None]
 
 #: /estimate/* tables exported under their own file name (what they hold: README.txt)
 _ESTIMATE_FILES = {
-    "/estimate/filtered": "filtered",
-    "/estimate/pseudo": "pseudo",
-    "/estimate/model_field": "model_field",
-    "/estimate/angles": "angles",
-    "/estimate/omega_dot": "omega_dot",
-    "/estimate/environment": "environment",
+    FILTERED.topic: "filtered",
+    PSEUDO.topic: "pseudo",
+    MODEL_FIELD.topic: "model_field",
+    ANGLES.topic: "angles",
+    OMEGA_DOT.topic: "omega_dot",
+    ENVIRONMENT.topic: "environment",
 }
 #: topics whose content is already in another file (no duplicates)
-_COVERED = {"/estimate/smoothed", "/estimate/attitude", "/estimate/residuals"}
+_COVERED = {SMOOTHED.topic, ATTITUDE, RESIDUALS.topic}
+#: the column groups of /estimate/smoothed in attitude.csv and parameters.csv
+_ATTITUDE_GROUPS = ("q", "omega", "sig_theta", "sig_omega")
+_PARAMETER_GROUPS = ("k", "bias", "gyrostat_q", "sig_k", "sig_bias", "sig_gyrostat_q")
 REFERENCE_TOPIC = "/reference/attitude"
 
 
@@ -73,23 +94,26 @@ def export_tables(flight: Flight) -> dict[str, Exported]:
         km = np.hstack([flight.orbit.r, flight.orbit.v]) * 1e-3
         cols = dict(zip(("x", "y", "z", "vx", "vy", "vz"), km.T, strict=True))
         out["orbit"] = (Table(flight.orbit.t, cols), {}, None, None)
-    smoothed = flight.tables.get("/estimate/smoothed")
+    smoothed = flight.tables.get(SMOOTHED.topic)
     if smoothed is not None:
-        att = [c for c in ("qw", "qx", "qy", "qz", "wx", "wy", "wz") if c in smoothed.columns]
-        att += [c for c in smoothed.columns if c.startswith(("sig_th", "sig_w"))]
+
+        def present(keys: tuple[str, ...]) -> list[str]:
+            groups = [SMOOTHED.group(k) for k in keys if SMOOTHED.has(smoothed, k)]
+            return [c for g in groups for c in g.columns]
+
+        att = present(_ATTITUDE_GROUPS)
         out["attitude"] = (Table(smoothed.t, {c: smoothed.columns[c] for c in att}), {}, None, None)
-        par = [c for c in smoothed.columns if c[:1] in "kdq" and c[1:].isdigit()]
-        par += [c for c in smoothed.columns if c.startswith(("sig_k", "sig_d", "sig_q"))]
+        par = present(_PARAMETER_GROUPS)
         out["parameters"] = (
             Table(smoothed.t, {c: smoothed.columns[c] for c in par}),
             {},
             None,
             None,
         )
-    residuals = flight.tables.get("/estimate/residuals")
+    residuals = flight.tables.get(RESIDUALS.topic)
     if residuals is not None:
         out["residuals"] = (residuals, {}, None, None)
-    micro = {k: v for k, v in flight.tables.items() if k.startswith("/estimate/microaccel/")}
+    micro = {k: v for k, v in flight.tables.items() if microaccel_point(k) is not None}
     if micro:
         names = list(next(iter(micro.values())).columns)
         ts, points, cols = [], [], {c: [] for c in names}
@@ -97,7 +121,7 @@ def export_tables(flight: Flight) -> dict[str, Exported]:
             if list(table.columns) != names:
                 raise McapFileError(f"{flight.path}: {topic} columns differ from the other points")
             ts.append(table.t)
-            points += [topic.rsplit("/", 1)[1]] * len(table)
+            points += [microaccel_point(topic)] * len(table)
             for c in names:
                 cols[c].append(table.columns[c])
         t = np.concatenate(ts)
@@ -105,7 +129,7 @@ def export_tables(flight: Flight) -> dict[str, Exported]:
         table = Table(t[order], {c: np.concatenate(v)[order] for c, v in cols.items()})
         out["microaccel"] = (table, {"point": [points[k] for k in order]}, None, None)
     for topic, table in flight.tables.items():
-        if topic in _COVERED or topic in micro or topic == "/orbit":
+        if topic in _COVERED or topic in micro or topic == ORBIT.topic:
             continue
         stem = _ESTIMATE_FILES.get(topic) or topic.strip("/").replace("/", "_")
         out[stem] = (table, {}, None, None)
@@ -141,41 +165,44 @@ FILE_DESCRIPTIONS = {
 }
 
 
+#: the MCAP table behind each export file whose units the schema gives
+_FILE_SCHEMAS: dict[str, TableSchema] = {
+    "attitude": SMOOTHED,
+    "parameters": SMOOTHED,
+    "residuals": RESIDUALS,
+    "microaccel": microaccel_table("point"),
+    "filtered": FILTERED,
+    "pseudo": PSEUDO,
+    "model_field": MODEL_FIELD,
+    "angles": ANGLES,
+    "omega_dot": OMEGA_DOT,
+    "environment": ENVIRONMENT,
+}
+
+
 def column_units(stem: str, columns: list[str], model: str) -> dict[str, str]:
-    """The unit of each column of the export file ``stem`` (``1``: dimensionless)."""
-    k_unit = "m/kg" if model in ("uncontrolled", "gyrostat") else "s^-2"
-    fixed = {
-        "mag": "nT",
-        "gyro": "rad/s",
-        "residuals": "nT",
-        "pseudo": "nT",
-        "model_field": "nT",
-        "angles": "rad",
-        "omega_dot": "s^-2",
-        "microaccel": "m/s^2",
-    }
+    """The unit of each column of the export file ``stem`` (``1``: dimensionless): from
+    ``replay.mcapfile.schema`` for the estimate tables; the orbit is exported in km, km/s."""
+    schema = _FILE_SCHEMAS.get(stem)
+    known = {} if schema is None else schema.units()
+    k_names = set(SMOOTHED.group("k").columns) if schema in (SMOOTHED, FILTERED) else set()
+    fixed = {"mag": MAG_UNIT, "gyro": GYRO_UNIT}
     units = {}
     for c in columns:
-        base = c[4:] if c.startswith("sig_") else c
         if c == "time":
             unit = "UTC"
         elif c == "point":
             unit = "name"
         elif stem == "orbit":
             unit = "km/s" if c.startswith("v") else "km"
-        elif stem == "environment":
-            unit = "m/s^2" if c.startswith("ba") else "1"
-        elif base[:1] == "q" and base[1:] in ("w", "x", "y", "z"):
-            unit = "1"
-        elif base.startswith("th"):
-            unit = "rad"
-        elif base[:1] == "w" or (base[:1] == "q" and base[1:].isdigit()):
-            unit = "rad/s" if base[:1] == "w" else "s^-1"
-        elif base[:1] == "k" and base[1:].isdigit():
-            unit = k_unit
-        elif base[:1] == "d" and base[1:].isdigit():
-            unit = "nT"
-        elif base[:1] == "t" and base[1:] in ("x", "y", "z"):
+        elif c in known:
+            base = c[4:] if c.startswith("sig_") else c
+            unit = k_unit(model) if base in k_names else known[c]
+        elif c in ("qw", "qx", "qy", "qz"):
+            unit = "1"  # transforms and the reference attitude
+        elif c in ("wx", "wy", "wz"):
+            unit = "rad/s"
+        elif c in ("tx", "ty", "tz"):
             unit = "m"
         else:
             unit = fixed.get(stem, "")
