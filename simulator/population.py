@@ -138,6 +138,24 @@ AP_RANGE = (2.0, 40.0)
 POINT_MAX_M = 1.5
 
 
+#: Overrides that pin the first flight of issue 8 on top of any draw (``draw_flight(seed,
+#: "orbital", 3.0, **WEAK_PITCH_ORBITAL)``): a Foton-class body in the Foton nominal orbital
+#: orientation, ξ = 0.01 s⁻¹ given, the pitch axis (body Ox3, along −OX2) held with a quarter
+#: of the other axes' gain, 3 N·m·s of uncompensated wheel momentum, 200 nT, the magnetometer
+#: mounted as nominal; orbit, field-model error, bias and sampling stay drawn.
+WEAK_PITCH_ORBITAL = {
+    "mass_kg": 6400.0,
+    "inertia": (2700.0, 4100.0, 4300.0),
+    "ballistic_coefficient": 0.0017,
+    "nominal": ("+X1", "+X3", "-X2"),
+    "xi_nominal": 0.01,
+    "xi_factors": (1.0, 1.0, 0.25),
+    "loose_axis": 2,
+    "wheel_momentum": (1.0, -2.0, 2.0),
+    "mag_noise_nt": 200.0,
+    "mounting_error_rotvec": (0.0, 0.0, 0.0),
+}
+
 # --------------------------------------------------------------------------- the draw
 
 
