@@ -6,7 +6,9 @@ from an edge, min(t − t_first, t_last − t) largest (the smoother (13) is wor
 ties go to the earlier segment. Where two neighbours meet on adjacent grid points there is a
 *seam*: its attitude jump is the rotation angle between the two segments' smoothed attitudes
 at the first instant taken from the later one (both estimate it inside the overlap), beside the
-total attitude σ = |(σθ1, σθ2, σθ3)| of each there.
+total attitude σ = |(σθ1, σθ2, σθ3)| of each there and the seam's σ = √(σ_before² + σ_after²),
+the σ of the difference of two independent estimates (an upper bound: the two share the data
+of the overlap).
 
 The file is an estimate MCAP as ``replay estimate`` writes it (docs/ARCHITECTURE.md): the
 archive's input topics, metadata and attachments, every /estimate/* topic on the stitched grid
@@ -26,8 +28,9 @@ import numpy as np
 from mcap.reader import make_reader
 
 from estimator.astro.timescale import format_iso, from_unix_ns
-from replay.commands.estimate import SUMMARY_NAME, summary_metadata
+from replay.commands.estimate import summary_metadata
 from replay.mcapfile.reader import read_flight
+from replay.mcapfile.schema import SUMMARY_METADATA
 from replay.mcapfile.writer import FlightWriter
 
 STATE_TOPIC = "/estimate/smoothed"
@@ -85,7 +88,7 @@ def seams(
                 jump_deg=_angle_deg(pa[0], pb[0]),
                 sigma_before_deg=pa[1],
                 sigma_after_deg=pb[1],
-                sigma_deg=max(pa[1], pb[1]),
+                sigma_deg=float(np.hypot(pa[1], pb[1])),
             )
         out.append(row)
     return out
@@ -196,7 +199,9 @@ def stitch(
 
     with FlightWriter(output, force=True) as w:
         for k, archive in enumerate(archives):
-            exclude = [x for x in _topics(archive) if x.startswith("/estimate/")] + [SUMMARY_NAME]
+            exclude = [x for x in _topics(archive) if x.startswith("/estimate/")] + [
+                SUMMARY_METADATA
+            ]
             w.copy_from(archive, exclude_topics=exclude, metadata=k == 0)
         for topic in order:
             if topic in tables:
@@ -207,6 +212,6 @@ def stitch(
                 if np.isnan(q).any():
                     raise ValueError(f"a segment estimate lacks the topic {topic}")
                 w.add_frame_transforms(topic, t.view("datetime64[ns]"), q, parent, child)
-        w.add_metadata(SUMMARY_NAME, summary_metadata(summary))
+        w.add_metadata(SUMMARY_METADATA, summary_metadata(summary))
         w.add_metadata("batch_seams", {"seams": json.dumps(seam_rows)})
     return seam_rows, summary, sorted({segments[i]["segment"] for i in np.unique(owner)})

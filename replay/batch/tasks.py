@@ -1,7 +1,7 @@
 """One segment on a Dask worker (docs/batch.md, "Tasks").
 
-A task reads only its slice of the archive (/mag, /gyro and /orbit between the segment's ends,
-the orbit with a margin; the reader decompresses only the chunks that overlap), hashes it,
+A task reads only its slice of the archive (/mag, /gyro between the segment's ends, /orbit with a
+margin; the reader decompresses only the chunks that overlap), hashes it,
 and either reuses an existing estimate MCAP whose recorded input hash and options hash match,
 or writes the slice to a hidden file next to the output and runs ``replay estimate``'s
 :func:`~replay.commands.estimate.run_estimate` on it (the output is renamed into place when
@@ -27,6 +27,7 @@ from estimator.astro.timescale import from_unix_ns, parse_iso, unix_ns
 from replay.batch.segments import Segment
 from replay.formats.spacecraft_toml import spacecraft_from_toml
 from replay.mcapfile.reader import read_flight
+from replay.mcapfile.schema import SUMMARY_METADATA
 from replay.mcapfile.writer import FlightWriter, orbit_columns
 
 #: metadata record of a segment estimate MCAP with the hashes a rerun compares
@@ -126,14 +127,24 @@ def _reuse(task: SegmentTask, digest: str, options_digest: str) -> dict[str, Any
     record = meta.get(BATCH_RECORD, {})
     if record.get("input_hash") != digest or record.get("options_hash") != options_digest:
         return None
-    if "estimate_summary" not in meta:
+    if SUMMARY_METADATA not in meta:
         return None
     return {
-        **_summary_fields(meta["estimate_summary"]),
+        **_summary_fields(meta[SUMMARY_METADATA]),
         "status": "done",
         "reused": True,
         "run_time_s": None,  # the driver keeps the run time of the run that wrote it
     }
+
+
+def _trim(flight, seg: Segment) -> None:
+    """/mag and /gyro to the segment's span (the estimate checks the orbit at every sample)."""
+    for name in ("mag", "gyro"):
+        series = getattr(flight, name)
+        if series is not None:
+            ns = series.t.view("int64")
+            keep = (ns >= seg.start) & (ns <= seg.end)
+            setattr(flight, name, type(series)(series.t[keep], series.xyz[keep]))
 
 
 def _write_slice(flight, path: Path, record: dict[str, str]) -> None:
@@ -144,16 +155,13 @@ def _write_slice(flight, path: Path, record: dict[str, str]) -> None:
             w.add_vectors("/gyro", flight.gyro.t, flight.gyro.xyz)
         w.add_table("/orbit", flight.orbit.t, orbit_columns(flight.orbit))
         for name, data in flight.metadata.items():
-            if name not in ("estimate_summary", BATCH_RECORD):
+            if name not in (SUMMARY_METADATA, BATCH_RECORD):
                 w.add_metadata(name, data)
         w.add_metadata(BATCH_RECORD, record)
 
 
 def run_segment(task: SegmentTask) -> dict[str, Any]:
     """Estimate one segment (module docstring); returns its catalogue row (never raises)."""
-    from estimator.estimation.pipeline import Options
-    from replay.commands.estimate import run_estimate
-
     seg = task.segment
     began = time.time()
     row: dict[str, Any] = {
@@ -181,12 +189,16 @@ def run_segment(task: SegmentTask) -> dict[str, Any]:
                 f"{seg.archive}: needs /mag, /orbit and the spacecraft metadata "
                 "(a file written by `replay convert`)"
             )
+        _trim(flight, seg)
         digest = input_hash(flight)
         row["input_hash"] = digest
         reused = _reuse(task, digest, options_digest)
         if reused is not None:
             row.update(reused)
-        else:
+        else:  # the estimator loads only when a segment is estimated
+            from estimator.estimation.pipeline import Options
+            from replay.commands.estimate import run_estimate
+
             s = task.settings
             options = Options(
                 method=s.method,
