@@ -4,7 +4,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 LOCK := requirements.lock
 
-.PHONY: demo test lint lock bench bench-robust samples clean
+.PHONY: demo test lint lock bench bench-robust fuzz samples clean
 
 # exact versions from the lock file (runtime and test dependencies), then the package itself
 $(STAMP): $(LOCK) pyproject.toml
@@ -40,6 +40,10 @@ bench: $(STAMP)
 
 bench-robust: $(STAMP)
 	$(BIN)/python -m bench.robustness
+
+# the parser fuzzers with many examples (about ten minutes), examples per test printed
+fuzz: $(STAMP)
+	HYPOTHESIS_PROFILE=fuzz $(BIN)/python -m pytest tests/test_fuzz_parsers.py -q -p no:cacheprovider --hypothesis-show-statistics
 
 samples: $(STAMP)
 	$(BIN)/python -m replay.commands.samples
