@@ -1,4 +1,4 @@
-"""Time: numpy ``datetime64[ns]`` UTC everywhere, ISO-8601, Julian dates, GMST (IAU-82).
+"""Time: numpy ``datetime64[ns]`` UTC everywhere, ISO-8601, Julian dates, GMST (IAU-82, pyerfa).
 
 UT1 is taken equal to UTC (|UT1 − UTC| < 0.9 s, i.e. < 14″ of Earth rotation).
 """
@@ -7,11 +7,11 @@ from __future__ import annotations
 
 import re
 
+import erfa
 import numpy as np
 
 NS = np.dtype("datetime64[ns]")
 _UNIX_EPOCH_JD = 2440587.5
-_J2000_JD = 2451545.0
 _NS_PER_DAY = 86_400 * 10**9
 
 
@@ -102,13 +102,6 @@ def decimal_year(t) -> np.ndarray:
 
 
 def gmst(t) -> np.ndarray:
-    """Greenwich mean sidereal time (IAU-82, as in Vallado/SGP4's ``gstime``), rad, UT1 = UTC."""
-    whole, frac = julian_date(t)
-    tut1 = ((whole - _J2000_JD) + frac) / 36525.0
-    seconds = (
-        67310.54841
-        + (876600.0 * 3600 + 8640184.812866) * tut1
-        + 0.093104 * tut1**2
-        - 6.2e-6 * tut1**3
-    )
-    return np.mod(seconds * (2 * np.pi / 86400.0), 2 * np.pi)
+    """Greenwich mean sidereal time, rad, UT1 = UTC: IAU 1982 (``erfa.gmst82``, the model of
+    SGP4's ``gstime`` that defines the TEME → Greenwich rotation)."""
+    return erfa.gmst82(*julian_date(t))

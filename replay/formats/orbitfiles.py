@@ -13,7 +13,7 @@ from estimator.astro.frames import teme_to_greenwich
 from estimator.astro.timescale import NS, parse_iso
 from estimator.environment import orbit as orbit_mod
 from replay.formats.errors import RawLogError, read_text
-from replay.formats.times import GPS_EPOCH, gps_minus_utc, gps_to_utc, iso_text
+from replay.formats.times import GPS_EPOCH, TAI_MINUS_GPS, gps_minus_utc, gps_to_utc, iso_text
 from replay.formats.timeseries import read_timeseries
 
 _SEC = 10**9
@@ -199,8 +199,7 @@ def _to_utc(ns: np.ndarray, system: str) -> np.ndarray:
     if system == "GPS":
         return gps_to_utc(ns - GPS_EPOCH.astype("int64"))
     tai = ns - (32_184_000_000 if system == "TT" else 0)
-    # TAI − UTC = GPS − UTC + 19 s (valid from 1981-07-01 on)
-    return gps_to_utc(tai - 19 * _SEC - GPS_EPOCH.astype("int64"))
+    return gps_to_utc(tai - TAI_MINUS_GPS * _SEC - GPS_EPOCH.astype("int64"))
 
 
 def _to_greenwich(
@@ -231,7 +230,7 @@ def celestial_to_greenwich(t, r, v, frame: str = "GCRF") -> tuple[np.ndarray, np
     from estimator.astro.timescale import julian_date
 
     whole, frac = julian_date(t)
-    tai_utc = gps_minus_utc(t) + 19
+    tai_utc = gps_minus_utc(t) + TAI_MINUS_GPS
     tt_frac = frac + (tai_utc + 32.184) / 86400.0
     m = erfa.c2t06a(whole, tt_frac, whole, frac, 0.0, 0.0)
     if frame in ("EME2000", "J2000"):

@@ -2,35 +2,31 @@
 
 from __future__ import annotations
 
+import erfa
 import numpy as np
 
 from estimator.astro.timescale import NS
 
 GPS_EPOCH = np.datetime64("1980-01-06T00:00:00", "ns")
 
-# GPS − UTC (s) from each UTC date on (IERS Bulletin C; no leap second announced after 2017).
-GPS_UTC_LEAPS: tuple[tuple[str, int], ...] = (
-    ("1981-07-01", 1),
-    ("1982-07-01", 2),
-    ("1983-07-01", 3),
-    ("1985-07-01", 4),
-    ("1988-01-01", 5),
-    ("1990-01-01", 6),
-    ("1991-01-01", 7),
-    ("1992-07-01", 8),
-    ("1993-07-01", 9),
-    ("1994-07-01", 10),
-    ("1996-01-01", 11),
-    ("1997-07-01", 12),
-    ("1999-01-01", 13),
-    ("2006-01-01", 14),
-    ("2009-01-01", 15),
-    ("2012-07-01", 16),
-    ("2015-07-01", 17),
-    ("2017-01-01", 18),
-)
-_LEAP_UTC_NS = np.array([np.datetime64(d, "ns").astype("int64") for d, _ in GPS_UTC_LEAPS])
-_LEAP_VALUE = np.array([k for _, k in GPS_UTC_LEAPS], dtype=np.int64)
+#: TAI − GPS (s), fixed since the GPS epoch
+TAI_MINUS_GPS = 19
+
+
+def _leap_table() -> tuple[np.ndarray, np.ndarray]:
+    """(UTC instants in ns, GPS − UTC in s from each on): erfa's leap-second table, the one
+    ``erfa.dat`` reads, from the first leap second after the GPS epoch (1981-07-01) on.
+
+    Looked up with ``searchsorted`` rather than by calling ``erfa.dat`` per sample: 0.05 s
+    against 0.36 s for 10⁶ time stamps, and the same table gives the inverse (GPS → UTC)."""
+    table = erfa.leap_seconds.get()
+    table = table[table["tai_utc"] > TAI_MINUS_GPS]
+    dates = [np.datetime64(f"{y:04d}-{m:02d}-01", "ns") for y, m in table[["year", "month"]]]
+    utc_ns = np.array(dates).view("int64")
+    return utc_ns, np.rint(table["tai_utc"]).astype(np.int64) - TAI_MINUS_GPS
+
+
+_LEAP_UTC_NS, _LEAP_VALUE = _leap_table()
 _SEC = 10**9
 
 
