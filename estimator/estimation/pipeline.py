@@ -474,6 +474,7 @@ def _estimate(spacecraft, env, t_grid, h, init: _Init, options: Options) -> _Est
             if init.choose:
                 tuned, choice = _choose_model(env, t_grid, h, init.prior, tuned)
                 summary["model_choice"] = choice
+                summary["model_choice_text"] = " | ".join(_choice_text(r) for r in choice)
                 model = tuned.model
             noise, filt = tuned.noise, tuned.filtered
             summary.update(
@@ -562,6 +563,16 @@ def _choose_model(env, t_grid, h, prior: Prior, first: tuning.Tuned):
     # a candidate whose full-grid filter diverged from its tuning runs is ranked last
     order = np.lexsort(([r["bic"] for r in rows], [not r["consistent"] for r in rows]))
     return candidates[int(order[0])][0], [rows[i] for i in order]
+
+
+def _choice_text(row: dict[str, object]) -> str:
+    """One candidate of the model choice as text: model, ξ, ℓ, BIC, σ1."""
+    xi = ", ".join(f"{x:.4g}" for x in row["xi_per_axis"])
+    text = (
+        f"{row['model']} ξ ({xi}) s⁻¹: ℓ {row['loglik']:.1f}, BIC {row['bic']:.1f}, "
+        f"σ1 {row['sigma_meas_nT']:.0f} nT"
+    )
+    return text if row["consistent"] else text + " (diverged)"
 
 
 #: Start of the generic model's noise search, decades above the flight model's tuned factor:

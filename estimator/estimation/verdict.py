@@ -15,7 +15,8 @@ tests and their thresholds (named constants below; "suspect" / "unreliable" leve
   where the forward filter's attitude lies outside 3σ of its own covariance from the smoothed
   one (they differ by less than the filter's σ when the model holds);
 * **least squares**: convergence and the condition number of the correlation matrix of K_z;
-* **attitude σ**: the largest smoothed standard deviation of the attitude.
+* **attitude σ**: the smoothed standard deviations of the attitude (their RMS over the
+  interval, and the largest).
 """
 
 from __future__ import annotations
@@ -41,8 +42,11 @@ OUTLIER_SHARE = (0.05, 0.2)
 DISAGREEMENT_SHARE = (0.1, 0.3)
 #: condition number of the correlation matrix of K_z: suspect above.
 LSQ_CONDITION = 1e12
-#: largest attitude σ (degrees): suspect / unreliable.
-ATTITUDE_SD_DEG = (1.0, 5.0)
+#: largest attitude σ (degrees, any axis, the first and last tenth left out): suspect.
+ATTITUDE_SD_DEG = 1.0
+#: RMS over the interval of |σ_θ| (the three axes together), degrees: unreliable. An attitude
+#: known to no better than a degree does not give a usable microacceleration (1).
+ATTITUDE_SD_RMS_DEG = 1.0
 
 LEVELS = ("good", "suspect", "unreliable")
 
@@ -123,9 +127,13 @@ def judge(rec, filtered=None, smoothed=None, lsq_res=None, noise=None, sigma=Non
             flag(1, f"least-squares correlation matrix ill-conditioned (condition {cond:.3g})")
     k = len(rec.t)
     inner = slice(k // 10, k - k // 10) if k >= 10 else slice(0, k)
-    sd_max = float(np.degrees(np.max(rec.smoothed.std[inner, 0:3])))
+    sd = rec.smoothed.std[inner, 0:3]
+    sd_max = float(np.degrees(np.max(sd)))
+    sd_rms = float(np.degrees(np.sqrt(np.mean(np.sum(sd**2, axis=1)))))
     figures["attitude_sd_max_deg"] = sd_max
-    if not np.isfinite(sd_max) or sd_max > ATTITUDE_SD_DEG[0]:
-        sev = 2 if not np.isfinite(sd_max) or sd_max > ATTITUDE_SD_DEG[1] else 1
-        flag(sev, f"attitude σ up to {sd_max:.3g}°")
+    figures["attitude_sd_rms_deg"] = sd_rms
+    if not np.isfinite(sd_rms) or sd_rms > ATTITUDE_SD_RMS_DEG:
+        flag(2, f"attitude σ {sd_rms:.3g}° RMS over the interval (limit {ATTITUDE_SD_RMS_DEG}°)")
+    elif sd_max > ATTITUDE_SD_DEG:
+        flag(1, f"attitude σ up to {sd_max:.3g}°")
     return Verdict(LEVELS[level], tuple(reasons), figures)

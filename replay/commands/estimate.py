@@ -15,7 +15,13 @@ from typing import TYPE_CHECKING, Any
 
 import typer
 
-from estimator.estimation.choices import EPS_FACTOR, FREE_AXIS_FACTOR, METHODS, MODELS
+from estimator.estimation.choices import (
+    EPS_FACTOR,
+    FREE_AXIS_FACTOR,
+    METHODS,
+    MODELS,
+    NOISE_POLICIES,
+)
 from replay import checks, console
 from replay.console import UserError
 
@@ -143,6 +149,17 @@ SUMMARY_FIELDS: dict[str, Field] = {
     "nis_mean": Field("NIS mean (expected 3)", "", "nis_mean"),
     "nis_p95": Field("NIS 95th percentile", "", "nis_p95"),
     "outliers_rejected": Field("pseudo-measurements rejected by the gate", "", "outliers_rejected"),
+    "verdict_reasons": Field("verdict reasons", "", "verdict_reasons"),
+    "noise_policy": Field("noise policy (--noise)", "", "noise_policy"),
+    "noise_factor": Field("tuned factor on the free block of L_n", "", "noise_factor"),
+    "noise_scale": Field("tuned common scale of K_n, L_n", "", "noise_scale"),
+    "tuning_loglik": Field("innovation log-likelihood (tuning)", "", "tuning_loglik"),
+    "tuning_runs": Field("tuning filter runs", "", "tuning_runs"),
+    "tuning_decimation": Field("tuning decimation (nodes)", "", "tuning_decimation"),
+    "tuning_s": Field("tuning time", "s", "tuning_s"),
+    "model_choice": Field("model choice (BIC, best first)", "", "model_choice"),
+    "model_choice_text": Field("model choice (BIC, best first)", "", "model_choice_text"),
+    "xi_per_axis": Field("ξ per axis", "1/s", "xi_per_axis_1_s", "axes"),
 }
 
 
@@ -317,7 +334,22 @@ _OUTPUT = typer.Option(..., "-o", "--output", help="Estimate MCAP to write.")
 _START = typer.Option(None, "--start", help="ISO-8601 start (default: the data's).")
 _END = typer.Option(None, "--end", help="ISO-8601 end (default: the data's).")
 _STEP = typer.Option(60.0, "--step", help="Pseudo-measurement step T/N, s.")
-_SIGMA_MEAS = typer.Option(None, "--sigma-meas", help="K_n = σ1² I, nT (default: the paper's).")
+_SIGMA_MEAS = typer.Option(
+    None,
+    "--sigma-meas",
+    help="K_n = σ1² I, nT (default: the paper's; with --noise tuned the start).",
+)
+_NOISE = typer.Option(
+    "tuned",
+    "--noise",
+    help="tuned: K_n, L_n (and, with --model auto on a controlled flight, the model and its "
+    "gains) chosen by the innovation likelihood; paper: the paper's K_n, L_n (× --eps-factor).",
+)
+_ALLOW_UNRELIABLE = typer.Option(
+    False,
+    "--allow-unreliable",
+    help="Exit 0 when the verdict is unreliable (the estimate is written either way).",
+)
 _EPS = typer.Option(
     EPS_FACTOR, "--eps-factor", help="× the paper's ε variance of L_n (models (4), (5), generic)."
 )
@@ -351,6 +383,8 @@ def estimate(
     json_output: console.Json = False,
     allow_implausible_field: bool = _ALLOW_FIELD,
     allow_implausible_orbit: bool = _ALLOW_ORBIT,
+    noise: str = _NOISE,
+    allow_unreliable: bool = _ALLOW_UNRELIABLE,
 ) -> None:
     """Reconstruct the attitude motion (pseudo-measurements (6), least squares (7), Kalman
     filter (12) and smoother (13)) and the microacceleration (1); write the /estimate/* topics."""
@@ -359,6 +393,10 @@ def estimate(
         raise UserError(f"expected one of {', '.join(METHODS)}", option="--method", value=method)
     if model not in MODELS:
         raise UserError(f"expected one of {', '.join(MODELS)}", option="--model", value=model)
+    if noise not in NOISE_POLICIES:
+        raise UserError(
+            f"expected one of {', '.join(NOISE_POLICIES)}", option="--noise", value=noise
+        )
     _positive("--step", step, "a positive number of seconds")
     checks.number("--step", step, low=1e-3, low_open=False, unit=" s")
     _positive("--sigma-meas", sigma_meas, "a positive σ1 in nT")
@@ -378,6 +416,7 @@ def estimate(
             sigma_meas=sigma_meas,
             eps_factor=eps_factor,
             free_axis_factor=free_axis_factor,
+            noise_policy=noise,
         )
         rec = run_estimate(
             flight,
@@ -399,6 +438,13 @@ def estimate(
         f"wrote {output}: {len(rec.t)} grid points {summary['start']} .. {summary['end']}, "
         f"σ = {summary['sigma_nT']:.0f} nT"
     )
+    if summary.get("verdict") == "unreliable":
+        reasons = "; ".join(str(r) for r in summary.get("verdict_reasons", []))
+        console.warn(
+            f"the estimate is unreliable (written to {output}): {reasons or 'see the summary'}"
+        )
+        if not allow_unreliable:
+            raise typer.Exit(int(console.ExitCode.UNRELIABLE))
 
 
 def _positive(option: str, value: float | None, expected: str) -> None:
