@@ -311,6 +311,7 @@ def simulate(
         name = sc.name
     try:
         check_directory(output, force)
+        console.announce_compilation(("estimator", "simulator"))
         with progress_bar() as progress:
             if flight is None:
                 files = simulation_files(sc, seed, hours, progress)
