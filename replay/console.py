@@ -240,10 +240,11 @@ Verbose = Annotated[
 ]
 
 
-def announce_compilation(packages: tuple[str, ...] = ("estimator", "simulator")) -> None:
-    """Say ``compiling numerical kernels (first run only) ...`` on stderr when a numba kernel of
-    the loaded ``packages`` modules is not in numba's on-disk cache yet (the first run after an
-    install or an edit of the kernel's source)."""
+def announce_compilation(packages: tuple[str, ...] = ("estimator",)) -> None:
+    """Say ``compiling numerical kernels (first run only) ...`` on stderr when a loaded module of
+    ``packages`` has numba kernels of which none is in numba's on-disk cache (the first run
+    after an install, or after an edit of the module). A module with some kernels cached is
+    taken as compiled: kernels a run never calls are never cached."""
     if quiet() or "numba" not in sys.modules:
         return
     from numba.core.registry import CPUDispatcher
@@ -251,12 +252,13 @@ def announce_compilation(packages: tuple[str, ...] = ("estimator", "simulator"))
     for name, module in list(sys.modules.items()):
         if name.split(".", 1)[0] not in packages:
             continue
+        states = []
         for obj in list(vars(module).values()):
-            cache = getattr(obj, "_cache", None) if isinstance(obj, CPUDispatcher) else None
-            try:
-                missing = cache is not None and not cache._cache_file._load_index()
-            except Exception:  # numba internals moved: say nothing rather than fail
-                missing = False
-            if missing:
-                err().print("compiling numerical kernels (first run only) ...", markup=False)
-                return
+            if isinstance(obj, CPUDispatcher) and obj.__module__ == name:
+                try:
+                    states.append(bool(obj._cache._cache_file._load_index()))
+                except Exception:  # no disk cache, or numba internals moved: say nothing
+                    continue
+        if states and not any(states):
+            err().print("compiling numerical kernels (first run only) ...", markup=False)
+            return

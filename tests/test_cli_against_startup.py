@@ -1,0 +1,65 @@
+"""Fast start, checked in fresh processes: ``replay --version``, ``replay --help`` and
+``replay estimate --help`` load none of the numerics or the viewer, and the first run after an
+install (an empty numba cache) says that it compiles. Timings: bench/bench_startup.py."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+HEAVY = ("rerun", "scipy", "filterpy", "numba", "pyarrow", "replay.viz.scene", "mcap")
+
+PROBE = """
+import json, sys
+from replay.cli import app
+try:
+    app({args!r}, prog_name="replay")
+except SystemExit:
+    pass
+sys.stderr.write("MODULES " + json.dumps(sorted(sys.modules)) + "\\n")
+"""
+
+
+def _modules(args: list[str]) -> set[str]:
+    out = subprocess.run(
+        [sys.executable, "-c", PROBE.format(args=args)], capture_output=True, text=True, timeout=60
+    )
+    line = next(x for x in out.stderr.splitlines() if x.startswith("MODULES "))
+    return set(json.loads(line.removeprefix("MODULES ")))
+
+
+def _heavy(modules: set[str]) -> list[str]:
+    return sorted(m for m in modules if m.split(".")[0] in HEAVY or m in HEAVY)
+
+
+@pytest.mark.parametrize("args", [["--version"], ["--help"], ["estimate", "--help"]])
+def test_startup_loads_no_numerics(args):
+    modules = _modules(args)
+    assert not _heavy(modules), _heavy(modules)
+    if args == ["--version"]:
+        assert "numpy" not in modules
+
+
+COMPILE_PROBE = """
+import estimator.dynamics.models, estimator.environment.gravity
+from replay import console
+console.announce_compilation()
+"""
+
+
+def test_compile_notice_on_an_empty_numba_cache_only(tmp_path, orbital_estimate):
+    """An empty NUMBA_CACHE_DIR (a fresh install): the notice; the cache the session's estimate
+    filled: silence."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
+    fresh = subprocess.run(
+        [sys.executable, "-c", COMPILE_PROBE], capture_output=True, text=True, env=env, timeout=60
+    )
+    assert "compiling numerical kernels (first run only)" in fresh.stderr
+    cached = subprocess.run(
+        [sys.executable, "-c", COMPILE_PROBE], capture_output=True, text=True, timeout=60
+    )
+    assert cached.stderr == ""
