@@ -37,3 +37,37 @@ def orbital_estimate(tmp_path_factory):
     )
     run_estimate(flight, estimate, Options())
     return sample, flight, estimate
+
+
+@pytest.fixture(scope="session")
+def tiny_flight(tmp_path_factory):
+    """A 30 min simulated flight through the CLI (tests/test_faults_output_*.py): a folder with
+    sim/ (`replay simulate`), flight.mcap, estimate.mcap, export/ and flight.rrd. Read only:
+    tests that change files copy the folder first."""
+    from typer.testing import CliRunner
+
+    from replay.cli import app
+
+    d = tmp_path_factory.mktemp("tiny_flight")
+    sim = d / "sim"
+    commands = [
+        ["simulate", "foton-uncontrolled", "--hours", "0.5", "-o", sim],
+        [
+            "convert",
+            "--mag",
+            sim / "mag.csv",
+            "--orbit",
+            sim / "orbit.tle",
+            "--spacecraft",
+            sim / "spacecraft.toml",
+            "-o",
+            d / "flight.mcap",
+        ],
+        ["estimate", d / "flight.mcap", "-o", d / "estimate.mcap"],
+        ["export", d / "estimate.mcap", "-o", d / "export"],
+        ["rrd", d / "estimate.mcap", "-o", d / "flight.rrd"],
+    ]
+    for args in commands:
+        result = CliRunner().invoke(app, [str(a) for a in args])
+        assert result.exit_code == 0, result.output
+    return d
