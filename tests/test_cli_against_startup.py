@@ -63,3 +63,30 @@ def test_compile_notice_on_an_empty_numba_cache_only(tmp_path, orbital_estimate)
         [sys.executable, "-c", COMPILE_PROBE], capture_output=True, text=True, timeout=60
     )
     assert cached.stderr == ""
+
+
+def test_every_numba_kernel_is_cached_on_disk():
+    """Every ``@njit``/``@numba.njit``/``@jit`` in estimator/ and simulator/ has ``cache=True``
+    (else each process compiles it again)."""
+    import ast
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    found = 0
+    for path in [*root.glob("estimator/**/*.py"), *root.glob("simulator/**/*.py")]:
+        for node in ast.walk(ast.parse(path.read_text())):
+            if not isinstance(node, ast.FunctionDef):
+                continue
+            for dec in node.decorator_list:
+                call = dec if isinstance(dec, ast.Call) else None
+                target = call.func if call else dec
+                name = (
+                    target.attr if isinstance(target, ast.Attribute) else getattr(target, "id", "")
+                )
+                if name in ("njit", "jit", "vectorize", "guvectorize"):
+                    found += 1
+                    cache = [k for k in (call.keywords if call else []) if k.arg == "cache"]
+                    assert cache and getattr(cache[0].value, "value", None) is True, (
+                        f"{path.relative_to(root)}: {node.name} is compiled without cache=True"
+                    )
+    assert found > 10  # the kernels of models, gravity and the simulator were seen

@@ -1,0 +1,117 @@
+"""Benchmark: start-up of the ``replay`` command, whole process, against the code before the
+lazy-import CLI (a ``git worktree`` of that commit, run with the same interpreter) in the same
+run. Median of 5 runs each:
+
+* ``replay --version`` (target ≤ 0.3 s)
+* ``replay estimate --help`` (≤ 0.5 s)
+* ``replay estimate`` on the 3 h solar-flywheel sample, numba cache warm (≤ 1.0 s)
+* the first ``replay estimate`` after an install: an empty ``NUMBA_CACHE_DIR`` (≤ 10 s)
+
+Run: ``.venv/bin/python -m bench.bench_startup [--runs N]`` (or ``make bench``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+SAMPLE = ROOT / "samples" / "solar-flywheel"
+TARGETS_S = {
+    "version": 0.3,
+    "estimate --help": 0.5,
+    "estimate (warm)": 1.0,
+    "estimate (cold)": 10.0,
+}
+
+
+def _base_commit() -> str:
+    """The commit before the one that added replay/console.py (the lazy-import CLI)."""
+    first = subprocess.run(
+        ["git", "log", "--diff-filter=A", "--format=%H", "--", "replay/console.py"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.split()[-1]
+    return f"{first}^"
+
+
+def _timed(code_dir: Path, args: list[str], env: dict[str, str] | None = None) -> float:
+    environment = {**os.environ, "PYTHONPATH": str(code_dir), **(env or {})}
+    start = time.perf_counter()
+    subprocess.run(
+        [sys.executable, "-m", "replay", *args],
+        cwd=code_dir,
+        env=environment,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        check=False,
+    )
+    return time.perf_counter() - start
+
+
+def _convert(code_dir: Path, out: Path) -> Path:
+    flight = out / "flight.mcap"
+    args = ["convert", "--mag", str(SAMPLE / "mag.csv"), "--orbit", str(SAMPLE / "orbit.csv")]
+    args += ["--spacecraft", str(SAMPLE / "spacecraft.toml"), "-o", str(flight), "--force"]
+    env = {**os.environ, "PYTHONPATH": str(code_dir)}
+    subprocess.run(
+        [sys.executable, "-m", "replay", *args], cwd=code_dir, env=env, check=True,
+        capture_output=True,
+    )  # fmt: skip
+    return flight
+
+
+def measure(code_dir: Path, work: Path, runs: int) -> dict[str, float]:
+    """Median whole-process seconds of each case for the code in ``code_dir``."""
+    work.mkdir(parents=True, exist_ok=True)
+    flight = _convert(code_dir, work)
+    estimate = ["estimate", str(flight), "-o", str(work / "estimate.mcap"), "--force"]
+    cache = work / "numba-cache"
+    warm_env = {"NUMBA_CACHE_DIR": str(cache)}
+    _timed(code_dir, estimate, warm_env)  # fill the cache
+    cases = {
+        "version": lambda: _timed(code_dir, ["--version"]),
+        "estimate --help": lambda: _timed(code_dir, ["estimate", "--help"]),
+        "estimate (warm)": lambda: _timed(code_dir, estimate, warm_env),
+        "estimate (cold)": lambda: _timed(
+            code_dir, estimate, {"NUMBA_CACHE_DIR": tempfile.mkdtemp(dir=work)}
+        ),
+    }
+    return {name: statistics.median(case() for _ in range(runs)) for name, case in cases.items()}
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=int, default=5, help="runs per case (median)")
+    args = parser.parse_args(argv)
+    base = _base_commit()
+    with tempfile.TemporaryDirectory(prefix="bench-startup-") as tmp:
+        tree = Path(tmp) / "before"
+        subprocess.run(
+            ["git", "worktree", "add", "--detach", str(tree), base],
+            cwd=ROOT, check=True, capture_output=True,
+        )  # fmt: skip
+        try:
+            before = measure(tree, Path(tmp) / "work-before", args.runs)
+            after = measure(ROOT, Path(tmp) / "work-after", args.runs)
+        finally:
+            subprocess.run(
+                ["git", "worktree", "remove", "--force", str(tree)], cwd=ROOT, check=False
+            )
+    print(f"replay start-up, whole process, median of {args.runs} (before = {base})")
+    print(f"{'case':<18} {'before s':>9} {'after s':>9} {'ratio':>7} {'target s':>9}  met")
+    for name, target in TARGETS_S.items():
+        b, a = before[name], after[name]
+        print(f"{name:<18} {b:9.2f} {a:9.2f} {b / a:6.1f}x {target:9.1f}  {a <= target}")
+
+
+if __name__ == "__main__":
+    main()
