@@ -1,23 +1,34 @@
 """The default Rerun layout, grouped like the paper's figures (method.md §8).
 
-Left: the 3D view (inertial frame, km) over the angles γ, δ, δ′, β. Right: tabs of time-series
-plots — attitude (ω with gyro and truth, attitude error and ±1σ), the magnetometer fit
-(h − Δ as points, ĥ as lines, residuals), the parameters p/ε and the biases Δ, the
-microacceleration (ω̇ and b at each point) and the environment (e, b_a, Sun).
+Left: the Earth view (inertial frame, km; the camera looks at the spacecraft at the first grid
+point from outside the orbit) beside the body-centred view (the spacecraft in its own axes with
+the measured and model field, the Sun and the velocity directions, unit-length arrows), over
+the angles γ, δ, δ′, β. Right: tabs of time-series plots — attitude (ω with gyro and truth,
+attitude error and ±1σ), the magnetometer fit (h − Δ as points, ĥ as lines, residuals), the
+parameters p/ε and the biases Δ, the microacceleration (ω̇ and b at each point) and the
+environment (e, b_a, Sun).
+
+Plots with more than :data:`LEGEND_MAX` series hide their legend (the colours are the same
+everywhere: component 1 red, 2 green, 3 blue; ±1σ light, truth and gyro dark; docs/viewer.md);
+the y-range of a plot is set by its data after the first :data:`STARTUP_S` seconds, so the
+filter's start-up transient does not squash the rest (double-click a plot to see everything).
 """
 
 from __future__ import annotations
 
+import numpy as np
 import rerun.blueprint as rrb
 
-from estimator.astro.timescale import unix_ns
-from replay.viz.scene import ReplayScene
+from estimator.astro.frames import rotation_z
+from estimator.astro.timescale import seconds_since, unix_ns
+from replay.viz.scene import ReplayScene, truth_on_grid
 
-
-def _plot(origin: str, name: str, axis_x: rrb.TimeAxis) -> rrb.TimeSeriesView:
-    return rrb.TimeSeriesView(
-        origin=origin, name=name, plot_legend=rrb.Corner2D.LeftTop, axis_x=axis_x
-    )
+#: seconds at the start of the segment left out of the y-ranges (filter start-up)
+STARTUP_S = 600.0
+#: most legend entries shown on a plot; more and the legend is hidden
+LEGEND_MAX = 6
+#: height of the Earth view's camera above the spacecraft at the first grid point, km
+CAMERA_HEIGHT_KM = 8000.0
 
 
 def _whole_segment(scene: ReplayScene) -> rrb.TimeAxis:
@@ -32,60 +43,221 @@ def _whole_segment(scene: ReplayScene) -> rrb.TimeAxis:
     )
 
 
+Series = list[tuple[np.ndarray, np.ndarray]]
+"""(times, values (N,) or (N, k)) of every series a plot shows."""
+
+
+def y_range(scene: ReplayScene, series: Series) -> tuple[float, float] | None:
+    """The plot's y-range over the data after the start-up (``STARTUP_S`` or a tenth of the
+    segment, whichever is shorter), with 5 % margins; None when nothing is left."""
+    span = seconds_since(scene.t[-1], scene.t[0])
+    skip = min(STARTUP_S, 0.1 * float(span))
+    kept = []
+    for t, values in series:
+        v = np.asarray(values, float).reshape(len(t), -1)
+        keep = seconds_since(t, scene.t[0]) >= skip
+        kept.append(v[keep][np.isfinite(v[keep])])
+    data = np.concatenate(kept) if kept else np.empty(0)
+    if not data.size:
+        return None
+    lo, hi = float(data.min()), float(data.max())
+    pad = 0.05 * (hi - lo) if hi > lo else max(abs(hi), 1e-30) * 0.05
+    return lo - pad, hi + pad
+
+
+def _plot(
+    scene: ReplayScene,
+    axis_x: rrb.TimeAxis,
+    origin: str,
+    name: str,
+    series: Series,
+    ranged: bool = True,
+) -> rrb.TimeSeriesView:
+    entries = sum(1 if np.ndim(v) == 1 else np.shape(v)[1] for _, v in series)
+    limits = y_range(scene, series) if ranged else None
+    return rrb.TimeSeriesView(
+        origin=origin,
+        name=name,
+        plot_legend=rrb.PlotLegend(corner=rrb.Corner2D.RightTop, visible=entries <= LEGEND_MAX),
+        axis_x=axis_x,
+        axis_y=None if limits is None else rrb.ScalarAxis(range=limits, zoom_lock=False),
+    )
+
+
+def _band(t: np.ndarray, x: np.ndarray, sigma: np.ndarray) -> Series:
+    return [(t, x), (t, x + sigma), (t, x - sigma)]
+
+
+def earth_camera(scene: ReplayScene) -> rrb.EyeControls3D:
+    """The Earth view's camera at the first grid point: ``CAMERA_HEIGHT_KM`` above the
+    spacecraft and a little behind it along the track, looking at it (the Earth behind)."""
+    r_i = (rotation_z(-scene.gmst[0]) @ scene.r[0]) * 1e-3
+    up = r_i / np.linalg.norm(r_i)
+    track = rotation_z(-scene.gmst[0]) @ scene.v[0]
+    track = track - (track @ up) * up
+    track = track / (np.linalg.norm(track) or 1.0)
+    position = r_i + CAMERA_HEIGHT_KM * up - 0.5 * CAMERA_HEIGHT_KM * track
+    return rrb.EyeControls3D(
+        kind=rrb.Eye3DKind.Orbital,
+        position=position.tolist(),
+        look_target=r_i.tolist(),
+        eye_up=[0.0, 0.0, 1.0],
+    )
+
+
 def default_blueprint(scene: ReplayScene) -> rrb.Blueprint:
     """The layout for ``scene`` (one microacceleration plot per configured point)."""
     k = scene.k_name
-    delta = "δ" if scene.model == "orbital" else "δ′"
+    delta = "δ" if scene.orbital else "δ′"
     k_title = "p (m/kg)" if k == "p" else "ε (s⁻²)"
     axis_x = _whole_segment(scene)
-    gyrostat = (
-        [_plot("plots/gyrostat_q", "q of model (2) (s⁻¹) ±1σ", axis_x)]
-        if scene.gyrostat_q is not None
-        else []
-    )
-    micro = [
-        _plot(f"plots/microaccel/{point}", f"Microacceleration b at {point} (m/s²)", axis_x)
-        for point in scene.microaccel
-    ]
+    t, truth = scene.t, scene.truth
+    deg = np.degrees
+
+    omega: Series = _band(t, scene.omega, scene.sig_omega)
+    if scene.gyro is not None:
+        omega.append((scene.gyro_t, scene.gyro))
+    if truth is not None and truth.omega is not None:
+        omega.append((truth.t, truth.omega))
+    error: Series = _band(t, np.zeros_like(scene.sig_theta), deg(scene.sig_theta))[1:]
+    if truth is not None:
+        on_grid = truth_on_grid(scene)
+        error.append((t[on_grid.inside], deg(on_grid.attitude_error)))
+    params: Series = _band(t, scene.k, scene.sig_k)
+    bias: Series = _band(t, scene.bias, scene.sig_bias)
+    ends = t[[0, -1]]
+    if scene.k_lsq is not None:
+        params.append((ends, np.tile(scene.k_lsq, (2, 1))))
+    if scene.bias_lsq is not None:
+        bias.append((ends, np.tile(scene.bias_lsq, (2, 1))))
+    omega_dot: Series = [(t, scene.omega_dot)]
+    if truth is not None and truth.omega_dot is not None:
+        omega_dot.append((truth.t, truth.omega_dot))
+    field: Series = [(t, scene.pseudo - scene.bias), (t, scene.model_field)]
+    if scene.mag_body is not None:
+        field.append((scene.mag_t, scene.mag_body))
+    three = [(t, scene.e)]
+
+    gyrostat = []
+    if scene.gyrostat_q is not None:
+        q_band = _band(t, scene.gyrostat_q, scene.sig_gyrostat_q)
+        gyrostat = [_plot(scene, axis_x, "plots/gyrostat_q", "q of model (2) (s⁻¹) ±1σ", q_band)]
+    micro = []
+    for point, b in scene.microaccel.items():
+        sig = scene.sig_microaccel.get(point)
+        b_series: Series = _band(t, b, sig) if sig is not None else [(t, b)]
+        if truth is not None and point in truth.microaccel_mean:
+            b_series.append((truth.t, truth.microaccel_mean[point]))
+            b_series.append((truth.t, truth.microaccel[point]))
+        title = f"Microacceleration b at {point} (m/s²)"
+        micro.append(_plot(scene, axis_x, f"plots/microaccel/{point}", title, b_series))
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(
-                rrb.Spatial3DView(
-                    origin="world",
-                    name="Orbit and attitude (inertial, km)",
-                    background=[8, 10, 24],
-                    line_grid=False,  # a ground grid means nothing around the Earth
+                rrb.Horizontal(
+                    rrb.Spatial3DView(
+                        origin="world",
+                        name="Orbit and attitude (inertial, km)",
+                        background=[8, 10, 24],
+                        line_grid=False,  # a ground grid means nothing around the Earth
+                        eye_controls=earth_camera(scene),
+                    ),
+                    rrb.Spatial3DView(
+                        origin="body",
+                        name="Body axes: field h − Δ, ĥ, Sun, velocity",
+                        background=[8, 10, 24],
+                        line_grid=False,
+                        eye_controls=rrb.EyeControls3D(
+                            kind=rrb.Eye3DKind.Orbital,
+                            position=[1.7, -2.1, 1.3],
+                            look_target=[0.0, 0.0, 0.0],
+                            eye_up=[0.0, 0.0, 1.0],
+                        ),
+                    ),
+                    column_shares=[1, 1],
                 ),
-                _plot("plots/angles", f"Angles γ − trend, {delta}, β (deg)", axis_x),
+                _plot(
+                    scene,
+                    axis_x,
+                    "plots/angles",
+                    f"Angles γ − trend, {delta}, β (deg)",
+                    [(t, scene.angles[:, :3])],
+                    ranged=False,
+                ),
                 row_shares=[3, 2],
             ),
             rrb.Tabs(
                 rrb.Vertical(
-                    _plot("plots/omega", "ω (rad/s): estimate ±1σ, gyro, truth", axis_x),
-                    _plot("plots/attitude_error", "Attitude error δθ (deg), ±1σ", axis_x),
-                    _plot("plots/angles_unwrapped", "γ, δ, δ′ unwrapped (deg)", axis_x),
+                    _plot(
+                        scene, axis_x, "plots/omega", "ω (rad/s): estimate ±1σ, gyro, truth", omega
+                    ),
+                    _plot(
+                        scene, axis_x, "plots/attitude_error", "Attitude error δθ (deg), ±1σ", error
+                    ),
+                    _plot(
+                        scene,
+                        axis_x,
+                        "plots/angles_unwrapped",
+                        "γ, δ, δ′ unwrapped (deg)",
+                        [(t, scene.angles[:, :3])],
+                        ranged=False,
+                    ),
                     name="Attitude",
                 ),
                 rrb.Vertical(
-                    _plot("plots/field", "Field: h − Δ (points), ĥ (lines), nT", axis_x),
-                    _plot("plots/residuals", "Residuals h − ĥ − Δ (nT)", axis_x),
+                    _plot(
+                        scene,
+                        axis_x,
+                        "plots/field",
+                        "Field: h − Δ (points), ĥ (lines), nT",
+                        field,
+                        ranged=False,
+                    ),
+                    _plot(
+                        scene,
+                        axis_x,
+                        "plots/residuals",
+                        "Residuals h − ĥ − Δ (nT)",
+                        [(t, scene.residuals)],
+                    ),
                     name="Magnetometer fit",
                 ),
                 rrb.Vertical(
-                    _plot("plots/parameters", f"{k_title} ±1σ", axis_x),
+                    _plot(scene, axis_x, "plots/parameters", f"{k_title} ±1σ", params),
                     *gyrostat,
-                    _plot("plots/bias", "Δ (nT) ±1σ", axis_x),
+                    _plot(scene, axis_x, "plots/bias", "Δ (nT) ±1σ", bias),
                     name="Parameters",
                 ),
                 rrb.Vertical(
-                    _plot("plots/omega_dot", "ω̇ (s⁻²)", axis_x),
+                    _plot(scene, axis_x, "plots/omega_dot", "ω̇ (s⁻²)", omega_dot),
                     *micro,
                     name="Microacceleration",
                 ),
                 rrb.Vertical(
-                    _plot("plots/environment/e", "e = r/|r| (body)", axis_x),
-                    _plot("plots/environment/ba", "b_a = cρ|v|v (m/s², body)", axis_x),
-                    _plot("plots/environment/sun", "Sun direction s (body)", axis_x),
+                    _plot(
+                        scene,
+                        axis_x,
+                        "plots/environment/e",
+                        "e = r/|r| (body)",
+                        three,
+                        ranged=False,
+                    ),
+                    _plot(
+                        scene,
+                        axis_x,
+                        "plots/environment/ba",
+                        "b_a = cρ|v|v (m/s², body)",
+                        [(t, scene.ba)],
+                        ranged=False,
+                    ),
+                    _plot(
+                        scene,
+                        axis_x,
+                        "plots/environment/sun",
+                        "Sun direction s (body)",
+                        [(t, scene.sun_body)],
+                        ranged=False,
+                    ),
                     name="Environment",
                 ),
                 active_tab=0,

@@ -196,6 +196,54 @@ def _log_world(rec: rr.RecordingStream, scene: ReplayScene) -> None:
         )
 
 
+def body_vectors(scene: ReplayScene) -> dict[str, np.ndarray]:
+    """The arrows of the body-centred view, body axes, scaled to the body axes' unit length:
+    the field (h − Δ and ĥ) divided by the segment's largest |ĥ|, the unit Sun direction and
+    the unit inertial velocity direction."""
+    scale = float(np.max(np.linalg.norm(scene.model_field, axis=1))) or 1.0
+    g = quat_to_matrix(scene.q)
+    v = np.einsum("nji,nj->ni", g, inertial_velocity(scene.r, scene.v))  # gᵀ v: body axes
+    return {
+        "field/measured": (scene.pseudo - scene.bias) / scale,
+        "field/model": scene.model_field / scale,
+        "sun": scene.sun_body / np.linalg.norm(scene.sun_body, axis=1, keepdims=True),
+        "velocity": v / np.linalg.norm(v, axis=1, keepdims=True),
+    }
+
+
+#: body-centred view: entity → (colour, label); lengths in units of the body axes (1)
+BODY_ARROWS = {
+    "field/measured": ([255, 0, 255], "h − Δ"),
+    "field/model": ([0, 220, 220], "ĥ"),
+    "sun": ([255, 200, 0], "Sun"),
+    "velocity": ([255, 255, 255], "v"),
+}
+BODY_BOX_HALF_SIZE = 0.15
+
+
+def _log_body(rec: rr.RecordingStream, scene: ReplayScene) -> None:
+    """The body-centred 3D view (``body``): the spacecraft at rest in its own axes, with the
+    measured and model field, the Sun and the velocity directions turning around it."""
+    rec.log("body", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    rec.log(
+        "body/spacecraft",
+        rr.Boxes3D(half_sizes=[BODY_BOX_HALF_SIZE] * 3, colors=[200, 200, 200], fill_mode="Solid"),
+        static=True,
+    )
+    rec.log(
+        "body/axes",
+        rr.Arrows3D(vectors=np.eye(3), colors=RGB, labels=["x1", "x2", "x3"], radii=0.012),
+        static=True,
+    )
+    for name, vectors in body_vectors(scene).items():
+        color, label = BODY_ARROWS[name]
+        path = f"body/{name}"
+        rec.log(
+            path, rr.Arrows3D.from_fields(colors=[color], labels=[label], radii=0.02), static=True
+        )
+        rec.send_columns(path, indexes=_time(scene.t), columns=rr.Arrows3D.columns(vectors=vectors))
+
+
 def interpolate_grid(scene: ReplayScene, t: np.ndarray) -> np.ndarray:
     """Inertial position (m) at times t, linear in the inertial frame between grid points."""
     s, s_grid = seconds_since(t, scene.t[0]), seconds_since(scene.t, scene.t[0])
@@ -211,7 +259,7 @@ def _log_plots(rec: rr.RecordingStream, scene: ReplayScene) -> None:
     gamma, delta, delta_prime, beta = deg(np.unwrap(scene.angles, axis=0)).T
     s = seconds_since(t, t[0])
     trend = np.polyval(np.polyfit(s, gamma, 1), s) if len(t) > 1 else gamma
-    second = (delta, "δ") if scene.model == "orbital" else (delta_prime, "δ′")
+    second = (delta, "δ") if scene.orbital else (delta_prime, "δ′")
     _scalars(
         rec,
         "plots/angles/estimate",
@@ -365,6 +413,7 @@ def log_scene(rec: rr.RecordingStream, scene: ReplayScene) -> None:
     """Log the whole scene (3D world and plots) to ``rec``."""
     scene.check()
     _log_world(rec, scene)
+    _log_body(rec, scene)
     _log_plots(rec, scene)
 
 
@@ -403,7 +452,10 @@ def write_rrd(scene: ReplayScene, path: str | Path, force: bool = False) -> Path
     path.parent.mkdir(parents=True, exist_ok=True)
     rec = new_recording(scene)
     stream = rec.binary_stream()  # Rerun's own file sink hangs when a write fails (disk full)
-    rec.send_blueprint(default_blueprint(scene), make_active=False, make_default=True)
+    # active: a viewer opening the file (or the --web server streaming it) shows this layout,
+    # not its own heuristic one
+    rec.send_blueprint(default_blueprint(scene), make_active=True, make_default=True)
+    rec.flush()  # the blueprint before the data: the same bytes order on every run
     log_scene(rec, scene)
     data = stream.read(flush=True) or b""
     rec.disconnect()
@@ -444,7 +496,8 @@ def write_series_rrd(table, path: str | Path, title: str) -> Path:
         )
     stream = rec.binary_stream()
     blueprint = rrb.Blueprint(rrb.Vertical(*views), collapse_panels=True)
-    rec.send_blueprint(blueprint, make_active=False, make_default=True)
+    rec.send_blueprint(blueprint, make_active=True, make_default=True)
+    rec.flush()
     for (stem, members), colors in zip(groups.items(), _palette(groups), strict=True):
         values = np.column_stack([table.column(n).to_numpy() for n in members])
         _scalars(rec, f"{title}/{stem}", t, values, members, colors)

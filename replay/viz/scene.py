@@ -125,6 +125,12 @@ class ReplayScene:
     sig_gyrostat_q: np.ndarray | None = None
 
     @property
+    def orbital(self) -> bool:
+        """Orbital orientation ((4) or its three-axis PD variant): δ′ = δ + u grows with the
+        orbit, so the plots show δ."""
+        return self.model in ("orbital", "orbital-pd")
+
+    @property
     def k_name(self) -> str:
         """p (m/kg) for the uncontrolled models (2), (3), ε (s⁻²) for the controlled ones."""
         return "p" if self.model in ("uncontrolled", "gyrostat") else "ε"
