@@ -162,9 +162,19 @@ class _Runner:
         self.runs += 1
         p = self.prior
         noise = scaled_noise(self.base, self.model.kind, 10.0**log_f, scale, l_mult=self.k)
-        return kalman.ekf(
-            self.model, self.env, self.t, self.h, p.g0, p.omega0, p.params0, p.bias0, p.p0, noise
-        )
+        with np.errstate(over="ignore", invalid="ignore"):  # a candidate may diverge: ℓ says so
+            return kalman.ekf(
+                self.model,
+                self.env,
+                self.t,
+                self.h,
+                p.g0,
+                p.omega0,
+                p.params0,
+                p.bias0,
+                p.p0,
+                noise,
+            )
 
 
 def profile(runner: _Runner, log_f: float, scale: float) -> tuple[float, float]:
@@ -229,7 +239,8 @@ def tune_noise(
             ell = float(np.polyval([a, b, _], log_f))
     noise = scaled_noise(base, model.kind, 10.0**log_f, c, r_mult=k, l_mult=k)
     p = prior
-    final = kalman.ekf(model, env, t_grid, h, p.g0, p.omega0, p.params0, p.bias0, p.p0, noise)
+    with np.errstate(over="ignore", invalid="ignore"):  # judged by Tuned.consistent
+        final = kalman.ekf(model, env, t_grid, h, p.g0, p.omega0, p.params0, p.bias0, p.p0, noise)
     return Tuned(
         model=model,
         base=base,
