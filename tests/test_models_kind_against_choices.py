@@ -1,0 +1,21 @@
+"""ModelKind (estimator.dynamics.models) is the one definition of the model names: the CLI's
+lightweight list (estimator.estimation.choices, importable without numba) must equal it."""
+
+from estimator.dynamics.models import ModelKind, MotionModel
+from estimator.estimation.choices import MODELS
+
+
+def test_choices_list_the_model_kinds():
+    assert MODELS == ("auto", *(k.value for k in ModelKind))
+
+
+def test_kind_from_string_and_unknown_name():
+    model = MotionModel("orbital-pd", lam=0.8, mu=-0.3, xi=(0.01, 0.01, 0.0025))
+    assert model.kind is ModelKind.ORBITAL_PD and model.kind == "orbital-pd"
+    assert list(model.gains) == [0.01, 0.01, 0.0025]
+    try:
+        MotionModel("orbital3", lam=0.8, mu=-0.3, xi=0.01)
+    except ValueError as exc:
+        assert "orbital-pd" in str(exc)
+    else:
+        raise AssertionError("an unknown model name must be refused")
