@@ -19,6 +19,7 @@ from replay.formats.orbitfiles import OrbitInput, read_orbit, tle_epoch_warnings
 from replay.formats.spacecraft_toml import read_spacecraft
 from replay.formats.times import iso_text
 from replay.formats.timeseries import (
+    MAG_UNITS,
     MAX_FIELD_NT,
     TIME_FORMATS,
     TimeSeries,
@@ -355,6 +356,14 @@ def convert(
 ) -> None:
     """Convert raw telemetry to a flight MCAP file (/mag, /gyro, /orbit, metadata, inputs)."""
     console.set_json(json_output)
+    if time_format not in TIME_FORMATS:
+        raise console.UserError(
+            f"expected one of {', '.join(TIME_FORMATS)}", option="--time-format", value=time_format
+        )
+    if units is not None and units not in MAG_UNITS:
+        raise console.UserError(
+            f"expected one of {', '.join(MAG_UNITS)}", option="--units", value=units
+        )
     try:
         result = run_convert(
             mag,
