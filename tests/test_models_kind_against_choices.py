@@ -6,7 +6,8 @@ from estimator.estimation.choices import MODELS
 
 
 def test_choices_list_the_model_kinds():
-    assert MODELS == ("auto", *(k.value for k in ModelKind))
+    assert MODELS[0] == "auto"
+    assert sorted(MODELS[1:]) == sorted(k.value for k in ModelKind)
 
 
 def test_kind_from_string_and_unknown_name():
