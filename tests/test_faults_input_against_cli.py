@@ -6,6 +6,7 @@ simulated foton-orbital flight with one fault injected at a time."""
 from __future__ import annotations
 
 import csv
+import json
 import os
 import resource
 import subprocess
@@ -279,3 +280,36 @@ def test_non_finite_results_are_refused_by_export_and_rrd(flight, tmp_path):
     for args in (["export", crafted, "-o", tmp_path / "out"], ["rrd", crafted, "-o", "x.rrd"]):
         refused(invoke(*args), "/estimate/pseudo holds 5 non-finite values")
     assert not (tmp_path / "out").exists() and not Path("x.rrd").exists()
+
+
+def test_stuck_and_clipped_samples_are_left_out_and_counted(orbital_estimate, tmp_path):
+    sample, _, clean = orbital_estimate
+    rows = (sample / "mag.csv").read_text().splitlines()
+    cells = [r.split(",") for r in rows[1:]]
+    clipped = 0
+    for c in cells:  # axis 3 clipped at ±29,000 nT (was: attitude 6–129° wrong, exit 0)
+        if abs(float(c[3])) >= 29_000.0:
+            c[3], clipped = f"{np.sign(float(c[3])) * 29_000.0:.3f}", clipped + 1
+    for c in cells[1500:1540]:  # 40 samples (~2 min) frozen at one reading
+        c[1:] = cells[1499][1:]
+    mag = tmp_path / "mag.csv"
+    mag.write_text(rows[0] + "\n" + "".join(",".join(c) + "\n" for c in cells))
+    flight, est = tmp_path / "f.mcap", tmp_path / "e.mcap"
+    gyro = {"gyro": sample / "gyro.csv"}
+    assert invoke(*convert_args(flight, mag, **gyro)).exit_code == 0
+    result = invoke("estimate", flight, "-o", est)
+    assert result.exit_code == 0, result.output
+    assert "magnetometer samples left out of the fit" in result.output
+    summary = read_flight(est).metadata["estimate_summary"]
+    assert json.loads(summary["input_clipped_samples"]) == [0, 0, clipped]
+    assert json.loads(summary["input_stuck_samples"]) == 41  # bx, by frozen from line 1501 on
+    frozen_and_clipped = sum(abs(float(c[3])) >= 29_000.0 for c in cells[1499:1540])
+    assert json.loads(summary["input_samples_excluded"]) == clipped + 41 - frozen_and_clipped
+    assert (clipped + 41 - frozen_and_clipped) / len(cells) > 0.05  # hence suspect, with why
+    assert summary["verdict"] in ("suspect", "unreliable")
+    assert any("stuck or clipped" in r for r in json.loads(summary["verdict_reasons"]))
+    # the attitude agrees with the estimate from the clean file (which is within 0.1° of truth)
+    q = read_flight(est).transforms["/estimate/attitude"].q_wxyz
+    q0 = read_flight(clean).transforms["/estimate/attitude"].q_wxyz
+    angle = np.degrees(2 * np.arccos(np.clip(np.abs(np.sum(q * q0, axis=1)), 0, 1)))
+    assert np.sqrt(np.mean(angle**2)) < 0.2, np.sqrt(np.mean(angle**2))

@@ -272,7 +272,7 @@ def _fit_binned(tau, h, n_bins, max_harmonics, clip, criterion):
     for round_ in range(3):
         bins = _Bins(tau[keep], n_bins)
         kept = np.column_stack([tau, h])[keep]
-        means = bins.mean(lambda s, kept=kept: kept[s])
+        means = bins.mean(kept.__getitem__)
         design = _Design(means[:, 0], means[:, 1:], bins)
         degrees, harmonics, coefficients, _, cap = _fit_ic(
             design, np.ones(bins.first.size, dtype=bool), max_harmonics, criterion, cap
@@ -311,9 +311,10 @@ class _Design:
 
     def _columns(self, columns: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
         """``columns(τ)`` at the rows: the samples, or the bin means of the binned samples."""
-        if self.bins is None:
+        bins = self.bins
+        if bins is None:
             return columns(self.tau)
-        return self.bins.mean(lambda s: columns(self.bins.tau[s]))
+        return bins.mean(lambda s: columns(bins.tau[s]))
 
     def factor(self, keep: np.ndarray, cap: int) -> tuple[np.ndarray, np.ndarray]:
         """(R, z): A = QR over the samples ``keep`` for the columns of harmonics 1..≥cap,

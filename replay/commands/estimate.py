@@ -299,8 +299,8 @@ def run_estimate(
 
         orbit = EphemerisOrbit(flight.orbit.t, flight.orbit.r, flight.orbit.v)
         orbit_check = checks.check_orbit(where, orbit, t_mag, b_mag, allow=allow_implausible_orbit)
-        reasons = [f"{r.level}: {r.text}" for r in orbit_check.reasons]
-        for note in [*notes, *reasons]:
+        reasons = checks.input_reasons(screen, orbit_check)
+        for note in [*notes, *(f"{r.level}: {r.text}" for r in reasons)]:
             if note:
                 console.warn(note)
 
@@ -310,8 +310,7 @@ def run_estimate(
         rec = reconstruct(flight.spacecraft, orbit, t_mag, b_mag, options, stage)
         rec.summary.update(screen.summary())
         rec.summary.update(orbit_check.summary())
-        if reasons:
-            rec.summary["input_reasons"] = reasons
+        checks.fold_verdict(rec.summary, reasons)
         bar.update(task, description=f"writing {output.name}", advance=1)
         write_estimate(flight_path, output, rec, force=force)
         bar.update(task, advance=1)
