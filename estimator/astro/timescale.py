@@ -9,13 +9,14 @@ import re
 
 import erfa
 import numpy as np
+import numpy.typing as npt
 
 NS = np.dtype("datetime64[ns]")
 _UNIX_EPOCH_JD = 2440587.5
 _NS_PER_DAY = 86_400 * 10**9
 
 
-def parse_iso(values) -> np.ndarray:
+def parse_iso(values: npt.ArrayLike) -> np.ndarray:
     """ISO-8601 UTC strings (``Z``, an offset such as ``+03:00``, or none) to ``datetime64[ns]``.
 
     Raises ``ValueError`` naming the first string that is not a valid timestamp.
@@ -50,39 +51,40 @@ def _parse_one(s: str) -> np.datetime64:
     return t
 
 
-def format_iso(t, unit: str = "ms") -> np.ndarray:
+def format_iso(t: npt.ArrayLike, unit: str = "ms") -> np.ndarray:
     """``datetime64`` to ISO-8601 strings ending in ``Z`` (e.g. ``2007-03-21T12:00:02.500Z``)."""
-    return np.char.add(np.datetime_as_string(np.asarray(t, dtype=NS), unit=unit), "Z")
+    text = np.datetime_as_string(np.asarray(t, dtype=NS), unit=unit)  # type: ignore[call-overload]
+    return np.char.add(text, "Z")
 
 
-def unix_ns(t) -> np.ndarray:
+def unix_ns(t: npt.ArrayLike) -> np.ndarray:
     """Nanoseconds since 1970-01-01T00:00:00 UTC as int64."""
     return np.asarray(t, dtype=NS).view("int64")
 
 
-def from_unix_ns(ns) -> np.ndarray:
+def from_unix_ns(ns: npt.ArrayLike) -> np.ndarray:
     """int64 nanoseconds since the UNIX epoch to ``datetime64[ns]``."""
     return np.asarray(ns, dtype="int64").view(NS)
 
 
-def seconds_since(t, t0) -> np.ndarray:
+def seconds_since(t: npt.ArrayLike, t0: npt.ArrayLike) -> np.ndarray:
     """Seconds (float64) from ``t0`` to ``t``."""
     return (unix_ns(t) - unix_ns(t0)) * 1e-9
 
 
-def add_seconds(t0, seconds) -> np.ndarray:
+def add_seconds(t0: npt.ArrayLike, seconds: npt.ArrayLike) -> np.ndarray:
     """``t0`` plus float seconds, rounded to the nanosecond."""
     return from_unix_ns(unix_ns(t0) + np.rint(np.asarray(seconds) * 1e9).astype("int64"))
 
 
-def julian_date(t) -> tuple[np.ndarray, np.ndarray]:
+def julian_date(t: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     """Julian date split as (whole part ending in .5, fraction of day) for full precision."""
     ns = unix_ns(t)
     days, rem = np.divmod(ns, _NS_PER_DAY)
     return _UNIX_EPOCH_JD + days.astype(float), rem / _NS_PER_DAY
 
 
-def from_julian_date(jd, fraction=0.0) -> np.ndarray:
+def from_julian_date(jd: npt.ArrayLike, fraction: npt.ArrayLike = 0.0) -> np.ndarray:
     """Julian date (optionally split in two parts) to ``datetime64[ns]``."""
     jd = np.asarray(jd, dtype=float)
     whole = np.floor(jd - 0.5) + 0.5
@@ -91,7 +93,7 @@ def from_julian_date(jd, fraction=0.0) -> np.ndarray:
     return from_unix_ns(ns + np.rint(frac * _NS_PER_DAY).astype("int64"))
 
 
-def decimal_year(t) -> np.ndarray:
+def decimal_year(t: npt.ArrayLike) -> np.ndarray:
     """Year with fraction (the epoch argument of field models)."""
     t = np.asarray(t, dtype=NS)
     year = t.astype("datetime64[Y]")
@@ -101,7 +103,7 @@ def decimal_year(t) -> np.ndarray:
     return year.astype(int) + 1970 + frac
 
 
-def gmst(t) -> np.ndarray:
+def gmst(t: npt.ArrayLike) -> np.ndarray:
     """Greenwich mean sidereal time, rad, UT1 = UTC: IAU 1982 (``erfa.gmst82``, the model of
     SGP4's ``gstime`` that defines the TEME → Greenwich rotation)."""
     return erfa.gmst82(*julian_date(t))

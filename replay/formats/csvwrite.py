@@ -8,6 +8,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+import numpy.typing as npt
 
 from replay.atomic import atomic_file
 from replay.formats.times import format_times
@@ -31,7 +32,7 @@ def format_floats(x: np.ndarray, spec: str | None = None) -> list[str]:
 
 def write_csv(
     path: str | Path,
-    t,
+    t: npt.ArrayLike,
     columns: dict[str, np.ndarray],
     time_digits: int | None = None,
     extra: dict[str, list[str]] | None = None,
@@ -42,11 +43,11 @@ def write_csv(
     (:func:`format_floats`), written atomically (:func:`replay.atomic.atomic_file`, its rows
     counted back before it is published; an existing ``path`` only with ``force``)."""
     path = Path(path)
-    cols = [format_times(t, time_digits).tolist()]
+    cols: list[list[str]] = [format_times(t, time_digits).tolist()]
     header = ["time"]
-    for name, values in (extra or {}).items():
+    for name, text in (extra or {}).items():
         header.append(name)
-        cols.append(list(values))
+        cols.append(list(text))
     for name, values in columns.items():
         header.append(name)
         cols.append(format_floats(values, value_format))

@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from estimator.astro.frames import teme_to_greenwich
 from estimator.astro.timescale import NS, parse_iso
@@ -127,12 +128,12 @@ def read_oem(path: str | Path) -> OrbitInput:
         row = []
         for name, cell in zip(("X", "Y", "Z", "X_DOT", "Y_DOT", "Z_DOT"), cells[1:7], strict=True):
             try:
-                value = float(cell)
+                x = float(cell)
             except ValueError:
                 raise RawLogError(path, f"expected a number, got {cell!r}", number, name) from None
-            if not np.isfinite(value):
+            if not np.isfinite(x):
                 raise RawLogError(path, f"expected a finite number, got {cell!r}", number, name)
-            row.append(value)
+            row.append(x)
         seg["rv"].append(row)
         seg["lines"].append(number)
     if meta is not None:
@@ -220,7 +221,9 @@ def _to_greenwich(
     )
 
 
-def celestial_to_greenwich(t, r, v, frame: str = "GCRF") -> tuple[np.ndarray, np.ndarray]:
+def celestial_to_greenwich(
+    t: npt.ArrayLike, r: np.ndarray, v: np.ndarray, frame: str = "GCRF"
+) -> tuple[np.ndarray, np.ndarray]:
     """GCRF/ICRF (or EME2000 via the IAU 2006 frame bias) to Greenwich: IAU 2006/2000A
     celestial-to-terrestrial matrix (pyerfa ``c2t06a``), UT1 = UTC, no polar motion;
     the velocity is made Earth-relative with ωe (as :func:`teme_to_greenwich`)."""
@@ -255,13 +258,15 @@ def read_orbit(path: str | Path) -> OrbitInput:
     return read_ephemeris_csv(path)
 
 
-def tle_epoch_warnings(orbit: OrbitInput, start, end, days: float = 7.0) -> list[str]:
+def tle_epoch_warnings(
+    orbit: OrbitInput, start: npt.ArrayLike, end: npt.ArrayLike, days: float = 7.0
+) -> list[str]:
     """Warnings for a TLE whose nearest epoch is more than ``days`` from the data span."""
     if orbit.kind != "tle":
         return []
     out = []
     limit = np.timedelta64(int(days * 86400), "s")
-    for t, label in ((np.datetime64(start, "ns"), "start"), (np.datetime64(end, "ns"), "end")):
+    for t, label in ((np.asarray(start, NS), "start"), (np.asarray(end, NS), "end")):
         gap = np.min(np.abs(orbit.epochs - t))
         if gap > limit:
             out.append(

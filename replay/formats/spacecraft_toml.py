@@ -269,14 +269,14 @@ def _mode_table(doc: _Document, raw: dict[str, Any]) -> Mode:
             "mode",
             "type",
         )
-    xi = None
+    xi: float | tuple[float, float, float] | None = None
     if mode_type in ("orbital", "solar") and "xi" not in m:
         raise doc.err(f"missing required key 'xi' in [mode] (type {mode_type!r})", "mode", None)
     if "xi" in m and isinstance(m["xi"], list):  # one gain per body axis
         gains = doc.vector("mode", m, "xi", 3)
         if np.any(gains < 0) or not np.any(gains > 0):
             raise doc.err(f"expected gains ≥ 0 s⁻¹, not all zero, got {m['xi']!r}", "mode", "xi")
-        xi = tuple(float(x) for x in gains)
+        xi = (float(gains[0]), float(gains[1]), float(gains[2]))
     elif "xi" in m:
         xi = doc.number("mode", m, "xi", positive=True)
     nominal = Mode().nominal

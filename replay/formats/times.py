@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import erfa
 import numpy as np
+import numpy.typing as npt
 
 from estimator.astro.timescale import NS
 
@@ -30,14 +31,14 @@ _LEAP_UTC_NS, _LEAP_VALUE = _leap_table()
 _SEC = 10**9
 
 
-def gps_minus_utc(t) -> np.ndarray:
+def gps_minus_utc(t: npt.ArrayLike) -> np.ndarray:
     """GPS − UTC in whole seconds at UTC instants ``t`` (0 before 1981-07-01)."""
     ns = np.asarray(t, dtype=NS).view("int64")
     k = np.searchsorted(_LEAP_UTC_NS, ns, side="right")
     return np.where(k > 0, _LEAP_VALUE[np.maximum(k - 1, 0)], 0)
 
 
-def gps_to_utc(gps_ns) -> np.ndarray:
+def gps_to_utc(gps_ns: npt.ArrayLike) -> np.ndarray:
     """GPS time (ns since 1980-01-06, no leap seconds) to UTC ``datetime64[ns]``."""
     gps_ns = np.asarray(gps_ns, dtype=np.int64)
     continuous = GPS_EPOCH.astype("int64") + gps_ns  # UTC + (GPS − UTC)
@@ -47,13 +48,13 @@ def gps_to_utc(gps_ns) -> np.ndarray:
     return (continuous - offset * _SEC).view(NS)
 
 
-def utc_to_gps(t) -> np.ndarray:
+def utc_to_gps(t: npt.ArrayLike) -> np.ndarray:
     """UTC ``datetime64[ns]`` to GPS ns since 1980-01-06 (inverse of :func:`gps_to_utc`)."""
     ns = np.asarray(t, dtype=NS).view("int64")
     return ns - GPS_EPOCH.astype("int64") + gps_minus_utc(t) * _SEC
 
 
-def format_times(t, digits: int | None = None) -> np.ndarray:
+def format_times(t: npt.ArrayLike, digits: int | None = None) -> np.ndarray:
     """ISO-8601 ``...Z`` strings with ``digits`` sub-second digits (None: the fewest of
     0, 3, 6, 9 that represent every time stamp exactly); more digits are used if needed."""
     ns = np.asarray(t, dtype=NS).view("int64")
@@ -68,6 +69,6 @@ def format_times(t, digits: int | None = None) -> np.ndarray:
     return np.char.add(base.astype(f"U{width}"), "Z")
 
 
-def iso_text(t) -> str:
+def iso_text(t: npt.ArrayLike) -> str:
     """One time stamp as ISO-8601 ``...Z`` with just the sub-second digits it needs."""
     return str(format_times(np.atleast_1d(t))[0])

@@ -18,6 +18,7 @@ from decimal import ROUND_HALF_EVEN, Decimal, InvalidOperation
 from pathlib import Path
 
 import numpy as np
+import numpy.typing as npt
 import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.csv as pacsv
@@ -106,7 +107,7 @@ def parse_columns_option(text: str | None) -> dict[str, str]:
 
 def _delimiter(header: str) -> str:
     counts = {d: header.count(d) for d in (",", ";", "\t")}
-    best = max(counts, key=counts.get)
+    best = max(counts, key=counts.__getitem__)
     return best if counts[best] else ","
 
 
@@ -232,7 +233,8 @@ def read_timeseries(
     try:
         t_ns, values, digits = _fast_parse(ctx, body, value_names)
     except _FallbackError:
-        _, _, ctx.numbers, body = _data_lines(path, raw, filtered=True)
+        _, _, kept, body = _data_lines(path, raw, filtered=True)
+        ctx.numbers = np.empty(0, np.int64) if kept is None else kept
         t_ns, values, digits = _slow_parse(ctx, _decode(path, body), value_names)
     numbers = ctx.numbers
     ts = TimeSeries(path, t_ns.view(NS), value_names, values, numbers, time_format, digits)
@@ -303,7 +305,7 @@ class _Ctx:
         if self.time_format == "gps":
             return 0
         try:
-            return int(parse_iso(self.time_epoch).astype("int64"))
+            return int(parse_iso(self.time_epoch or "").astype("int64"))
         except ValueError as exc:
             raise RawLogError(self.path, f"--time-epoch: {exc}") from exc
 
@@ -363,7 +365,7 @@ def _fast_parse(
     return t_ns, values, digits
 
 
-def _numpy(arr: pa.Array, dtype) -> np.ndarray:
+def _numpy(arr: pa.Array, dtype: npt.DTypeLike) -> np.ndarray:
     """A null-free fixed-width arrow array as numpy, without going through pandas."""
     if arr.null_count:
         raise _FallbackError

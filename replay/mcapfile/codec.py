@@ -17,6 +17,7 @@ from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from google.protobuf.descriptor import Descriptor, FileDescriptor
+from google.protobuf.message import Message
 from google.protobuf.timestamp_pb2 import Timestamp
 from mcap.records import Schema
 
@@ -139,7 +140,7 @@ def fixed_records(
     return rec, dt.itemsize
 
 
-def message_class(schema_name: str, data: bytes):
+def message_class(schema_name: str, data: bytes) -> type[Message]:
     fds = descriptor_pb2.FileDescriptorSet.FromString(data)
     pool = descriptor_pool.DescriptorPool()
     for fdp in fds.file:
@@ -174,6 +175,12 @@ class RawMessages:
     def __len__(self) -> int:
         return len(self.t_ns)
 
+    def payload_list(self) -> list[bytes]:
+        """Every payload as bytes (the fixed-layout rows too)."""
+        if self.payloads is not None:
+            return self.payloads
+        return [] if self.fixed is None else [bytes(r) for r in self.fixed]
+
 
 def decode_doubles(schema: Schema, raw: RawMessages) -> dict[str, np.ndarray]:
     """Columns of an all-double message type; numpy on the fixed layout, else protobuf."""
@@ -190,7 +197,7 @@ def decode_doubles(schema: Schema, raw: RawMessages) -> dict[str, np.ndarray]:
             if all((rec[f"tag{num}"] == varint((num << 3) | 1)).all() for num, _ in fields):
                 return {name: rec[name].astype(float) for _, name in fields}
     cls = message_class(schema.name, schema.data)
-    payloads = raw.payloads if raw.payloads is not None else [bytes(r) for r in raw.fixed]
+    payloads = raw.payload_list()
     cols = {name: np.empty(n) for _, name in fields}
     for k, p in enumerate(payloads):
         msg = cls.FromString(p)
@@ -201,7 +208,7 @@ def decode_doubles(schema: Schema, raw: RawMessages) -> dict[str, np.ndarray]:
 
 def decode_transforms(schema: Schema, raw: RawMessages, first_only: bool = False) -> Transforms:
     cls = message_class(schema.name, schema.data)
-    payloads = raw.payloads if raw.payloads is not None else [bytes(r) for r in raw.fixed]
+    payloads = raw.payload_list()
     if first_only:
         payloads = payloads[:1]
     n = len(payloads)

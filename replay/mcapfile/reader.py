@@ -11,9 +11,9 @@ import io
 import os
 import struct
 import zlib
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 from mcap.data_stream import ReadDataStream
@@ -108,7 +108,7 @@ class Source:
             self._scan_file()
 
     # summary -----------------------------------------------------------------------
-    def _read_summary(self, f) -> str | None:
+    def _read_summary(self, f: BinaryIO) -> str | None:
         if self._size < 8 + 9 + 20 + 8:
             return "file too short"
         f.seek(self._size - 8 - 29)
@@ -131,7 +131,8 @@ class Source:
         for ci in self.chunk_indexes:
             if ci.chunk_start_offset + ci.chunk_length > summary_start or ci.chunk_length < 9:
                 return f"corrupt chunk index (chunk at byte {ci.chunk_start_offset})"
-        for index in (*self.attachment_indexes, *self.metadata_indexes):
+        indexes: list[AttachmentIndex | MetadataIndex] = [*self.attachment_indexes]
+        for index in [*indexes, *self.metadata_indexes]:
             if index.offset + index.length > summary_start or index.length < 9:
                 return f"corrupt attachment or metadata index (record at byte {index.offset})"
         if self.channels and not self.chunk_indexes:
@@ -244,7 +245,9 @@ class Source:
             out[cid] = _merge(items, start, end)
         return out
 
-    def _selected_chunks(self, wanted: set[int], start: int | None, end: int | None):
+    def _selected_chunks(
+        self, wanted: set[int], start: int | None, end: int | None
+    ) -> Iterator[bytes]:
         chosen = [
             ci
             for ci in self.chunk_indexes
@@ -355,19 +358,23 @@ def _merge(items: list, start: int | None, end: int | None) -> RawMessages:
     return RawMessages(times, fixed, payloads)
 
 
-def _time_ns(t) -> int | None:
+#: a time range bound: ``datetime64``, an ISO-8601 string or None (open)
+TimeBound = np.datetime64 | str | None
+
+
+def _time_ns(t: TimeBound) -> int | None:
     if t is None:
         return None
     if isinstance(t, str):
         return int(parse_iso(t).astype("int64"))
-    return int(np.datetime64(t, "ns").astype("int64"))
+    return int(np.asarray(t, NS).astype("int64"))
 
 
 def read_flight(
     path: str | os.PathLike,
     topics: Iterable[str] | None = None,
-    start=None,
-    end=None,
+    start: TimeBound = None,
+    end: TimeBound = None,
     recover: bool = False,
     parse_spacecraft: Callable[[str, str], Spacecraft] | None = None,
 ) -> Flight:

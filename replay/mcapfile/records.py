@@ -91,7 +91,7 @@ def decompress_chunk(body: bytes, path: Path) -> bytes:
     elif compression == "zstd":
         data = zstandard.ZstdDecompressor().decompress(payload, max_output_size=usize)
     elif compression == "lz4":
-        import lz4.frame  # type: ignore[import-not-found]
+        import lz4.frame
 
         data = lz4.frame.decompress(payload)
     else:

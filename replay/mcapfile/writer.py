@@ -17,7 +17,6 @@ the file.
 from __future__ import annotations
 
 import contextlib
-import io
 import itertools
 import os
 import struct
@@ -25,8 +24,11 @@ import sys
 import zlib
 from collections.abc import Iterable, Sequence
 from pathlib import Path
+from types import TracebackType
+from typing import IO
 
 import numpy as np
+import numpy.typing as npt
 import zstandard
 from mcap.data_stream import RecordBuilder
 from mcap.reader import make_reader
@@ -37,6 +39,7 @@ from mcap.records import (
     DataEnd,
     Footer,
     Header,
+    McapRecord,
     Metadata,
     MetadataIndex,
     Schema,
@@ -79,7 +82,7 @@ CHUNK_BYTES = 1 << 20  # uncompressed chunk target size
 ZSTD_LEVEL = 3
 
 
-def _as_ns(t) -> np.ndarray:
+def _as_ns(t: npt.ArrayLike) -> np.ndarray:
     t = np.asarray(t)
     if np.issubdtype(t.dtype, np.datetime64):
         return t.astype(NS).view("int64")
@@ -120,7 +123,7 @@ class FlightWriter:
             raise OutputError(f"{self.path.parent}: output directory does not exist")
         self._output = contextlib.ExitStack()
         self._size = 0  # bytes written when the file is complete
-        self._f: io.BufferedWriter | None = None
+        self._f: IO[bytes] | None = None
         self._schemas: dict[tuple[str, bytes], Schema] = {}
         self._channels: dict[str, _ChannelState] = {}
         self._channel_records: list[Channel] = []
@@ -146,7 +149,12 @@ class FlightWriter:
             raise
         return self
 
-    def __exit__(self, exc_type, exc, tb) -> bool:
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> bool:
         if exc_type is None:
             try:
                 self._finish()
@@ -176,7 +184,7 @@ class FlightWriter:
             )
 
     # records -----------------------------------------------------------------------
-    def _write_record(self, record) -> tuple[int, int]:
+    def _write_record(self, record: McapRecord) -> tuple[int, int]:
         assert self._f is not None, "use FlightWriter as a context manager"
         builder = RecordBuilder()
         record.write(builder)
@@ -309,8 +317,8 @@ class FlightWriter:
         kind: str,
         schema: tuple[str, bytes],
         layout: tuple[str, ...],
-        t,
-        values: np.ndarray,
+        t: npt.ArrayLike,
+        values: npt.ArrayLike,
     ) -> None:
         t_ns = _as_ns(t)
         values = np.asarray(values, dtype="<f8").reshape(len(t_ns), len(layout))
@@ -322,11 +330,11 @@ class FlightWriter:
         self._append(ch, t_ns, rec.view("u1"), np.full(len(t_ns), size, dtype=np.int64))
 
     # public API --------------------------------------------------------------------
-    def add_vectors(self, topic: str, t, xyz) -> None:
+    def add_vectors(self, topic: str, t: npt.ArrayLike, xyz: npt.ArrayLike) -> None:
         """``foxglove.Vector3`` messages (one per row of ``xyz`` (N, 3)) at times ``t``."""
         self._add_fixed(topic, "vectors", VECTOR3_SCHEMA, ("x", "y", "z"), t, xyz)
 
-    def add_table(self, topic: str, t, columns: dict[str, np.ndarray]) -> None:
+    def add_table(self, topic: str, t: npt.ArrayLike, columns: dict[str, np.ndarray]) -> None:
         """A table topic: one message per time, one double field per column (order kept)."""
         names = tuple(columns)
         schema = table_schema(topic, names)
@@ -336,11 +344,11 @@ class FlightWriter:
     def add_frame_transforms(
         self,
         topic: str,
-        t,
-        q_wxyz,
+        t: npt.ArrayLike,
+        q_wxyz: npt.ArrayLike,
         parent: str,
         child: str,
-        translation=None,
+        translation: npt.ArrayLike | None = None,
     ) -> None:
         """``foxglove.FrameTransform`` messages (rotation ``q_wxyz`` (N, 4) scalar first)."""
         t_ns = _as_ns(t)
@@ -372,7 +380,11 @@ class FlightWriter:
         self._metadata_indexes.append(MetadataIndex(offset=offset, length=length, name=name))
 
     def add_attachment(
-        self, name: str, data: bytes, media_type: str = "application/octet-stream", log_time_ns=0
+        self,
+        name: str,
+        data: bytes,
+        media_type: str = "application/octet-stream",
+        log_time_ns: int = 0,
     ) -> None:
         """An MCAP attachment (e.g. an original input file, byte for byte)."""
         assert self._f is not None, "use FlightWriter as a context manager"
@@ -439,7 +451,7 @@ class FlightWriter:
                 sizes = np.full(len(raw.t_ns), rec.dtype.itemsize, dtype=np.int64)
                 self._append(ch, raw.t_ns, rec.view("u1"), sizes)
             else:
-                self._add_payloads(ch, raw.t_ns, raw.payloads)
+                self._add_payloads(ch, raw.t_ns, raw.payload_list())
         if metadata:
             for name, data in src.metadata().items():
                 if name not in excluded:
