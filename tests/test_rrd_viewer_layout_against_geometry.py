@@ -108,3 +108,22 @@ def test_y_ranges_leave_out_the_start_up(layout):
         assert lower > lo and hi > upper  # every later value inside the range
         assert hi - lo < 1.2 * (upper - lower)  # the range is the later data's, with margins
         assert np.max(base + sig) > hi  # the start-up transient is outside it
+
+
+def test_truth_without_optional_columns_overlays_what_it_has(tmp_path):
+    """A truth CSV with only time,qw..qz: the attitude error is plotted, no ω/ω̇ truth."""
+    from estimator.astro.timescale import format_iso
+    from replay.viz.scene import read_truth
+
+    scene = example_scene(61, 60.0)
+    rows = ["time,qw,qx,qy,qz,comment"]
+    for t, q in zip(format_iso(scene.t, "ms"), scene.q, strict=True):
+        rows.append(",".join([str(t), *(repr(float(x)) for x in q), "other tool"]))
+    (tmp_path / "truth.csv").write_text("\n".join(rows) + "\n")
+    scene.truth = read_truth(tmp_path / "truth.csv")
+    assert scene.truth.omega is None and scene.truth.omega_dot is None
+    entities = {
+        str(c.entity_path) for c in RrdReader(write_rrd(scene, tmp_path / "x.rrd")).stream()
+    }
+    assert "/plots/attitude_error/truth" in entities
+    assert "/plots/omega/truth" not in entities and "/plots/omega_dot/truth" not in entities
