@@ -75,15 +75,29 @@ XI_RANGE = (0.005, 0.02)
 XI_FACTOR_RANGE = (0.5, 1.0)
 XI_LOOSE_RANGE = (0.125, 0.5)
 LOOSE_PROBABILITY = 0.5
+#: Floor of the true ξ_i: n·max(1, sqrt(XI_GG_MARGIN · |I_j − I_k| / I_i)), n the mean motion,
+#: so that the PD stiffness I_i ξ_i² is XI_GG_MARGIN n² |I_j − I_k| or more: the gravity-
+#: gradient torque about that axis (at most 1.5 n² |I_j − I_k|, a forcing in solar mode, a
+#: stiffness 3 n² |I_j − I_k| in orbital mode) then moves the attitude by ≤ 1.5/30 rad ≈ 3°
+#: and the loop is faster than the orbit. Below it the gravity gradient overpowers the
+#: controller and the flight leaves its mode (drawn flights held their target only within 46°
+#: (orbital, ξ2 = 0.9 n) and 8.5° (solar, ξ1 = 2.2 n, |I2 − I3|/I1 = 0.83) with weaker
+#: floors). The nominal ξ is raised to the largest floor when it is below it.
+XI_GG_MARGIN = 30.0
 #: Motor torque limit per wheel, N·m, log-uniform (small-satellite to Foton-class wheels).
 TORQUE_LIMIT_RANGE = (0.02, 0.2)
 #: Wheel layouts: three along the body axes or four in a pyramid about Ox2 (the §7 layout).
 WHEEL_LAYOUTS = ("orthogonal", "pyramid")
 #: Momentum stored in the wheels that the controller does not compensate, |h| N·m·s,
-#: uniform, random direction: 0–5 N·m·s (issue 8) for a Foton-class body (I3 = 4300 kg·m²),
-#: in proportion to I3 for smaller ones (wheels are sized to the body).
+#: uniform, random direction: 0–5 N·m·s (issue 8) for a controller as stiff as the Foton's at
+#: ξ = 0.01 s⁻¹ (the softest axis's I_i ξ_i² ≥ WHEEL_MOMENTUM_STIFFNESS N·m/rad), in
+#: proportion to that stiffness for softer ones: the gyroscopic torque of the uncompensated
+#: momentum then leaves the attitude within a degree or two of its target (1.24 N·m·s on a
+#: 370–1400 kg·m² body held at ξ2 = 0.002 s⁻¹ left it 20–30° off; scaled by the median
+#: stiffness, 0.47 N·m·s still 7°). Most drawn flights carry well under 1 N·m·s;
+#: WEAK_PITCH_ORBITAL pins a few N·m·s on a Foton-class body.
 WHEEL_MOMENTUM_MAX = 5.0
-WHEEL_MOMENTUM_I3 = 4300.0
+WHEEL_MOMENTUM_STIFFNESS = 4300.0 * 0.01**2
 #: Control period, s (ZOH): 0.5–2 s as flight controllers run; values that divide the 10 s
 #: truth step and the gyro periods.
 CONTROL_PERIODS_S = (0.5, 1.0, 2.0)
@@ -249,6 +263,13 @@ def _moments(rng: np.random.Generator, mass: float, gyration: float) -> tuple[fl
     raise RuntimeError("no physical inertia drawn in 1000 tries")  # pragma: no cover
 
 
+def _gain_floors(inertia, mean_motion: float) -> np.ndarray:
+    """The lowest ξ per body axis that holds against the gravity gradient (XI_GG_MARGIN)."""
+    i = np.asarray(inertia, dtype=float)
+    spread = np.abs(i[[1, 2, 0]] - i[[2, 0, 1]])  # |I_j − I_k| for axis i = 0, 1, 2
+    return mean_motion * np.maximum(1.0, np.sqrt(XI_GG_MARGIN * spread / i))
+
+
 def _outages(rng, duration_s: float, count: int, lo: float, hi: float, taken=()) -> list:
     """``count`` (start, length) cuts within the inner 90 % of the segment, at least
     OUTAGE_SEPARATION_S apart from each other and from ``taken`` (rejection sampling)."""
@@ -330,10 +351,15 @@ def draw_flight(
     loose_factor = _log_uniform(rng, *XI_LOOSE_RANGE)
     if loose >= 0:
         factors[loose] = loose_factor
+    mean_motion = math.sqrt(3.986004418e5 / a**3)  # s⁻¹, a in km
+    floors = _gain_floors(inertia, mean_motion)
+    xi = max(xi, float(np.max(floors)))
+    factors = np.maximum(factors, floors / xi)
     period = float(CONTROL_PERIODS_S[int(rng.integers(len(CONTROL_PERIODS_S)))])
     torque = _log_uniform(rng, *TORQUE_LIMIT_RANGE)
     layout = WHEEL_LAYOUTS[int(rng.integers(len(WHEEL_LAYOUTS)))]
-    wheel_max = WHEEL_MOMENTUM_MAX * min(1.0, inertia[2] / WHEEL_MOMENTUM_I3)
+    stiffness = float(np.min(np.asarray(inertia) * (xi * factors) ** 2))
+    wheel_max = WHEEL_MOMENTUM_MAX * min(1.0, stiffness / WHEEL_MOMENTUM_STIFFNESS)
     wheel_h = _random_direction(rng) * rng.uniform(0.0, wheel_max)
     nominal = NOMINALS[int(rng.integers(len(NOMINALS)))]
     err0 = rng.uniform(-INITIAL_ERROR_MAX_RAD, INITIAL_ERROR_MAX_RAD, size=3)

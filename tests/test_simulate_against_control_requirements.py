@@ -4,18 +4,21 @@
   nominal (Ox1, Ox2, Ox3 along OX1, OX3, −OX2) stays below 1°;
 * without disturbances the closed loop is the critically damped oscillator of the reduced model
   (4): an initial error decays as θ0 (1 + ξt) e^(−ξt);
-* solar orientation (solar-flywheel): Ox2 · s > 0.999 after settling, s from the Sun formula.
+* solar orientation (solar-flywheel): Ox2 · s > 0.999 after settling, s from the Sun formula;
+* drawn controlled flights (simulator.population) stay within 5° of their target.
 """
 
 import dataclasses
 
 import numpy as np
+import pytest
 from scipy.spatial.transform import Rotation
 
 from estimator.astro.constants import OMEGA_EARTH
 from estimator.environment.orbit import EphemerisOrbit, TleOrbit
 from estimator.environment.sun import sun_direction_greenwich
 from simulator import scenarios
+from simulator.population import draw_flight, scenario_of
 from simulator.simulate import flight_environment, initial_attitude, integrate_attitude, run
 
 HOURS = 0.3
@@ -88,3 +91,28 @@ def test_solar_orientation_points_ox2_to_the_sun():
     assert np.min(cos[600:]) > 0.999
     # loose about the Sun line: no attitude control there, only rate damping
     assert np.max(np.abs(truth.history.omega[600:, 1])) > 1e-6
+
+
+@pytest.mark.parametrize("seed", [2000, 2001, 2005, 3000, 3004, 3007])
+def test_drawn_controlled_flights_hold_their_mode(seed):
+    """The population's controllers (per-axis gains, loose axes, wheel momentum) keep the
+    flight in its mode: within 5° of the orbital target / Ox2 within 5° of the Sun after
+    10 min (the drawn initial error is ≤ 3° per axis)."""
+    flight = draw_flight(seed, "orbital" if seed < 3000 else "solar", 1.0)
+    sc = scenario_of(flight)
+    orbit = TleOrbit([scenarios.tle_lines(sc)])
+    truth = run(sc, orbit, 3600.0, seed)
+    g = Rotation.from_quat(truth.history.q[:, [1, 2, 3, 0]]).as_matrix()
+    settled = truth.tick_times >= truth.tick_times[0] + np.timedelta64(600, "s")
+    if flight.mode == "orbital":
+        r, v = orbit.state(truth.tick_times)
+        axes = dict(zip(("X1", "X2", "X3"), orbital_axes(r, v), strict=True))
+        target = np.stack([float(f"{n[0]}1") * axes[n[1:]] for n in flight.nominal], axis=-1)
+        rel = Rotation.from_matrix(np.einsum("nji,njk->nik", target, g))
+        err = np.degrees(np.linalg.norm(rel.as_rotvec(), axis=1))
+    else:
+        s = sun_direction_greenwich(truth.tick_times)
+        err = np.degrees(np.arccos(np.clip(np.einsum("ni,ni->n", g[:, :, 1], s), -1, 1)))
+    assert np.max(err[settled]) < 5.0, np.max(err[settled])
+    limit = flight.torque_limit + 1e-15
+    assert np.max(np.abs(truth.history.wheel_torque)) <= limit
