@@ -16,7 +16,10 @@ from pathlib import Path
 from typing import Any, BinaryIO
 
 import numpy as np
+import zstandard
+from google.protobuf.message import DecodeError
 from mcap.data_stream import ReadDataStream
+from mcap.exceptions import McapError
 from mcap.records import Attachment as McapAttachment
 from mcap.records import AttachmentIndex, Channel, ChunkIndex, Metadata, MetadataIndex, Schema
 
@@ -139,16 +142,24 @@ class Source:
             return _UNINDEXED
         return None
 
+    def _register(self, op: int, stream: ReadDataStream) -> bool:
+        """Keep a schema or channel record; False for any other record."""
+        if op == OP_SCHEMA:
+            schema = Schema.read(stream)
+            self.schemas[schema.id] = schema
+        elif op == OP_CHANNEL:
+            channel = Channel.read(stream)
+            self.channels[channel.id] = channel
+        else:
+            return False
+        return True
+
     def _parse_summary(self, mv: memoryview) -> None:
         for op, start, length in parse_records(mv):
             stream = ReadDataStream(io.BytesIO(mv[start : start + length]))
-            if op == OP_SCHEMA:
-                s = Schema.read(stream)
-                self.schemas[s.id] = s
-            elif op == OP_CHANNEL:
-                c = Channel.read(stream)
-                self.channels[c.id] = c
-            elif op == OP_CHUNK_INDEX:
+            if self._register(op, stream):
+                continue
+            if op == OP_CHUNK_INDEX:
                 self.chunk_indexes.append(ChunkIndex.read(stream))
             elif op == OP_ATTACHMENT_INDEX:
                 self.attachment_indexes.append(AttachmentIndex.read(stream))
@@ -171,13 +182,9 @@ class Source:
             pos = start + length
             body = mv[start : start + length]
             stream = ReadDataStream(io.BytesIO(body))
-            if op == OP_SCHEMA:
-                s = Schema.read(stream)
-                self.schemas[s.id] = s
-            elif op == OP_CHANNEL:
-                c = Channel.read(stream)
-                self.channels[c.id] = c
-            elif op == OP_CHUNK:
+            if self._register(op, stream):
+                continue
+            if op == OP_CHUNK:
                 chunks.append(decompress_chunk(bytes(body), self.path))
                 self._register_inline(chunks[-1])
             elif op == OP_MESSAGE:
@@ -213,13 +220,7 @@ class Source:
         mv = memoryview(data)
         for op, start, length in parse_records(mv):
             if op in (OP_SCHEMA, OP_CHANNEL):
-                stream = ReadDataStream(io.BytesIO(mv[start : start + length]))
-                if op == OP_SCHEMA:
-                    schema = Schema.read(stream)
-                    self.schemas[schema.id] = schema
-                else:
-                    channel = Channel.read(stream)
-                    self.channels[channel.id] = channel
+                self._register(op, ReadDataStream(io.BytesIO(mv[start : start + length])))
 
     # messages ----------------------------------------------------------------------
     def topic_ids(self, topics: Iterable[str] | None) -> dict[str, int]:
@@ -370,6 +371,20 @@ def _time_ns(t: TimeBound) -> int | None:
     return int(np.asarray(t, NS).astype("int64"))
 
 
+#: What reading a damaged file can raise below the MCAP library and the decoders.
+_DAMAGE = (
+    ValueError,
+    struct.error,
+    EOFError,
+    IndexError,
+    KeyError,
+    OverflowError,
+    McapError,
+    zstandard.ZstdError,
+    DecodeError,
+)
+
+
 def read_flight(
     path: str | os.PathLike,
     topics: Iterable[str] | None = None,
@@ -389,37 +404,47 @@ def read_flight(
     into ``Flight.spacecraft`` (``replay.formats.spacecraft_toml.spacecraft_from_toml``).
     """
     path = Path(path)
-    src = Source(path, recover=recover)
-    ids = src.topic_ids(topics)
-    raws = src.channel_messages(ids.values(), _time_ns(start), _time_ns(end))
-    flight = Flight(path=path, metadata=src.metadata(), attachments=src.attachments())
-    check_attachments(flight, recover)
-    total = 0
-    for topic, cid in ids.items():
-        raw = raws[cid]
-        total += len(raw)
-        schema = src.schemas.get(src.channels[cid].schema_id)
-        if schema is None:
-            continue
-        t = raw.t_ns.view(NS)
-        if schema.name == VECTOR3:
-            cols = decode_doubles(schema, raw)
-            flight.vectors[topic] = Vectors(t, np.column_stack([cols["x"], cols["y"], cols["z"]]))
-        elif schema.name == FRAME_TRANSFORM:
-            flight.transforms[topic] = decode_transforms(schema, raw)
-        elif double_fields(schema.name, schema.data) is not None:
-            flight.tables[topic] = Table(t, decode_doubles(schema, raw))
-    _check_finite(flight)
-    flight.mag = flight.vectors.get(mcap_schema.MAG)
-    flight.gyro = flight.vectors.get(mcap_schema.GYRO)
-    orbit = flight.tables.get(mcap_schema.ORBIT.topic)
-    if orbit is not None:
-        missing = set(mcap_schema.ORBIT.names) - set(orbit.columns)
-        if missing:
-            raise McapFileError(f"{path}: /orbit lacks the fields {', '.join(sorted(missing))}")
-        flight.orbit = OrbitSamples(
-            orbit.t, mcap_schema.ORBIT.values(orbit, "r"), mcap_schema.ORBIT.values(orbit, "v")
-        )
+    start_ns, end_ns = _time_ns(start), _time_ns(end)
+    try:
+        src = Source(path, recover=recover)
+        ids = src.topic_ids(topics)
+        raws = src.channel_messages(ids.values(), start_ns, end_ns)
+        flight = Flight(path=path, metadata=src.metadata(), attachments=src.attachments())
+        check_attachments(flight, recover)
+        total = 0
+        for topic, cid in ids.items():
+            raw = raws[cid]
+            total += len(raw)
+            schema = src.schemas.get(src.channels[cid].schema_id)
+            if schema is None:
+                continue
+            t = raw.t_ns.view(NS)
+            if schema.name == VECTOR3:
+                cols = decode_doubles(schema, raw)
+                flight.vectors[topic] = Vectors(
+                    t, np.column_stack([cols["x"], cols["y"], cols["z"]])
+                )
+            elif schema.name == FRAME_TRANSFORM:
+                flight.transforms[topic] = decode_transforms(schema, raw)
+            elif double_fields(schema.name, schema.data) is not None:
+                flight.tables[topic] = Table(t, decode_doubles(schema, raw))
+        _check_finite(flight)
+        flight.mag = flight.vectors.get(mcap_schema.MAG)
+        flight.gyro = flight.vectors.get(mcap_schema.GYRO)
+        orbit = flight.tables.get(mcap_schema.ORBIT.topic)
+        if orbit is not None:
+            missing = set(mcap_schema.ORBIT.names) - set(orbit.columns)
+            if missing:
+                raise McapFileError(f"{path}: /orbit lacks the fields {', '.join(sorted(missing))}")
+            flight.orbit = OrbitSamples(
+                orbit.t, mcap_schema.ORBIT.values(orbit, "r"), mcap_schema.ORBIT.values(orbit, "v")
+            )
+    except McapFileError:
+        raise
+    except _DAMAGE as exc:  # a damaged record the MCAP library or a decoder choked on
+        raise McapFileError(
+            f"{path}: damaged MCAP file ({type(exc).__name__}: {str(exc)[:200]})"
+        ) from None
     sc = flight.metadata.get(mcap_schema.SPACECRAFT_METADATA)
     if sc is not None and "toml" in sc:
         flight.spacecraft_toml = sc["toml"]
