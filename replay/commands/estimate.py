@@ -23,6 +23,7 @@ from estimator.estimation.choices import (
     NOISE_POLICIES,
 )
 from replay import checks, console
+from replay.atomic import check_output
 from replay.console import UserError
 
 if TYPE_CHECKING:  # the numerics load when the command runs, not for --help
@@ -265,8 +266,11 @@ def run_estimate(
     from replay.mcapfile.reader import read_flight
 
     flight_path, output = Path(flight_path), Path(output)
-    if output.exists() and not force:
-        raise FileExistsError(f"{output} exists (use --force to overwrite)")
+    if flight_path.is_dir():
+        raise ValueError(f"{flight_path}: is a directory, expected an MCAP file")
+    # -o FLIGHT --force updates the flight in place: the input is replaced only by the whole,
+    # checked estimate, which keeps every input topic (replay.atomic)
+    check_output(output, force=force, inputs=[flight_path], same_as_input_ok=True)
     console.announce_compilation()
     with Progress(
         TextColumn("{task.description}"),
