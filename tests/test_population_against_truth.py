@@ -14,7 +14,7 @@ truth only.
 
 Bounds: about 1.5–3 × the figures measured with the estimator of the commit that added this
 file (printed with ``pytest -s``): uncontrolled LSQ 0.714° vs truth (mounting error 0.933°),
-|ω err| 4.0e-5; orbital 0.177° vs apparent, 5.7e-6; solar 0.203° vs apparent, 6.2e-6.
+|ω err| 4.0e-5; orbital 0.137° vs apparent, 3.9e-6; solar 0.204° vs apparent, 6.2e-6.
 """
 
 from __future__ import annotations
