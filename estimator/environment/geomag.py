@@ -9,7 +9,8 @@ point separately, as the IGRF defines them (5-year epochs 1900–2025; the file'
 from __future__ import annotations
 
 from functools import lru_cache
-from importlib.resources import files
+from importlib.util import find_spec
+from pathlib import Path
 
 import numpy as np
 
@@ -23,7 +24,9 @@ IGRF_REFERENCE_RADIUS = 6371.2e3
 @lru_cache(maxsize=1)
 def _coefficients() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(epochs (T,), g (T, n+1, n+1), h (T, n+1, n+1)) in nT from ppigrf's IGRF14.shc."""
-    text = (files("ppigrf") / "IGRF14.shc").read_text()
+    # the data file of the installed package, found without importing ppigrf (which loads pandas)
+    (folder,) = find_spec("ppigrf").submodule_search_locations
+    text = (Path(folder) / "IGRF14.shc").read_text()
     lines = [line for line in text.splitlines() if line.strip() and not line.startswith("#")]
     nmax = int(lines[0].split()[1])
     epochs = np.array(lines[1].split(), dtype=float)

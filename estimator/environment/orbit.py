@@ -21,7 +21,6 @@ are referred to TEME, taken as the mean equator and equinox of date (they differ
 from __future__ import annotations
 
 import numpy as np
-from scipy.integrate import solve_ivp
 from sgp4.api import SGP4_ERRORS, WGS72, Satrec
 from sgp4.exporter import export_tle
 
@@ -271,6 +270,8 @@ def propagate(
     every stage (c = ``ballistic_coefficient`` m²/kg of formula (1); 0 switches drag off).
     DOP853, relative tolerance ``rtol``. Sample ``t`` at ≤ 60 s for metre-level interpolation.
     """
+    from scipy.integrate import solve_ivp  # only the numerical propagation needs it
+
     times = np.unique(np.atleast_1d(np.asarray(t, dtype=NS)))
     s = seconds_since(times, t0)
     y0 = np.concatenate([np.asarray(r0, dtype=float), np.asarray(v0, dtype=float)])
