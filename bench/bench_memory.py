@@ -1,0 +1,102 @@
+"""Benchmark: peak memory of ``replay convert`` and ``replay estimate`` on a 55 h flight sampled
+at 10 Hz (≈ 2 million magnetometer samples); target: each within 4 GiB (docs/reliability.md).
+
+The flight is the truth simulator's foton-uncontrolled scenario with the magnetometer sampled
+every 0.09–0.12 s (0.1 s on average; its noise, bias and gaps as in the scenario). Each command
+runs in its own process and its peak resident set size is read from ``os.wait4`` (the kernel's
+ru_maxrss).
+
+Run: ``.venv/bin/python -m bench.bench_memory`` (or ``make bench``); ``--hours H`` for another
+length. Prints one line per stage: wall time and peak RSS.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from replay.commands.simulate import simulation_files
+from simulator import scenarios
+
+HOURS = 55.0
+PERIOD_S = 0.1
+LIMIT_GIB = 4.0
+
+
+def _flight(out: Path, hours: float) -> int:
+    """Write the 10 Hz simulated flight to ``out``; returns the number of samples."""
+    base = scenarios.get("foton-uncontrolled")
+    mag = dataclasses.replace(
+        base.magnetometer, gap_min=0.9 * PERIOD_S, gap_mean=PERIOD_S, gap_max=1.2 * PERIOD_S
+    )
+    files = simulation_files(dataclasses.replace(base, magnetometer=mag), 1, hours)
+    for name, text in files.items():
+        if name != "truth.csv":
+            (out / name).write_text(text)
+    return files["mag.csv"].count("\n") - 1
+
+
+def _measure(args: list[str]) -> tuple[float, float, int]:
+    """(wall s, peak RSS GiB, exit status) of one command in its own process."""
+    t0 = time.perf_counter()
+    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    _, status, usage = os.wait4(proc.pid, 0)
+    wall = time.perf_counter() - t0
+    stderr = proc.stderr.read().decode(errors="replace") if proc.stderr else ""
+    code = os.waitstatus_to_exitcode(status)
+    if code != 0:
+        print(stderr.strip()[-2000:])
+    return wall, usage.ru_maxrss / 2**20, code  # ru_maxrss is in KiB on Linux
+
+
+def main(hours: float = HOURS) -> None:
+    replay = str(Path(sys.executable).with_name("replay"))
+    with tempfile.TemporaryDirectory() as tmp:
+        d = Path(tmp)
+        t0 = time.perf_counter()
+        n = _flight(d, hours)
+        print(
+            f"simulated {hours:g} h at {1 / PERIOD_S:g} Hz: {n:,} samples "
+            f"({time.perf_counter() - t0:.0f} s)",
+            flush=True,
+        )
+        stages = {
+            "convert": [
+                replay,
+                "convert",
+                "--mag",
+                str(d / "mag.csv"),
+                "--orbit",
+                str(d / "orbit.tle"),
+                "--spacecraft",
+                str(d / "spacecraft.toml"),
+                "-o",
+                str(d / "flight.mcap"),
+            ],
+            "estimate": [replay, "estimate", str(d / "flight.mcap"), "-o", str(d / "est.mcap")],
+        }
+        failed = []
+        for stage, args in stages.items():
+            wall, gib, code = _measure(args)
+            ok = code == 0 and gib <= LIMIT_GIB
+            print(
+                f"{stage:9s} {wall:7.1f} s  peak RSS {gib:5.2f} GiB  exit {code}  "
+                f"{'ok' if ok else 'FAIL'} (limit {LIMIT_GIB:g} GiB)",
+                flush=True,
+            )
+            if not ok:
+                failed.append(stage)
+        if failed:
+            raise RuntimeError(f"over the limit or failed: {', '.join(failed)}")
+
+
+if __name__ == "__main__":
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--hours", type=float, default=HOURS)
+    main(parser.parse_args().hours)
