@@ -8,6 +8,7 @@ listing (no temporary left behind), the exit code and message of each process.
 
 from __future__ import annotations
 
+import ctypes
 import json
 import os
 import resource
@@ -185,29 +186,43 @@ def test_a_signal_mid_write_removes_the_temporary(
     assert snapshot(d) == before
 
 
+def _as_a_plain_user() -> None:
+    """preexec_fn: as root, drop CAP_DAC_OVERRIDE and CAP_DAC_READ_SEARCH from the bounding
+    set (PR_CAPBSET_DROP), so that after exec the permission bits of files apply to root too."""
+    if os.geteuid() == 0:
+        libc = ctypes.CDLL(None, use_errno=True)
+        for cap in (1, 2):
+            libc.prctl(24, cap, 0, 0, 0)
+
+
 def test_a_read_only_directory_is_a_clear_error_for_every_command(flight, tmp_path):
-    """Each command writing into a read-only directory exits 2 naming it; nothing written."""
+    """Each command writing into (or at) a read-only directory exits 2 naming the directory
+    and the reason; nothing is written. Run in a process subject to permission bits (as root:
+    without the capability to override them)."""
     ro = tmp_path / "ro"
     ro.mkdir()
     ro.chmod(0o555)
     try:
-        if os.access(ro, os.W_OK):
-            pytest.skip("the tests run as a user who can write into a read-only directory")
+        probe = [sys.executable, "-c", f"import os, sys; sys.exit(os.access({str(ro)!r}, 2))"]
+        if subprocess.run(probe, preexec_fn=_as_a_plain_user).returncode:
+            pytest.skip("this user can write into a read-only directory (capabilities kept)")
         d = flight
         cases = [
-            ["simulate", "foton-uncontrolled", "--hours", "0.1", "-o", str(ro / "sim")],
+            ["simulate", "foton-uncontrolled", "--hours", "0.05", "-o", str(ro / "sim")],
             convert_args(d, ro / "flight.mcap"),
             ["estimate", str(d / "flight.mcap"), "-o", str(ro / "estimate.mcap")],
             ["export", str(d / "estimate.mcap"), "-o", str(ro / "export")],
             ["export", str(d / "estimate.mcap"), "-o", str(ro)],
             ["rrd", str(d / "estimate.mcap"), "-o", str(ro / "flight.rrd")],
         ]
-        for args in cases:
-            result = runner.invoke(app, args)
-            assert result.exit_code == 2, (args, result.output)
-            assert "permission denied" in result.output.lower(), result.output
-            assert str(ro) in result.output.replace("\n", "")
-            assert list(ro.iterdir()) == []
+        codes, stderr = run_driver(cases, preexec=_as_a_plain_user)
+        assert codes == [2] * len(cases), stderr
+        assert "Traceback" not in stderr
+        lines = [line for line in stderr.splitlines() if line.startswith("error:")]
+        assert len(lines) == len(cases), stderr
+        for line in lines:
+            assert str(ro) in line and "permission denied" in line, line
+        assert list(ro.iterdir()) == []
     finally:
         ro.chmod(0o755)
 
