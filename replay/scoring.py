@@ -22,11 +22,17 @@ from estimator.astro.frames import matrix_to_rotvec, quat_to_matrix
 from estimator.astro.timescale import NS, format_iso, seconds_since
 from replay.mcapfile import reader
 from replay.mcapfile.flight import Flight
+from replay.mcapfile.schema import (
+    FILTERED,
+    REFERENCE,
+    SMOOTHED,
+    microaccel_point,
+    microaccel_table,
+)
 from replay.viz.scene import Truth, read_truth
 
 #: the README's accuracy table and ``replay demo`` leave out 10 min at each end
 TRIM_S = 600.0
-MICROACCEL_PREFIX = "/estimate/microaccel/"
 
 
 @dataclass
@@ -53,33 +59,31 @@ class Score:
 
 def estimate_series(flight: Flight, smoothed: bool = True) -> AttitudeSeries:
     """The attitude of an estimate MCAP: /estimate/smoothed (13) or /estimate/filtered (12)."""
-    topic = "/estimate/smoothed" if smoothed else "/estimate/filtered"
+    schema = SMOOTHED if smoothed else FILTERED
+    topic = schema.topic
     table = flight.tables.get(topic)
     if table is None:
         raise ValueError(f"{flight.path}: no {topic} topic (an output of `replay estimate`)")
-    missing = [c for c in ("qw", "qx", "qy", "qz") if c not in table.columns]
-    if missing:
+    if not schema.has(table, "q"):
+        missing = [c for c in schema.group("q").columns if c not in table.columns]
         raise ValueError(f"{flight.path}: {topic} lacks the fields {missing}")
 
-    def optional(names: list[str]) -> np.ndarray | None:
-        return table.array(names) if all(c in table.columns for c in names) else None
+    def optional(key: str) -> np.ndarray | None:
+        return schema.values(table, key) if schema.has(table, key) else None
 
     micro = {
-        topic[len(MICROACCEL_PREFIX) :]: t.array(["b1", "b2", "b3"])
-        for topic, t in flight.tables.items()
-        if topic.startswith(MICROACCEL_PREFIX) and np.array_equal(t.t, table.t)
+        point: microaccel_table(point).values(t, "b")
+        for name, t in flight.tables.items()
+        if (point := microaccel_point(name)) is not None and np.array_equal(t.t, table.t)
     }
     return AttitudeSeries(
         t=np.asarray(table.t, NS),
-        q=table.array(["qw", "qx", "qy", "qz"]),
-        omega=optional(["wx", "wy", "wz"]),
-        sig_theta=optional(["sig_th1", "sig_th2", "sig_th3"]),
+        q=schema.values(table, "q"),
+        omega=optional("omega"),
+        sig_theta=optional("sig_theta"),
         microaccel=micro,
         name=flight.path.name,
     )
-
-
-REFERENCE_TOPIC = "/reference/attitude"
 
 
 def read_estimate(path: str | Path, smoothed: bool = True) -> AttitudeSeries:
@@ -97,13 +101,11 @@ def read_flight(path: str | Path) -> Flight:
 
 def stored_reference(flight: Flight) -> Truth | None:
     """The reference attitude kept by ``replay convert --attitude`` (/reference/attitude)."""
-    table = flight.tables.get(REFERENCE_TOPIC)
+    table = flight.tables.get(REFERENCE.topic)
     if table is None:
         return None
-    omega = None
-    if all(c in table.columns for c in ("wx", "wy", "wz")):
-        omega = table.array(["wx", "wy", "wz"])
-    return Truth(t=np.asarray(table.t, NS), q=table.array(["qw", "qx", "qy", "qz"]), omega=omega)
+    omega = REFERENCE.values(table, "omega") if REFERENCE.has(table, "omega") else None
+    return Truth(t=np.asarray(table.t, NS), q=REFERENCE.values(table, "q"), omega=omega)
 
 
 def read_reference(path: str | Path) -> Truth:

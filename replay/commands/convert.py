@@ -27,6 +27,7 @@ from replay.formats.timeseries import (
     read_timeseries,
 )
 from replay.mcapfile.flight import AttachmentData, OrbitSamples, Vectors
+from replay.mcapfile.schema import REFERENCE
 from replay.mcapfile.writer import write_flight
 
 ORBIT_STEP_S = 10.0
@@ -220,7 +221,7 @@ def run_convert(
             metadata={"spacecraft": config.metadata(), "provenance": provenance},
             attachments=attachments,
             force=force,
-            tables=None if reference is None else {REFERENCE_TOPIC: reference},
+            tables=None if reference is None else {REFERENCE.topic: reference},
         )
     notes = mag_ts.notes + (gyro_ts.notes if gyro_ts is not None else []) + orbit_in.notes
     return ConvertResult(
@@ -235,20 +236,13 @@ def run_convert(
     )
 
 
-#: the reference attitude of ``--attitude`` (a CCSDS AEM): qw..qz body → Greenwich, wx..wz
-REFERENCE_TOPIC = "/reference/attitude"
-
-
 def _reference_attitude(path: Path):
     """``--attitude``: a CCSDS AEM as the /reference/attitude table (docs/api.md)."""
     from replay.formats.aem import read_aem
     from replay.mcapfile.flight import Table
 
     aem = read_aem(path)
-    columns = dict(zip(("qw", "qx", "qy", "qz"), aem.q.T, strict=True))
-    if aem.omega is not None:
-        columns |= dict(zip(("wx", "wy", "wz"), aem.omega.T, strict=True))
-    return Table(aem.t, columns)
+    return Table(aem.t, REFERENCE.columns({"q": aem.q, "omega": aem.omega}))
 
 
 def _check_overlap(path: Path, gyro: TimeSeries, mag: TimeSeries) -> None:

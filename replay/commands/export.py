@@ -69,7 +69,6 @@ _COVERED = {SMOOTHED.topic, ATTITUDE, RESIDUALS.topic}
 #: the column groups of /estimate/smoothed in attitude.csv and parameters.csv
 _ATTITUDE_GROUPS = ("q", "omega", "sig_theta", "sig_omega")
 _PARAMETER_GROUPS = ("k", "bias", "gyrostat_q", "sig_k", "sig_bias", "sig_gyrostat_q")
-REFERENCE_TOPIC = "/reference/attitude"
 
 
 def export_tables(flight: Flight) -> dict[str, Exported]:

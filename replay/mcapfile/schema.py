@@ -103,6 +103,12 @@ ORBIT = TableSchema(
     "Greenwich position and Earth-relative velocity",
 )
 
+REFERENCE = TableSchema(
+    "/reference/attitude",
+    (Group("q", ("qw", "qx", "qy", "qz"), "1"), Group("omega", ("wx", "wy", "wz"), "rad/s", True)),
+    "reference attitude of `replay convert --attitude` (CCSDS AEM): body → Greenwich",
+)
+
 #: metadata records: the spacecraft.toml text and parsed fields; the inputs' provenance
 SPACECRAFT_METADATA = "spacecraft"
 PROVENANCE_METADATA = "provenance"
