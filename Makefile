@@ -4,7 +4,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 LOCK := requirements.lock
 
-.PHONY: demo test lint lock bench bench-robust fuzz samples clean
+.PHONY: demo test lint lock screenshot bench bench-robust bench-batch fuzz samples clean
 
 # exact versions from the lock file (runtime and test dependencies), then the package itself
 $(STAMP): $(LOCK) pyproject.toml
@@ -29,6 +29,12 @@ test: $(STAMP)
 	$(BIN)/rerun analytics disable >/dev/null 2>&1 || true
 	$(BIN)/python -m pytest
 
+# the web viewer in headless Chromium (playwright; /usr/bin/chromium or REPLAY_CHROMIUM) on
+# the foton-orbital sample → docs/replay-demo.png (about a minute)
+screenshot: $(STAMP)
+	$(BIN)/rerun analytics disable >/dev/null 2>&1 || true
+	REPLAY_BROWSER_TEST=1 $(BIN)/python -m pytest tests/test_viewer_in_headless_chromium.py -s -rs
+
 lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
@@ -44,6 +50,9 @@ bench-robust: $(STAMP)
 # the parser fuzzers with many examples (about ten minutes), examples per test printed
 fuzz: $(STAMP)
 	HYPOTHESIS_PROFILE=fuzz $(BIN)/python -m pytest tests/test_fuzz_parsers.py -q -p no:cacheprovider --hypothesis-show-statistics
+
+bench-batch: $(STAMP)
+	$(BIN)/python -m bench.bench_batch
 
 samples: $(STAMP)
 	$(BIN)/python -m replay.commands.samples

@@ -17,7 +17,8 @@ from typer.testing import CliRunner
 from estimator.astro.timescale import format_iso, from_unix_ns, parse_iso, unix_ns
 from estimator.estimation.pipeline import Options
 from replay.batch.run import run_batch
-from replay.batch.tasks import EstimateSettings
+from replay.batch.segments import Segment
+from replay.batch.tasks import EstimateSettings, SegmentTask, run_segment
 from replay.cli import app
 from replay.commands.convert import run_convert
 from replay.commands.estimate import run_estimate
@@ -162,7 +163,7 @@ def test_resume_then_force(archive, batch):
     out, _ = batch
     files = sorted((out / "segments").glob("*.mcap"))
     stamps = [f.stat().st_mtime_ns for f in files]
-    args = ["batch", str(archive), "-o", str(out), "--segment", "90m", "--workers", "2", "--json"]
+    args = ["batch", str(archive), "-o", str(out), "--segment", "90m", "--workers", "1", "--json"]
     again = runner.invoke(app, args)
     assert again.exit_code == 0, again.output
     rows = json.loads(again.stdout.strip().splitlines()[-1])["segments"]
@@ -174,3 +175,15 @@ def test_resume_then_force(archive, batch):
     rows = json.loads(forced.stdout.strip().splitlines()[-1])["segments"]
     assert [r["reused"] for r in rows] == [False, False, False]
     assert all(a != b for a, b in zip(stamps, [f.stat().st_mtime_ns for f in files], strict=True))
+
+
+def test_failed_segment_is_a_row_not_an_exception(archive, tmp_path):
+    """A segment across the gap fails inside its task: a catalogue row with the error, no file."""
+    mag = unix_ns(read_flight(archive, topics=["/mag"]).mag.t)
+    gap = int(np.argmax(np.diff(mag)))
+    start, end = int(mag[gap]) - 1800 * 10**9, int(mag[gap + 1]) + 1800 * 10**9
+    seg = Segment(7, str(archive), 0, start, end, start, end)
+    output = tmp_path / f"{seg.name}.mcap"
+    row = run_segment(SegmentTask(seg, str(output), EstimateSettings()))
+    assert row["status"] == "failed" and "gap" in row["error"].lower()
+    assert not output.exists() and list(tmp_path.iterdir()) == []

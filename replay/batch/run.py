@@ -83,7 +83,7 @@ def plan(
     return out
 
 
-def _client(scheduler: str | None, workers: int | None):
+def _client(scheduler: str | None, workers: int | None) -> tuple[Any, Any]:
     """(client, cluster or None): a LocalCluster of processes, or the given scheduler."""
     from dask.distributed import Client, LocalCluster
 
@@ -217,7 +217,9 @@ def _keep_run_times(rows: list[dict[str, Any]], previous: Path) -> None:
             row["run_time_s"] = old.get((row["output"], row.get("input_hash")))
 
 
-def _stitch(archives, outdir: Path, rows, step_s: float):
+def _stitch(
+    archives: list[Path], outdir: Path, rows: list[dict[str, Any]], step_s: float
+) -> tuple[Path | None, list[dict[str, Any]], dict[str, Any]]:
     """The timeline from the done segments (unreliable ones left out); marks the rows."""
     used = [
         r | {"output": str(outdir / r["output"])}

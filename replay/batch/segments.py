@@ -68,7 +68,7 @@ class Segment:
     @property
     def name(self) -> str:
         """File stem of the segment's estimate MCAP."""
-        stamp = np.datetime_as_string(from_unix_ns(self.start), unit="s").replace(":", "")
+        stamp = str(np.datetime_as_string(from_unix_ns(self.start), unit="s")).replace(":", "")
         return f"{Path(self.archive).stem}-{stamp}Z"
 
     @property

@@ -155,7 +155,7 @@ def stitch(
         s["segment_before"] = segments[s.pop("before")]["segment"]
         s["segment_after"] = segments[s.pop("after")]["segment"]
 
-    def gather(parts: dict[int, np.ndarray] | list, width: int | None = None) -> np.ndarray:
+    def gather(parts: dict[int, np.ndarray], width: int | None = None) -> np.ndarray:
         blocks = []
         for i, keep in enumerate(keeps):
             block = parts.get(i)
@@ -207,8 +207,8 @@ def stitch(
             if topic in tables:
                 w.add_table(topic, t.view("datetime64[ns]"), columns_of[topic])
             else:
-                parent, child, parts = transforms[topic]
-                q = gather(parts, 4)
+                parent, child, q_parts = transforms[topic]
+                q = gather(q_parts, 4)
                 if np.isnan(q).any():
                     raise ValueError(f"a segment estimate lacks the topic {topic}")
                 w.add_frame_transforms(topic, t.view("datetime64[ns]"), q, parent, child)

@@ -26,6 +26,7 @@ import numpy as np
 from estimator.astro.timescale import from_unix_ns, parse_iso, unix_ns
 from replay.batch.segments import Segment
 from replay.formats.spacecraft_toml import spacecraft_from_toml
+from replay.mcapfile.flight import Flight
 from replay.mcapfile.reader import read_flight
 from replay.mcapfile.schema import SUMMARY_METADATA
 from replay.mcapfile.writer import FlightWriter, orbit_columns
@@ -67,7 +68,7 @@ class SegmentTask:
     force: bool = False
 
 
-def input_hash(flight) -> str:
+def input_hash(flight: Flight) -> str:
     """sha256 of the slice the estimate reads: times and values of /mag, /orbit, the toml."""
     h = hashlib.sha256()
     for series in (flight.mag, flight.orbit):
@@ -137,7 +138,7 @@ def _reuse(task: SegmentTask, digest: str, options_digest: str) -> dict[str, Any
     }
 
 
-def _trim(flight, seg: Segment) -> None:
+def _trim(flight: Flight, seg: Segment) -> None:
     """/mag and /gyro to the segment's span (the estimate checks the orbit at every sample)."""
     for name in ("mag", "gyro"):
         series = getattr(flight, name)
@@ -147,8 +148,9 @@ def _trim(flight, seg: Segment) -> None:
             setattr(flight, name, type(series)(series.t[keep], series.xyz[keep]))
 
 
-def _write_slice(flight, path: Path, record: dict[str, str]) -> None:
+def _write_slice(flight: Flight, path: Path, record: dict[str, str]) -> None:
     """The slice as a flight MCAP (/mag, /gyro, /orbit, the archive's metadata + ``record``)."""
+    assert flight.mag is not None and flight.orbit is not None  # checked by run_segment
     with FlightWriter(path, force=True) as w:
         w.add_vectors("/mag", flight.mag.t, flight.mag.xyz)
         if flight.gyro is not None and len(flight.gyro):
@@ -201,10 +203,10 @@ def run_segment(task: SegmentTask) -> dict[str, Any]:
 
             s = task.settings
             options = Options(
-                method=s.method,
-                model=s.model,
-                start=from_unix_ns(seg.start),
-                end=from_unix_ns(seg.end),
+                method=s.method,  # type: ignore[arg-type]  # checked by the command
+                model=s.model,  # type: ignore[arg-type]
+                start=np.datetime64(seg.start, "ns"),
+                end=np.datetime64(seg.end, "ns"),
                 step_s=s.step_s,
                 max_gap_s=s.max_gap_s,
             )

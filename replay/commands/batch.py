@@ -7,7 +7,7 @@ catalogue), ``seams.parquet`` and the stitched ``timeline.mcap`` (docs/batch.md)
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -26,7 +26,7 @@ def _seconds(text: str, option: str) -> float:
         raise UserError(str(exc).split(": ", 1)[1], option=option, value=text) from None
 
 
-def _table(rows: list[dict]):
+def _table(rows: list[dict]) -> Any:
     from rich.table import Table
 
     table = Table(title="segments")
@@ -126,15 +126,16 @@ def batch(
     )
     task = None
 
-    def on_start(segments, dashboard):
+    def on_start(segments: list, dashboard: str | None) -> None:
         nonlocal task
         todo = sum(s.skip is None for s in segments)
         console.info(f"{len(segments)} segments ({len(segments) - todo} skipped), {todo} to run")
         console.info(f"Dask dashboard: {dashboard}")
         task = bar.add_task("segments", total=len(segments), running=0, failed=0)
 
-    def on_progress(done, running, failed, total):
-        bar.update(task, completed=done + failed, running=running, failed=failed)
+    def on_progress(done: int, running: int, failed: int, total: int) -> None:
+        if task is not None:
+            bar.update(task, completed=done + failed, running=running, failed=failed)
 
     try:
         with bar:
@@ -177,8 +178,9 @@ def batch(
         )
 
 
-_TIMES = ("start", "end", "core_start", "core_end", "grid_start", "grid_end", "time")
-_TIMES += ("started_at", "finished_at")
+_TIMES = frozenset(
+    "start end core_start core_end grid_start grid_end time started_at finished_at".split()
+)
 
 
 def _json_row(row: dict) -> dict:

@@ -1,0 +1,181 @@
+"""Benchmark: ``replay batch`` on a 7-day simulated flight with gaps (docs/batch.md).
+
+Archive: ``replay simulate random --seed 3 --mode orbital --hours 168 --gaps 6`` (a drawn
+orbital-mode flight, one magnetometer sample every ~12 s, six 15–90 min gaps and the drawn
+short outages), converted to one flight MCAP. It is cut into 3 h segments with 20 min overlap
+and estimated on a LocalCluster of 1, 2 (and all, when more than 2) worker processes.
+
+Reported per worker count: wall time and speed-up against 1 worker (target ≥ 0.8 × workers),
+the per-segment scheduler overhead (the idle time between one task's end and the next one's
+start on the same worker, and wall × workers − Σ task time, per segment), the first task of a
+worker (imports, numba cache) against the others, and the peak resident memory per worker.
+Accuracy (the 2-worker run) against the simulator's truth.csv: the stitched timeline's
+attitude error against the segments' own errors, and at every seam the jump, the σ of the
+difference and each side's error. Last, the cost of one 3 h segment of 1 Hz data (the same
+drawn flight at 1 s sampling, 24 h), the input of the year-scale arithmetic in docs/batch.md.
+
+Run: ``make bench-batch`` or ``.venv/bin/python -m bench.bench_batch`` (a few minutes).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import os
+import shutil
+import sys
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from estimator.astro.timescale import format_iso, from_unix_ns
+from replay.batch.run import run_batch
+from replay.batch.tasks import EstimateSettings
+from replay.commands.convert import run_convert
+from replay.commands.simulate import random_files, write_directory
+from replay.scoring import read_estimate, read_reference, score
+from simulator.population import draw_flight
+
+WORK = Path(__file__).resolve().parent.parent / "out" / "bench_batch"
+SEED, HOURS, GAPS = 3, 168.0, 6
+SEGMENT_S, OVERLAP_S = 3 * 3600.0, 1200.0
+SPEEDUP_TARGET = 0.8
+
+
+def _archive(name: str, hours: float, gaps: int, **overrides) -> tuple[Path, Path]:
+    """(flight MCAP, truth.csv) of the drawn flight, simulated once and kept under out/."""
+    sim, mcap = WORK / name, WORK / f"{name}.mcap"
+    if not mcap.is_file():
+        flight = draw_flight(SEED, "orbital", hours, gaps, **overrides)
+        t0 = time.perf_counter()
+        write_directory(sim, random_files(flight), force=True)
+        run_convert(sim / "mag.csv", sim / "orbit.tle", sim / "spacecraft.toml", mcap, force=True)
+        print(f"simulated and converted {name}: {time.perf_counter() - t0:.0f} s")
+    return mcap, sim / "truth.csv"
+
+
+def _run(mcap: Path, workers: int, tag: str):
+    out = WORK / f"{tag}-w{workers}"
+    shutil.rmtree(out, ignore_errors=True)
+    return out, run_batch([mcap], out, EstimateSettings(), SEGMENT_S, OVERLAP_S, workers=workers)
+
+
+def _timing(result, workers: int) -> dict[str, float]:
+    done = [r for r in result.rows if r["status"] == "done"]
+    by_worker = defaultdict(list)
+    for r in done:
+        by_worker[r["worker"]].append(r)
+    idle, first, rest, peak = [], [], [], []
+    for rows in by_worker.values():
+        rows.sort(key=lambda r: r["started_at"])
+        first.append(rows[0]["run_time_s"])
+        rest += [r["run_time_s"] for r in rows[1:]]
+        idle += [(b["started_at"] - a["finished_at"]) * 1e-9 for a, b in itertools.pairwise(rows)]
+        peak.append(max(r["peak_rss_mb"] for r in rows))
+    busy = sum(r["run_time_s"] for r in done)
+    return {
+        "segments": len(done),
+        "failed": sum(r["status"] == "failed" for r in result.rows),
+        "skipped": sum(r["status"] == "skipped" for r in result.rows),
+        "wall_s": result.wall_s,
+        "busy_s": busy,
+        "idle_ms": 1e3 * float(np.median(idle)) if idle else float("nan"),
+        "overhead_s": (result.wall_s * workers - busy) / max(len(done), 1),
+        "first_s": float(np.median(first)),
+        "rest_s": float(np.median(rest)) if rest else float("nan"),
+        "peak_mb": max(peak),
+        "workers_seen": len(by_worker),
+    }
+
+
+def _accuracy(out: Path, result, truth_csv: Path) -> None:
+    truth = read_reference(truth_csv)
+    whole = score(read_estimate(out / "timeline.mcap"), truth, trim_s=0.0).figures
+    own = [
+        score(read_estimate(out / r["output"]), truth, trim_s=0.0).figures
+        for r in result.rows
+        if r["status"] == "done"
+    ]
+    rms = np.array([f["attitude_error_rms_deg"] for f in own])
+    print(
+        f"attitude error vs truth: timeline RMS {whole['attitude_error_rms_deg']:.3f}°, "
+        f"p90 {whole['attitude_error_p90_deg']:.3f}°, max {whole['attitude_error_max_deg']:.3f}°;"
+        f" segments on their whole spans: RMS median {np.median(rms):.3f}°, "
+        f"max {rms.max():.3f}°, pooled {np.sqrt(np.mean(rms**2)):.3f}°"
+    )
+    seams = [s for s in result.seams if s["jump_deg"] is not None]
+    if not seams:
+        return
+    segments = {r["segment"]: r for r in result.rows}
+    print(f"{'seam':>22} {'jump°':>7} {'σ°':>6} {'j/σ':>5} {'err before°':>11} {'err after°':>10}")
+    ratios = []
+    for s in seams:
+        t = from_unix_ns(np.array([s["time"]]))
+        errs = []
+        for key in ("segment_before", "segment_after"):
+            est = read_estimate(out / segments[s[key]]["output"])
+            k = int(np.searchsorted(est.t, t[0]))
+            one = dataclasses.replace(
+                est,
+                t=est.t[k : k + 1],
+                q=est.q[k : k + 1],
+                omega=None,
+                sig_theta=None,
+                microaccel={},
+            )
+            errs.append(score(one, truth, trim_s=0.0).figures["attitude_error_max_deg"])
+        ratios.append(s["jump_deg"] / s["sigma_deg"])
+        print(
+            f"{format_iso(t[0], 's'):>22} {s['jump_deg']:7.3f} {s['sigma_deg']:6.3f} "
+            f"{ratios[-1]:5.2f} {errs[0]:11.3f} {errs[1]:10.3f}"
+        )
+    ratios = np.array(ratios)
+    print(
+        f"seams: {len(ratios)}, jump ≤ σ at {np.sum(ratios <= 1)}, ≤ 2σ at {np.sum(ratios <= 2)}, "
+        f"median jump/σ {np.median(ratios):.2f}"
+    )
+
+
+def main() -> None:
+    WORK.mkdir(parents=True, exist_ok=True)
+    mcap, truth = _archive("flight-7d", HOURS, GAPS)
+    cores = os.cpu_count() or 1
+    counts = sorted({1, 2, cores})
+    print(f"{cores} cores, load average {os.getloadavg()[0]:.1f} at the start")
+    timings, outputs = {}, {}
+    for n in counts:
+        out, result = _run(mcap, n, "7d")
+        timings[n], outputs[n] = _timing(result, n), (out, result)
+    base = timings[1]["wall_s"]
+    print(
+        f"{'workers':>7} {'segs':>4} {'fail':>4} {'wall s':>7} {'speed-up':>8} {'target':>6} "
+        f"{'Σ task s':>8} {'first s':>7} {'other s':>7} {'idle ms':>7} {'ovh s/seg':>9} "
+        f"{'peak MB':>7}"
+    )
+    for n, t in timings.items():
+        print(
+            f"{n:7d} {t['segments']:4d} {t['failed']:4d} {t['wall_s']:7.1f} "
+            f"{base / t['wall_s']:8.2f} {SPEEDUP_TARGET * n:6.1f} {t['busy_s']:8.1f} "
+            f"{t['first_s']:7.2f} {t['rest_s']:7.2f} {t['idle_ms']:7.1f} "
+            f"{t['overhead_s']:9.2f} {t['peak_mb']:7.0f}"
+        )
+    print(f"skipped runs (shorter than 1 h between gaps): {timings[1]['skipped']}")
+    out, result = outputs[2 if 2 in outputs else counts[-1]]
+    _accuracy(out, result, truth)
+
+    hz, _ = _archive("flight-1hz-24h", 24.0, 0, sampling_s=1.0)
+    _, result = _run(hz, 2, "1hz")
+    t = _timing(result, 2)
+    print(
+        f"1 Hz, 24 h, 2 workers: {t['segments']} segments, wall {t['wall_s']:.1f} s, "
+        f"task median {t['rest_s']:.2f} s (first {t['first_s']:.2f} s), "
+        f"overhead {t['overhead_s']:.2f} s/segment, peak {t['peak_mb']:.0f} MB per worker"
+    )
+    print(f"load average {os.getloadavg()[0]:.1f} at the end")
+
+
+if __name__ == "__main__":
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+    main()
