@@ -16,16 +16,17 @@ import re
 from dataclasses import dataclass, field
 from decimal import ROUND_HALF_EVEN, Decimal, InvalidOperation
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
-import pyarrow as pa
-import pyarrow.compute as pc
-import pyarrow.csv as pacsv
 
 from estimator.astro.timescale import NS, parse_iso
 from replay.formats.errors import RawLogError, read_bytes
 from replay.formats.times import gps_to_utc, iso_text
+
+if TYPE_CHECKING:  # pyarrow loads when a CSV is read (not for `replay estimate`)
+    import pyarrow as pa
 
 MAG_UNITS: dict[str, float] = {"nT": 1.0, "uT": 1e3, "µT": 1e3, "G": 1e5, "T": 1e9}
 TIME_FORMATS = ("iso", "unix", "epoch", "gps")
@@ -55,6 +56,9 @@ _DECIMAL_RE = r"^(?P<sign>[+-]?)(?P<int>\d+)(?:\.(?P<frac>\d{0,9}))?$"
 
 def _seconds_column_ns(col: pa.Array) -> np.ndarray | None:
     """Vectorized exact decimal-seconds → ns; None if some value needs the general parser."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
     if pc.any(pc.invert(pc.match_substring_regex(col, _DECIMAL_RE))).as_py():
         return None
     parts = pc.extract_regex(col, _DECIMAL_RE)
@@ -319,6 +323,10 @@ def _finish_times(ctx: _Ctx, ns: np.ndarray) -> np.ndarray:
 def _fast_parse(
     ctx: _Ctx, body: bytes, value_names: tuple[str, ...]
 ) -> tuple[np.ndarray, np.ndarray, int | None]:
+    import pyarrow as pa
+    import pyarrow.compute as pc
+    import pyarrow.csv as pacsv
+
     cols = {ctx.names[ctx.index[c]]: c for c in ("time", *value_names)}
     if len(cols) != 1 + len(value_names) or len(set(ctx.names)) != len(ctx.names):
         raise _FallbackError
@@ -380,6 +388,8 @@ _FRACTION = re.compile(r"T\d\d:\d\d:\d\d(?:\.(\d*))?")
 
 def _iso_digits(tcol: pa.Array) -> int:
     """Most sub-second digits among the ISO strings (one string per (length, '.' position))."""
+    import pyarrow.compute as pc
+
     lengths = _numpy(pc.utf8_length(tcol), np.int32)
     dots = _numpy(pc.find_substring(tcol, "."), np.int32)
     _, first = np.unique(lengths.astype(np.int64) * 1024 + dots + 1, return_index=True)
