@@ -127,3 +127,28 @@ def test_truth_without_optional_columns_overlays_what_it_has(tmp_path):
     }
     assert "/plots/attitude_error/truth" in entities
     assert "/plots/omega/truth" not in entities and "/plots/omega_dot/truth" not in entities
+
+
+def test_timeline_starts_at_the_first_grid_point(tmp_path):
+    """A truth and magnetometer samples that begin before the estimate grid do not start the
+    timeline before the spacecraft exists (the first frame shows it)."""
+    from estimator.astro.timescale import add_seconds
+    from replay.viz.scene import Truth
+
+    scene = example_scene(61, 60.0, n_mag=100)
+    t = add_seconds(scene.t[0], np.arange(-300.0, 3900.0, 30.0))
+    q = np.tile(scene.q[0], (len(t), 1))
+    scene.truth = Truth(t=t, q=q, omega=np.zeros((len(t), 3)), omega_dot=np.zeros((len(t), 3)))
+    scene.mag_t = np.concatenate([scene.t[:1] - np.timedelta64(90, "s"), scene.mag_t])
+    scene.mag_body = np.vstack([scene.mag_body[:1], scene.mag_body])
+    first = {}
+    for chunk in RrdReader(write_rrd(scene, tmp_path / "x.rrd")).stream():
+        if not chunk.is_static:
+            times = chunk.to_record_batch().column("timestamp").to_numpy()
+            first[str(chunk.entity_path)] = min(
+                first.get(str(chunk.entity_path), times[0]), times.min()
+            )
+    start = min(first.values())
+    assert start == scene.t[0]
+    assert first["/world/spacecraft"] == start and first["/body/sun"] == start
+    assert "/plots/omega/truth" in first and "/plots/field/samples" in first

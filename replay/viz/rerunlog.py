@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import uuid
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -409,9 +410,40 @@ def _log_truth(rec: rr.RecordingStream, scene: ReplayScene) -> None:
         )
 
 
+def clip_to_grid(scene: ReplayScene) -> ReplayScene:
+    """The scene with its overlays (truth, gyro and magnetometer samples) cut to the estimate
+    grid's span, so that the timeline starts at the first grid point: the spacecraft and its
+    vectors are there at the first frame."""
+    lo, hi = scene.t[0], scene.t[-1]
+
+    def inside(t: np.ndarray) -> np.ndarray:
+        return (t >= lo) & (t <= hi)
+
+    changes: dict[str, object] = {}
+    for t_name, x_name in (("gyro_t", "gyro"), ("mag_t", "mag_body")):
+        t = getattr(scene, t_name)
+        if t is not None:
+            k = inside(t)
+            changes |= {t_name: t[k], x_name: getattr(scene, x_name)[k]}
+    truth = scene.truth
+    if truth is not None:
+        k = inside(truth.t)
+        changes["truth"] = replace(
+            truth,
+            t=truth.t[k],
+            q=truth.q[k],
+            omega=None if truth.omega is None else truth.omega[k],
+            omega_dot=None if truth.omega_dot is None else truth.omega_dot[k],
+            microaccel={p: b[k] for p, b in truth.microaccel.items()},
+            microaccel_mean={p: b[k] for p, b in truth.microaccel_mean.items()},
+        )
+    return replace(scene, **changes)
+
+
 def log_scene(rec: rr.RecordingStream, scene: ReplayScene) -> None:
-    """Log the whole scene (3D world and plots) to ``rec``."""
+    """Log the whole scene (3D world and plots) to ``rec``, on the estimate grid's span."""
     scene.check()
+    scene = clip_to_grid(scene)
     _log_world(rec, scene)
     _log_body(rec, scene)
     _log_plots(rec, scene)
