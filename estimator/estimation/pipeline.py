@@ -646,7 +646,21 @@ def _summary(rec: Reconstruction, est: _Estimate, options: Options) -> dict[str,
         **_std_ranges(rec.smoothed),
         **est.summary,
     }
-    v = verdict.judge(rec, est.kalman_filtered, est.kalman_smoothed, est.lsq, est.noise, sigma)
+    notes = []
+    if options.method == "lsq" and est.model.kind not in (
+        ModelKind.UNCONTROLLED,
+        ModelKind.GYROSTAT,
+    ):
+        notes.append(
+            (
+                1,
+                f"least squares of the {est.model.kind} model with constant ε: the "
+                "control does not obey it and σ are too small (use the filter)",
+            )
+        )
+    v = verdict.judge(
+        rec, est.kalman_filtered, est.kalman_smoothed, est.lsq, est.noise, sigma, notes
+    )
     summary["verdict"] = v.verdict
     summary["verdict_reasons"] = list(v.reasons)
     summary.update(v.figures)

@@ -61,10 +61,13 @@ class Verdict:
     figures: dict[str, object] = field(default_factory=dict)
 
 
-def judge(rec, filtered=None, smoothed=None, lsq_res=None, noise=None, sigma=None) -> Verdict:
+def judge(
+    rec, filtered=None, smoothed=None, lsq_res=None, noise=None, sigma=None, notes=()
+) -> Verdict:
     """The verdict on a :class:`~estimator.estimation.pipeline.Reconstruction` (module
     docstring); ``filtered``/``smoothed`` the Kalman results (None for least squares),
-    ``lsq_res`` the least squares if one ran, ``sigma`` the residual σ (nT)."""
+    ``lsq_res`` the least squares if one ran, ``sigma`` the residual σ (nT); ``notes``
+    (level, text) the caller's own reasons (level 1 suspect, 2 unreliable)."""
     level = 0
     reasons: list[str] = []
     figures: dict[str, object] = {}
@@ -73,6 +76,9 @@ def judge(rec, filtered=None, smoothed=None, lsq_res=None, noise=None, sigma=Non
         nonlocal level
         level = max(level, severity)
         reasons.append(f"{LEVELS[severity]}: {text}")
+
+    for severity, text in notes:
+        flag(severity, text)
 
     nodes = rec.environment.nodes(seconds_since(rec.t, rec.environment.t0), "t")
     h_med = float(np.median(np.linalg.norm(rec.pseudo.h, axis=1)))
