@@ -38,5 +38,5 @@ for key in ("attitude_error_rms_deg", "omega_error_rms_rad_s", "within_3sigma_fr
     print(f"{key} = {score.figures[key]:.4g}")
 
 # %% the Rerun recording (open with `rerun out/quickstart/flight.rrd`)
-path = replay.write_rrd(est, out / "flight.rrd", truth=sample / "truth.csv")
+path = replay.write_rrd(est, out / "flight.rrd", truth=sample / "truth.csv", force=True)
 print(f"wrote {path}")

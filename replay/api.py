@@ -208,13 +208,20 @@ def compare(a: Estimate | PathLike, b: Estimate | PathLike, *, trim_s: float = 0
     )
 
 
-def write_rrd(est: Estimate | PathLike, path: PathLike, *, truth: PathLike | None = None) -> Path:
+def write_rrd(
+    est: Estimate | PathLike,
+    path: PathLike,
+    *,
+    truth: PathLike | None = None,
+    force: bool = False,
+) -> Path:
     """The Rerun recording of an estimate with its default layout (``replay rrd``); ``truth``
-    overlays a truth file (CSV or AEM)."""
+    overlays a truth file (CSV or AEM). An existing ``path`` is replaced only with ``force``
+    (written atomically: docs/reliability.md)."""
     from replay import scoring
     from replay.viz.rerunlog import write_rrd as write
     from replay.viz.scene import scene_from_flight
 
     e = _estimate(est)
     reference = None if truth is None else scoring.read_reference(_as_path(truth, "truth"))
-    return write(scene_from_flight(e.flight, truth=reference), _as_path(path, "path"))
+    return write(scene_from_flight(e.flight, truth=reference), _as_path(path, "path"), force)
