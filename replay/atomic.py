@@ -159,6 +159,11 @@ def check_output(
 
 
 def _umask() -> int:
+    """The process umask, read without changing it where Linux allows (threads may be
+    creating files meanwhile), else set and restored."""
+    with contextlib.suppress(OSError, ValueError, StopIteration):
+        with open("/proc/self/status") as f:
+            return int(next(line for line in f if line.startswith("Umask:")).split()[1], 8)
     mask = os.umask(0o022)
     os.umask(mask)
     return mask
