@@ -122,12 +122,6 @@ def _reason(exc: OSError) -> str:
     return exc.strerror.lower() if exc.strerror else str(exc)
 
 
-def os_error_message(exc: OSError, fallback: Path | str | None = None) -> str:
-    """``PATH: reason`` for an ``OSError`` (the path it names, else ``fallback``)."""
-    name = exc.filename if exc.filename is not None else fallback
-    return f"{name}: {_reason(exc)}" if name is not None else _reason(exc)
-
-
 def check_output(
     path: Path,
     *,
