@@ -111,7 +111,9 @@ def scan_runs(
     previous: int | None = None
     for lo in range(first, last + 1, window):
         hi = min(lo + window - 1, last)
-        flight = read_flight(path, topics=["/mag"], start=from_unix_ns(lo), end=from_unix_ns(hi))
+        flight = read_flight(
+            path, ["/mag"], start=from_unix_ns(lo), end=from_unix_ns(hi), attachments=False
+        )
         if flight.mag is None:
             raise McapFileError(f"{path}: no /mag topic (a file written by `replay convert`)")
         t = flight.mag.t.view("int64")

@@ -129,7 +129,7 @@ def stitch(
     order: list[str] = []
     states = []
     for i, row in enumerate(segments):
-        flight = read_flight(row["output"])
+        flight = read_flight(row["output"], attachments=False)
         keep = keeps[i]
         state = flight.tables[STATE_TOPIC]
         states.append(

@@ -122,7 +122,7 @@ def _reuse(task: SegmentTask, digest: str, options_digest: str) -> dict[str, Any
     if task.force or not output.is_file():
         return None
     try:
-        meta = read_flight(output, topics=[]).metadata
+        meta = read_flight(output, topics=[], attachments=False).metadata
     except ValueError:
         return None  # unreadable: redo it
     record = meta.get(BATCH_RECORD, {})
@@ -185,6 +185,7 @@ def run_segment(task: SegmentTask) -> dict[str, Any]:
             start=from_unix_ns(seg.start) - margin,
             end=from_unix_ns(seg.end) + margin,
             parse_spacecraft=spacecraft_from_toml,
+            attachments=False,  # the archive's original input files: not needed, maybe GBs
         )
         if flight.mag is None or flight.orbit is None or flight.spacecraft is None:
             raise ValueError(

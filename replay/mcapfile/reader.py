@@ -392,6 +392,7 @@ def read_flight(
     end: TimeBound = None,
     recover: bool = False,
     parse_spacecraft: Callable[[str, str], Spacecraft] | None = None,
+    attachments: bool = True,
 ) -> Flight:
     """Load a flight MCAP file into numpy arrays.
 
@@ -402,6 +403,8 @@ def read_flight(
     are kept, ``Flight.recovered`` holds their number and ``Flight.warnings`` says so.
     ``parse_spacecraft(text, source)`` turns the ``spacecraft.toml`` text kept in the metadata
     into ``Flight.spacecraft`` (``replay.formats.spacecraft_toml.spacecraft_from_toml``).
+    ``attachments=False`` leaves the attachments (the original input files) unread: a slice of
+    a long archive then costs only its chunks.
     """
     path = Path(path)
     start_ns, end_ns = _time_ns(start), _time_ns(end)
@@ -409,7 +412,8 @@ def read_flight(
         src = Source(path, recover=recover)
         ids = src.topic_ids(topics)
         raws = src.channel_messages(ids.values(), start_ns, end_ns)
-        flight = Flight(path=path, metadata=src.metadata(), attachments=src.attachments())
+        files = src.attachments() if attachments else []
+        flight = Flight(path=path, metadata=src.metadata(), attachments=files)
         check_attachments(flight, recover)
         total = 0
         for topic, cid in ids.items():
