@@ -105,6 +105,22 @@ def test_export_refuses_duplicate_attachment_names(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
+def test_export_refuses_two_topics_that_would_share_a_file(tmp_path):
+    """/x/y and /x_y would both be x_y.csv: refused before writing (was: the last one won)."""
+    import numpy as np
+
+    from replay.mcapfile.writer import FlightWriter
+
+    t = np.array(["2024-01-01T00:00:00", "2024-01-01T00:01:00"], dtype="datetime64[ns]")
+    with FlightWriter(tmp_path / "c.mcap") as w:
+        w.add_table("/x/y", t, {"v": np.array([1.0, 2.0])})
+        w.add_table("/x_y", t, {"v": np.array([3.0, 4.0])})
+    result = runner.invoke(app, ["export", str(tmp_path / "c.mcap"), "-o", str(tmp_path / "out")])
+    assert result.exit_code == 2, result.output
+    assert "'/x_y'" in result.output and "x_y" in result.output
+    assert not (tmp_path / "out").exists()
+
+
 def test_a_safe_crafted_export_writes_exactly_its_files(tmp_path):
     """The control case: safe names are exported byte for byte under inputs/."""
     data = b"time,bx\n2024-01-01T00:00:00Z,1\n"

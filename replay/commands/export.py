@@ -131,14 +131,25 @@ def export_tables(flight: Flight) -> dict[str, Exported]:
         if topic in _COVERED or topic in micro or topic == ORBIT.topic:
             continue
         stem = _ESTIMATE_FILES.get(topic) or topic.strip("/").replace("/", "_")
-        out[stem] = (table, {}, None, None)
+        out[_new_stem(flight, out, stem, topic)] = (table, {}, None, None)
     for topic, tr in flight.transforms.items():
         if topic in _COVERED:
             continue
         cols = dict(zip(("qw", "qx", "qy", "qz"), tr.q_wxyz.T, strict=True))
         cols.update(zip(("tx", "ty", "tz"), tr.translation.T, strict=True))
-        out[topic.strip("/").replace("/", "_")] = (Table(tr.t, cols), {}, None, None)
+        stem = _new_stem(flight, out, topic.strip("/").replace("/", "_"), topic)
+        out[stem] = (Table(tr.t, cols), {}, None, None)
     return out
+
+
+def _new_stem(flight: Flight, out: dict[str, Exported], stem: str, topic: str) -> str:
+    """``stem`` if no other file has it (``/a/b`` and ``/a_b`` would share ``a_b``)."""
+    if stem.casefold() in {s.casefold() for s in out}:
+        raise McapFileError(
+            f"{flight.path}: topic {topic!r} would be exported as {stem!r} like another "
+            "topic (refused: one would replace the other)"
+        )
+    return stem
 
 
 #: what each file holds (README.txt of the export)
