@@ -166,9 +166,17 @@ def test_every_option_an_error_names_is_accepted_by_that_command(orbital_estimat
             assert o in accepted(args[0]), (args, o, result.stderr)
 
 
-def test_paths_not_wrapped_without_a_terminal(tmp_path):
-    """Without a terminal (here: captured streams) a long path stays on one line."""
-    deep = tmp_path / ("a-rather-long-directory-name-" * 4) / ("flight-" * 12 + ".mcap")
-    result = runner.invoke(app, ["export", str(deep), "-o", str(tmp_path / "x")])
+def test_paths_not_wrapped_without_a_terminal(orbital_estimate, tmp_path):
+    """Without a terminal (here: captured streams) a long path stays on one line, in an error
+    and in a rich-printed result line."""
+    _, _, estimate = orbital_estimate
+    deep = tmp_path / ("a-rather-long-directory-name-" * 4)
+    deep.mkdir()
+    missing = deep / ("flight-" * 12 + ".mcap")
+    result = runner.invoke(app, ["export", str(missing), "-o", str(tmp_path / "x")])
     assert result.exit_code == 2
-    assert any(str(deep) in line for line in result.stderr.splitlines()), result.stderr
+    assert any(str(missing) in line for line in result.stderr.splitlines()), result.stderr
+    rrd = deep / ("recording-" * 10 + ".rrd")
+    result = runner.invoke(app, ["rrd", str(estimate), "-o", str(rrd)])
+    assert result.exit_code == 0, result.output
+    assert any(f"wrote {rrd}" in line for line in result.stdout.splitlines()), result.stdout
