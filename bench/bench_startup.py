@@ -7,13 +7,15 @@ run. Median of 5 runs each:
 * ``replay estimate`` on the 3 h solar-flywheel sample, numba cache warm (≤ 1.0 s)
 * the first ``replay estimate`` after an install: an empty ``NUMBA_CACHE_DIR`` (≤ 10 s)
 
-Run: ``.venv/bin/python -m bench.bench_startup [--runs N]`` (or ``make bench``).
+Wall and CPU (user + system) seconds of the process; CPU is what a loaded machine leaves
+meaningful. Run: ``.venv/bin/python -m bench.bench_startup [--runs N]`` (or ``make bench``).
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -43,9 +45,17 @@ def _base_commit() -> str:
     return f"{first}^"
 
 
-def _timed(code_dir: Path, args: list[str], env: dict[str, str] | None = None) -> float:
+def _cpu() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def _timed(
+    code_dir: Path, args: list[str], env: dict[str, str] | None = None
+) -> tuple[float, float]:
+    """(wall, CPU) seconds of one whole ``replay`` process."""
     environment = {**os.environ, "PYTHONPATH": str(code_dir), **(env or {})}
-    start = time.perf_counter()
+    cpu, start = _cpu(), time.perf_counter()
     subprocess.run(
         [sys.executable, "-m", "replay", *args],
         cwd=code_dir,
@@ -54,7 +64,7 @@ def _timed(code_dir: Path, args: list[str], env: dict[str, str] | None = None) -
         stderr=subprocess.DEVNULL,
         check=False,
     )
-    return time.perf_counter() - start
+    return time.perf_counter() - start, _cpu() - cpu
 
 
 def _convert(code_dir: Path, out: Path) -> Path:
@@ -69,8 +79,8 @@ def _convert(code_dir: Path, out: Path) -> Path:
     return flight
 
 
-def measure(code_dir: Path, work: Path, runs: int) -> dict[str, float]:
-    """Median whole-process seconds of each case for the code in ``code_dir``."""
+def measure(code_dir: Path, work: Path, runs: int) -> dict[str, tuple[float, float]]:
+    """Median whole-process (wall, CPU) seconds of each case for the code in ``code_dir``."""
     work.mkdir(parents=True, exist_ok=True)
     flight = _convert(code_dir, work)
     estimate = ["estimate", str(flight), "-o", str(work / "estimate.mcap"), "--force"]
@@ -85,7 +95,11 @@ def measure(code_dir: Path, work: Path, runs: int) -> dict[str, float]:
             code_dir, estimate, {"NUMBA_CACHE_DIR": tempfile.mkdtemp(dir=work)}
         ),
     }
-    return {name: statistics.median(case() for _ in range(runs)) for name, case in cases.items()}
+    out = {}
+    for name, case in cases.items():
+        wall, cpu = zip(*(case() for _ in range(runs)), strict=True)
+        out[name] = (statistics.median(wall), statistics.median(cpu))
+    return out
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -106,11 +120,19 @@ def main(argv: list[str] | None = None) -> None:
             subprocess.run(
                 ["git", "worktree", "remove", "--force", str(tree)], cwd=ROOT, check=False
             )
+    load = os.getloadavg()[0]
     print(f"replay start-up, whole process, median of {args.runs} (before = {base})")
-    print(f"{'case':<18} {'before s':>9} {'after s':>9} {'ratio':>7} {'target s':>9}  met")
+    print(f"load average {load:.1f} on {os.cpu_count()} CPUs (wall time suffers when it is high)")
+    print(
+        f"{'case':<18} {'before s':>9} {'after s':>9} {'ratio':>7} {'CPU before':>11} "
+        f"{'CPU after':>10} {'target s':>9}  met"
+    )
     for name, target in TARGETS_S.items():
-        b, a = before[name], after[name]
-        print(f"{name:<18} {b:9.2f} {a:9.2f} {b / a:6.1f}x {target:9.1f}  {a <= target}")
+        (b, bc), (a, ac) = before[name], after[name]
+        print(
+            f"{name:<18} {b:9.2f} {a:9.2f} {b / a:6.1f}x {bc:11.2f} {ac:10.2f} {target:9.1f}  "
+            f"{a <= target}"
+        )
 
 
 if __name__ == "__main__":
