@@ -12,11 +12,16 @@ from __future__ import annotations
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 import pyarrow as pa
 
 from replay.mcapfile.flight import Flight
+
+if TYPE_CHECKING:
+    from estimator.estimation.choices import Method, ModelChoice
+    from replay.scoring import Score
 
 PathLike = str | Path
 
@@ -43,9 +48,9 @@ class Estimate:
         units = column_units(name, ["time", *extra, *table.columns], self.model)
         fields = [pa.field("time", pa.timestamp("ns", tz="UTC"), metadata={"unit": "UTC"})]
         arrays = [pa.array(np.asarray(table.t, "datetime64[ns]"), pa.timestamp("ns", tz="UTC"))]
-        for key, values in extra.items():
+        for key, text in extra.items():
             fields.append(pa.field(key, pa.string(), metadata={"unit": units[key]}))
-            arrays.append(pa.array(values, pa.string()))
+            arrays.append(pa.array(text, pa.string()))
         for key, values in table.columns.items():
             fields.append(pa.field(key, pa.float64(), metadata={"unit": units[key]}))
             arrays.append(pa.array(np.asarray(values, float)))
@@ -162,10 +167,10 @@ def estimate(
 
     source = flight.path if isinstance(flight, Flight) else _as_path(flight, "flight")
     options = Options(
-        method=method,
-        model=model,
-        start=None if start is None else parse_iso(str(start)),
-        end=None if end is None else parse_iso(str(end)),
+        method=cast("Method", method),
+        model=cast("ModelChoice", model),
+        start=None if start is None else cast("np.datetime64", parse_iso(str(start))),
+        end=None if end is None else cast("np.datetime64", parse_iso(str(end))),
         step_s=step_s,
     )
     if output is not None:
@@ -181,7 +186,9 @@ def _estimate(value: Estimate | PathLike) -> Estimate:
     return value if isinstance(value, Estimate) else load_estimate(value)
 
 
-def score(est: Estimate | PathLike, truth: PathLike | None = None, *, trim_s: float = 600.0):
+def score(
+    est: Estimate | PathLike, truth: PathLike | None = None, *, trim_s: float = 600.0
+) -> Score:
     """Errors of an estimate against a truth file (CSV ``time,qw,qx,qy,qz[,wx,wy,wz]`` or
     CCSDS AEM; default: the estimate's /reference/attitude): a ``replay.scoring.Score`` with
     ``figures`` (units in the keys) and ``series`` (a ``pyarrow.Table``)."""
@@ -198,7 +205,7 @@ def score(est: Estimate | PathLike, truth: PathLike | None = None, *, trim_s: fl
     return scoring.score(series, reference, trim_s=trim_s)
 
 
-def compare(a: Estimate | PathLike, b: Estimate | PathLike, *, trim_s: float = 0.0):
+def compare(a: Estimate | PathLike, b: Estimate | PathLike, *, trim_s: float = 0.0) -> Score:
     """Attitude difference of ``b`` from ``a`` on ``a``'s grid over their common span."""
     from replay import scoring
 

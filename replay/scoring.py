@@ -121,7 +121,9 @@ def read_reference(path: str | Path) -> Truth:
     return read_truth(path)
 
 
-def _interpolate(ref_t, ref_q, ref_omega, t) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+def _interpolate(
+    ref_t: np.ndarray, ref_q: np.ndarray, ref_omega: np.ndarray | None, t: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """The reference at the times t it covers: (inside mask, q, ω)."""
     s_ref = seconds_since(ref_t, ref_t[0])
     s = seconds_since(t, ref_t[0])
@@ -165,7 +167,12 @@ def _series_table(t: np.ndarray, columns: list[tuple[str, np.ndarray, str]]) -> 
 
 
 def _difference(
-    a: AttitudeSeries, ref_t, ref_q, ref_omega, trim_s: float, what: str
+    a: AttitudeSeries,
+    ref_t: np.ndarray,
+    ref_q: np.ndarray,
+    ref_omega: np.ndarray | None,
+    trim_s: float,
+    what: str,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """(kept mask on a.t, δθ (rad), ω difference or None) over the span
     the reference covers, ``trim_s`` left out at each end of ``a``'s grid."""

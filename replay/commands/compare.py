@@ -36,7 +36,7 @@ def compare(
         except ValueError as exc:
             raise UserError(str(exc), option=name) from None
     try:
-        result = scoring.compare(*series, trim_s=trim)
+        result = scoring.compare(series[0], series[1], trim_s=trim)
     except ValueError as exc:
         raise UserError(str(exc), option="B", value=str(b)) from None
     if rrd is not None:

@@ -8,13 +8,17 @@ time series. The numerics are in :mod:`replay.scoring`.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
 from replay import console
 from replay.console import UserError
+
+if TYPE_CHECKING:
+    from rich.table import Table
 
 Trim = Annotated[
     float,
@@ -54,7 +58,7 @@ LABELS = {
 }
 
 
-def figures_table(title: str, figures: dict[str, object]):
+def figures_table(title: str, figures: Mapping[str, float | int | str]) -> Table:
     """The human table of a score or comparison (rich ``Table``)."""
     from rich.table import Table
 
@@ -68,8 +72,8 @@ def figures_table(title: str, figures: dict[str, object]):
             table.add_row(label, fmt.format(value))
         elif key.startswith("microaccel_") and key.endswith("_error_rms_m_s2"):
             point = key[len("microaccel_") : -len("_error_rms_m_s2")]
-            truth_rms = figures.get(f"microaccel_{point}_truth_rms_m_s2")
-            share = f" ({value / truth_rms:.1%} of {truth_rms:.2e})" if truth_rms else ""
+            truth_rms = float(figures.get(f"microaccel_{point}_truth_rms_m_s2", 0.0))
+            share = f" ({float(value) / truth_rms:.1%} of {truth_rms:.2e})" if truth_rms else ""
             table.add_row(
                 f"b at {point} vs the truth's 200 s mean, RMS", f"{value:.2e} m/s²{share}"
             )

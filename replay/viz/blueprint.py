@@ -115,7 +115,7 @@ def default_blueprint(scene: ReplayScene) -> rrb.Blueprint:
     deg = np.degrees
 
     omega: Series = _band(t, scene.omega, scene.sig_omega)
-    if scene.gyro is not None:
+    if scene.gyro is not None and scene.gyro_t is not None:
         omega.append((scene.gyro_t, scene.gyro))
     if truth is not None and truth.omega is not None:
         omega.append((truth.t, truth.omega))
@@ -134,12 +134,12 @@ def default_blueprint(scene: ReplayScene) -> rrb.Blueprint:
     if truth is not None and truth.omega_dot is not None:
         omega_dot.append((truth.t, truth.omega_dot))
     field: Series = [(t, scene.pseudo - scene.bias), (t, scene.model_field)]
-    if scene.mag_body is not None:
+    if scene.mag_body is not None and scene.mag_t is not None:
         field.append((scene.mag_t, scene.mag_body))
     three = [(t, scene.e)]
 
     gyrostat = []
-    if scene.gyrostat_q is not None:
+    if scene.gyrostat_q is not None and scene.sig_gyrostat_q is not None:
         q_band = _band(t, scene.gyrostat_q, scene.sig_gyrostat_q)
         gyrostat = [_plot(scene, axis_x, "plots/gyrostat_q", "q of model (2) (s⁻¹) ±1σ", q_band)]
     micro = []

@@ -12,6 +12,7 @@ import hashlib
 import uuid
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import rerun as rr
@@ -27,6 +28,9 @@ from estimator.astro.timescale import gmst, seconds_since
 from replay.atomic import atomic_file
 from replay.viz.blueprint import default_blueprint
 from replay.viz.scene import ReplayScene, truth_on_grid
+
+if TYPE_CHECKING:
+    import pyarrow as pa
 
 TIMELINE = "timestamp"
 APPLICATION_ID = "flight-replay"
@@ -72,6 +76,7 @@ def _scalars(
     values = np.asarray(values, dtype=float)
     if values.ndim == 1:
         values = values[:, None]
+    style: rr.SeriesPoints | rr.SeriesLines
     if points:
         style = rr.SeriesPoints(names=names, colors=colors, markers="circle", marker_sizes=1.5)
     else:
@@ -284,7 +289,7 @@ def _log_plots(rec: rr.RecordingStream, scene: ReplayScene) -> None:
 
     _scalars(rec, "plots/omega/estimate", t, scene.omega, [f"ω{i}" for i in AXES], RGB)
     _band(rec, "plots/omega", t, scene.omega, scene.sig_omega, "ω")
-    if scene.gyro is not None:
+    if scene.gyro is not None and scene.gyro_t is not None:
         _scalars(
             rec,
             "plots/omega/gyro",
@@ -300,7 +305,7 @@ def _log_plots(rec: rr.RecordingStream, scene: ReplayScene) -> None:
         rec, "plots/field/measured", t, measured, [f"h{i} − Δ{i}" for i in AXES], RGB, points=True
     )
     _scalars(rec, "plots/field/model", t, scene.model_field, [f"ĥ{i}" for i in AXES], DARK)
-    if scene.mag_body is not None:
+    if scene.mag_body is not None and scene.mag_t is not None:
         bias = np.stack(
             [np.interp(seconds_since(scene.mag_t, t[0]), s, scene.bias[:, j]) for j in range(3)], -1
         )
@@ -328,7 +333,7 @@ def _log_plots(rec: rr.RecordingStream, scene: ReplayScene) -> None:
         rec, "plots/parameters/estimate", t, scene.k, [f"{k}{i}" for i in AXES], RGB, step=True
     )
     _band(rec, "plots/parameters", t, scene.k, scene.sig_k, k, step=True)
-    if scene.gyrostat_q is not None:
+    if scene.gyrostat_q is not None and scene.sig_gyrostat_q is not None:
         q = scene.gyrostat_q
         _scalars(rec, "plots/gyrostat_q/estimate", t, q, [f"q{i}" for i in AXES], RGB, step=True)
         _band(rec, "plots/gyrostat_q", t, q, scene.sig_gyrostat_q, "q", step=True)
@@ -419,7 +424,7 @@ def clip_to_grid(scene: ReplayScene) -> ReplayScene:
     def inside(t: np.ndarray) -> np.ndarray:
         return (t >= lo) & (t <= hi)
 
-    changes: dict[str, object] = {}
+    changes: dict[str, Any] = {}
     for t_name, x_name in (("gyro_t", "gyro"), ("mag_t", "mag_body")):
         t = getattr(scene, t_name)
         if t is not None:
@@ -483,7 +488,7 @@ def write_rrd(scene: ReplayScene, path: str | Path, force: bool = False) -> Path
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     rec = new_recording(scene)
-    stream = rec.binary_stream()  # Rerun's own file sink hangs when a write fails (disk full)
+    stream = rec.binary_stream()  # type: ignore[misc]  # Rerun's own file sink hangs when a write fails (disk full)
     # active: a viewer opening the file (or the --web server streaming it) shows this layout,
     # not its own heuristic one
     rec.send_blueprint(default_blueprint(scene), make_active=True, make_default=True)
@@ -496,7 +501,7 @@ def write_rrd(scene: ReplayScene, path: str | Path, force: bool = False) -> Path
     return path
 
 
-def write_series_rrd(table, path: str | Path, title: str) -> Path:
+def write_series_rrd(table: pa.Table, path: str | Path, title: str) -> Path:
     """Write the difference series of ``replay score``/``replay compare`` (a ``pyarrow.Table``
     with a ``time`` column, units in the field metadata) to an .rrd under the entity ``title``,
     one plot per quantity: columns ``name1..3`` share a plot, any other column has its own."""
@@ -526,7 +531,7 @@ def write_series_rrd(table, path: str | Path, title: str) -> Path:
                 plot_legend=rrb.PlotLegend(corner=rrb.Corner2D.RightTop, visible=len(members) > 1),
             )
         )
-    stream = rec.binary_stream()
+    stream = rec.binary_stream()  # type: ignore[misc]  # (Rerun's stub types it as static)
     blueprint = rrb.Blueprint(rrb.Vertical(*views), collapse_panels=True)
     rec.send_blueprint(blueprint, make_active=True, make_default=True)
     rec.flush()
