@@ -152,3 +152,19 @@ def test_timeline_starts_at_the_first_grid_point(tmp_path):
     assert start == scene.t[0]
     assert first["/world/spacecraft"] == start and first["/body/sun"] == start
     assert "/plots/omega/truth" in first and "/plots/field/samples" in first
+
+
+def test_layout_is_the_active_blueprint(tmp_path):
+    """Rerun's own `rerun rrd print`: the blueprint is made active (a viewer opening the file,
+    or `rerun --serve-web` streaming it, otherwise shows its heuristic grid instead)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    path = write_rrd(example_scene(31, 60.0), tmp_path / "x.rrd")
+    rerun = Path(sys.executable).with_name("rerun")
+    printed = subprocess.run(
+        [str(rerun), "rrd", "print", str(path)], capture_output=True, text=True, check=True
+    ).stdout
+    commands = [ln for ln in printed.splitlines() if "BlueprintActivationCommand" in ln]
+    assert len(commands) == 1 and "make_active: true" in commands[0], commands
