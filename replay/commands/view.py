@@ -269,7 +269,7 @@ def view(
 ) -> None:
     """Open the replay in the Rerun viewer: native (needs a display), --web, or --connect.
 
-    MCAP may also be a .rrd file (``replay rrd`` output), opened as it is."""
+    MCAP may also be a .rrd file (`replay rrd` output), opened as it is."""
     if web and connect:
         raise UserError("use either --web or --connect, not both", option="--connect")
     if not (web or connect or _has_display()):
