@@ -71,3 +71,22 @@ def test_microtesla_read_as_nanotesla_is_unreliable(flight):
     rec = reconstruct(spacecraft, orbit, truth.mag_t, truth.mag / 1000.0, Options(end=end))
     assert rec.summary["verdict"] == "unreliable"
     assert any("µT read as nT" in r for r in rec.summary["verdict_reasons"])
+
+
+def test_mounting_error_of_an_uncontrolled_flight_is_fitted():
+    """A drawn uncontrolled flight whose magnetometer sits 2.5° off its nominal mounting: the
+    least squares fits μ (the truth's sensor-frame rotation vector, in body axes through the
+    nominal mounting) and the attitude is the body's, not the sensor's."""
+    drawn = draw_flight(1007, mode="uncontrolled", hours=2.0)
+    scenario = scenario_of(drawn)
+    _, _, orbit = orbit_file(scenario, drawn.hours * 3600.0)
+    truth = run(scenario, orbit, drawn.hours * 3600.0, drawn.seed)
+    spacecraft = scenario.spacecraft()
+    rec = reconstruct(spacecraft, orbit, truth.mag_t, truth.mag, Options(method="lsq"))
+    nominal = frames.quat_to_matrix(np.asarray(drawn.mounting_nominal))
+    mu_true = nominal @ np.asarray(drawn.mounting_error_rotvec)  # sensor → body axes
+    mu = np.radians(rec.summary["mounting_rotvec_deg"])
+    assert rec.summary["mounting_fitted"]
+    assert np.degrees(np.linalg.norm(mu - mu_true)) < 0.2 < drawn.mounting_error_deg
+    err_deg, _ = _errors(rec, truth)
+    assert float(np.sqrt(np.mean(err_deg**2))) < 0.3

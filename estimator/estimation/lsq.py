@@ -24,13 +24,19 @@ Gauss–Newton on windows of growing length and finally over the whole interval.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import NamedTuple
 
 import numpy as np
 
 from estimator.astro.constants import OMEGA_EARTH
-from estimator.astro.frames import angles_from_matrix, rotation_between, rotvec_to_matrix, skew
+from estimator.astro.frames import (
+    angles_from_matrix,
+    matrix_to_rotvec,
+    rotation_between,
+    rotvec_to_matrix,
+    skew,
+)
 from estimator.dynamics import models
 
 _EZ = np.array([0.0, 0.0, 1.0])
@@ -46,6 +52,9 @@ class LsqResult:
     ``cov_bias`` the joint covariance of (z, Δ); ``sigma`` (nT); ``phi`` = Φ(z*) (nT²).
     Along the grid: ``g`` (K,3,3), ``omega`` (K,3), ``model_field`` ĥ (K,3),
     ``residuals`` h − ĥ − Δ (K,3), ``jacobians`` ∂(δθ_n, ω_n, params)/∂z (K,D,D).
+    ``mounting``: the rotation vector μ (rad) of the magnetometer mounting error when it was
+    estimated (h_body = exp([μ]×) h), with ``mounting_cov`` (3, 3); ``cov``/``cov_bias`` are
+    then the marginals over μ, and ``model_field``/``residuals`` in the corrected frame.
     ``inflation`` ≥ 1: the variance factor 1 + 2 Σ_k w_k ρ_k (Bartlett weights, lags ≤ 20) of
     the residuals' autocorrelation ρ_k, since the pseudo-measurements (6) are smoothed and so
     correlated; K_z itself is the paper's σ² C⁻¹ (white errors), ``inflation``·K_z is honest.
@@ -70,6 +79,8 @@ class LsqResult:
     residuals: np.ndarray
     jacobians: np.ndarray
     inflation: float
+    mounting: np.ndarray | None = None
+    mounting_cov: np.ndarray | None = None
 
     @property
     def dim(self) -> int:
@@ -120,6 +131,14 @@ def _linearize(model, env, t_grid, h, g0, omega0, params) -> Linearization:
     return Linearization(g, omega, jac, hhat, np.asarray(h) - hhat, a)
 
 
+def _linearize_mounted(model, env, t_grid, h, g0, omega0, params, mu) -> Linearization:
+    """As :func:`_linearize` with the measurements turned by the mounting μ, h' = exp([μ]×) h;
+    the design gets ∂ĥ-equivalent columns [h']× for μ (left perturbation of exp([μ]×))."""
+    hb = np.asarray(h) @ rotvec_to_matrix(mu).T
+    lin = _linearize(model, env, t_grid, hb, g0, omega0, params)
+    return lin._replace(design=np.concatenate([lin.design, skew(hb)], axis=-1))
+
+
 def _phi(r: np.ndarray) -> float:
     return float(np.sum((r - r.mean(axis=0)) ** 2))
 
@@ -141,6 +160,7 @@ def gauss_newton(
     ftol: float = 1e-9,
     xtol: float = 1e-3,
     callback: Callable[[int, float], None] | None = None,
+    mounting: np.ndarray | None = None,
 ) -> LsqResult:
     """Minimise (7) from (g0, ω0, params) by Gauss–Newton with Levenberg–Marquardt damping.
 
@@ -148,15 +168,33 @@ def gauss_newton(
     Converged when the relative decrease of Φ is below ``ftol`` and every step component is
     below ``xtol`` standard deviations (or no damped step decreases Φ any more).
     ``fit_params=False`` keeps the parameters fixed (the early, short-window stages).
+    ``mounting`` (a start μ, rad): also fit the magnetometer mounting error, z + (μ) (with
+    ``fit_params``; method.md §10.3, beyond the paper).
     """
     t_grid = np.asarray(t_grid, dtype=float)
     h = np.asarray(h, dtype=float)
     g0, omega0, params = np.asarray(g0, float), np.asarray(omega0, float), np.asarray(params, float)
-    n_free = 6 + (params.size if fit_params else 0)
+    mu = None if mounting is None else np.asarray(mounting, dtype=float)
+    if mu is not None and not fit_params:
+        raise ValueError("the mounting is fitted only with the parameters (fit_params=True)")
+    n_dim = 6 + params.size
+    n_free = 6 + (params.size if fit_params else 0) + (0 if mu is None else 3)
     n_dof = max(3 * (len(t_grid) - 1) - n_free, 1)
     damping = 1e-3
     converged = False
-    state = _linearize(model, env, t_grid, h, g0, omega0, params)
+
+    def linearize(g0, omega0, params, mu):
+        if mu is None:
+            return _linearize(model, env, t_grid, h, g0, omega0, params)
+        return _linearize_mounted(model, env, t_grid, h, g0, omega0, params, mu)
+
+    def apply(g0, omega0, params, mu, dz):
+        z = _apply(g0, omega0, params, dz[:n_dim])
+        if mu is None:
+            return (*z, None)
+        return (*z, matrix_to_rotvec(rotvec_to_matrix(dz[n_dim:]) @ rotvec_to_matrix(mu)))
+
+    state = linearize(g0, omega0, params, mu)
     phi = _phi(state.residuals)
     iterations = 0
     for iterations in range(1, max_iter + 1):
@@ -170,8 +208,8 @@ def gauss_newton(
         while True:
             dz = np.zeros(a.shape[-1])
             dz[:n_free] = np.linalg.solve(ns + damping * np.eye(n_free), gs) / scale
-            trial_z = _apply(g0, omega0, params, dz)
-            trial = _linearize(model, env, t_grid, h, *trial_z)
+            trial_z = apply(g0, omega0, params, mu, dz)
+            trial = linearize(*trial_z)
             trial_phi = _phi(trial.residuals)
             if np.isfinite(trial_phi) and trial_phi <= phi:
                 damping = max(damping / 5.0, 1e-9)
@@ -183,14 +221,35 @@ def gauss_newton(
             converged = True
             break
         decrease = (phi - trial_phi) / max(phi, 1e-300)
-        (g0, omega0, params), state, phi = trial_z, trial, trial_phi
+        (g0, omega0, params, mu), state, phi = trial_z, trial, trial_phi
         std = np.sqrt(phi / n_dof * np.diag(np.linalg.inv(ns))) / scale
         if callback is not None:
             callback(iterations, phi)
         if decrease < ftol and np.max(np.abs(dz[:n_free]) / std) < xtol:
             converged = True
             break
-    return _result(t_grid, h, g0, omega0, params, state, phi, iterations, converged, n_free)
+    res = _result(t_grid, h, g0, omega0, params, state, phi, iterations, converged, n_free)
+    if mu is None:
+        return res
+    return _marginal_over_mounting(res, mu, n_dim)
+
+
+def _marginal_over_mounting(res: LsqResult, mu: np.ndarray, n_dim: int) -> LsqResult:
+    """The result of a fit with μ: (z, Δ) covariances without the μ rows (their marginal)."""
+    keep = np.r_[0:n_dim, n_dim + 3 : n_dim + 6]
+    cov_bias = res.cov_bias[np.ix_(keep, keep)]
+    m = slice(n_dim, n_dim + 3)
+    d_angles = _angle_jacobian(res.g0)
+    cov = cov_bias[:n_dim, :n_dim]
+    std = np.sqrt(np.maximum(np.diag(d_angles @ cov[:3, :3] @ d_angles.T), 0.0))
+    return replace(
+        res,
+        cov=cov,
+        cov_bias=cov_bias,
+        angles0_std=std,
+        mounting=mu,
+        mounting_cov=res.cov_bias[m, m],
+    )
 
 
 def _result(

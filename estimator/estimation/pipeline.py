@@ -68,6 +68,11 @@ from estimator.spacecraft import Spacecraft
 #: |q_i| of the dim-12 least squares exceeds this many standard deviations, else (3).
 GYROSTAT_SIGNIFICANCE = 3.0
 
+#: On uncontrolled flight the mounting error μ fitted with the least squares is applied when
+#: some |μ_i| exceeds this many standard deviations (as the gyrostat q), else μ = 0: a weakly
+#: determined μ (σ 0.02–0.07° on the foton samples) would only add its uncertainty.
+MOUNTING_SIGNIFICANCE = 3.0
+
 # Prior of the controlled models (method.md §7: "x̂0 the nominal state, the parameters and P0
 # close to typical uncontrolled values"; §10.6):
 #: σ of the attitude across the free axis: the control holds the nominal to a few degrees.
@@ -94,7 +99,9 @@ class Options:
     preset below) or ``paper`` (the preset itself): the paper's K_n, L_n for the model
     (σ1 = ``sigma_meas`` nT if given) with the ε variance × ``eps_factor`` (× ``free_axis_factor``
     more on the free axis); ``noise`` (explicit NoiseSettings) overrides both;
-    ``max_gap_s``: longest magnetometer gap accepted (see ``pseudo``)."""
+    ``max_gap_s``: longest magnetometer gap accepted (see ``pseudo``);
+    ``estimate_mounting``: on uncontrolled flight, fit the magnetometer mounting error μ with
+    the least squares and turn the pseudo-measurements by it before the filter."""
 
     method: Method = "ekf"
     model: ModelChoice = "auto"
@@ -107,6 +114,7 @@ class Options:
     eps_factor: float = EPS_FACTOR
     free_axis_factor: float = FREE_AXIS_FACTOR
     max_gap_s: float = 600.0
+    estimate_mounting: bool = True
 
 
 @dataclass
@@ -319,6 +327,8 @@ def reconstruct(
     env = build_environment(orbit, pm.t[0], t_grid[-1], options.step_s / 6.0, spacecraft)
     stage("initial state")
     init = _initial_state(spacecraft, env, pm, t_grid, options)
+    if init.lsq is not None and init.lsq.mounting is not None:
+        pm = replace(pm, h=pm.h @ rotvec_to_matrix(init.lsq.mounting).T)  # sensor → body
     stage(
         {"ekf": "filter (12) and smoother (13)", "ukf": "UKF + RTS"}.get(
             options.method, "least squares (7)"
@@ -382,6 +392,8 @@ def _initial_state(spacecraft, env, pm, t_grid, options: Options) -> _Init:
         )
         h_dot0 = pm.fit(pm.t[:1], derivative=1)[0]
         res = lsq.solve(fit_model, env, t_grid, pm.h, h_dot0=h_dot0)
+        if options.estimate_mounting and uncontrolled:
+            res = _mounting_fit(fit_model, env, t_grid, pm.h, res, summary)
         model = models.model_for(spacecraft, kind)
         if uncontrolled:
             z_q = gyrostat_significance(res)
@@ -681,6 +693,20 @@ def _uncontrolled_noise(spacecraft, env, res: lsq.LsqResult, step_s: float, sigm
     )
     missing = float(np.max(np.linalg.norm(full - reduced, axis=1)))
     return replace(base, q_omega=max(base.q_omega, (missing * step_s) ** 2))
+
+
+def _mounting_fit(model, env, t_grid, h, res: lsq.LsqResult, summary) -> lsq.LsqResult:
+    """The least squares with the magnetometer mounting error μ fitted too (method.md §10.3),
+    kept when some |μ_i| exceeds MOUNTING_SIGNIFICANCE of its σ (inflated), else ``res``."""
+    fit = lsq.gauss_newton(
+        model, env, t_grid, h, res.g0, res.omega0, res.params, mounting=np.zeros(3)
+    )
+    std = np.sqrt(fit.inflation * np.diag(fit.mounting_cov))
+    z = np.abs(fit.mounting) / std
+    summary["mounting_rotvec_deg"] = np.degrees(fit.mounting).tolist()
+    summary["mounting_std_deg"] = np.degrees(std).tolist()
+    summary["mounting_fitted"] = bool(np.max(z) > MOUNTING_SIGNIFICANCE)
+    return fit if summary["mounting_fitted"] else res
 
 
 def gyrostat_significance(res: lsq.LsqResult) -> np.ndarray:
