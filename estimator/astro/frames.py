@@ -13,7 +13,10 @@ Conventions
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
+import numpy.typing as npt
 
 from estimator.astro.constants import OMEGA_EARTH
 from estimator.astro.timescale import gmst
@@ -25,7 +28,7 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.linalg.norm(v, axis=-1, keepdims=True)
 
 
-def rotation_z(angle) -> np.ndarray:
+def rotation_z(angle: npt.ArrayLike) -> np.ndarray:
     """Frame rotation about Z: components in the old frame → components in the new frame."""
     c, s = np.cos(angle), np.sin(angle)
     m = np.zeros(np.shape(angle) + (3, 3))
@@ -37,7 +40,9 @@ def rotation_z(angle) -> np.ndarray:
     return m
 
 
-def teme_to_greenwich(t, r_teme, v_teme) -> tuple[np.ndarray, np.ndarray]:
+def teme_to_greenwich(
+    t: npt.ArrayLike, r_teme: np.ndarray, v_teme: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """TEME position/velocity to the Greenwich frame; velocity relative to the rotating Earth."""
     rot = rotation_z(gmst(t))
     r = np.einsum("...ij,...j->...i", rot, r_teme)
@@ -45,7 +50,9 @@ def teme_to_greenwich(t, r_teme, v_teme) -> tuple[np.ndarray, np.ndarray]:
     return r, v
 
 
-def greenwich_to_teme(t, r, v) -> tuple[np.ndarray, np.ndarray]:
+def greenwich_to_teme(
+    t: npt.ArrayLike, r: np.ndarray, v: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Inverse of :func:`teme_to_greenwich`."""
     rot = rotation_z(gmst(t))
     v_inertial = v + np.cross(OMEGA_EARTH * _EZ, r)
@@ -55,12 +62,12 @@ def greenwich_to_teme(t, r, v) -> tuple[np.ndarray, np.ndarray]:
     )
 
 
-def inertial_velocity(r, v) -> np.ndarray:
+def inertial_velocity(r: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Velocity relative to inertial space, in Greenwich components: v + ωe × r."""
     return v + np.cross(OMEGA_EARTH * _EZ, r)
 
 
-def orbital_frame(r, v) -> np.ndarray:
+def orbital_frame(r: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Rows X1, X2, X3 of OX1X2X3: X3 along r, X2 along r × v_inertial, X1 = X2 × X3.
 
     ``r``, ``v`` are Greenwich position and Earth-relative velocity (..., 3).
@@ -71,7 +78,7 @@ def orbital_frame(r, v) -> np.ndarray:
     return np.stack([x1, x2, x3], axis=-2)
 
 
-def quasi_inertial_frame(r, v) -> np.ndarray:
+def quasi_inertial_frame(r: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Rows Z1, Z2, Z3 of CZ1Z2Z3: Z2 = X2, Z3 to the ascending node, Z1 = Z2 × Z3."""
     z2 = _unit(np.cross(r, inertial_velocity(r, v)))
     z3 = _unit(np.cross(_EZ, z2))
@@ -79,7 +86,7 @@ def quasi_inertial_frame(r, v) -> np.ndarray:
     return np.stack([z1, z2, z3], axis=-2)
 
 
-def argument_of_latitude(r, v) -> np.ndarray:
+def argument_of_latitude(r: np.ndarray, v: np.ndarray) -> np.ndarray:
     """u, rad in [0, 2π): angle from the ascending node to r in the orbit plane."""
     z = quasi_inertial_frame(r, v)
     rhat = _unit(np.asarray(r, dtype=float))
@@ -89,7 +96,7 @@ def argument_of_latitude(r, v) -> np.ndarray:
     return np.mod(u, 2 * np.pi)
 
 
-def matrix_from_angles(gamma, delta, beta) -> np.ndarray:
+def matrix_from_angles(gamma: np.ndarray, delta: np.ndarray, beta: np.ndarray) -> np.ndarray:
     """The matrix a_ij(γ, δ, β) of method.md §3 (body → reference frame), shape (..., 3, 3).
 
     The same formulas give g from (γg, δg, βg) and b from (γ, δ', β).
@@ -110,7 +117,7 @@ def matrix_from_angles(gamma, delta, beta) -> np.ndarray:
     return m
 
 
-def angles_from_matrix(m) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def angles_from_matrix(m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(γ, δ, β) from a rotation matrix, inverse of :func:`matrix_from_angles`.
 
     β ∈ [−π/2, π/2]; γ, δ ∈ (−π, π]. Singular at β = ±π/2 (only γ ± δ is defined there).
@@ -122,7 +129,7 @@ def angles_from_matrix(m) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return gamma, delta, beta
 
 
-def nominal_matrix(nominal=("+X1", "+X3", "-X2")) -> np.ndarray:
+def nominal_matrix(nominal: Sequence[str] = ("+X1", "+X3", "-X2")) -> np.ndarray:
     """Body → orbital matrix a of a nominal orientation.
 
     ``nominal[j]`` names the orbital axis (``"+X1"``, ``"-X2"``, ...) along body axis Ox_{j+1};
@@ -139,7 +146,7 @@ def nominal_matrix(nominal=("+X1", "+X3", "-X2")) -> np.ndarray:
     return a
 
 
-def skew(v) -> np.ndarray:
+def skew(v: np.ndarray) -> np.ndarray:
     """Cross-product matrix [v]×, so that skew(v) @ w == v × w."""
     v = np.asarray(v, dtype=float)
     m = np.zeros(v.shape[:-1] + (3, 3))
@@ -149,7 +156,7 @@ def skew(v) -> np.ndarray:
     return m
 
 
-def rotvec_to_matrix(phi) -> np.ndarray:
+def rotvec_to_matrix(phi: np.ndarray) -> np.ndarray:
     """Rotation matrix exp([φ]×) of a rotation vector (Rodrigues), shape (..., 3, 3)."""
     phi = np.asarray(phi, dtype=float)
     angle = np.linalg.norm(phi, axis=-1)[..., None, None]
@@ -161,7 +168,7 @@ def rotvec_to_matrix(phi) -> np.ndarray:
     return np.eye(3) + a * k + b * (k @ k)
 
 
-def matrix_to_rotvec(m) -> np.ndarray:
+def matrix_to_rotvec(m: np.ndarray) -> np.ndarray:
     """Rotation vector of a rotation matrix (inverse of :func:`rotvec_to_matrix`).
 
     Uses the skew part directly (cheap, also for a single matrix); rotations within 0.01 rad
@@ -181,7 +188,7 @@ def matrix_to_rotvec(m) -> np.ndarray:
     return quat_to_rotvec(matrix_to_quat(m))
 
 
-def quat_to_rotvec(q) -> np.ndarray:
+def quat_to_rotvec(q: np.ndarray) -> np.ndarray:
     """Rotation vector (axis × angle, angle ∈ [0, π]) of a unit quaternion."""
     q = np.asarray(q, dtype=float)
     q = np.where(q[..., :1] < 0, -q, q)
@@ -191,7 +198,7 @@ def quat_to_rotvec(q) -> np.ndarray:
     return q[..., 1:] * scale[..., None]
 
 
-def quat_to_matrix(q) -> np.ndarray:
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
     """Rotation matrix of a unit quaternion [w, x, y, z] (body → Greenwich: the matrix g)."""
     q = np.asarray(q, dtype=float)
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
@@ -209,7 +216,7 @@ def quat_to_matrix(q) -> np.ndarray:
     return m
 
 
-def matrix_to_quat(m) -> np.ndarray:
+def matrix_to_quat(m: np.ndarray) -> np.ndarray:
     """Unit quaternion [w, x, y, z] (w ≥ 0) of a rotation matrix (Shepperd's method)."""
     m = np.asarray(m, dtype=float)
     tr = np.trace(m, axis1=-2, axis2=-1)
@@ -242,7 +249,7 @@ def matrix_to_quat(m) -> np.ndarray:
     return q / np.linalg.norm(q, axis=-1, keepdims=True)
 
 
-def quat_multiply(p, q) -> np.ndarray:
+def quat_multiply(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     """Hamilton product p ⊗ q (apply q first, then p)."""
     p, q = np.asarray(p, dtype=float), np.asarray(q, dtype=float)
     pw, px, py, pz = np.moveaxis(p, -1, 0)
@@ -258,13 +265,13 @@ def quat_multiply(p, q) -> np.ndarray:
     )
 
 
-def quat_conjugate(q) -> np.ndarray:
+def quat_conjugate(q: np.ndarray) -> np.ndarray:
     """Conjugate (inverse for a unit quaternion)."""
     q = np.asarray(q, dtype=float)
     return np.concatenate([q[..., :1], -q[..., 1:]], axis=-1)
 
 
-def rotvec_to_quat(phi) -> np.ndarray:
+def rotvec_to_quat(phi: np.ndarray) -> np.ndarray:
     """Unit quaternion of a rotation vector."""
     phi = np.asarray(phi, dtype=float)
     angle = np.linalg.norm(phi, axis=-1, keepdims=True)
@@ -273,7 +280,7 @@ def rotvec_to_quat(phi) -> np.ndarray:
     return np.concatenate([np.cos(half), phi * scale], axis=-1)
 
 
-def rotation_between(a, b) -> np.ndarray:
+def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """The smallest rotation matrix R with R @ a = b, for unit vectors a and b (3,)."""
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
     axis = np.cross(a, b)
@@ -286,7 +293,7 @@ def rotation_between(a, b) -> np.ndarray:
     return rotvec_to_matrix(axis / s * np.arctan2(s, c))
 
 
-def rotation_angle_between(m1, m2) -> np.ndarray:
+def rotation_angle_between(m1: np.ndarray, m2: np.ndarray) -> np.ndarray:
     """Angle (rad) of the rotation m1ᵀ m2: the attitude error between two attitude matrices."""
     r = np.einsum("...ji,...jk->...ik", m1, m2)
     c = (np.trace(r, axis1=-2, axis2=-1) - 1) / 2

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 
 from estimator.astro.constants import WGS84_A, WGS84_F
 
@@ -11,14 +12,14 @@ _B = WGS84_A * (1.0 - WGS84_F)
 _EP2 = _E2 / (1.0 - _E2)
 
 
-def _xyz(r_g) -> np.ndarray:
+def _xyz(r_g: npt.ArrayLike) -> np.ndarray:
     r = np.asarray(r_g, dtype=float)
     if r.shape[-1:] != (3,):
         raise ValueError(f"position: expected shape (..., 3), got {r.shape}")
     return r
 
 
-def geodetic(r_g) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def geodetic(r_g: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(latitude rad, longitude rad, height m) on the WGS-84 ellipsoid, r_g (..., 3) m.
 
     Bowring's iteration on the parametric latitude (three passes: < 0.1 mm from the ground to
@@ -38,7 +39,7 @@ def geodetic(r_g) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return lat, lon, height
 
 
-def geocentric(r_g) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def geocentric(r_g: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(radius m, colatitude rad in [0, π], longitude rad in (−π, π]) of r_g (..., 3) m."""
     r = _xyz(r_g)
     radius = np.linalg.norm(r, axis=-1)

@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 from pymsis import msis
 
 from estimator.astro.geodesy import geodetic
@@ -26,7 +27,7 @@ class AtmosphereIndices:
     ap: float = 12.0
 
 
-def density(t, r_g, indices: AtmosphereIndices) -> np.ndarray:
+def density(t: npt.ArrayLike, r_g: npt.ArrayLike, indices: AtmosphereIndices) -> np.ndarray:
     """Total mass density ρa (N,) kg/m³ at instants ``t`` (scalar or (N,) datetime64) and
     Greenwich positions ``r_g`` (N, 3) m; ``indices`` F10.7 (previous day), F81, daily Ap.
     """

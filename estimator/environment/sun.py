@@ -9,6 +9,7 @@ longitude, ecliptic latitude taken as 0, mean obliquity of date. Stated precisio
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 
 from estimator.astro.frames import rotation_z
 from estimator.astro.timescale import gmst, julian_date
@@ -16,7 +17,7 @@ from estimator.astro.timescale import gmst, julian_date
 _J2000_JD = 2451545.0
 
 
-def sun_direction_inertial(t) -> np.ndarray:
+def sun_direction_inertial(t: npt.ArrayLike) -> np.ndarray:
     """Unit vector Earth → Sun, (N,3), equatorial frame of date (mean equator and equinox).
 
     Also serves as the TEME direction (TEME differs from mean-of-date by < 0.005°).
@@ -35,7 +36,7 @@ def sun_direction_inertial(t) -> np.ndarray:
     )
 
 
-def sun_direction_greenwich(t) -> np.ndarray:
+def sun_direction_greenwich(t: npt.ArrayLike) -> np.ndarray:
     """Unit vector Earth → Sun, (N,3), Greenwich frame (equatorial of date rotated by GMST).
 
     Same convention as ``frames.teme_to_greenwich``: GMST (IAU-82) with UT1 = UTC, no nutation
