@@ -373,17 +373,21 @@ def test_read_truth_csv(tmp_path):
 
 
 def test_accuracy_against_a_known_offset(written):
-    from replay.viz.scene import accuracy
+    """replay.scoring (what `replay score` and `replay demo` print) on the scene's arrays."""
+    from replay.scoring import AttitudeSeries, score
 
     scene, _, _ = written
-    acc = accuracy(scene)
-    assert abs(acc["attitude_rms_deg"] - 0.2) < 1e-6
-    assert acc["attitude_within_3sigma"] == 1.0  # σ = 0.1° per axis
-    assert acc["omega_rms"] < 1e-15
-    assert acc["microaccel_truth_rms_P1"] == 0.0
+    series = AttitudeSeries(
+        scene.t, scene.q, scene.omega, scene.sig_theta, microaccel=scene.microaccel
+    )
+    acc = score(series, scene.truth, trim_s=600.0).figures
+    assert abs(acc["attitude_error_rms_deg"] - 0.2) < 1e-6
+    assert acc["within_3sigma_fraction"] == 1.0  # σ = 0.1° per axis
+    assert acc["omega_error_rms_rad_s"] < 1e-15
+    assert acc["microaccel_P1_truth_rms_m_s2"] == 0.0
     assert (
         abs(
-            acc["microaccel_rms_P1"]
+            acc["microaccel_P1_error_rms_m_s2"]
             - np.sqrt(np.mean(np.sum(scene.microaccel["P1"][10:-10] ** 2, 1)))
         )
         < 1e-12

@@ -6,19 +6,17 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-import numpy as np
 import typer
-from rich.table import Table
 
 from estimator.estimation.pipeline import Options
-from replay import console
+from replay import console, scoring
 from replay.commands.convert import run_convert
 from replay.commands.estimate import run_estimate
 from replay.commands.samples import DEFAULT_DIR
+from replay.commands.score import figures_table
 from replay.commands.view import load_scene
 from replay.console import UserError
 from replay.viz.rerunlog import write_rrd
-from replay.viz.scene import ReplayScene, accuracy
 from simulator.scenarios import SCENARIOS
 
 
@@ -37,25 +35,6 @@ def sample_inputs(sample: Path) -> dict[str, Path]:
     if (sample / "gyro.csv").is_file():
         files["gyro"] = sample / "gyro.csv"
     return files
-
-
-def _summary_table(scene: ReplayScene, figures: dict[str, float]) -> Table:
-    table = Table(title=f"{scene.name}: estimate vs truth.csv (first and last 10 min left out)")
-    table.add_column("quantity")
-    table.add_column("value", justify="right")
-    table.add_row("attitude error RMS", f"{figures['attitude_rms_deg']:.3f}°")
-    table.add_row("points with |δθ| ≤ 3σ", f"{100 * figures['attitude_within_3sigma']:.1f} %")
-    table.add_row("ω error RMS", f"{figures['omega_rms']:.2e} s⁻¹")
-    for point in scene.microaccel:
-        key = f"microaccel_rms_{point}"
-        if key in figures:
-            truth_rms = figures[f"microaccel_truth_rms_{point}"]
-            share = figures[key] / truth_rms if truth_rms > 0 else np.nan
-            table.add_row(
-                f"b at {point} vs 200 s mean, RMS",
-                f"{figures[key]:.2e} m/s² ({100 * share:.1f} % of {truth_rms:.2e})",
-            )
-    return table
 
 
 _SCENARIO = typer.Option(
@@ -104,6 +83,9 @@ def demo(scenario: str = _SCENARIO, out: Path = _OUT) -> None:
     scene = load_scene(estimate_mcap, truth=files["truth"])
     rrd_path = write_rrd(scene, out / "flight.rrd", force=True)
     if not console.quiet():
-        console.out().print(_summary_table(scene, accuracy(scene)))
+        # the figures of `replay score estimate.mcap --truth truth.csv` (docs/api.md)
+        result = scoring.score(scoring.read_estimate(estimate_mcap), scene.truth)
+        title = f"{scene.name}: estimate vs truth.csv (first and last 10 min left out)"
+        console.out().print(figures_table(title, result.figures))
     console.info(f"done in {time.perf_counter() - start:.1f} s; open the replay with:")
     console.result(f"rerun {rrd_path}")

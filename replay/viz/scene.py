@@ -521,33 +521,3 @@ def truth_on_grid(scene: ReplayScene) -> TruthOnGrid:
         microaccel_mean={p: at(b) for p, b in truth.microaccel_mean.items()},
         attitude_error=error,
     )
-
-
-def accuracy(scene: ReplayScene, margin_s: float = 600.0) -> dict[str, float]:
-    """Errors against the truth, leaving out ``margin_s`` at each end of the segment.
-
-    Attitude error RMS (deg), share of points with |δθ_i| ≤ 3σ_i on every axis, ω error RMS
-    (rad/s), and per point the RMS of b − b_true(200 s mean) and the truth's RMS (m/s²).
-    """
-    on_grid = truth_on_grid(scene)
-    s = seconds_since(scene.t, scene.t[0])
-    s_in = s[on_grid.inside]
-    keep = (s_in >= s[0] + margin_s) & (s_in <= s[-1] - margin_s)
-    if not keep.any():
-        raise ValueError("the truth does not cover the segment away from its ends")
-    error = on_grid.attitude_error[keep]
-    sigma = scene.sig_theta[on_grid.inside][keep]
-    out = {
-        "attitude_rms_deg": float(np.degrees(np.sqrt(np.mean(np.sum(error**2, axis=1))))),
-        "attitude_within_3sigma": float(np.mean(np.all(np.abs(error) <= 3 * sigma, axis=1))),
-    }
-    if on_grid.omega is not None:
-        omega_error = scene.omega[on_grid.inside][keep] - on_grid.omega[keep]
-        out["omega_rms"] = float(np.sqrt(np.mean(np.sum(omega_error**2, axis=1))))
-    for point, b in scene.microaccel.items():
-        if point in on_grid.microaccel_mean:
-            ref = on_grid.microaccel_mean[point][keep]
-            diff = b[on_grid.inside][keep] - ref
-            out[f"microaccel_rms_{point}"] = float(np.sqrt(np.mean(np.sum(diff**2, axis=1))))
-            out[f"microaccel_truth_rms_{point}"] = float(np.sqrt(np.mean(np.sum(ref**2, axis=1))))
-    return out
