@@ -292,6 +292,8 @@ def atomic_directory(
     if os.path.lexists(path) and not path.is_dir():
         raise OutputError(f"{path}: exists and is not a directory")
     existing = path.is_dir()
+    if existing:
+        _check_folders(path, names)
     if existing and not force:
         taken = [n for n in names if os.path.lexists(path / n)]
         if taken:
@@ -349,14 +351,21 @@ def _fsync_file(path: Path) -> None:
         os.close(fd)
 
 
+def _check_folders(path: Path, names: list[str]) -> None:
+    """The subfolders of ``names`` under an existing ``path`` are real directories or absent
+    (a symlink there would lead the files elsewhere)."""
+    for folder in sorted({str(p) for n in names for p in PurePosixPath(n).parents[:-1]}):
+        sub = path / folder
+        if sub.is_symlink() or (sub.exists() and not sub.is_dir()):
+            raise OutputError(f"{sub}: exists and is not a directory")
+
+
 def _move_files(temp: Path, path: Path, names: list[str], force: bool) -> None:
+    _check_folders(path, names)
     for n in names:
         target = path / n
         for folder in reversed(PurePosixPath(n).parents[:-1]):
-            sub = path / folder
-            if sub.is_symlink() or (sub.exists() and not sub.is_dir()):
-                raise OutputError(f"{sub}: exists and is not a directory")
-            sub.mkdir(exist_ok=True)
+            (path / folder).mkdir(exist_ok=True)
         if force:
             if target.is_dir() and not target.is_symlink():
                 raise OutputError(f"{target}: is a directory (expected a file name)")

@@ -241,6 +241,34 @@ def test_a_symlink_at_the_output_is_never_followed(flight, tmp_path, command):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out", "victim"]
 
 
+def test_symlinks_inside_an_existing_export_directory_are_not_followed(flight, tmp_path):
+    """export --force into a directory where mag.csv links to a file outside, or where inputs/
+    links to a directory outside: the file link is replaced by the file, the directory link
+    refused (nothing is written through either)."""
+    victim = tmp_path / "victim.csv"
+    victim.write_text("precious\n")
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "mag.csv").symlink_to(victim)
+    args = ["export", str(flight / "flight.mcap"), "-o", str(out)]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 2 and "mag.csv exists" in result.output, result.output
+    replay(*args, "--force")
+    assert victim.read_text() == "precious\n"
+    assert not (out / "mag.csv").is_symlink()
+    assert (out / "mag.csv").read_text().startswith("time,bx,by,bz\n")
+    out2 = tmp_path / "out2"
+    out2.mkdir()
+    (out2 / "inputs").symlink_to(outside)
+    result = runner.invoke(app, ["export", str(flight / "flight.mcap"), "-o", str(out2), "--force"])
+    assert result.exit_code == 2, result.output
+    assert "inputs: exists and is not a directory" in result.output
+    assert list(outside.iterdir()) == []
+    assert [p.name for p in out2.iterdir()] == ["inputs"]  # refused before any file moved in
+
+
 def test_symlinks_at_the_old_predictable_temporary_names_are_not_followed(flight, tmp_path):
     """The temporary names were .NAME.tmp (export, CSV) and .NAME.PID.tmp (MCAP, .rrd); links
     placed there must not receive a byte."""
