@@ -148,14 +148,18 @@ def test_short_segment_with_a_small_step_is_a_clear_error(flight, tmp_path):
     ("tle", "words"),
     [
         (GEO_TLE, ["35,", "km", "outside the low-Earth-orbit range"]),
-        (None, ["differs from the IGRF |B| along the orbit", "another time"]),  # a week off
+        ("week", ["differs from the IGRF |B| along the orbit", "another time"]),
+        ("other", ["differs from the IGRF |B| along the orbit", "another satellite"]),
     ],
 )
 def test_an_orbit_that_does_not_fit_the_data_is_refused(tmp_path, tle, words):
-    if tle is None:  # the same TLE, its epoch seven days earlier
-        lines = (SAMPLE / "orbit.tle").read_text().splitlines()
+    lines = (SAMPLE / "orbit.tle").read_text().splitlines()
+    if tle == "week":  # the same TLE, its epoch seven days earlier
         l1 = tle_line(lines[1][:20] + f"{float(lines[1][20:32]) - 7:012.8f}" + lines[1][32:68])
         tle = "\n".join([lines[0], l1, lines[2]]) + "\n"
+    elif tle == "other":  # another satellite at the same epoch: sun-synchronous, other plane
+        l2 = tle_line(lines[2][:8] + " 97.5000  20.0000" + lines[2][25:68])
+        tle = "\n".join(["OTHER", lines[1], l2]) + "\n"
     orbit = tmp_path / "orbit.tle"
     orbit.write_text(tle)
     flight, est = tmp_path / "f.mcap", tmp_path / "e.mcap"
