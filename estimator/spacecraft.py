@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 from enum import StrEnum
 
 import numpy as np
+import numpy.typing as npt
 
 from estimator.environment.atmosphere import AtmosphereIndices
 
@@ -66,7 +67,7 @@ class Spacecraft:
     mag_units: str = "nT"
 
 
-def inertia_ratios(inertia) -> tuple[float, float]:
+def inertia_ratios(inertia: npt.ArrayLike) -> tuple[float, float]:
     """(λ, μ) from principal moments [I1, I2, I3]."""
-    i1, i2, i3 = (float(x) for x in inertia)
+    i1, i2, i3 = (float(x) for x in np.asarray(inertia, dtype=float))
     return i1 / i3, (i2 - i3) / i1

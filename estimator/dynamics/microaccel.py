@@ -9,18 +9,19 @@ All vectors in body axes, SI units. ``b`` is what a proof mass fixed at the poin
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 
 from estimator.astro.constants import MU_EARTH
 from estimator.astro.timescale import unix_ns
 
 
-def radial_unit(r_body) -> np.ndarray:
+def radial_unit(r_body: np.ndarray) -> np.ndarray:
     """e = r/|r|: unit geocentric radius vector, (N,3) (diagnostic plotted in the paper)."""
     r = np.asarray(r_body, dtype=float)
     return r / np.linalg.norm(r, axis=-1, keepdims=True)
 
 
-def drag_term(v_body, rho, c: float) -> np.ndarray:
+def drag_term(v_body: np.ndarray, rho: npt.ArrayLike, c: float) -> np.ndarray:
     """b_a = c·ρ·|v|·v, the drag term of (1), (N,3) m/s².
 
     v_body (N,3) m/s relative to the rotating atmosphere (Greenwich-relative velocity),
@@ -31,7 +32,15 @@ def drag_term(v_body, rho, c: float) -> np.ndarray:
     return (c * rho * np.linalg.norm(v, axis=-1))[..., None] * v
 
 
-def microacceleration(d, omega, omega_dot, r_body, v_body, rho, c: float) -> np.ndarray:
+def microacceleration(
+    d: npt.ArrayLike,
+    omega: np.ndarray,
+    omega_dot: np.ndarray,
+    r_body: np.ndarray,
+    v_body: np.ndarray,
+    rho: npt.ArrayLike,
+    c: float,
+) -> np.ndarray:
     """Formula (1) at one point d (3,) → (N,3), or at P points d (P,3) → (N,P,3), m/s².
 
     omega, omega_dot (N,3): absolute angular velocity (rad/s) and its derivative (rad/s²);
@@ -61,7 +70,7 @@ def microacceleration(d, omega, omega_dot, r_body, v_body, rho, c: float) -> np.
     return rotation + gravity_gradient + drag
 
 
-def moving_mean(t, x, window_s: float = 200.0) -> np.ndarray:
+def moving_mean(t: npt.ArrayLike, x: np.ndarray, window_s: float = 200.0) -> np.ndarray:
     """Centred moving mean of x over a time window: the quasi-static value (method.md §1).
 
     t (N,) ``datetime64[ns]``, non-decreasing, uniform or irregular; x (N,) or (N,...).

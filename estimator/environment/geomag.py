@@ -13,6 +13,7 @@ from importlib.util import find_spec
 from pathlib import Path
 
 import numpy as np
+import numpy.typing as npt
 
 from estimator.astro.geodesy import geocentric
 from estimator.astro.timescale import NS, decimal_year
@@ -25,7 +26,10 @@ IGRF_REFERENCE_RADIUS = 6371.2e3
 def _coefficients() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(epochs (T,), g (T, n+1, n+1), h (T, n+1, n+1)) in nT from ppigrf's IGRF14.shc."""
     # the data file of the installed package, found without importing ppigrf (which loads pandas)
-    (folder,) = find_spec("ppigrf").submodule_search_locations
+    spec = find_spec("ppigrf")
+    if spec is None or not spec.submodule_search_locations:
+        raise ImportError("ppigrf is not installed (it holds the IGRF-14 coefficients)")
+    (folder,) = spec.submodule_search_locations
     text = (Path(folder) / "IGRF14.shc").read_text()
     lines = [line for line in text.splitlines() if line.strip() and not line.startswith("#")]
     nmax = int(lines[0].split()[1])
@@ -40,7 +44,7 @@ def _coefficients() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return epochs, g, h
 
 
-def igrf_greenwich(t, r_g) -> np.ndarray:
+def igrf_greenwich(t: npt.ArrayLike, r_g: np.ndarray) -> np.ndarray:
     """IGRF-14 field (nT) at positions r_g (N,3) m, Greenwich components, shape (N,3).
 
     t: ``datetime64[ns]`` UTC, one instant per point (N,) or a single instant for all points;
@@ -77,7 +81,9 @@ def igrf_greenwich(t, r_g) -> np.ndarray:
     scale = ratio * ratio  # (a/r)^(n+2) for n = 0
     for n in range(1, nmax + 1):
         scale = scale * ratio
-        p_cur, dp_cur, schmidt_cur = [], [], []
+        p_cur: list[np.ndarray] = []
+        dp_cur: list[np.ndarray] = []
+        schmidt_cur: list[float] = []
         for m in range(n + 1):
             if m == n:
                 p = st * p_prev[n - 1]

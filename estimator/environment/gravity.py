@@ -15,16 +15,24 @@ from importlib import resources
 
 import numba
 import numpy as np
+import numpy.typing as npt
 
 MAX_DEGREE = 16
+
+
+def _header_value(text: str, pattern: str) -> str:
+    m = re.search(pattern, text)
+    if m is None:
+        raise ValueError(f"data/egm2008_n16.txt: no header line matching {pattern!r}")
+    return m.group(1)
 
 
 @lru_cache(maxsize=1)
 def model() -> tuple[float, float, np.ndarray, np.ndarray]:
     """(GM m³/s², R m, C, S): fully normalized coefficients, arrays indexed [n, m]."""
     text = resources.files("estimator.environment").joinpath("data/egm2008_n16.txt").read_text()
-    gm = float(re.search(r"GM\s*=\s*([0-9.eE+-]+)", text).group(1))
-    radius = float(re.search(r"radius R\s*=\s*([0-9.eE+-]+)", text).group(1))
+    gm = float(_header_value(text, r"GM\s*=\s*([0-9.eE+-]+)"))
+    radius = float(_header_value(text, r"radius R\s*=\s*([0-9.eE+-]+)"))
     c = np.zeros((MAX_DEGREE + 1, MAX_DEGREE + 1))
     s = np.zeros_like(c)
     for line in text.splitlines():
@@ -128,14 +136,16 @@ def _potential_kernel(r, gm, radius, c, s, degree, order):
     return out
 
 
-def _points(r_g) -> tuple[np.ndarray, bool]:
+def _points(r_g: npt.ArrayLike) -> tuple[np.ndarray, bool]:
     r = np.asarray(r_g, dtype=float)
     if r.shape[-1:] != (3,) or r.ndim > 2:
         raise ValueError(f"position: expected shape (3,) or (N, 3), got {r.shape}")
     return np.ascontiguousarray(r.reshape(-1, 3)), r.ndim == 1
 
 
-def acceleration(r_g, degree: int = MAX_DEGREE, order: int | None = None) -> np.ndarray:
+def acceleration(
+    r_g: npt.ArrayLike, degree: int = MAX_DEGREE, order: int | None = None
+) -> np.ndarray:
     """Gravitational acceleration ∇U (m/s²) at Greenwich positions ``r_g`` (N, 3) m.
 
     Includes the central term; ``degree``/``order`` truncate the model (``order`` defaults to
@@ -150,7 +160,7 @@ def acceleration(r_g, degree: int = MAX_DEGREE, order: int | None = None) -> np.
     return a[0] if single else a
 
 
-def potential(r_g, degree: int = MAX_DEGREE, order: int | None = None) -> np.ndarray:
+def potential(r_g: npt.ArrayLike, degree: int = MAX_DEGREE, order: int | None = None) -> np.ndarray:
     """Geopotential U (m²/s², positive, U = GM/r for a point mass) at Greenwich positions."""
     r, single = _points(r_g)
     gm, radius, _, _ = model()
