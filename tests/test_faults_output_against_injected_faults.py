@@ -93,15 +93,16 @@ def run_driver(commands: list[list[str]], preexec=None, timeout: float = 120) ->
 
 
 def test_a_disk_that_fills_keeps_every_previous_output_and_leaves_no_temporary(flight, tmp_path):
-    """RLIMIT_FSIZE below each output's size: every command fails with exit 2 naming the
-    output and the OS reason; the previous outputs (written with --force runs in mind, and
-    the estimate written over its own input) are byte for byte intact; nothing else appears."""
+    """RLIMIT_FSIZE below each output's size: simulate, convert, estimate (over its own
+    input), export and rrd, all with --force over good outputs, exit 2 naming the output and
+    the OS reason; every previous output is byte for byte intact, nothing else appears."""
     d = work_copy(flight, tmp_path / "d")
     limit = 12_000  # bytes: each MCAP, the .rrd and the exported mag.csv are larger
     assert (
         min((d / n).stat().st_size for n in ("flight.mcap", "estimate.mcap", "flight.rrd")) > limit
     )
     assert (d / "export" / "mag.csv").stat().st_size > limit
+    assert (d / "sim" / "truth.csv").stat().st_size > limit
     before = snapshot(d)
 
     def small_disk() -> None:
@@ -109,6 +110,8 @@ def test_a_disk_that_fills_keeps_every_previous_output_and_leaves_no_temporary(f
         resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
 
     commands = [
+        ["simulate", "foton-uncontrolled", "--hours", "0.5", "--seed", "1", "--force"]
+        + ["-o", str(d / "sim")],
         [*convert_args(d, d / "flight.mcap"), "--force"],
         ["estimate", str(d / "estimate.mcap"), "-o", str(d / "estimate.mcap"), "--force"],
         ["export", str(d / "estimate.mcap"), "-o", str(d / "export"), "--force"],
