@@ -61,6 +61,9 @@ def test_smoother_beats_filter(uncontrolled_runs):
         assert np.all(smoothed.sigma[:-1, 0:3] <= filtered.sigma[:-1, 0:3] * (1 + 1e-9))
         # the smoother starts from the filter at the last node
         np.testing.assert_allclose(smoothed.g[-1], filtered.g[-1])
+        # and carries the forward pass's innovation statistics (NIS, rejections)
+        np.testing.assert_array_equal(smoothed.nis, filtered.nis)
+        np.testing.assert_array_equal(smoothed.rejected, filtered.rejected)
 
 
 def test_covariances_stay_symmetric_positive_definite(uncontrolled_runs):

@@ -90,11 +90,19 @@ def test_broadcast_over_points_matches_one_point_at_a_time():
         np.testing.assert_allclose(b[:, k, :], microacceleration(d[k], **args), rtol=1e-13)
 
 
-def test_bad_shapes_raise():
-    with pytest.raises(ValueError, match="omega"):
+def test_bad_shapes_raise_naming_the_argument():
+    with pytest.raises(ValueError, match="omega must"):
         microacceleration([0, 0, 1], np.zeros(3), ZERO, ZERO + 1, ZERO, [0.0], 0.0)
     with pytest.raises(ValueError, match="d must"):
         microacceleration([0, 1], ZERO, ZERO, ZERO + 1, ZERO, [0.0], 0.0)
+    with pytest.raises(ValueError, match=r"d must have shape \(3,\) or \(P,3\), got \(1, 1, 3\)"):
+        microacceleration(np.zeros((1, 1, 3)), ZERO, ZERO, ZERO + 1, ZERO, [0.0], 0.0)
+    args = [ZERO, ZERO, ZERO + 1, ZERO]
+    for i, name in enumerate(("omega", "omega_dot", "r_body", "v_body")):
+        bad = list(args)
+        bad[i] = np.zeros((len(ZERO), 2))
+        with pytest.raises(ValueError, match=rf"^{name} must have shape \(N,3\)"):
+            microacceleration([0, 0, 1], *bad, [0.0], 0.0)
 
 
 def test_moving_mean_uniform_by_hand():
@@ -112,6 +120,17 @@ def test_moving_mean_irregular_and_vector_by_hand():
     # window 4 s (±2 s): {0,1}, {0,1}, {5,6.5}, {5,6.5}, {20}
     expected = [[2.0, -0.5], [2.0, -0.5], [15.0, 3.0], [15.0, 3.0], [7.0, 7.0]]
     np.testing.assert_allclose(moving_mean(t, x, 4.0), expected, rtol=1e-14)
+
+
+def test_moving_mean_rejects_a_window_that_is_not_positive_and_mismatched_shapes():
+    t = add_seconds(T0, np.arange(3.0))
+    for window in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="window_s must be positive"):
+            moving_mean(t, np.zeros(3), window)
+    with pytest.raises(
+        ValueError, match=r"t must be \(N,\) and x \(N,...\); got t \(3,\), x \(2,\)"
+    ):
+        moving_mean(t, np.zeros(2), 1.0)
 
 
 def test_moving_mean_rejects_unsorted_time():
