@@ -4,7 +4,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 LOCK := requirements.lock
 
-.PHONY: demo test lint lock screenshot bench bench-robust bench-batch fuzz samples clean
+.PHONY: demo test lint lock screenshot bench bench-robust bench-batch fuzz mutation samples clean
 
 # exact versions from the lock file (runtime and test dependencies), then the package itself
 $(STAMP): $(LOCK) pyproject.toml
@@ -48,6 +48,11 @@ bench-robust: $(STAMP)
 	$(BIN)/python -m bench.robustness
 
 # the parser fuzzers with many examples (about ten minutes), examples per test printed
+mutation: $(STAMP)
+	rm -rf mutants
+	$(BIN)/mutmut run --max-children 2 || true
+	$(BIN)/mutmut results
+
 fuzz: $(STAMP)
 	HYPOTHESIS_PROFILE=fuzz $(BIN)/python -m pytest tests/test_fuzz_parsers.py -q -p no:cacheprovider --hypothesis-show-statistics
 
