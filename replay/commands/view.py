@@ -226,8 +226,9 @@ def _check_port_free(option: str, port: int) -> None:
 def _check_viewer(url: str) -> None:
     """--connect: a ``rerun+http://HOST:PORT/proxy`` URL with a viewer listening on it."""
     parts = urlsplit(url)
+    default = {"rerun+http": 80, "rerun+https": 443}.get(parts.scheme)  # rerun:// names its port
     try:
-        port = parts.port
+        port = parts.port or default
     except ValueError:
         port = None
     if parts.scheme not in ("rerun", "rerun+http", "rerun+https") or not parts.hostname or not port:
