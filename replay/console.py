@@ -33,8 +33,8 @@ class ExitCode(IntEnum):
     INTERNAL = 3  # a bug: an exception nobody expected
 
 
-class UserError(Exception):
-    """Bad input or usage, said in the user's words.
+class UserError(ValueError):
+    """Bad input or usage, said in the user's words (a ValueError for Python callers).
 
     ``option`` is the option or argument as the user knows it (``--start``, ``MCAP``) or a
     file path; ``value`` is what the user typed (shown as typed, never as a numpy repr).
