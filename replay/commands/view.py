@@ -128,7 +128,7 @@ def rrd(
     from replay.viz.rerunlog import write_rrd
 
     console.set_json(json_output)
-    check_output(output, force=force, inputs=[mcap])
+    check_output(output, force=force, inputs=[mcap, *([truth] if truth else [])])
     start = time.perf_counter()
     scene = load_scene(mcap, truth, filtered)
     write_rrd(scene, output, force=force)
