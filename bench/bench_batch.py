@@ -1,9 +1,12 @@
 """Benchmark: ``replay batch`` on a 7-day simulated flight with gaps (docs/batch.md).
 
-Archive: ``replay simulate random --seed 3 --mode orbital --hours 168 --gaps 6`` (a drawn
-orbital-mode flight, one magnetometer sample every ~12 s, six 15–90 min gaps and the drawn
-short outages), converted to one flight MCAP. It is cut into 3 h segments with 20 min overlap
-and estimated on a LocalCluster of 1, 2 (and all, when more than 2) worker processes.
+Archive: the foton-orbital scenario (simulator.scenarios; a magnetometer sample every 1–12 s,
+5 s mean) simulated for 168 h with seed 3 and magnetometer outages: six gaps of 15–90 min at
+drawn places, and a 45 min run between two of them (shorter than --min-length: skipped),
+converted to one flight MCAP. It is cut into 3 h segments with 20 min overlap and estimated on a
+LocalCluster of 1, 2 (and all, when more than 2) worker processes. (``replay simulate random
+--hours 168 --gaps 6`` draws flights the estimator does not always handle — the point here is
+the batch machinery on a flight it does.)
 
 Reported per worker count: wall time and speed-up against 1 worker (target ≥ 0.8 × workers),
 the per-segment scheduler overhead (the idle time between one task's end and the next one's
@@ -12,7 +15,7 @@ worker (imports, numba cache) against the others, and the peak resident memory p
 Accuracy (the 2-worker run) against the simulator's truth.csv: the stitched timeline's
 attitude error against the segments' own errors, and at every seam the jump, the σ of the
 difference and each side's error. Last, the cost of one 3 h segment of 1 Hz data (the same
-drawn flight at 1 s sampling, 24 h), the input of the year-scale arithmetic in docs/batch.md.
+scenario at 1 s sampling, 24 h), the input of the year-scale arithmetic in docs/batch.md.
 
 Run: ``make bench-batch`` or ``.venv/bin/python -m bench.bench_batch`` (a few minutes).
 """
@@ -34,23 +37,38 @@ from estimator.astro.timescale import format_iso, from_unix_ns
 from replay.batch.run import run_batch
 from replay.batch.tasks import EstimateSettings
 from replay.commands.convert import run_convert
-from replay.commands.simulate import random_files, write_directory
+from replay.commands.simulate import simulation_files, write_directory
 from replay.scoring import read_estimate, read_reference, score
-from simulator.population import draw_flight
+from simulator import scenarios
 
 WORK = Path(__file__).resolve().parent.parent / "out" / "bench_batch"
-SEED, HOURS, GAPS = 3, 168.0, 6
+SCENARIO, SEED, HOURS, GAPS = "foton-orbital", 3, 168.0, 6
 SEGMENT_S, OVERLAP_S = 3 * 3600.0, 1200.0
 SPEEDUP_TARGET = 0.8
 
 
-def _archive(name: str, hours: float, gaps: int, **overrides) -> tuple[Path, Path]:
-    """(flight MCAP, truth.csv) of the drawn flight, simulated once and kept under out/."""
+def _outages(hours: float, gaps: int) -> tuple[tuple[float, float], ...]:
+    """``gaps`` magnetometer gaps of 15–90 min spread over the flight, and a 45 min run after
+    the middle one (then another 20 min gap): (start s, length s) as the simulator takes them."""
+    if gaps == 0:
+        return ()
+    rng = np.random.default_rng(SEED)
+    slots = np.linspace(0.0, hours * 3600.0, gaps + 2)[1:-1]
+    out = [(float(a + rng.uniform(-3600, 3600)), float(rng.uniform(900, 5400))) for a in slots]
+    a, length = out[gaps // 2]
+    out.insert(gaps // 2 + 1, (a + length + 2700.0, 1200.0))
+    return tuple(out)
+
+
+def _archive(name: str, hours: float, gaps: int, **magnetometer) -> tuple[Path, Path]:
+    """(flight MCAP, truth.csv) of the scenario, simulated once and kept under out/."""
     sim, mcap = WORK / name, WORK / f"{name}.mcap"
     if not mcap.is_file():
-        flight = draw_flight(SEED, "orbital", hours, gaps, **overrides)
+        base = scenarios.get(SCENARIO)
+        mag = dataclasses.replace(base.magnetometer, outages=_outages(hours, gaps), **magnetometer)
+        scenario = dataclasses.replace(base, magnetometer=mag)
         t0 = time.perf_counter()
-        write_directory(sim, random_files(flight), force=True)
+        write_directory(sim, simulation_files(scenario, SEED, hours), force=True)
         run_convert(sim / "mag.csv", sim / "orbit.tle", sim / "spacecraft.toml", mcap, force=True)
         print(f"simulated and converted {name}: {time.perf_counter() - t0:.0f} s")
     return mcap, sim / "truth.csv"
@@ -87,6 +105,7 @@ def _timing(result, workers: int) -> dict[str, float]:
         "rest_s": float(np.median(rest)) if rest else float("nan"),
         "peak_mb": max(peak),
         "workers_seen": len(by_worker),
+        **{f"{k}_s": v for k, v in result.stages_s.items()},
     }
 
 
@@ -140,7 +159,7 @@ def _accuracy(out: Path, result, truth_csv: Path) -> None:
 
 def main() -> None:
     WORK.mkdir(parents=True, exist_ok=True)
-    mcap, truth = _archive("flight-7d", HOURS, GAPS)
+    mcap, truth = _archive("foton-7d", HOURS, GAPS)
     cores = os.cpu_count() or 1
     counts = sorted({1, 2, cores})
     print(f"{cores} cores, load average {os.getloadavg()[0]:.1f} at the start")
@@ -162,16 +181,22 @@ def main() -> None:
             f"{t['overhead_s']:9.2f} {t['peak_mb']:7.0f}"
         )
     print(f"skipped runs (shorter than 1 h between gaps): {timings[1]['skipped']}")
+    for n, t in timings.items():
+        print(
+            f"{n} worker(s): plan (scan /mag) {t['plan_s']:.1f} s, cluster start "
+            f"{t['cluster_s']:.1f} s, tasks {t['tasks_s']:.1f} s, stitch {t['stitch_s']:.1f} s"
+        )
     out, result = outputs[2 if 2 in outputs else counts[-1]]
     _accuracy(out, result, truth)
 
-    hz, _ = _archive("flight-1hz-24h", 24.0, 0, sampling_s=1.0)
+    hz, _ = _archive("foton-1hz-24h", 24.0, 0, gap_min=0.9, gap_mean=1.0, gap_max=1.1)
     _, result = _run(hz, 2, "1hz")
     t = _timing(result, 2)
     print(
         f"1 Hz, 24 h, 2 workers: {t['segments']} segments, wall {t['wall_s']:.1f} s, "
         f"task median {t['rest_s']:.2f} s (first {t['first_s']:.2f} s), "
-        f"overhead {t['overhead_s']:.2f} s/segment, peak {t['peak_mb']:.0f} MB per worker"
+        f"overhead {t['overhead_s']:.2f} s/segment, peak {t['peak_mb']:.0f} MB per worker; "
+        f"plan {t['plan_s']:.1f} s, stitch {t['stitch_s']:.1f} s"
     )
     print(f"load average {os.getloadavg()[0]:.1f} at the end")
 

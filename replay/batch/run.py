@@ -40,6 +40,8 @@ class BatchResult:
     summary: dict[str, Any] = field(default_factory=dict)
     dashboard: str | None = None
     wall_s: float = 0.0
+    #: seconds spent planning (the /mag scan), starting the cluster, on the tasks, stitching
+    stages_s: dict[str, float] = field(default_factory=dict)
 
 
 def find_archives(spec: str) -> list[Path]:
@@ -154,6 +156,7 @@ def run_batch(
             f"{segment_s:g} s and {overlap_s:g} s"
         )
     segments = plan(archives, segment_s, overlap_s, settings, min_length_s)
+    stages = {"plan": time.perf_counter() - began}
     outdir.mkdir(parents=True, exist_ok=True)
     (outdir / SEGMENT_DIR).mkdir(exist_ok=True)
     todo = [s for s in segments if s.skip is None]
@@ -163,7 +166,10 @@ def run_batch(
     ]
     results: dict[int, dict[str, Any]] = {}
     skipped = len(segments) - len(todo)
+    mark = time.perf_counter()
     client, cluster = _client(scheduler, workers)
+    stages["cluster"] = time.perf_counter() - mark
+    mark = time.perf_counter()
     try:
         dashboard = client.dashboard_link
         if on_start is not None:
@@ -194,12 +200,16 @@ def run_batch(
         client.close()
         if cluster is not None:
             cluster.close()
+    stages["tasks"] = time.perf_counter() - mark
+    mark = time.perf_counter()
     rows = [_row(s, outdir, results.get(s.index)) for s in segments]
     _keep_run_times(rows, outdir / CATALOGUE)
     timeline, seam_rows, summary = _stitch(archives, outdir, rows, settings.step_s)
     catalogue.write_table(rows, catalogue.SEGMENT_COLUMNS, outdir / CATALOGUE)
     catalogue.write_table(seam_rows, catalogue.SEAM_COLUMNS, outdir / SEAMS)
-    return BatchResult(rows, seam_rows, timeline, summary, dashboard, time.perf_counter() - began)
+    stages["stitch"] = time.perf_counter() - mark
+    wall = time.perf_counter() - began
+    return BatchResult(rows, seam_rows, timeline, summary, dashboard, wall, stages)
 
 
 def _keep_run_times(rows: list[dict[str, Any]], previous: Path) -> None:
