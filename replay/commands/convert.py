@@ -27,7 +27,7 @@ from replay.formats.timeseries import (
     read_timeseries,
 )
 from replay.mcapfile.flight import AttachmentData, OrbitSamples, Vectors
-from replay.mcapfile.schema import REFERENCE
+from replay.mcapfile.schema import PROVENANCE_METADATA, REFERENCE, SPACECRAFT_METADATA
 from replay.mcapfile.writer import write_flight
 
 ORBIT_STEP_S = 10.0
@@ -218,7 +218,7 @@ def run_convert(
             mag=Vectors(mag_ts.t, mag_ts.values),
             gyro=None if gyro_ts is None else Vectors(gyro_ts.t, gyro_ts.values),
             orbit=samples,
-            metadata={"spacecraft": config.metadata(), "provenance": provenance},
+            metadata={SPACECRAFT_METADATA: config.metadata(), PROVENANCE_METADATA: provenance},
             attachments=attachments,
             force=force,
             tables=None if reference is None else {REFERENCE.topic: reference},

@@ -34,9 +34,12 @@ from replay.mcapfile.schema import (
     MODEL_FIELD,
     OMEGA_DOT,
     ORBIT,
+    PROVENANCE_METADATA,
     PSEUDO,
     RESIDUALS,
     SMOOTHED,
+    SPACECRAFT_METADATA,
+    SUMMARY_METADATA,
     TableSchema,
     k_unit,
     microaccel_point,
@@ -48,7 +51,7 @@ FORMATS = ("csv", "parquet", "aem")
 
 def _format(flight: Flight, role: str) -> tuple[int | None, str | None]:
     """(sub-second digits, value format spec) of the input file, from the provenance."""
-    prov = flight.metadata.get("provenance", {})
+    prov = flight.metadata.get(PROVENANCE_METADATA, {})
     digits = prov.get(f"{role}.time_digits", "")
     return (int(digits) if digits.isdigit() else None), prov.get(f"{role}.value_format") or None
 
@@ -264,7 +267,7 @@ def run_export(
     files = [f"{stem}.{fmt}" for stem in tables]
     files += [f"inputs/{name}" for name in inputs]
     files += ["metadata.json", "units.json", "README.txt"]
-    model = str(flight.metadata.get("estimate_summary", {}).get("model", "uncontrolled"))
+    model = str(flight.metadata.get(SUMMARY_METADATA, {}).get("model", "uncontrolled"))
     units: dict[str, dict[str, str]] = {}
     for stem, (table, extra, _, _) in tables.items():
         units[f"{stem}.{fmt}"] = column_units(stem, ["time", *extra, *table.columns], model)
@@ -341,7 +344,7 @@ def write_attitude_aem(flight: Flight, path: Path, force: bool = False) -> Path:
             f"{flight.path}: --format aem needs /estimate/smoothed (run `replay estimate` first)"
         )
     check_output(path, force=force)
-    name = flight.metadata.get("spacecraft", {}).get("name", "")
+    name = flight.metadata.get(SPACECRAFT_METADATA, {}).get("name", "")
     text = aem_text(
         smoothed.t,
         smoothed.array(["qw", "qx", "qy", "qz"]),

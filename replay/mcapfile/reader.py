@@ -304,7 +304,7 @@ def check_attachments(flight: Flight, recover: bool) -> None:
     attachment ``ROLE/NAME``, written by ``replay convert``): a mismatch raises
     :class:`McapFileError` naming the attachment; with ``recover`` it is left out of
     ``flight.attachments`` with a warning."""
-    provenance = flight.metadata.get("provenance", {})
+    provenance = flight.metadata.get(mcap_schema.PROVENANCE_METADATA, {})
     kept = []
     for a in flight.attachments:
         digest = provenance.get(f"{a.name.split('/', 1)[0]}.sha256") if "/" in a.name else None

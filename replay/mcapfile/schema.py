@@ -85,7 +85,7 @@ class TableSchema:
         g = self.group(key)
         missing = [c for c in g.columns if c not in table.columns]
         if missing:
-            raise ValueError(f"{self.topic} lacks the columns {' '.join(missing)}")
+            raise ValueError(f"{self.topic} ({self.description}) lacks {' '.join(missing)}")
         return table.array(g.columns)
 
 
@@ -191,16 +191,3 @@ def microaccel_point(topic: str) -> str | None:
 def k_unit(model: str) -> str:
     """Unit of the state's k: p of (2)/(3) (m/kg) or ε of the controlled/generic models."""
     return "m/kg" if model in ("uncontrolled", "gyrostat") else "s^-2"
-
-
-#: every fixed /estimate/* table
-ESTIMATE_TABLES = (
-    PSEUDO,
-    FILTERED,
-    SMOOTHED,
-    ANGLES,
-    MODEL_FIELD,
-    RESIDUALS,
-    OMEGA_DOT,
-    ENVIRONMENT,
-)
