@@ -171,12 +171,11 @@ def _existing_parent(path: Path) -> Path:
 
 
 class AtomicFile:
-    """The temporary of :func:`atomic_file`: ``file`` (open for writing) and its ``temp`` path,
-    for writers that take a path (they must write to that exact path, not replace it)."""
+    """The temporary of :func:`atomic_file`: ``file``, open for writing (binary, or text in
+    UTF-8 with ``newline=""``)."""
 
-    def __init__(self, file: IO, temp: Path) -> None:
+    def __init__(self, file: IO) -> None:
         self.file = file
-        self.temp = temp
 
 
 @contextlib.contextmanager
@@ -224,7 +223,7 @@ def atomic_file(
         with _removed_on_signal(remove):
             try:
                 with file:
-                    yield AtomicFile(file, temp)
+                    yield AtomicFile(file)
                     file.flush()
                     os.fsync(file.fileno())
                 _check(temp, path, identity, verify)
