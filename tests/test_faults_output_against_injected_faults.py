@@ -302,3 +302,31 @@ def test_an_output_published_by_another_run_during_the_write_is_not_replaced(
     assert "written by another run" in result.output
     assert out.read_bytes() == b"the other run's output"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["flight.mcap"]
+
+
+@pytest.mark.parametrize("kind", ["file", "directory"])
+def test_the_fallback_no_clobber_rename_refuses_an_existing_name(tmp_path, monkeypatch, kind):
+    """Without renameat2 (another kernel or OS): link + unlink for a file, mkdir + rename for
+    a directory; an existing name (also a dangling symlink) is refused and left as it was."""
+    from replay import atomic
+
+    monkeypatch.setattr(atomic, "_renameat2", None)
+    src = tmp_path / "src"
+    if kind == "file":
+        src.write_text("new")
+    else:
+        src.mkdir()
+        (src / "a.txt").write_text("new")
+    taken = tmp_path / "taken"
+    taken.write_text("old")
+    dangling = tmp_path / "dangling"
+    dangling.symlink_to(tmp_path / "nowhere")
+    for dst in (taken, dangling):
+        with pytest.raises(FileExistsError):
+            atomic.rename_noreplace(src, dst)
+    assert taken.read_text() == "old" and dangling.is_symlink()
+    assert not (tmp_path / "nowhere").exists()
+    atomic.rename_noreplace(src, tmp_path / "free")
+    assert not src.exists()
+    free = tmp_path / "free"
+    assert (free if kind == "file" else free / "a.txt").read_text() == "new"
