@@ -169,7 +169,7 @@ def gauss_newton(
     below ``xtol`` standard deviations (or no damped step decreases Φ any more).
     ``fit_params=False`` keeps the parameters fixed (the early, short-window stages).
     ``mounting`` (a start μ, rad): also fit the magnetometer mounting error, z + (μ) (with
-    ``fit_params``; method.md §10.3, beyond the paper).
+    ``fit_params``; docs/estimate.md, *The magnetometer mounting*; beyond the paper).
     """
     t_grid = np.asarray(t_grid, dtype=float)
     h = np.asarray(h, dtype=float)

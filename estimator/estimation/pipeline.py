@@ -696,7 +696,7 @@ def _uncontrolled_noise(spacecraft, env, res: lsq.LsqResult, step_s: float, sigm
 
 
 def _mounting_fit(model, env, t_grid, h, res: lsq.LsqResult, summary) -> lsq.LsqResult:
-    """The least squares with the magnetometer mounting error μ fitted too (method.md §10.3),
+    """The least squares with the magnetometer mounting error μ fitted too (docs/estimate.md),
     kept when some |μ_i| exceeds MOUNTING_SIGNIFICANCE of its σ (inflated), else ``res``."""
     fit = lsq.gauss_newton(
         model, env, t_grid, h, res.g0, res.omega0, res.params, mounting=np.zeros(3)

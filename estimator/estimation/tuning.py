@@ -37,12 +37,14 @@ from estimator.estimation.kalman import KalmanResult, NoiseSettings
 FACTOR_STEP = 1.0
 #: Largest number of forward-filter runs of one noise tuning (3 to 4 are typical).
 MAX_TUNING_RUNS = 6
-#: Range of the process-noise factor searched, in decades from the preset (log10 f). For the
-#: controlled models and generic the preset (the paper's ε variance × EPS_FACTOR) is the
+#: Range of the process-noise factor searched, in decades from the preset (log10 f). For (2),
+#: (3) down to 10⁻²: at 10⁻⁴ the samples gained (0.037° → 0.019°) but the drawn flights' σ
+#: stopped covering the field-model error (median NEES 14 against 6.9, uncontrolled seeds
+#: 1000–1011). For the controlled models and generic the preset (the paper's ε variance × EPS_FACTOR) is the
 #: floor: their model error is slow (the control law's inexactness, field-model error along
 #: the orbit), the likelihood below the preset is flat (Δℓ < 4 over four decades on the
 #: solar-flywheel sample) while the reported σ shrink and stop covering the error.
-FACTOR_RANGE = (-4.0, 5.0)
+FACTOR_RANGE = (-2.0, 5.0)
 CONTROLLED_FACTOR_RANGE = (0.0, 5.0)
 #: Candidate gains per axis, × the nominal ξ: steps of √2 over ξ/8…ξ (the range of the drawn
 #: flights' gains; a controller's gains are rarely known better than a factor of two).
