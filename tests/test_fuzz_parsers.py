@@ -38,11 +38,10 @@ from replay.mcapfile.reader import read_flight
 _COMMON = {
     "deadline": timedelta(seconds=5),
     "suppress_health_check": [HealthCheck.too_slow, HealthCheck.data_too_large],
-    "derandomize": False,
 }
-settings.register_profile("ci", max_examples=40, **_COMMON)
+settings.register_profile("ci", max_examples=40, derandomize=True, **_COMMON)  # the same each run
 settings.register_profile(
-    "fuzz", max_examples=int(os.environ.get("FUZZ_EXAMPLES", "3000")), **_COMMON
+    "fuzz", max_examples=int(os.environ.get("FUZZ_EXAMPLES", "4000")), **_COMMON
 )
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
