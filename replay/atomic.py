@@ -37,7 +37,9 @@ from typing import IO
 from replay.console import UserError
 
 #: signals during which a temporary output is removed before the process ends (exit 128 + n)
-CLEANUP_SIGNALS = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)
+CLEANUP_SIGNALS = tuple(
+    getattr(signal, name) for name in ("SIGTERM", "SIGINT", "SIGHUP") if hasattr(signal, name)
+)
 _RENAME_NOREPLACE = 1
 _AT_FDCWD = -100
 
@@ -207,7 +209,8 @@ def atomic_file(
         reason = _reason(exc)
         raise OutputError(f"{directory}: cannot create the output {path.name} ({reason})") from None
     temp = Path(name)
-    os.fchmod(fd, 0o666 & ~_umask())  # the mode a plain open() would give
+    if hasattr(os, "fchmod"):  # POSIX: the mode a plain open() would give
+        os.fchmod(fd, 0o666 & ~_umask())
     identity = os.fstat(fd)[stat.ST_INO], os.fstat(fd)[stat.ST_DEV]
 
     def remove() -> None:
