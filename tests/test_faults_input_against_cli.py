@@ -317,3 +317,14 @@ def test_stuck_and_clipped_samples_are_left_out_and_counted(orbital_estimate, tm
     q0 = read_flight(clean).transforms["/estimate/attitude"].q_wxyz
     angle = np.degrees(2 * np.arccos(np.clip(np.abs(np.sum(q * q0, axis=1)), 0, 1)))
     assert np.sqrt(np.mean(angle**2)) < 0.2, np.sqrt(np.mean(angle**2))
+
+
+def test_a_damaged_metadata_record_is_an_error_not_a_traceback(flight, tmp_path):
+    data = bytearray(flight.read_bytes())
+    k = data.index(b"[spacecraft]")  # first in the spacecraft metadata record's TOML text
+    data[k] = 0x80  # not UTF-8 (was: UnicodeDecodeError from the mcap library)
+    damaged = tmp_path / "damaged.mcap"
+    damaged.write_bytes(bytes(data))
+    for args in (["export", damaged, "-o", tmp_path / "out"], ["estimate", damaged, "-o", "e"]):
+        refused(invoke(*args), "damaged.mcap", "damaged MCAP file (UnicodeDecodeError")
+    assert not (tmp_path / "out").exists() and not Path("e").exists()
