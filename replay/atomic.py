@@ -101,15 +101,19 @@ def _fsync_directory(directory: Path) -> None:
 
 
 @contextlib.contextmanager
-def _removed_on_signal(cleanup: Callable[[], None]) -> Iterator[None]:
-    """Turn SIGTERM/SIGINT/SIGHUP into ``SystemExit(128 + n)`` after ``cleanup()`` (main
-    thread only; elsewhere signals keep their handlers and the ``finally`` of the caller runs)."""
+def _removed_on_signal(cleanup: Callable[[], None], output: Path) -> Iterator[None]:
+    """Turn SIGTERM/SIGINT/SIGHUP into ``SystemExit(128 + n)`` after ``cleanup()`` and a line
+    naming the output (the outermost one being written) on stderr. Main thread only;
+    elsewhere signals keep their handlers and the ``finally`` of the caller runs."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
+    _writing.append(output)
 
     def handler(signum: int, frame: object) -> None:
         cleanup()
+        name = signal.Signals(signum).name
+        sys.stderr.write(f"interrupted ({name}): {_writing[0]} not written\n")
         raise SystemExit(128 + signum)
 
     previous = {s: signal.signal(s, handler) for s in CLEANUP_SIGNALS}
@@ -118,6 +122,11 @@ def _removed_on_signal(cleanup: Callable[[], None]) -> Iterator[None]:
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
+        _writing.pop()
+
+
+#: the outputs being written by this process, outermost first (for the signal message)
+_writing: list[Path] = []
 
 
 def _reason(exc: OSError) -> str:
@@ -223,7 +232,7 @@ def atomic_file(
         else open(fd, "wb", closefd=True)
     )
     try:
-        with _removed_on_signal(remove):
+        with _removed_on_signal(remove, path):
             try:
                 with file:
                     yield AtomicFile(file)
@@ -313,7 +322,7 @@ def atomic_directory(
         shutil.rmtree(temp, ignore_errors=True)
 
     try:
-        with _removed_on_signal(remove):
+        with _removed_on_signal(remove, path):
             try:
                 yield temp
                 for n in names:

@@ -186,6 +186,8 @@ def test_a_signal_mid_write_removes_the_temporary(
         proc.kill()
     assert proc.returncode == 128 + signum, (stdout, stderr)
     assert "Traceback" not in stderr
+    output = d / ("flight.mcap" if command == "convert" else "export")
+    assert f"interrupted ({signal.Signals(signum).name}): {output} not written" in stderr
     assert snapshot(d) == before
 
 
