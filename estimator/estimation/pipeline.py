@@ -1,4 +1,4 @@
-"""The reconstruction pipeline (method.md §5–§7, §2, §10): magnetometer samples → motion → (1).
+"""The reconstruction pipeline (docs/method.md §5–§7, §2, §10): magnetometer samples → motion → (1).
 
 Pure functions, no I/O. :func:`reconstruct` runs named steps:
 
@@ -20,12 +20,12 @@ Pure functions, no I/O. :func:`reconstruct` runs named steps:
    (:mod:`estimator.estimation.ukf`); ``lsq`` — least squares only (uncontrolled: the paper's
    §3 form, model (2) with q, dim z = 12), the state along the grid with covariance J_n K J_nᵀ.
    The noise policy (``Options.noise_policy``): ``tuned`` (default) chooses K_n and L_n by the
-   innovation likelihood (:mod:`estimator.estimation.tuning`, method.md §10.8) and, for a
+   innovation likelihood (:mod:`estimator.estimation.tuning`, docs/method.md §10.8) and, for a
    controlled flight with ``model="auto"``, the model among (4)/(5), the PD variant with
-   gains fitted from the data, and generic by BIC (method.md §10.9); ``paper`` keeps the
+   gains fitted from the data, and generic by BIC (docs/method.md §10.9); ``paper`` keeps the
    paper's K_n, L_n (× the ε factor for the controlled models);
 5. ``_derived``: derived quantities on the grid with standard deviations from the covariances;
-6. ``_summary`` and the verdict (:mod:`estimator.estimation.verdict`, method.md §10.10).
+6. ``_summary`` and the verdict (:mod:`estimator.estimation.verdict`, docs/method.md §10.10).
 """
 
 from __future__ import annotations
@@ -73,7 +73,7 @@ GYROSTAT_SIGNIFICANCE = 3.0
 #: determined μ (σ 0.02–0.07° on the foton samples) would only add its uncertainty.
 MOUNTING_SIGNIFICANCE = 3.0
 
-# Prior of the controlled models (method.md §7: "x̂0 the nominal state, the parameters and P0
+# Prior of the controlled models (docs/method.md §7: "x̂0 the nominal state, the parameters and P0
 # close to typical uncontrolled values"; §10.6):
 #: σ of the attitude across the free axis: the control holds the nominal to a few degrees.
 PRIOR_TILT_SD = np.radians(3.0)
@@ -532,9 +532,9 @@ def _estimate(spacecraft, env, t_grid, h, init: _Init, options: Options) -> _Est
 
 
 def _choose_model(env, t_grid, h, prior: Prior, first: tuning.Tuned):
-    """Model choice by BIC (method.md §10.9) on a controlled flight: the flight's (4) or (5)
-    (already tuned: ``first``), the three-axis variant (orbital-pd, or (5) with its own gain on
-    the Sun axis) with the free axis' gain chosen by likelihood, and generic. Returns the
+    """Model choice by BIC (docs/method.md §10.9) on a controlled flight: the flight's (4) or (5)
+    (already tuned: ``first``), the three-axis variant (orbital-pd, or (5) with its own gain per
+    axis) with the per-axis gains chosen by likelihood, and generic. Returns the
     winner and the table of candidates (best first)."""
     base_model = first.model
     axis = int(np.argmax(np.abs(free_axis(base_model))))
