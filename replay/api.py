@@ -78,7 +78,7 @@ class Estimate:
 
     @property
     def angles(self) -> pa.Table:
-        """time, γ δ β δ′ (method.md §3) and the Greenwich angles, rad."""
+        """time, γ δ β δ′ (docs/method.md §3) and the Greenwich angles, rad."""
         return self.table("angles")
 
     @property

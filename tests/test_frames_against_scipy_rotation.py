@@ -77,7 +77,7 @@ def test_angles_round_trip():
 
 
 def test_foton_nominal_is_the_papers_angles():
-    """method.md §4: Ox1, Ox2, Ox3 along OX1, OX3, −OX2 means γ = 90°, δ = −90°, β = 0."""
+    """docs/method.md §3: Ox1, Ox2, Ox3 along OX1, OX3, −OX2 means γ = 90°, δ = −90°, β = 0."""
     a = frames.nominal_matrix()
     np.testing.assert_allclose(a, frames.matrix_from_angles(np.pi / 2, -np.pi / 2, 0.0), atol=1e-15)
     nadir = frames.nominal_matrix(["+X1", "-X2", "-X3"])

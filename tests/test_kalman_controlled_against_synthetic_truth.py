@@ -2,8 +2,8 @@
 
 Truth: the discrete model itself (``models.flow`` with random-walk ε and small kicks on ω and
 the attitude), 3 h at a 60 s grid, 200 nT noise on h. The prior is the nominal orientation
-turned by 30° about the axis the control leaves free (method.md §9), with a large variance on
-that axis only.
+turned by 30° about the axis the control leaves free (docs/method.md §10.6), with a large
+variance on that axis only.
 """
 
 import dataclasses

@@ -1,4 +1,4 @@
-"""Frames and attitude representations (method.md §3).
+"""Frames and attitude representations (docs/method.md §3).
 
 Conventions
 -----------
@@ -97,7 +97,7 @@ def argument_of_latitude(r: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 
 def matrix_from_angles(gamma: np.ndarray, delta: np.ndarray, beta: np.ndarray) -> np.ndarray:
-    """The matrix a_ij(γ, δ, β) of method.md §3 (body → reference frame), shape (..., 3, 3).
+    """The matrix a_ij(γ, δ, β) of docs/method.md §3 (body → reference frame), shape (..., 3, 3).
 
     The same formulas give g from (γg, δg, βg) and b from (γ, δ', β).
     """

@@ -1,4 +1,4 @@
-"""Quasi-static microacceleration, formula (1) of Glotov & Sazonov (2010), method.md §2.
+"""Quasi-static microacceleration, formula (1) of Glotov & Sazonov (2010), docs/method.md §2.
 
     b = d × ω̇ + (ω × d) × ω + (μe/|r|³)·[3(d·r) r/|r|² − d] + c·ρ·|v|·v
 
@@ -71,7 +71,7 @@ def microacceleration(
 
 
 def moving_mean(t: npt.ArrayLike, x: np.ndarray, window_s: float = 200.0) -> np.ndarray:
-    """Centred moving mean of x over a time window: the quasi-static value (method.md §1).
+    """Centred moving mean of x over a time window: the quasi-static value (docs/method.md §1).
 
     t (N,) ``datetime64[ns]``, non-decreasing, uniform or irregular; x (N,) or (N,...).
     At each t_i the mean is over all samples with |t_j − t_i| ≤ window_s/2. Within window_s/2

@@ -1,6 +1,6 @@
 """Rotational-motion models (2), (3), (4), (5) and the general ε model, with their step maps.
 
-Right-hand sides (method.md §4), all in body axes, SI units at the API:
+Right-hand sides (docs/method.md §4), all in body axes, SI units at the API:
 
 * Euler part, common to every model (x = gᵀ r, ν = 3μe/|r|⁵)::
 
@@ -16,7 +16,7 @@ Right-hand sides (method.md §4), all in body axes, SI units at the API:
   u = (0, 0, −1) this is exactly (4).
 * ``solar`` (5): −2ξω + ξ² (e2 × s) + ε, s = gᵀ (unit Earth→Sun).
 * ``generic``: + ε (ε in s⁻²; paper: 10⁻⁶ s⁻²).
-* ``orbital-pd`` (method.md §10.7, beyond the paper): the three-axis PD law
+* ``orbital-pd`` (docs/method.md §10.7, beyond the paper): the three-axis PD law
   −ξ_i² δθ_i − 2ξ_i(ω_i − ω0 u_i) + ε_i, δθ = log(a_nomᵀ a) the rotation vector from the nominal
   attitude to g (body frame): (4) with stiffness on the axis (4) leaves free too. Solar (5)
   already damps the rotation about s; with no target angle about s its three-axis form is (5).
@@ -52,7 +52,7 @@ from estimator.environment.grid import Environment
 
 
 class ModelKind(StrEnum):
-    """The rotational models (method.md §4, §10.7): the one definition of their names.
+    """The rotational models (docs/method.md §4, §10.7): the one definition of their names.
 
     A member compares equal to its string value (``--model`` of ``replay estimate``).
     """
@@ -604,7 +604,7 @@ def propagate(
 
 
 def _angle_basis(gamma: float, delta: float, beta: float) -> np.ndarray:
-    """S with δθ = S · d(γ, δ, β): g(γ,δ,β) = R2(δ+π/2) R3(β) R1(γ) (method.md §3)."""
+    """S with δθ = S · d(γ, δ, β): g(γ,δ,β) = R2(δ+π/2) R3(β) R1(γ) (docs/method.md §3)."""
     sg, cg = np.sin(gamma), np.cos(gamma)
     sb, cb = np.sin(beta), np.cos(beta)
     return np.array([[1.0, sb, 0.0], [0.0, cb * cg, sg], [0.0, -cb * sg, cg]])

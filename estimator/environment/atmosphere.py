@@ -1,4 +1,4 @@
-"""Air density along the orbit: NRLMSIS 2.1 (pymsis), indices always passed (method.md §4).
+"""Air density along the orbit: NRLMSIS 2.1 (pymsis), indices always passed (docs/method.md §4).
 
 The paper used the Russian standard GOST R 25645.166-2004, for which no package exists;
 NRLMSIS 2.1 with the same F10.7, F81 and Ap plays its role. pymsis is never allowed to

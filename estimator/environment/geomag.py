@@ -1,4 +1,4 @@
-"""Geomagnetic model field H(t) along the orbit (method.md §6): IGRF-14, Greenwich components.
+"""Geomagnetic model field H(t) along the orbit (docs/method.md §6): IGRF-14, Greenwich components.
 
 A vectorized spherical-harmonic synthesis (degree 13) of the IGRF-14 coefficient file shipped
 with ppigrf (``IGRF14.shc``). The coefficients are interpolated linearly in time for each

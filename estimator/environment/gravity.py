@@ -1,4 +1,4 @@
-"""Geopotential EGM2008 to degree and order 16 in the Greenwich frame (method.md §4).
+"""Geopotential EGM2008 to degree and order 16 in the Greenwich frame (docs/method.md §4).
 
 The fully normalized Stokes coefficients of ``data/egm2008_n16.txt`` (GM and R in its header)
 are de-normalized once (harmless up to degree 17) and summed with the recursions of

@@ -105,7 +105,7 @@ def build_environment(orbit, t0, duration_s: float, dt_s: float, spacecraft) -> 
 
     ``orbit`` is any orbit source with ``.state(t) -> (r, v)`` (Greenwich, m, m/s);
     ``duration_s`` is rounded to a whole number of steps. Density uses
-    ``spacecraft.atmosphere`` (method.md §9: the model and indices the user gives).
+    ``spacecraft.atmosphere`` (docs/method.md §10.1: the model and indices the user gives).
     """
     from estimator.environment import atmosphere, geomag, sun
 

@@ -1,4 +1,4 @@
-"""Orbit sources for the centre-of-mass motion (method.md §4).
+"""Orbit sources for the centre-of-mass motion (docs/method.md §4).
 
 Every source has ``.state(t) -> (r, v)``: Greenwich position (m) and velocity relative to the
 rotating Earth (m/s), what formula (1) and systems (2)–(5) need. A scalar instant gives (3,)

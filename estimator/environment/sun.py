@@ -1,4 +1,5 @@
-"""Direction Earth → Sun: the "simple analytic formulas" of method.md §7, used by model (5).
+"""Direction Earth → Sun: the paper's "simple analytic formulas" (docs/method.md §8, §10.1),
+used by model (5).
 
 Low-precision formula of the Astronomical Almanac (section C, "Sun"): apparent ecliptic
 longitude with the mean anomaly's equation of centre and the aberration folded into the mean

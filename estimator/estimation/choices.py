@@ -15,7 +15,8 @@ ModelChoice = Literal[
 METHODS = ("ekf", "lsq", "ukf")
 #: "auto" and the values of ``estimator.dynamics.models.ModelKind`` (tested equal).
 MODELS = ("auto", "uncontrolled", "gyrostat", "orbital", "solar", "generic", "orbital-pd")
-#: ``--noise``: K_n, L_n tuned by the innovation likelihood, or the paper's (method.md §8, §10.8).
+#: ``--noise``: K_n, L_n tuned by the innovation likelihood, or the paper's
+#: (docs/method.md §8, §10.8).
 NoisePolicy = Literal["tuned", "paper"]
 NOISE_POLICIES = ("tuned", "paper")
 
@@ -23,5 +24,5 @@ NOISE_POLICIES = ("tuned", "paper")
 #: one: σ_ε per 60 s step 10⁻⁹ → 10⁻⁷ s⁻², the control-acceleration variations the reduced
 #: models leave out (scan on the bundled samples in docs/estimate.md).
 EPS_FACTOR = 1e4
-#: Further factor on ε along the axis the control leaves free (method.md §9).
+#: Further factor on ε along the axis the control leaves free (docs/method.md §10.5).
 FREE_AXIS_FACTOR = 1.0

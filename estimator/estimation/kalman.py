@@ -166,7 +166,7 @@ class KalmanResult:
         return int(np.count_nonzero(self.rejected))
 
     def loglik(self, scale: float = 1.0) -> float:
-        """Innovation (prediction-error) log-likelihood of the forward pass (method.md §10.8),
+        """Innovation (prediction-error) log-likelihood of the forward pass (docs/method.md §10.8),
         ℓ = −½ Σ_n (ln det S_n + ν_nᵀS_n⁻¹ν_n + 3 ln 2π), with every S_n × ``scale`` (the
         filter's K_n, L_n and P0 all × scale leave ν_n unchanged and scale S_n)."""
         ok = np.isfinite(self.nis) & np.isfinite(self.logdet_s)

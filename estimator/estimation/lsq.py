@@ -1,4 +1,4 @@
-"""Least squares (7) of Glotov & Sazonov (2010), method.md §6.
+"""Least squares (7) of Glotov & Sazonov (2010), docs/method.md §6.
 
 The motion is a solution of the model's equations ((2) with the gyrostat, (3) without) fixed by
 z = (attitude at t0, ω(t0), parameters); the pseudo-measurements (6) h⁽ⁿ⁾ are fitted by

@@ -1,8 +1,8 @@
-"""Pseudo-measurements (6) of Glotov & Sazonov (2010), method.md §5.
+"""Pseudo-measurements (6) of Glotov & Sazonov (2010), docs/method.md §5.
 
 Each body-frame field component measured over [t0, t0 + T] is smoothed by a finite Fourier
-series in the base period T *plus* a quadratic trend (method.md §9: a plain series rings at the
-interval ends), and sampled on the uniform grid t_n = t0 + nT/N, n = 0..N:
+series in the base period T *plus* a quadratic trend (docs/method.md §10.2: a plain series rings
+at the interval ends), and sampled on the uniform grid t_n = t0 + nT/N, n = 0..N:
 
     f_i(t) = Σ_{j=0..d_i} a_ij P_j(x) + Σ_{k=1..K_i} [c_ik cos(2πkτ) + s_ik sin(2πkτ)],
     τ = (t − t0)/T,  x = 2τ − 1,  h_i⁽ⁿ⁾ = f_i(t_n)                                      (6)

@@ -1,6 +1,6 @@
-"""Noise self-tuning and control-gain estimation from the data (method.md §10.8, §10.9).
+"""Noise self-tuning and control-gain estimation from the data (docs/method.md §10.8, §10.9).
 
-Beyond the paper, which picks ξ, K_n, L_n by trial (method.md §8):
+Beyond the paper, which picks ξ, K_n, L_n by trial (docs/method.md §8):
 
 * **Noise.** K_n = σ1² I and L_n (per grid step) are those of the paper's preset for the model
   times two factors: a common ``scale`` c on K_n and L_n, and a ``factor`` f on the block of
@@ -17,7 +17,7 @@ Beyond the paper, which picks ξ, K_n, L_n by trial (method.md §8):
   prefer a filter that follows them. The tuning runs therefore use every k-th node
   (:func:`decimation`), and the full-grid filter gets K_n and L_n × k: the estimates of the
   tuned (f, c), the covariances of k-fold fewer independent errors.
-* **Gains.** The per-axis gains of the three-axis variant (method.md §10.7) are chosen the
+* **Gains.** The per-axis gains of the three-axis variant (docs/method.md §10.7) are chosen the
   same way, by coordinate ascent over the axes among a few multiples of the nominal ξ
   (:func:`best_gains`): the nominal ξ of spacecraft.toml is rarely the controller's.
 """

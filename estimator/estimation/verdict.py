@@ -1,4 +1,4 @@
-"""A verdict on an estimate from its own statistics, without a truth (method.md §10.10).
+"""A verdict on an estimate from its own statistics, without a truth (docs/method.md §10.10).
 
 ``good``, ``suspect`` or ``unreliable``, with one reason per test that is not passed. The
 tests and their thresholds (named constants below; "suspect" / "unreliable" levels):

@@ -169,7 +169,7 @@ FILE_DESCRIPTIONS = {
     "filtered": "the forward filter (12): attitude, angular velocity, parameters and 1-sigma",
     "pseudo": "pseudo-measurements h of (6), body frame",
     "model_field": "model field h_model of (7), body frame",
-    "angles": "angles gamma, delta, beta of method.md section 3 (delta_prime = delta + u), "
+    "angles": "angles gamma, delta, beta of docs/method.md section 3 (delta_prime = delta + u), "
     "and the Greenwich-frame angles *_g",
     "omega_dot": "angular acceleration of the model, body axes",
     "environment": "e = r/|r|, b_a = c rho |v| v, Sun direction s, body axes",

@@ -5,7 +5,7 @@ Written: ``CCSDS_AEM_VERS = 1.0``, one segment, ``ATTITUDE_TYPE = QUATERNION/RAT
 project's Greenwich frame, see below) to ``REF_FRAME_B = SC_BODY_1`` (the body axes
 x1 x2 x3), ``TIME_SYSTEM = UTC``, epochs with 9 decimals (ns). The quaternion is the project's
 [w, x, y, z] unchanged: CCSDS's A2B quaternion gives the attitude matrix A (frame A components
-→ frame B components), which is gᵀ, so its components are those of g (method.md §3). The
+→ frame B components), which is gᵀ, so its components are those of g (docs/method.md §3). The
 rates (deg/s, ``RATE_FRAME = REF_FRAME_B``) are the angular velocity of the body relative to
 frame A, in body axes: ω − gᵀ(0, 0, ωe), ω the absolute angular velocity of the estimate.
 

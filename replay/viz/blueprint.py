@@ -1,4 +1,4 @@
-"""The default Rerun layout, grouped like the paper's figures (method.md §8).
+"""The default Rerun layout, grouped like the paper's figures (docs/method.md §9).
 
 Left: the Earth view (inertial frame, km; the camera looks at the spacecraft at the first grid
 point from outside the orbit) beside the body-centred view (the spacecraft in its own axes with

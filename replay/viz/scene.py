@@ -64,7 +64,7 @@ class Truth:
     omega_dot: np.ndarray | None = None
     microaccel: dict[str, np.ndarray] = field(default_factory=dict)
     microaccel_mean: dict[str, np.ndarray] = field(default_factory=dict)
-    """The quasi-static value: 200 s moving mean of ``microaccel`` (method.md §1)."""
+    """The quasi-static value: 200 s moving mean of ``microaccel`` (docs/method.md §1)."""
 
 
 @dataclass
@@ -88,7 +88,7 @@ class ReplayScene:
     sig_k: np.ndarray
     sig_bias: np.ndarray
     angles: np.ndarray
-    """(N,4) γ, δ, δ′, β (rad) of method.md §3."""
+    """(N,4) γ, δ, δ′, β (rad) of docs/method.md §3."""
     pseudo: np.ndarray
     """h⁽ⁿ⁾ of (6), nT."""
     model_field: np.ndarray
