@@ -93,12 +93,14 @@ def _timing(result, workers: int) -> dict[str, float]:
         idle += [(b["started_at"] - a["finished_at"]) * 1e-9 for a, b in itertools.pairwise(rows)]
         peak.append(max(r["peak_rss_mb"] for r in rows))
     busy = sum(r["run_time_s"] for r in done)
+    cpu = [r["cpu_s"] for r in done]
     return {
         "segments": len(done),
         "failed": sum(r["status"] == "failed" for r in result.rows),
         "skipped": sum(r["status"] == "skipped" for r in result.rows),
         "wall_s": result.wall_s,
         "busy_s": busy,
+        "cpu_s": float(np.median(cpu)),
         "idle_ms": 1e3 * float(np.median(idle)) if idle else float("nan"),
         "overhead_s": (result.wall_s * workers - busy) / max(len(done), 1),
         "first_s": float(np.median(first)),
@@ -170,14 +172,14 @@ def main() -> None:
     base = timings[1]["wall_s"]
     print(
         f"{'workers':>7} {'segs':>4} {'fail':>4} {'wall s':>7} {'speed-up':>8} {'target':>6} "
-        f"{'Σ task s':>8} {'first s':>7} {'other s':>7} {'idle ms':>7} {'ovh s/seg':>9} "
-        f"{'peak MB':>7}"
+        f"{'Σ task s':>8} {'first s':>7} {'other s':>7} {'cpu s':>5} {'idle ms':>7} "
+        f"{'ovh s/seg':>9} {'peak MB':>7}"
     )
     for n, t in timings.items():
         print(
             f"{n:7d} {t['segments']:4d} {t['failed']:4d} {t['wall_s']:7.1f} "
             f"{base / t['wall_s']:8.2f} {SPEEDUP_TARGET * n:6.1f} {t['busy_s']:8.1f} "
-            f"{t['first_s']:7.2f} {t['rest_s']:7.2f} {t['idle_ms']:7.1f} "
+            f"{t['first_s']:7.2f} {t['rest_s']:7.2f} {t['cpu_s']:5.2f} {t['idle_ms']:7.1f} "
             f"{t['overhead_s']:9.2f} {t['peak_mb']:7.0f}"
         )
     print(f"skipped runs (shorter than 1 h between gaps): {timings[1]['skipped']}")
@@ -194,10 +196,13 @@ def main() -> None:
     t = _timing(result, 2)
     print(
         f"1 Hz, 24 h, 2 workers: {t['segments']} segments, wall {t['wall_s']:.1f} s, "
-        f"task median {t['rest_s']:.2f} s (first {t['first_s']:.2f} s), "
+        f"task median {t['rest_s']:.2f} s (first {t['first_s']:.2f} s, CPU {t['cpu_s']:.2f} s), "
         f"overhead {t['overhead_s']:.2f} s/segment, peak {t['peak_mb']:.0f} MB per worker; "
         f"plan {t['plan_s']:.1f} s, stitch {t['stitch_s']:.1f} s"
     )
+    from replay.batch.tasks import _peak_rss_mb
+
+    print(f"driver (this process) peak {_peak_rss_mb():.0f} MB")
     print(f"load average {os.getloadavg()[0]:.1f} at the end")
 
 

@@ -40,6 +40,7 @@ SEGMENT_COLUMNS: dict[str, pa.DataType] = {
     "seam_jump_deg": pa.float64(),
     "seam_sigma_deg": pa.float64(),
     "run_time_s": pa.float64(),
+    "cpu_s": pa.float64(),
     "started_at": _TIME,
     "finished_at": _TIME,
     "worker": pa.string(),

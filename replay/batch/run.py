@@ -230,12 +230,9 @@ def _keep_run_times(rows: list[dict[str, Any]], previous: Path) -> None:
 def _stitch(
     archives: list[Path], outdir: Path, rows: list[dict[str, Any]], step_s: float
 ) -> tuple[Path | None, list[dict[str, Any]], dict[str, Any]]:
-    """The timeline from the done segments (unreliable ones left out); marks the rows."""
-    used = [
-        r | {"output": str(outdir / r["output"])}
-        for r in rows
-        if r["status"] == "done" and r.get("verdict") != "unreliable"
-    ]
+    """The timeline from the done segments (an unreliable one only where no other segment has
+    the instant); marks the rows."""
+    used = [r | {"output": str(outdir / r["output"])} for r in rows if r["status"] == "done"]
     if not used:
         return None, [], {}
     path = outdir / TIMELINE

@@ -3,7 +3,8 @@
 All segments share the grid t_n (whole multiples of the step since 1970, see
 :mod:`replay.batch.segments`). Each instant is taken from the segment in which it lies farthest
 from an edge, min(t − t_first, t_last − t) largest (the smoother (13) is worst at the ends);
-ties go to the earlier segment. Where two neighbours meet on adjacent grid points there is a
+ties go to the earlier segment, and a segment whose verdict is ``unreliable`` gives an instant
+only when no other segment has it. Where two neighbours meet on adjacent grid points there is a
 *seam*: its attitude jump is the rotation angle between the two segments' smoothed attitudes
 at the first instant taken from the later one (both estimate it inside the overlap), beside the
 total attitude σ = |(σθ1, σθ2, σθ3)| of each there and the seam's σ = √(σ_before² + σ_after²),
@@ -39,18 +40,25 @@ _Q = ["qw", "qx", "qy", "qz"]
 _VERDICTS = ("good", "suspect", "unreliable")
 
 
-def choose(spans: list[tuple[int, int]], step_ns: int) -> tuple[np.ndarray, np.ndarray]:
-    """(grid times, index of the chosen span per time) for grids ``first..last`` of ``spans``."""
-    times, owner, score = [], [], []
+def choose(
+    spans: list[tuple[int, int]], step_ns: int, preferred: list[bool] | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """(grid times, index of the chosen span per time) for grids ``first..last`` of ``spans``;
+    a ``preferred`` span wins over the others wherever it has the instant."""
+    preferred = [True] * len(spans) if preferred is None else preferred
+    times, owner, score, rank = [], [], [], []
     for i, (first, last) in enumerate(spans):
         t = np.arange(first, last + 1, step_ns, dtype=np.int64)
         times.append(t)
         owner.append(np.full(t.size, i))
         score.append(np.minimum(t - first, last - t))
+        rank.append(np.full(t.size, 0 if preferred[i] else 1))
     if not times:
         return np.empty(0, np.int64), np.empty(0, np.int64)
     t, o, s = np.concatenate(times), np.concatenate(owner), np.concatenate(score)
-    order = np.lexsort((o, -s, t))  # by time, then the farthest from an edge, then the earlier
+    r = np.concatenate(rank)
+    # by time, then preferred first, then the farthest from an edge, then the earlier
+    order = np.lexsort((o, -s, r, t))
     t, o = t[order], o[order]
     first = np.r_[True, t[1:] != t[:-1]]
     return t[first], o[first]
@@ -119,7 +127,8 @@ def stitch(
     give at least one instant); ``progress`` is called with 1 after each segment is read."""
     step_ns = round(step_s * 1e9)
     segments = sorted(segments, key=lambda r: r["grid_start"])
-    t, owner = choose([(r["grid_start"], r["grid_end"]) for r in segments], step_ns)
+    spans = [(r["grid_start"], r["grid_end"]) for r in segments]
+    t, owner = choose(spans, step_ns, [r.get("verdict") != "unreliable" for r in segments])
     if t.size == 0:
         raise ValueError("no estimated segment to stitch")
     keeps = [t[owner == i] for i in range(len(segments))]
@@ -189,6 +198,7 @@ def stitch(
         "std_attitude_deg": [float(np.degrees(sig.min())), float(np.degrees(sig.max()))],
         "segments": len(segments),
         "models": dict(Counter(str(r["model"]) for r in segments)),
+        "verdicts": dict(Counter(str(r.get("verdict")) for r in segments)),
         "seams": len(seam_rows),
         "seam_jump_max_deg": max(jumps) if jumps else None,
         "stitched_by": "replay batch (segments.parquet, seams.parquet)",

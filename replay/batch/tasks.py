@@ -81,7 +81,15 @@ def input_hash(flight: Flight) -> str:
 
 
 def _peak_rss_mb() -> float:
-    """Peak resident memory of this worker process so far, MB."""
+    """Peak resident memory of this worker process so far, MB: VmHWM of /proc/self/status
+    (Linux; ``ru_maxrss`` would include the parent's peak, inherited across fork and exec)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
     return peak / 2**20 if sys.platform == "darwin" else peak / 1024.0
 
@@ -165,7 +173,7 @@ def _write_slice(flight: Flight, path: Path, record: dict[str, str]) -> None:
 def run_segment(task: SegmentTask) -> dict[str, Any]:
     """Estimate one segment (module docstring); returns its catalogue row (never raises)."""
     seg = task.segment
-    began = time.time()
+    began, cpu = time.time(), time.process_time()
     row: dict[str, Any] = {
         "segment": seg.index,
         "worker": f"{socket.gethostname()}:{os.getpid()}",
@@ -224,6 +232,7 @@ def run_segment(task: SegmentTask) -> dict[str, Any]:
         tmp.unlink(missing_ok=True)
     row["finished_at"] = time.time()
     row["peak_rss_mb"] = _peak_rss_mb()
+    row["cpu_s"] = time.process_time() - cpu
     if row["status"] == "done" and row.get("grid_start"):
         row["grid_start"] = int(unix_ns(parse_iso(row["grid_start"])))
         row["grid_end"] = int(unix_ns(parse_iso(row["grid_end"])))
