@@ -28,7 +28,7 @@ def compare(
     console.set_json(json_output)
     from replay import scoring
 
-    check_rrd_output(rrd, force)
+    check_rrd_output(rrd, force, [a, b])
     series = []
     for name, path in (("A", a), ("B", b)):
         try:
@@ -42,7 +42,7 @@ def compare(
     if rrd is not None:
         from replay.viz.rerunlog import write_series_rrd
 
-        write_series_rrd(result.series, rrd, "compare")
+        write_series_rrd(result.series, rrd, "compare", force=force)
     if not console.quiet():
         console.out().print(figures_table(f"{b.name} relative to {a.name}", result.figures))
     if rrd is not None:

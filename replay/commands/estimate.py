@@ -262,6 +262,7 @@ def run_estimate(
 
     from estimator.environment.orbit import EphemerisOrbit
     from estimator.estimation.pipeline import reconstruct
+    from replay.commands.export import export_names
     from replay.formats.spacecraft_toml import spacecraft_from_toml
     from replay.mcapfile.reader import read_flight
 
@@ -289,6 +290,7 @@ def run_estimate(
                 f"{flight_path}: needs /mag, /orbit and the spacecraft metadata "
                 "(a file written by `replay convert`)"
             )
+        export_names(flight, {})  # attachment names unsafe to export: refused, not passed on
         check_window(options, flight.mag.t)
         read_as = flight.metadata.get("provenance", {}).get("mag.units_in", "nT")
         where = flight_path.name

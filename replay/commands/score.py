@@ -80,12 +80,20 @@ def figures_table(title: str, figures: Mapping[str, float | int | str]) -> Table
     return table
 
 
-def check_rrd_output(rrd: Path | None, force: bool) -> None:
-    """Refuse an existing --rrd file before any work (nothing written)."""
-    if rrd is not None and rrd.exists() and not force:
-        raise UserError("exists (use --force to overwrite)", option="--rrd", value=str(rrd))
-    if rrd is not None and rrd.suffix != ".rrd":
+def check_rrd_output(rrd: Path | None, force: bool, inputs: list[Path]) -> None:
+    """Refuse a --rrd file before any work, as every output is (``replay.atomic``): not
+    ending in .rrd, existing without ``force`` (a dangling symlink counts), a directory, an
+    input, or in a directory that cannot be written."""
+    from replay.atomic import OutputError, check_output
+
+    if rrd is None:
+        return
+    if rrd.suffix != ".rrd":
         raise UserError("expected a file name ending in .rrd", option="--rrd", value=str(rrd))
+    try:
+        check_output(rrd, force=force, inputs=inputs)
+    except OutputError as exc:
+        raise UserError(str(exc), option="--rrd") from None
 
 
 def score(
@@ -112,7 +120,7 @@ def score(
     console.set_json(json_output)
     from replay import scoring
 
-    check_rrd_output(rrd, force)
+    check_rrd_output(rrd, force, [estimate, *([truth] if truth else [])])
     try:
         flight = scoring.read_flight(estimate)
         est = scoring.estimate_series(flight, smoothed=not filtered)
@@ -141,7 +149,7 @@ def score(
     if rrd is not None:
         from replay.viz.rerunlog import write_series_rrd
 
-        write_series_rrd(result.series, rrd, "score")
+        write_series_rrd(result.series, rrd, "score", force=force)
     if not console.quiet():
         against = REFERENCE if truth is None else truth.name
         console.out().print(figures_table(f"{estimate.name} vs {against}", result.figures))

@@ -501,10 +501,11 @@ def write_rrd(scene: ReplayScene, path: str | Path, force: bool = False) -> Path
     return path
 
 
-def write_series_rrd(table: pa.Table, path: str | Path, title: str) -> Path:
+def write_series_rrd(table: pa.Table, path: str | Path, title: str, force: bool = False) -> Path:
     """Write the difference series of ``replay score``/``replay compare`` (a ``pyarrow.Table``
     with a ``time`` column, units in the field metadata) to an .rrd under the entity ``title``,
-    one plot per quantity: columns ``name1..3`` share a plot, any other column has its own."""
+    one plot per quantity: columns ``name1..3`` share a plot, any other column has its own.
+    Atomic and no-clobber unless ``force`` (:func:`replay.atomic.atomic_file`)."""
     import rerun.blueprint as rrb
 
     path = Path(path)
@@ -540,7 +541,7 @@ def write_series_rrd(table: pa.Table, path: str | Path, title: str) -> Path:
         _scalars(rec, f"{title}/{stem}", t, values, members, colors)
     data = stream.read(flush=True) or b""
     rec.disconnect()
-    with atomic_file(path, force=True, verify=check_rrd) as out:
+    with atomic_file(path, force=force, verify=check_rrd) as out:
         out.file.write(data)
     return path
 

@@ -1,0 +1,101 @@
+"""Review of the finished output paths against the rules every command follows
+(docs/reliability.md): `score --rrd` / `compare --rrd` refuse an existing output (a dangling
+symlink included) without --force and publish through replay.atomic; `replay estimate`
+refuses a flight whose attachment names would lead outside an export, before any work."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pytest
+from typer.testing import CliRunner
+
+from estimator.astro.timescale import add_seconds, parse_iso
+from replay.atomic import OutputExistsError
+from replay.cli import app
+from replay.mcapfile.writer import FlightWriter
+
+SAMPLE = Path(__file__).resolve().parent.parent / "samples" / "foton-orbital"
+T0 = parse_iso("2007-09-14T15:00:00Z")
+runner = CliRunner()
+
+
+def _estimate(path: Path, n: int = 61) -> Path:
+    """An estimate MCAP at rest in the reference frame (q = 1), σ 0.1°."""
+    cols = {"qw": np.ones(n), "qx": np.zeros(n), "qy": np.zeros(n), "qz": np.zeros(n)}
+    cols |= {f"sig_th{i}": np.full(n, np.radians(0.1)) for i in (1, 2, 3)}
+    with FlightWriter(path) as w:
+        w.add_table("/estimate/smoothed", add_seconds(T0, np.arange(n) * 10.0), cols)
+    return path
+
+
+@pytest.fixture
+def pair(tmp_path):
+    return _estimate(tmp_path / "a.mcap"), _estimate(tmp_path / "b.mcap")
+
+
+@pytest.mark.parametrize("command", ["score", "compare"])
+def test_rrd_on_a_dangling_symlink_is_refused_without_force(pair, tmp_path, command):
+    """A dangling symlink at the --rrd name counts as an existing output (as for `rrd -o`)."""
+    a, b = pair
+    target = tmp_path / "elsewhere.rrd"
+    link = tmp_path / "diff.rrd"
+    link.symlink_to(target)
+    args = ["compare", str(a), str(b)] if command == "compare" else ["score", str(a)]
+    if command == "score":
+        truth = tmp_path / "truth.csv"
+        truth.write_text(
+            "time,qw,qx,qy,qz\n2007-09-14T15:00:00Z,1,0,0,0\n2007-09-14T16:00:00Z,1,0,0,0\n"
+        )
+        args += ["--truth", str(truth), "--trim", "0"]
+    result = runner.invoke(app, [*args, "--rrd", str(link)])
+    assert result.exit_code == 2, result.output
+    assert "--rrd" in result.output and "exists" in result.output and "--force" in result.output
+    assert link.is_symlink() and not target.exists()
+    result = runner.invoke(app, [*args, "--rrd", str(link), "--force"])
+    assert result.exit_code == 0, result.output
+    assert not link.is_symlink() and link.stat().st_size > 0 and not target.exists()
+
+
+def test_series_rrd_does_not_clobber_an_output_published_meanwhile(tmp_path):
+    """The early check is not the only guard: the write itself is no-clobber unless forced
+    (two runs on one --rrd cannot both win)."""
+    from replay.viz.rerunlog import write_series_rrd
+
+    t = pa.array(add_seconds(T0, np.arange(5) * 10.0).astype("datetime64[ns]"))
+    table = pa.table({"time": t, "attitude_error": pa.array(np.arange(5.0))})
+    path = tmp_path / "x.rrd"
+    path.write_bytes(b"written by another run")
+    with pytest.raises(OutputExistsError):
+        write_series_rrd(table, path, "score")
+    assert path.read_bytes() == b"written by another run"
+    write_series_rrd(table, path, "score", force=True)
+    assert path.read_bytes() != b"written by another run"
+
+
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory) -> Path:
+    from replay.commands.convert import run_convert
+
+    out = tmp_path_factory.mktemp("review") / "flight.mcap"
+    run_convert(SAMPLE / "mag.csv", SAMPLE / "orbit.tle", SAMPLE / "spacecraft.toml", out)
+    return out
+
+
+@pytest.mark.parametrize("name", ["ABSOLUTE/evil.csv", "../evil.csv", "mag/../../evil.csv"])
+def test_estimate_refuses_a_crafted_attachment_name_before_any_work(flight, tmp_path, name):
+    """A flight with an attachment named outside the export: exit 2 naming it, no output
+    (was: copied into the estimate unchanged, for a later export to write)."""
+    name = name.replace("ABSOLUTE", str(tmp_path / "victim"))
+    crafted = tmp_path / "crafted.mcap"
+    with FlightWriter(crafted) as w:
+        w.copy_from(flight)
+        w.add_attachment(name, b"evil\n", "text/csv")
+    out = tmp_path / "est.mcap"
+    result = runner.invoke(app, ["estimate", str(crafted), "-o", str(out)])
+    assert result.exit_code == 2, result.output
+    assert "attachment" in result.output and repr(name)[1:-1][:20] in result.output
+    assert "Traceback" not in result.output
+    assert not out.exists() and not list(tmp_path.glob(".est.mcap*"))
