@@ -17,7 +17,7 @@ from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 from google.protobuf.descriptor import Descriptor, FileDescriptor
-from google.protobuf.message import Message
+from google.protobuf.message import DecodeError, Message
 from google.protobuf.timestamp_pb2 import Timestamp
 from mcap.records import Schema
 
@@ -141,11 +141,18 @@ def fixed_records(
 
 
 def message_class(schema_name: str, data: bytes) -> type[Message]:
-    fds = descriptor_pb2.FileDescriptorSet.FromString(data)
-    pool = descriptor_pool.DescriptorPool()
-    for fdp in fds.file:
-        pool.Add(fdp)
-    return message_factory.GetMessageClass(pool.FindMessageTypeByName(schema_name))
+    """The message class of a schema record's FileDescriptorSet; ValueError when the
+    descriptor is not valid (a damaged or crafted file)."""
+    try:
+        fds = descriptor_pb2.FileDescriptorSet.FromString(data)
+        pool = descriptor_pool.DescriptorPool()
+        for fdp in fds.file:
+            pool.Add(fdp)
+        return message_factory.GetMessageClass(pool.FindMessageTypeByName(schema_name))
+    except (TypeError, KeyError, DecodeError) as exc:
+        raise ValueError(
+            f"schema {schema_name!r} is not a valid protobuf descriptor ({exc})"
+        ) from None
 
 
 def double_fields(schema_name: str, data: bytes) -> list[tuple[int, str]] | None:
