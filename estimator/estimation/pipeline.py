@@ -482,7 +482,14 @@ def _estimate(spacecraft, env, t_grid, h, init: _Init, options: Options) -> _Est
         else:
             began = time.perf_counter()
             k = tuning.decimation(t_grid[-1] - t_grid[0], options.step_s, init.max_harmonics)
-            tuned = tuning.tune_noise(model, env, t_grid, h, init.prior, base, k=k)
+            try:
+                tuned = tuning.tune_noise(model, env, t_grid, h, init.prior, base, k=k)
+            except np.linalg.LinAlgError:  # diverged at every factor: keep the preset
+                tuned = None
+                summary["noise_policy"] = "paper (tuning diverged)"
+        if options.noise_policy == "tuned" and tuned is None:
+            noise, filt = base, None
+        elif options.noise_policy == "tuned":
             if init.choose:
                 tuned, choice = _choose_model(env, t_grid, h, init.prior, tuned)
                 summary["model_choice"] = choice
@@ -543,23 +550,19 @@ def _choose_model(env, t_grid, h, prior: Prior, first: tuning.Tuned):
     three_axis = replace(base_model, kind=kind)
     three_axis, _ = tuning.best_gains(three_axis, env, t_grid, h, prior, first, axis)
     k = first.decimation
-    candidates = [
-        (first, 0),
-        (
-            tuning.tune_noise(three_axis, env, t_grid, h, prior, first.base, start, k, first.scale),
-            1,
-        ),
-    ]
     generic = models.MotionModel(ModelKind.GENERIC, base_model.lam, base_model.mu)
-    generic_start = start + FACTOR_GENERIC
-    candidates.append(
-        (
-            tuning.tune_noise(
-                generic, env, t_grid, h, prior, first.base, generic_start, k, first.scale
-            ),
-            0,
-        )
-    )
+    candidates = [(first, 0)]
+    for model, log_f, extra in (
+        (three_axis, start, 3),  # its three gains
+        (generic, start + FACTOR_GENERIC, 0),
+    ):
+        try:
+            tuned = tuning.tune_noise(
+                model, env, t_grid, h, prior, first.base, log_f, k, first.scale
+            )
+        except np.linalg.LinAlgError:  # diverged even at its best noise: not a candidate
+            continue
+        candidates.append((tuned, extra))
     rows = [
         {
             "model": tuned.model.kind.value,

@@ -40,10 +40,11 @@ MAX_TUNING_RUNS = 6
 #: Range of the process-noise factor searched, in decades from the preset (log10 f). For (2),
 #: (3) down to 10⁻²: at 10⁻⁴ the samples gained (0.037° → 0.019°) but the drawn flights' σ
 #: stopped covering the field-model error (median NEES 14 against 6.9, uncontrolled seeds
-#: 1000–1011). For the controlled models and generic the preset (the paper's ε variance × EPS_FACTOR) is the
-#: floor: their model error is slow (the control law's inexactness, field-model error along
-#: the orbit), the likelihood below the preset is flat (Δℓ < 4 over four decades on the
-#: solar-flywheel sample) while the reported σ shrink and stop covering the error.
+#: 1000–1011). For the controlled models and generic the preset (the paper's ε variance ×
+#: EPS_FACTOR) is the floor: their model error is slow (the control law's inexactness,
+#: field-model error along the orbit), the likelihood below the preset is flat (Δℓ < 4 over
+#: four decades on the solar-flywheel sample) while the reported σ shrink and stop covering
+#: the error.
 FACTOR_RANGE = (-2.0, 5.0)
 CONTROLLED_FACTOR_RANGE = (0.0, 5.0)
 #: Candidate gains per axis, × the nominal ξ: steps of √2 over ξ/8…ξ (the range of the drawn
@@ -181,9 +182,13 @@ class _Runner:
 
 def profile(runner: _Runner, log_f: float, scale: float) -> tuple[float, float]:
     """(ℓ at the run's best common scale, that scale × ``scale``) of one decimated run."""
-    res = runner(log_f, scale)
+    try:
+        res = runner(log_f, scale)
+    except np.linalg.LinAlgError:  # the filter diverged to a singular S_n
+        return -np.inf, scale
     c = res.best_scale()
-    return res.loglik(c), scale * c
+    ell = res.loglik(c)
+    return (ell if np.isfinite(ell) else -np.inf), scale * c
 
 
 def tune_noise(
@@ -198,7 +203,8 @@ def tune_noise(
     scale0: float = 1.0,
     max_runs: int = MAX_TUNING_RUNS,
 ) -> Tuned:
-    """Maximize the innovation likelihood over (scale, factor) of ``base`` (module docstring).
+    """Maximize the innovation likelihood over (scale, factor) of ``base`` (module docstring);
+    LinAlgError when even the best factor's full-grid filter diverges to a singular S_n.
 
     The runs use every ``k``-th node (:func:`decimation`: nearly independent pseudo-measurement
     errors, so that the white-noise likelihood is not fooled by their correlation) with L_n × k
@@ -231,7 +237,7 @@ def tune_noise(
     best = max(xs, key=lambda x: evals[x][0])
     i = xs.index(best)
     log_f, c, ell = best, evals[best][1], evals[best][0]
-    if 0 < i < len(xs) - 1:
+    if 0 < i < len(xs) - 1 and all(np.isfinite(evals[x][0]) for x in xs[i - 1 : i + 2]):
         x3 = np.array(xs[i - 1 : i + 2])
         y3 = np.array([evals[x][0] for x in x3])
         a, b, _ = np.polyfit(x3, y3, 2)
