@@ -41,7 +41,7 @@ _COMMON = {
 }
 settings.register_profile("ci", max_examples=40, derandomize=True, **_COMMON)  # the same each run
 settings.register_profile(
-    "fuzz", max_examples=int(os.environ.get("FUZZ_EXAMPLES", "4000")), **_COMMON
+    "fuzz", max_examples=int(os.environ.get("FUZZ_EXAMPLES", "6000")), **_COMMON
 )
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
