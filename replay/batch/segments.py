@@ -112,7 +112,7 @@ def scan_runs(
     for lo in range(first, last + 1, window):
         hi = min(lo + window - 1, last)
         flight = read_flight(
-            path, ["/mag"], start=from_unix_ns(lo), end=from_unix_ns(hi), attachments=False
+            path, ["/mag"], np.datetime64(lo, "ns"), np.datetime64(hi, "ns"), attachments=False
         )
         if flight.mag is None:
             raise McapFileError(f"{path}: no /mag topic (a file written by `replay convert`)")

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from estimator.astro.timescale import from_unix_ns, parse_iso, unix_ns
+from estimator.astro.timescale import parse_iso, unix_ns
 from replay.batch.segments import Segment
 from replay.formats.spacecraft_toml import spacecraft_from_toml
 from replay.mcapfile.flight import Flight
@@ -186,12 +186,12 @@ def run_segment(task: SegmentTask) -> dict[str, Any]:
     output = Path(task.output)
     tmp = output.with_name(f".{output.stem}.{os.getpid()}.input.mcap")
     try:
-        margin = np.timedelta64(round(ORBIT_MARGIN_S * 1e9), "ns")
+        margin = round(ORBIT_MARGIN_S * 1e9)
         flight = read_flight(
             seg.archive,
             topics=_INPUT_TOPICS,
-            start=from_unix_ns(seg.start) - margin,
-            end=from_unix_ns(seg.end) + margin,
+            start=np.datetime64(seg.start - margin, "ns"),
+            end=np.datetime64(seg.end + margin, "ns"),
             parse_spacecraft=spacecraft_from_toml,
             attachments=False,  # the archive's original input files: not needed, maybe GBs
         )
