@@ -187,7 +187,11 @@ def run_flight(
 
 
 def _error(exc: BaseException) -> str:
-    where = traceback.extract_tb(exc.__traceback__)[-1]
+    """The exception and the innermost frame of this project's code (not a library's)."""
+    frames = traceback.extract_tb(exc.__traceback__)
+    root = str(Path(__file__).resolve().parent.parent)
+    own = [f for f in frames if f.filename.startswith(root) and "site-packages" not in f.filename]
+    where = (own or frames)[-1]
     text = f"{type(exc).__name__}: {exc} ({Path(where.filename).name}:{where.lineno})"
     return " ".join(text.split())[:300]
 
