@@ -11,6 +11,7 @@ the span it covers; ``trim_s`` at each end of the estimate grid is left out.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -111,6 +112,8 @@ def stored_reference(flight: Flight) -> Truth | None:
 def read_reference(path: str | Path) -> Truth:
     """A truth or reference attitude: a CSV ``time,qw,qx,qy,qz[,wx,wy,wz]`` or a CCSDS AEM."""
     path = Path(path)
+    if path.is_dir():
+        raise ValueError(f"{path}: is a directory, expected a CSV or an .aem file")
     if not path.is_file():
         raise ValueError(f"{path}: no such file")
     if path.suffix.lower() == ".aem":
@@ -176,8 +179,8 @@ def _difference(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """(kept mask on a.t, δθ (rad), ω difference or None) over the span
     the reference covers, ``trim_s`` left out at each end of ``a``'s grid."""
-    if trim_s < 0:
-        raise ValueError(f"--trim {trim_s:g}: expected seconds ≥ 0")
+    if not (math.isfinite(trim_s) and trim_s >= 0):
+        raise ValueError(f"--trim {trim_s:g}: expected a finite number of seconds ≥ 0")
     inside, q_ref, omega_ref = _interpolate(ref_t, ref_q, ref_omega, a.t)
     keep = _trim(a.t, trim_s)
     if not (inside & keep).any():

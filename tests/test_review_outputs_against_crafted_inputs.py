@@ -99,3 +99,58 @@ def test_estimate_refuses_a_crafted_attachment_name_before_any_work(flight, tmp_
     assert "attachment" in result.output and repr(name)[1:-1][:20] in result.output
     assert "Traceback" not in result.output
     assert not out.exists() and not list(tmp_path.glob(".est.mcap*"))
+
+
+def _truth(path: Path, rows: list[str]) -> Path:
+    path.write_text("time,qw,qx,qy,qz\n" + "\n".join(rows) + "\n")
+    return path
+
+
+@pytest.mark.parametrize("typed", ["nan", "inf", "-5"])
+@pytest.mark.parametrize("command", ["score", "compare"])
+def test_trim_not_finite_or_negative_names_the_option_as_typed(pair, tmp_path, command, typed):
+    """(was: `--trim nan` accepted, then "no common points once nan s are left out", blamed on
+    B for compare; `--trim -5` shown as "--trim: --trim -5")."""
+    a, b = pair
+    truth = _truth(
+        tmp_path / "t.csv", ["2007-09-14T15:00:00Z,1,0,0,0", "2007-09-14T16:00:00Z,1,0,0,0"]
+    )
+    args = (
+        ["compare", str(a), str(b)]
+        if command == "compare"
+        else ["score", str(a), "--truth", str(truth)]
+    )
+    result = runner.invoke(app, [*args, "--trim", typed])
+    assert result.exit_code == 2, result.output
+    assert f"--trim {typed}: expected a finite number of seconds" in result.output
+    assert result.output.count("--trim") == 1
+
+
+@pytest.mark.parametrize(
+    ("cells", "expected"),
+    [
+        ("1,0,0,nan", "line 2: field 'qz': expected a finite number, got 'nan'"),
+        ("inf,0,0,0", "line 2: field 'qw': expected a finite number, got 'inf'"),
+    ],
+)
+def test_truth_with_a_non_finite_value_names_the_line_and_field(pair, tmp_path, cells, expected):
+    """(was: scipy's "Found zero norm quaternions in `quat`", no file or line)."""
+    truth = _truth(
+        tmp_path / "t.csv", [f"2007-09-14T15:00:00Z,{cells}", "2007-09-14T16:00:00Z,1,0,0,0"]
+    )
+    result = runner.invoke(app, ["score", str(pair[0]), "--truth", str(truth), "--trim", "0"])
+    assert result.exit_code == 2, result.output
+    assert f"--truth: {truth}: {expected}" in result.output.replace("\n", "")
+
+
+def test_truth_that_is_binary_or_a_directory_is_said_so(pair, tmp_path):
+    """(was: "'utf-8' codec can't decode byte 0x89 in position 0", and "no such file" for a
+    directory); `rrd --truth` names the option too."""
+    est = pair[0]
+    for args in (["score", str(est)], ["rrd", str(est), "-o", str(tmp_path / "x.rrd")]):
+        result = runner.invoke(app, [*args, "--truth", str(est)])
+        assert result.exit_code == 2, result.output
+        assert f"--truth: {est}: not a text file" in result.output.replace("\n", "")
+        assert "codec" not in result.output
+    result = runner.invoke(app, ["score", str(est), "--truth", str(tmp_path)])
+    assert result.exit_code == 2 and "is a directory" in result.output, result.output

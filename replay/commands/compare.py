@@ -9,7 +9,7 @@ from typing import Annotated
 import typer
 
 from replay import console
-from replay.commands.score import Filtered, Rrd, check_rrd_output, figures_table
+from replay.commands.score import Filtered, Rrd, check_rrd_output, check_trim, figures_table
 from replay.console import UserError
 
 
@@ -28,6 +28,7 @@ def compare(
     console.set_json(json_output)
     from replay import scoring
 
+    check_trim(trim)
     check_rrd_output(rrd, force, [a, b])
     series = []
     for name, path in (("A", a), ("B", b)):
@@ -38,6 +39,8 @@ def compare(
     try:
         result = scoring.compare(series[0], series[1], trim_s=trim)
     except ValueError as exc:
+        if "--trim" in str(exc):
+            raise UserError(str(exc)) from None
         raise UserError(str(exc), option="B", value=str(b)) from None
     if rrd is not None:
         from replay.viz.rerunlog import write_series_rrd

@@ -8,6 +8,7 @@ time series. The numerics are in :mod:`replay.scoring`.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated
@@ -80,6 +81,12 @@ def figures_table(title: str, figures: Mapping[str, float | int | str]) -> Table
     return table
 
 
+def check_trim(trim: float) -> None:
+    """``--trim``: a finite number of seconds ≥ 0 (before any work)."""
+    if not (math.isfinite(trim) and trim >= 0):
+        raise UserError("expected a finite number of seconds ≥ 0", option="--trim", value=trim)
+
+
 def check_rrd_output(rrd: Path | None, force: bool, inputs: list[Path]) -> None:
     """Refuse a --rrd file before any work, as every output is (``replay.atomic``): not
     ending in .rrd, existing without ``force`` (a dangling symlink counts), a directory, an
@@ -120,6 +127,7 @@ def score(
     console.set_json(json_output)
     from replay import scoring
 
+    check_trim(trim)
     check_rrd_output(rrd, force, [estimate, *([truth] if truth else [])])
     try:
         flight = scoring.read_flight(estimate)
@@ -144,7 +152,7 @@ def score(
     try:
         result = scoring.score(est, reference, trim_s=trim, what=what)
     except ValueError as exc:
-        option = "--trim" if "--trim" in str(exc) else "--truth"
+        option = None if "--trim" in str(exc) else "--truth"  # the message names --trim
         raise UserError(str(exc), option=option) from None
     if rrd is not None:
         from replay.viz.rerunlog import write_series_rrd

@@ -63,7 +63,7 @@ def load_scene(mcap: Path, truth: Path | None = None, filtered: bool = False) ->
     try:
         reference = None if truth is None else read_truth(truth)
     except ValueError as exc:
-        raise UserError(str(exc)) from None
+        raise UserError(str(exc), option="--truth") from None
     try:
         flight = read_flight(mcap, parse_spacecraft=spacecraft_from_toml)
         if not has_estimate(flight):

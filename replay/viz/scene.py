@@ -319,8 +319,13 @@ def read_truth(path: str | Path) -> Truth:
     try:
         with path.open(newline="") as f:
             rows = [row for row in csv.reader(f) if row and not row[0].startswith("#")]
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ValueError(f"{path}: cannot read the truth file: {exc}") from exc
+    except UnicodeDecodeError as exc:
+        raise ValueError(
+            f"{path}: not a text file (byte {exc.start} is not UTF-8); expected a CSV "
+            f"{','.join(_TRUTH_REQUIRED)},..."
+        ) from None
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read the truth file ({exc.strerror or exc})") from exc
     if not rows:
         raise ValueError(f"{path}: empty file, expected a header {','.join(_TRUTH_REQUIRED)},...")
     header = [h.strip() for h in rows[0]]
@@ -355,6 +360,12 @@ def read_truth(path: str | Path) -> Truth:
                 raise ValueError(
                     f"{path}: line {i + 2}: field {name!r}: expected a number"
                 ) from exc
+        if not np.isfinite(values).all():
+            i = int(np.argmax(~np.isfinite(values)))
+            raise ValueError(
+                f"{path}: line {i + 2}: field {name!r}: expected a finite number, "
+                f"got {body[i][j].strip()!r}"
+            )
         cols[name] = values
     if np.any(np.diff(t) <= np.timedelta64(0, "ns")):
         line = int(np.argmax(np.diff(t) <= np.timedelta64(0, "ns"))) + 3
