@@ -4,17 +4,19 @@ simulator's truth: a regression guard for the whole pipeline on flights it was n
 The flights are the first seeds of the robustness benchmark (bench/robustness.py: 1000, 2000,
 3000), drawn with their mounting, field-model error, gains and sampling, only shortened to
 1.5 h. Each estimate is scored (``replay.scoring``, 10 min left out at each end) against the
-truth and, for the controlled flights, against the *apparent* truth g_true · S exp([e]×) Sᵀ:
-the body attitude that a magnetometer with the nominal mounting S (true S exp([e]×)) shows,
-i.e. the estimator's own error without the mounting error it does not estimate. Then the
-error against the truth lies within the apparent error of the mounting error (a check of
-that convention). In uncontrolled flight the dynamics tie the attitude to the principal axes,
-so the apparent attitude is not a motion the estimator could find; it is scored against the
-truth only.
+truth and against the *apparent* truth g_true · S exp([e]×) Sᵀ: the body attitude that a
+magnetometer with the nominal mounting S (true S exp([e]×)) shows. An estimator that does not
+estimate the mounting can at best find the apparent attitude (its error against the truth is
+then the mounting error, 0.9–2.5° on these flights); one that does, the truth. The bound is
+on the nearer of the two, so the test fails on a regression and not when the mounting
+becomes estimated.
 
-Bounds: about 1.5–3 × the figures measured with the estimator of the commit that added this
-file (printed with ``pytest -s``): uncontrolled LSQ 0.714° vs truth (mounting error 0.933°),
-|ω err| 4.0e-5; orbital 0.137° vs apparent, 3.9e-6; solar 0.204° vs apparent, 6.2e-6.
+Bounds: above the figures measured (printed with ``pytest -s``) with two estimators — commit
+786c1d8 (before the self-tuning) / the self-tuning one of ad63e14: uncontrolled LSQ 0.71° vs
+truth (mounting not estimated) / 0.071° vs truth (estimated), |ω err| 4.0e-5 / 4.3e-6; orbital
+0.137° / 0.248° vs apparent, 3.9e-6 / 8.1e-6; solar 0.204° / 0.27–0.30° vs apparent,
+6.2e-6 / 1.1e-5. The attitude bounds sit 1.2–1.5 × above the worse of the two, the ω bounds
+2–5 × above the newer one.
 """
 
 from __future__ import annotations
@@ -37,10 +39,10 @@ from simulator.population import draw_flight
 pytestmark = pytest.mark.slow
 HOURS = 1.5
 
-#: seed, mode, method → bounds on (attitude RMS °: vs the truth for uncontrolled flight, vs the
-#: apparent truth for controlled flight; |ω error| RMS s⁻¹)
+#: seed, mode, method → bounds on (attitude RMS °, |ω error| RMS s⁻¹), against the nearer of the
+#: truth and the apparent truth
 CASES = {
-    (1000, "uncontrolled", "lsq"): (1.0, 8e-5),
+    (1000, "uncontrolled", "lsq"): (0.8, 2e-5),
     (2000, "orbital", "ekf"): (0.35, 2e-5),
     (3000, "solar", "ekf"): (0.4, 2e-5),
 }
@@ -72,17 +74,12 @@ def test_drawn_flight_end_to_end(tmp_path: Path, seed: int, mode: str, method: s
     fig_truth = score(series, truth).figures
     fig = score(series, seen).figures
     att_seen, att_truth = fig["attitude_error_rms_deg"], fig_truth["attitude_error_rms_deg"]
+    nearer = fig_truth if att_truth <= att_seen else fig
     print(
         f"\n{mode} seed {seed} {method}: vs apparent {att_seen:.4f}°, vs truth {att_truth:.4f}° "
         f"(mounting error {flight.mounting_error_deg:.3f}°), |ω err| "
-        f"{fig['omega_error_rms_rad_s']:.3g}, NEES {fig['nees_mean']:.3g}"
+        f"{nearer['omega_error_rms_rad_s']:.3g}, NEES {nearer['nees_mean']:.3g} (the nearer)"
     )
     att_limit, omega_limit = CASES[(seed, mode, method)]
-    if mode == "uncontrolled":
-        assert att_truth <= att_limit
-        assert fig_truth["omega_error_rms_rad_s"] <= omega_limit
-    else:
-        assert att_seen <= att_limit
-        assert fig["omega_error_rms_rad_s"] <= omega_limit
-        # per point |∠(est, truth) − mounting| ≤ ∠(est, apparent); RMS keeps it (Minkowski)
-        assert abs(att_truth - flight.mounting_error_deg) <= att_seen + 1e-3
+    assert nearer["attitude_error_rms_deg"] <= att_limit
+    assert nearer["omega_error_rms_rad_s"] <= omega_limit
