@@ -219,6 +219,12 @@ def test_a_read_only_directory_is_a_clear_error_for_every_command(flight, tmp_pa
             ["export", str(d / "estimate.mcap"), "-o", str(ro / "export")],
             ["export", str(d / "estimate.mcap"), "-o", str(ro)],
             ["rrd", str(d / "estimate.mcap"), "-o", str(ro / "flight.rrd")],
+            ["export", str(d / "estimate.mcap"), "--format", "aem", "-o", str(ro / "x.aem")],
+            [
+                *["score", str(d / "estimate.mcap"), "--truth", str(d / "sim" / "truth.csv")],
+                *["--rrd", str(ro / "score.rrd")],
+            ],
+            ["compare", *[str(d / "estimate.mcap")] * 2, "--rrd", str(ro / "compare.rrd")],
         ]
         codes, stderr = run_driver(cases, preexec=_as_a_plain_user)
         assert codes == [2] * len(cases), stderr
