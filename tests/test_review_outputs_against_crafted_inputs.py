@@ -23,8 +23,9 @@ runner = CliRunner()
 
 
 def _estimate(path: Path, n: int = 61) -> Path:
-    """An estimate MCAP at rest in the reference frame (q = 1), σ 0.1°."""
+    """An estimate MCAP at rest in the Greenwich frame (q = 1, ω = 0), σ 0.1°."""
     cols = {"qw": np.ones(n), "qx": np.zeros(n), "qy": np.zeros(n), "qz": np.zeros(n)}
+    cols |= {f"w{a}": np.zeros(n) for a in "xyz"}
     cols |= {f"sig_th{i}": np.full(n, np.radians(0.1)) for i in (1, 2, 3)}
     with FlightWriter(path) as w:
         w.add_table("/estimate/smoothed", add_seconds(T0, np.arange(n) * 10.0), cols)
@@ -154,3 +155,36 @@ def test_truth_that_is_binary_or_a_directory_is_said_so(pair, tmp_path):
         assert "codec" not in result.output
     result = runner.invoke(app, ["score", str(est), "--truth", str(tmp_path)])
     assert result.exit_code == 2 and "is a directory" in result.output, result.output
+
+
+def test_export_aem_to_a_file_name_ending_in_aem(pair, tmp_path):
+    """`-o x.aem` writes that file (was: a directory x.aem/ holding attitude.aem), refused when
+    it exists without --force; DIR keeps giving DIR/attitude.aem."""
+    from replay.formats.aem import read_aem
+
+    est = pair[0]
+    out = tmp_path / "x.aem"
+    result = runner.invoke(app, ["export", str(est), "--format", "aem", "-o", str(out)])
+    assert result.exit_code == 0, result.output
+    assert out.is_file() and len(read_aem(out).t) == 61
+    result = runner.invoke(app, ["export", str(est), "--format", "aem", "-o", str(out)])
+    assert result.exit_code == 2 and "--force" in result.output, result.output
+    result = runner.invoke(app, ["export", str(est), "--format", "aem", "-o", str(tmp_path / "d")])
+    assert result.exit_code == 0 and (tmp_path / "d" / "attitude.aem").is_file(), result.output
+
+
+def test_export_aem_is_read_back_before_it_is_published(pair, tmp_path, monkeypatch):
+    """An AEM that does not read back with all its lines is not published."""
+    import replay.formats.aem as aem
+
+    real = aem.aem_text
+    monkeypatch.setattr(
+        aem, "aem_text", lambda *a, **k: real(*a, **k).replace("\n2007-", "\nCOMMENT 2007-", 1)
+    )
+    out = tmp_path / "x.aem"
+    result = runner.invoke(app, ["export", str(pair[0]), "--format", "aem", "-o", str(out)])
+    assert result.exit_code == 2, result.output
+    assert (
+        "failed its check" in result.output and "60 attitude lines read back, 61" in result.output
+    )
+    assert list(tmp_path.glob("*.aem")) == [] and list(tmp_path.glob(".x.aem*")) == []

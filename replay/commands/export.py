@@ -258,10 +258,12 @@ def run_export(
     flight_path, out_dir = Path(flight_path), Path(out_dir)
     if flight_path.is_dir():
         raise McapFileError(f"{flight_path}: is a directory, expected an MCAP file")
-    check_output(out_dir, force=force, directory=True)
+    aem_file = fmt == "aem" and out_dir.suffix.lower() == ".aem"  # -o NAME.aem: that file
+    check_output(out_dir, force=force, directory=not aem_file, inputs=[flight_path])
     flight = read_flight(flight_path, recover=recover)
     if fmt == "aem":
-        return [write_attitude_aem(flight, out_dir / "attitude.aem", force)], flight.warnings
+        target = out_dir if aem_file else out_dir / "attitude.aem"
+        return [write_attitude_aem(flight, target, force)], flight.warnings
     tables = export_tables(flight)
     inputs = export_names(flight, tables)
     files = [f"{stem}.{fmt}" for stem in tables]
@@ -335,8 +337,9 @@ def object_id(flight: Flight) -> str:
 
 
 def write_attitude_aem(flight: Flight, path: Path, force: bool = False) -> Path:
-    """The smoothed attitude (13) as a CCSDS AEM (``replay.formats.aem``)."""
-    from replay.formats.aem import aem_text
+    """The smoothed attitude (13) as a CCSDS AEM (``replay.formats.aem``), read back before it
+    is published."""
+    from replay.formats.aem import aem_text, read_aem
 
     smoothed = flight.tables.get("/estimate/smoothed")
     if smoothed is None:
@@ -354,8 +357,15 @@ def write_attitude_aem(flight: Flight, path: Path, force: bool = False) -> Path:
         creation_date=np.datetime64("now", "ns"),
         comments=(f"Attitude of {flight.path.name} (smoother (13) of flight-replay).",),
     )
+    rows = len(smoothed)
+
+    def check(written: Path) -> None:
+        found = len(read_aem(written).t)
+        if found != rows:
+            raise ValueError(f"{written}: {found} attitude lines read back, {rows} written")
+
     path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_file(path, force=force, text=True) as out:
+    with atomic_file(path, force=force, verify=check, text=True) as out:
         out.file.write(text)
     return path
 
@@ -389,7 +399,8 @@ def export(
         str,
         typer.Option(
             "--format",
-            help="csv | parquet | aem (the attitude as a CCSDS AEM, DIR/attitude.aem).",
+            help="csv | parquet | aem (the attitude as a CCSDS AEM: DIR/attitude.aem, or the "
+            "file itself when -o ends in .aem).",
         ),
     ] = "csv",
     recover: Annotated[
