@@ -188,3 +188,21 @@ def test_export_aem_is_read_back_before_it_is_published(pair, tmp_path, monkeypa
         "failed its check" in result.output and "60 attitude lines read back, 61" in result.output
     )
     assert list(tmp_path.glob("*.aem")) == [] and list(tmp_path.glob(".x.aem*")) == []
+
+
+def test_rrd_overlays_an_aem_given_as_truth(orbital_estimate, tmp_path):
+    """`replay convert --attitude` reads an AEM as a reference; `rrd --truth x.aem` overlays one
+    (was: parsed as a CSV, "missing columns"). The overlay is the AEM's attitude: zero error."""
+    from replay.commands.view import load_scene
+    from replay.viz.scene import truth_on_grid
+
+    est = orbital_estimate[2]
+    aem = tmp_path / "x.aem"
+    result = runner.invoke(app, ["export", str(est), "--format", "aem", "-o", str(aem)])
+    assert result.exit_code == 0, result.output
+    rrd = tmp_path / "x.rrd"
+    result = runner.invoke(app, ["rrd", str(est), "-o", str(rrd), "--truth", str(aem), "--json"])
+    assert result.exit_code == 0, result.output
+    assert '"truth_overlay": true' in result.stdout
+    on_grid = truth_on_grid(load_scene(est, aem))
+    assert on_grid.inside.all() and np.abs(on_grid.attitude_error).max() < 1e-9

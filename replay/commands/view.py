@@ -51,17 +51,18 @@ def _check_input(path: Path, what: str) -> None:
 
 def load_scene(mcap: Path, truth: Path | None = None, filtered: bool = False) -> ReplayScene:
     """Read ``mcap`` (estimating first if it has no /estimate/* topics) and build the scene,
-    with the truth overlay of ``truth`` (a truth CSV) if given, none otherwise."""
+    with the truth overlay of ``truth`` (a truth CSV or a CCSDS AEM) if given, none otherwise."""
     from replay.formats.spacecraft_toml import spacecraft_from_toml
     from replay.mcapfile.reader import read_flight
-    from replay.viz.scene import has_estimate, read_truth, scene_from_flight
+    from replay.scoring import read_reference
+    from replay.viz.scene import has_estimate, scene_from_flight
 
     mcap = Path(mcap)
     _check_input(mcap, "an MCAP file")
     if truth is not None:
-        _check_input(Path(truth), "a truth CSV (time,qw,qx,qy,qz[,wx,wy,wz])")
+        _check_input(Path(truth), "a truth CSV (time,qw,qx,qy,qz[,wx,wy,wz]) or an .aem")
     try:
-        reference = None if truth is None else read_truth(truth)
+        reference = None if truth is None else read_reference(truth)
     except ValueError as exc:
         raise UserError(str(exc), option="--truth") from None
     try:
@@ -103,8 +104,8 @@ _OUTPUT = typer.Option(..., "-o", "--output", help="The .rrd file to write.")
 _TRUTH = typer.Option(
     None,
     "--truth",
-    help="Truth CSV to overlay: time,qw,qx,qy,qz[,wx,wy,wz], other columns optional "
-    "(`replay simulate` writes one). No overlay without it.",
+    help="Truth to overlay: a CSV time,qw,qx,qy,qz[,wx,wy,wz], other columns optional "
+    "(`replay simulate` writes one), or a CCSDS AEM (.aem). No overlay without it.",
 )
 _FILTERED = typer.Option(
     False, "--filtered", help="Show the forward filter (12), not the smoother (13)."
