@@ -206,3 +206,39 @@ def test_rrd_overlays_an_aem_given_as_truth(orbital_estimate, tmp_path):
     assert '"truth_overlay": true' in result.stdout
     on_grid = truth_on_grid(load_scene(est, aem))
     assert on_grid.inside.all() and np.abs(on_grid.attitude_error).max() < 1e-9
+
+
+@pytest.mark.parametrize(
+    ("header", "row", "expected"),
+    [
+        (
+            "time,qw,qx,qy,qz",
+            "yesterday,1,0,0,0",
+            "line 2: field 'time': expected an ISO-8601 UTC time (e.g. 2007-09-14T15:00:00Z), "
+            "got 'yesterday'",
+        ),
+        ("qw,qx,qy,qz,time", "1,0,0,0", "line 2: 4 fields, expected 5 (the header's)"),
+    ],
+)
+def test_truth_with_a_bad_time_or_a_short_row_names_the_line(pair, tmp_path, header, row, expected):
+    """(was: "field 'time': not an ISO-8601 timestamp: np.str_('yesterday')" with no line, and
+    an internal error, exit 3, for a row shorter than the header)."""
+    truth = tmp_path / "t.csv"
+    last = (
+        "1,0,0,0,2007-09-14T16:00:00Z"
+        if header.endswith("time")
+        else "2007-09-14T16:00:00Z,1,0,0,0"
+    )
+    truth.write_text(f"{header}\n{row}\n{last}\n")
+    result = runner.invoke(app, ["score", str(pair[0]), "--truth", str(truth)])
+    assert result.exit_code == 2, result.output
+    assert f"{truth}: {expected}" in result.output.replace("\n", "")
+
+
+def test_timestamp_errors_show_the_text_not_a_numpy_repr():
+    """parse_iso is the parser behind --time-epoch, truth files and the API's start/end."""
+    from estimator.astro.timescale import parse_iso
+
+    for values in ("yesterday", np.array(["yesterday"]), ["2007-09-14T15:00:00Z", "yesterday"]):
+        with pytest.raises(ValueError, match=r"^not an ISO-8601 timestamp: 'yesterday'$"):
+            parse_iso(values)

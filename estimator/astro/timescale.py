@@ -24,7 +24,7 @@ def parse_iso(values: npt.ArrayLike) -> np.ndarray:
     arr = np.atleast_1d(np.asarray(values, dtype=str))
     out = np.empty(arr.shape, dtype=NS)
     for i, s in enumerate(arr.flat):
-        out.flat[i] = _parse_one(s)
+        out.flat[i] = _parse_one(str(s))  # str: messages show 'x', not np.str_('x')
     return out if np.ndim(values) else out[0]
 
 

@@ -343,10 +343,21 @@ def read_truth(path: str | Path) -> Truth:
     body = rows[1:]
     if not body:
         raise ValueError(f"{path}: no data rows after the header")
+    width = len(header)
+    short = next((i for i, row in enumerate(body) if len(row) < width), None)
+    if short is not None:
+        raise ValueError(
+            f"{path}: line {short + 2}: {len(body[short])} fields, expected {width} (the header's)"
+        )
+    k = header.index("time")
     try:
-        t = parse_iso([row[header.index("time")] for row in body])
-    except ValueError as exc:
-        raise ValueError(f"{path}: field 'time': {exc}") from exc
+        t = parse_iso([row[k] for row in body])
+    except ValueError:
+        i = next(i for i, row in enumerate(body) if not _is_iso(row[k]))
+        raise ValueError(
+            f"{path}: line {i + 2}: field 'time': expected an ISO-8601 UTC time "
+            f"(e.g. 2007-09-14T15:00:00Z), got {body[i][k].strip()!r}"
+        ) from None
     wanted = {*_TRUTH_REQUIRED, *(c for g in _TRUTH_GROUPS.values() for c in g)}
     cols: dict[str, np.ndarray] = {}
     for j, name in enumerate(header):
@@ -393,6 +404,14 @@ def read_truth(path: str | Path) -> Truth:
         for key, names in _TRUTH_GROUPS.items()
     }
     return Truth(t=t, q=q / norm, **groups, microaccel=microaccel, microaccel_mean=mean)
+
+
+def _is_iso(text: str) -> bool:
+    try:
+        parse_iso(text)
+    except ValueError:
+        return False
+    return True
 
 
 def example_scene(
