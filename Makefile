@@ -47,14 +47,14 @@ bench: $(STAMP)
 bench-robust: $(STAMP)
 	$(BIN)/python -m bench.robustness
 
-# the parser fuzzers with many examples (about ten minutes), examples per test printed
+# the parser fuzzers in rounds of fresh examples for FUZZ_SECONDS (600), examples per test printed
 mutation: $(STAMP)
 	rm -rf mutants
 	$(BIN)/mutmut run --max-children 2 || true
 	$(BIN)/mutmut results
 
 fuzz: $(STAMP)
-	HYPOTHESIS_PROFILE=fuzz $(BIN)/python -m pytest tests/test_fuzz_parsers.py -q -p no:cacheprovider --hypothesis-show-statistics
+	$(BIN)/python tests/fuzz_rounds.py
 
 bench-batch: $(STAMP)
 	$(BIN)/python -m bench.bench_batch
