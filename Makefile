@@ -47,12 +47,12 @@ bench: $(STAMP)
 bench-robust: $(STAMP)
 	$(BIN)/python -m bench.robustness
 
-# the parser fuzzers in rounds of fresh examples for FUZZ_SECONDS (600), examples per test printed
 mutation: $(STAMP)
 	rm -rf mutants
 	$(BIN)/mutmut run --max-children 2 || true
 	$(BIN)/mutmut results
 
+# the parser fuzzers in rounds of fresh examples for FUZZ_SECONDS (600), examples per test printed
 fuzz: $(STAMP)
 	$(BIN)/python tests/fuzz_rounds.py
 
