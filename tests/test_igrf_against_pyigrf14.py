@@ -4,8 +4,6 @@ pyIGRF14 is called with geocentric coordinates (itype = 2) and returns north, ea
 components; they are turned into Greenwich Cartesian components here.
 """
 
-import time
-
 import numpy as np
 import pytest
 from pyIGRF14.calculate import igrf12syn
@@ -80,11 +78,12 @@ def test_outside_model_span_raises():
         igrf_greenwich(parse_iso("2031-01-01T00:00:00Z"), [[7e6, 0.0, 0.0]])
 
 
-def test_twenty_thousand_points_are_fast(cases):
+def test_twenty_thousand_points_in_one_call_equal_the_points_one_by_one(cases):
+    """The vectorized synthesis (its speed is measured in bench/bench_fields.py) is exact."""
     t, r, _ = cases
     rr = np.repeat(r, 334, axis=0)[:20_000]
     tt = np.repeat(t, 334)[:20_000]
-    igrf_greenwich(tt[:10], rr[:10])
-    start = time.perf_counter()
-    igrf_greenwich(tt, rr)
-    assert time.perf_counter() - start < 0.5  # ~0.07 s here; generous for a shared machine
+    whole = igrf_greenwich(tt, rr)
+    pick = np.arange(0, 20_000, 997)
+    one_by_one = np.concatenate([igrf_greenwich(tt[i : i + 1], rr[i : i + 1]) for i in pick])
+    np.testing.assert_allclose(whole[pick], one_by_one, rtol=1e-12, atol=1e-9)
