@@ -167,6 +167,7 @@ def test_export_aem_to_a_file_name_ending_in_aem(pair, tmp_path):
     result = runner.invoke(app, ["export", str(est), "--format", "aem", "-o", str(out)])
     assert result.exit_code == 0, result.output
     assert out.is_file() and len(read_aem(out).t) == 61
+    assert result.stdout.replace("\n", "") == f"wrote {out}"
     result = runner.invoke(app, ["export", str(est), "--format", "aem", "-o", str(out)])
     assert result.exit_code == 2 and "--force" in result.output, result.output
     result = runner.invoke(app, ["export", str(est), "--format", "aem", "-o", str(tmp_path / "d")])
@@ -242,3 +243,33 @@ def test_timestamp_errors_show_the_text_not_a_numpy_repr():
     for values in ("yesterday", np.array(["yesterday"]), ["2007-09-14T15:00:00Z", "yesterday"]):
         with pytest.raises(ValueError, match=r"^not an ISO-8601 timestamp: 'yesterday'$"):
             parse_iso(values)
+
+
+@pytest.mark.parametrize(
+    ("old", "new", "expected"),
+    [
+        (
+            "\nSTOP_TIME = 2007-09-14T15:10:00.000000000",
+            "\nSTOP_TIME = 2007-09-14T15:05:00.000000000",
+            "line 59: field 'EPOCH': outside START_TIME .. STOP_TIME",
+        ),
+        ("CCSDS_AEM_VERS = 1.0", "CCSDS_AEM_VERS = 9.0", "line 1: field 'CCSDS_AEM_VERS'"),
+        ("\n2007-09-14T15:01:00", "\n2007-13-14T15:01:00", "line 34: field 'EPOCH': bad epoch"),
+    ],
+)
+def test_aem_that_breaks_the_standard_is_refused_naming_the_line(
+    pair, tmp_path, old, new, expected
+):
+    """Epochs after STOP_TIME, an unknown version, a month 13 (was: accepted, accepted, numpy's
+    "Month out of range in datetime string")."""
+    aem = tmp_path / "x.aem"
+    assert (
+        runner.invoke(app, ["export", str(pair[0]), "--format", "aem", "-o", str(aem)]).exit_code
+        == 0
+    )
+    text = aem.read_text()
+    assert text.count(old) == 1
+    aem.write_text(text.replace(old, new))
+    result = runner.invoke(app, ["score", str(pair[0]), "--truth", str(aem), "--trim", "0"])
+    assert result.exit_code == 2, result.output
+    assert f"--truth: {aem}, {expected}" in result.output.replace("\n", "")

@@ -420,5 +420,8 @@ def export(
         console.fail(str(exc))
     for w in warnings:
         console.warn(w)
+    if written == [output]:  # --format aem -o NAME.aem
+        console.result(f"wrote {output}")
+        return
     names = ", ".join(str(p.relative_to(output)) for p in written)
     console.result(f"wrote {len(written)} files to {output}: {names}")

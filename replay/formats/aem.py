@@ -96,7 +96,10 @@ def parse_epoch(text: str) -> np.int64:
     if doy is not None:
         date = np.datetime64(f"{year}-01-01", "D") + np.timedelta64(int(doy) - 1, "D")
     else:
-        date = np.datetime64(f"{year}-{month}-{day}", "D")
+        try:
+            date = np.datetime64(f"{year}-{month}-{day}", "D")
+        except ValueError:
+            raise ValueError(f"bad epoch {text!r} (no such date)") from None
     ns = (int(hh) * 3600 + int(mm) * 60 + int(ss)) * 10**9
     if frac:
         ns += int((frac + "0" * 9)[:9])
@@ -231,6 +234,11 @@ def read_aem(path: str | Path) -> Attitude:
             header[f"_line {key}"] = str(number)
     if "CCSDS_AEM_VERS" not in header:
         raise RawLogError(path, "missing CCSDS_AEM_VERS (is this a CCSDS AEM in KVN form?)", 1)
+    version = header["CCSDS_AEM_VERS"]
+    if version not in ("1.0", "2.0"):
+        line = int(header["_line CCSDS_AEM_VERS"])
+        message = f"version {version!r} not supported: expected 1.0 or 2.0"
+        raise RawLogError(path, message, line, "CCSDS_AEM_VERS")
     if meta is not None:
         raise RawLogError(path, "META_START without META_STOP", int(meta["_line"]))
     if not any(s["rows"] for s in segments):
@@ -323,6 +331,17 @@ def _segment(path: Path, m: dict[str, str], rows: list) -> tuple:
                 raise RawLogError(path, f"expected a number, got {cell!r}", number) from None
         if not np.all(np.isfinite(values[i])):
             raise RawLogError(path, "expected finite numbers", number)
+    span = []
+    for key in ("START_TIME", "STOP_TIME"):
+        try:
+            span.append(parse_epoch(m[key]))
+        except ValueError as exc:
+            raise RawLogError(path, str(exc), where(key), key) from None
+    slack = 10**6  # 1 ms: START_TIME/STOP_TIME may be written to fewer digits than the epochs
+    outside = (ns < span[0] - slack) | (ns > span[1] + slack)
+    if outside.any():
+        message = f"outside START_TIME .. STOP_TIME ({m['START_TIME']} .. {m['STOP_TIME']})"
+        raise RawLogError(path, message, rows[int(np.argmax(outside))][0], "EPOCH")
     t = _to_utc(ns, system)
     q = values[:, 0:4] if qtype == "FIRST" else np.roll(values[:, 0:4], 1, axis=1)
     norm = np.linalg.norm(q, axis=1, keepdims=True)
