@@ -273,3 +273,13 @@ def test_aem_that_breaks_the_standard_is_refused_naming_the_line(
     result = runner.invoke(app, ["score", str(pair[0]), "--truth", str(aem), "--trim", "0"])
     assert result.exit_code == 2, result.output
     assert f"--truth: {aem}, {expected}" in result.output.replace("\n", "")
+
+
+def test_view_names_a_missing_input_before_asking_for_a_display(tmp_path, monkeypatch):
+    """(was: "no display found: use --web ..." for a file that does not exist)."""
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    for path in (tmp_path / "missing.mcap", tmp_path):
+        result = runner.invoke(app, ["view", str(path)])
+        assert result.exit_code == 2, result.output
+        assert str(path) in result.output and "display" not in result.output

@@ -274,6 +274,7 @@ def view(
     MCAP may also be a .rrd file (`replay rrd` output), opened as it is."""
     if web and connect:
         raise UserError("use either --web or --connect, not both", option="--connect")
+    _check_input(mcap, "an estimate MCAP or a .rrd file")  # before the display: say this first
     if not (web or connect or _has_display()):
         raise UserError(
             "no display found: use --web (web viewer on 127.0.0.1), --connect URL, "
@@ -299,7 +300,6 @@ def view(
     if connect:
         _check_viewer(connect)
     if recording:
-        _check_input(mcap, "a .rrd file")
         if web:
             _serve_web(mcap, port, web_port)
         else:
