@@ -283,3 +283,14 @@ def test_view_names_a_missing_input_before_asking_for_a_display(tmp_path, monkey
         result = runner.invoke(app, ["view", str(path)])
         assert result.exit_code == 2, result.output
         assert str(path) in result.output and "display" not in result.output
+
+
+def test_file_names_in_the_score_table_cannot_drive_the_terminal(pair, tmp_path):
+    """A file name with an escape sequence or rich markup is shown as text (was: printed raw)."""
+    a, b = pair
+    evil = tmp_path / "e\x1b[31m[bold]x.mcap"
+    evil.write_bytes(b.read_bytes())
+    result = runner.invoke(app, ["compare", str(a), str(evil)])
+    assert result.exit_code == 0, result.output
+    assert "\x1b" not in result.stdout
+    assert "e\\x1b[31m[bold]x.mcap relative to a.mcap" in result.stdout

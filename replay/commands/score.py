@@ -60,10 +60,12 @@ LABELS = {
 
 
 def figures_table(title: str, figures: Mapping[str, float | int | str]) -> Table:
-    """The human table of a score or comparison (rich ``Table``)."""
+    """The human table of a score or comparison (rich ``Table``); ``title`` (it holds file
+    names) is shown as plain text, escape sequences and markup included."""
     from rich.table import Table
+    from rich.text import Text
 
-    table = Table(title=title)
+    table = Table(title=Text(console.safe_text(title, newlines=False)))
     table.add_column("quantity")
     table.add_column("value", justify="right")
     table.add_row("span", f"{figures['start']} .. {figures['end']}")
