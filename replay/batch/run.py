@@ -204,6 +204,8 @@ def run_batch(
     mark = time.perf_counter()
     rows = [_row(s, outdir, results.get(s.index)) for s in segments]
     _keep_run_times(rows, outdir / CATALOGUE)
+    # the catalogue first, so that it is there if the stitching fails; again with the seams
+    catalogue.write_table(rows, catalogue.SEGMENT_COLUMNS, outdir / CATALOGUE)
     timeline, seam_rows, summary = _stitch(archives, outdir, rows, settings.step_s)
     catalogue.write_table(rows, catalogue.SEGMENT_COLUMNS, outdir / CATALOGUE)
     catalogue.write_table(seam_rows, catalogue.SEAM_COLUMNS, outdir / SEAMS)
@@ -233,9 +235,10 @@ def _stitch(
     """The timeline from the done segments (an unreliable one only where no other segment has
     the instant); marks the rows."""
     used = [r | {"output": str(outdir / r["output"])} for r in rows if r["status"] == "done"]
-    if not used:
-        return None, [], {}
     path = outdir / TIMELINE
+    if not used:
+        path.unlink(missing_ok=True)  # an earlier run's timeline would not match the catalogue
+        return None, [], {}
     spans = sorted(archives, key=lambda a: archive_span(a)[0])
     seam_rows, summary, owners = stitch(spans, used, step_s, path)
     by_index = {r["segment"]: r for r in rows}
