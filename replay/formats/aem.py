@@ -236,9 +236,9 @@ def read_aem(path: str | Path) -> Attitude:
         raise RawLogError(path, "missing CCSDS_AEM_VERS (is this a CCSDS AEM in KVN form?)", 1)
     version = header["CCSDS_AEM_VERS"]
     if version not in ("1.0", "2.0"):
-        line = int(header["_line CCSDS_AEM_VERS"])
+        at = int(header["_line CCSDS_AEM_VERS"])
         message = f"version {version!r} not supported: expected 1.0 or 2.0"
-        raise RawLogError(path, message, line, "CCSDS_AEM_VERS")
+        raise RawLogError(path, message, at, "CCSDS_AEM_VERS")
     if meta is not None:
         raise RawLogError(path, "META_START without META_STOP", int(meta["_line"]))
     if not any(s["rows"] for s in segments):
