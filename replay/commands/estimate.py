@@ -158,7 +158,7 @@ SUMMARY_FIELDS: dict[str, Field] = {
     "tuning_runs": Field("tuning filter runs", "", "tuning_runs"),
     "tuning_decimation": Field("tuning decimation (nodes)", "", "tuning_decimation"),
     "tuning_s": Field("tuning time", "s", "tuning_s"),
-    "model_choice": Field("model choice (BIC, best first)", "", "model_choice"),
+    "model_choice": Field("model-choice candidates", "", "model_choice"),
     "model_choice_text": Field("model choice (BIC, best first)", "", "model_choice_text"),
     "xi_per_axis": Field("ξ per axis", "1/s", "xi_per_axis_1_s", "axes"),
 }
