@@ -160,18 +160,20 @@ def test_stitching(batch):
 
 
 def test_resume_then_force(archive, batch):
-    out, _ = batch
+    out, result = batch
+    # exit 1 when a segment is unreliable (or failed: none here), everything written all the same
+    code = int(any(r.get("verdict") == "unreliable" for r in result.rows))
     files = sorted((out / "segments").glob("*.mcap"))
     stamps = [f.stat().st_mtime_ns for f in files]
     args = ["batch", str(archive), "-o", str(out), "--segment", "90m", "--workers", "1", "--json"]
     again = runner.invoke(app, args)
-    assert again.exit_code == 0, again.output
+    assert again.exit_code == code, again.output
     rows = json.loads(again.stdout.strip().splitlines()[-1])["segments"]
     assert [r["reused"] for r in rows] == [True, True, False]
     assert [f.stat().st_mtime_ns for f in files] == stamps
     assert all(r["run_time_s"] > 0 for r in rows[:2])  # kept from the run that estimated them
     forced = runner.invoke(app, [*args, "--force"])
-    assert forced.exit_code == 0, forced.output
+    assert forced.exit_code == code, forced.output
     rows = json.loads(forced.stdout.strip().splitlines()[-1])["segments"]
     assert [r["reused"] for r in rows] == [False, False, False]
     assert all(a != b for a, b in zip(stamps, [f.stat().st_mtime_ns for f in files], strict=True))

@@ -86,7 +86,8 @@ def batch(
     json_output: console.Json = False,
 ) -> None:
     """Estimate a whole archive in segments on Dask: one estimate MCAP per segment, the
-    catalogue segments.parquet, seams.parquet and the stitched timeline.mcap (docs/batch.md)."""
+    catalogue segments.parquet, seams.parquet and the stitched timeline.mcap (docs/batch.md).
+    Exit 1 when a segment failed or is unreliable (everything is written all the same)."""
     from rich import progress as rp
 
     from replay.batch.run import CATALOGUE, find_archives, run_batch
@@ -176,6 +177,8 @@ def batch(
                 "seams": [_json_row(s) for s in result.seams],
             }
         )
+    if failed or any(r.get("verdict") == "unreliable" for r in result.rows):
+        raise typer.Exit(int(console.ExitCode.UNRELIABLE))  # all written; for CI: look at it
 
 
 _TIMES = frozenset(
