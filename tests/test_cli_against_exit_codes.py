@@ -12,6 +12,7 @@ import pytest
 from typer.testing import CliRunner
 
 from replay.cli import app
+from replay.commands.estimate import SUMMARY_FIELDS
 from replay.console import ExitCode
 from replay.mcapfile.reader import read_flight
 
@@ -39,6 +40,9 @@ def test_exit_0_estimate_json_on_stdout_only(orbital_estimate, tmp_path):
     # the human table went to stderr, with labels and units instead of raw keys
     assert "attitude σ, min – max" in result.stderr and "std_attitude_deg" not in result.stderr
     assert "wrote" in result.stderr
+    # every key of the stored summary has a readable label and a unit-bearing JSON key
+    unlabelled = sorted(set(stored) - set(SUMMARY_FIELDS))
+    assert not unlabelled, unlabelled
 
 
 def test_exit_0_human_summary_on_stdout_without_json(orbital_estimate, tmp_path):

@@ -161,6 +161,42 @@ SUMMARY_FIELDS: dict[str, Field] = {
     "model_choice": Field("model-choice candidates", "", "model_choice"),
     "model_choice_text": Field("model choice (BIC, best first)", "", "model_choice_text"),
     "xi_per_axis": Field("ξ per axis", "1/s", "xi_per_axis_1_s", "axes"),
+    "noise_q_attitude": Field("L_n: attitude variance per step", "rad²", "noise_q_attitude_rad2"),
+    "noise_q_omega": Field("L_n: ω variance per step", "(rad/s)²", "noise_q_omega_rad2_s2"),
+    "noise_q_params": Field(
+        "L_n: p or ε variance per step, axes 1, 2, 3", "(m/kg)² or s⁻⁴", "noise_q_params", "axes"
+    ),
+    "noise_q_gyrostat": Field(
+        "L_n: gyrostat q variance per step, axes 1, 2, 3", "s⁻²", "noise_q_gyrostat_1_s2", "axes"
+    ),
+    "noise_q_bias": Field("L_n: bias Δ variance per step", "nT²", "noise_q_bias_nT2"),
+    "nis_expected": Field("NIS expected (χ², 3 dof)", "", "nis_expected"),
+    "field_ratio": Field("median |h| / median model |H|", "", "field_ratio"),
+    "residual_angle_deg": Field("residual σ as an angle of |H|", "°", "residual_angle_deg"),
+    "outlier_share": Field("share of nodes rejected by the NIS gate", "", "outlier_share"),
+    "filter_smoother_outside_3sigma": Field(
+        "share of nodes where filter and smoother differ by > 3σ",
+        "",
+        "filter_smoother_outside_3sigma",
+    ),
+    "lsq_condition": Field("least-squares correlation condition number", "", "lsq_condition"),
+    "attitude_sd_max_deg": Field("attitude σ, max (inner 80 %)", "°", "attitude_sd_max_deg"),
+    "attitude_sd_rms_deg": Field("attitude σ, RMS (inner 80 %)", "°", "attitude_sd_rms_deg"),
+    "input_samples_excluded": Field("input: samples excluded", "", "input_samples_excluded"),
+    "input_stuck_samples": Field("input: stuck (constant) samples", "", "input_stuck_samples"),
+    "input_clipped_samples": Field(
+        "input: clipped samples, axes 1, 2, 3", "", "input_clipped_samples", "axes"
+    ),
+    "input_saturated_samples": Field("input: saturated samples", "", "input_saturated_samples"),
+    "input_orbit_altitude_km": Field(
+        "input: orbit altitude, min – max", "km", "input_orbit_altitude_km", "range"
+    ),
+    "input_field_vs_igrf_rms_nT": Field(
+        "input: |B| measured − |B| IGRF, RMS", "nT", "input_field_vs_igrf_rms_nT"
+    ),
+    "input_field_vs_igrf_median_nT": Field(
+        "input: |B| measured − |B| IGRF, median", "nT", "input_field_vs_igrf_median_nT"
+    ),
 }
 
 
@@ -206,8 +242,9 @@ def _text(value: Any) -> str:
 def summary_table(summary: dict[str, Any], title: str) -> Table:
     """The summary as a table of readable labels, values and units."""
     from rich.table import Table
+    from rich.text import Text
 
-    table = Table(title=title)
+    table = Table(title=Text(console.safe_text(title)))
     table.add_column("quantity")
     table.add_column("value", overflow="fold")
     table.add_column("unit")
