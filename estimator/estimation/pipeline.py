@@ -541,21 +541,25 @@ def _estimate(spacecraft, env, t_grid, h, init: _Init, options: Options) -> _Est
 def _choose_model(env, t_grid, h, prior: Prior, first: tuning.Tuned):
     """Model choice by BIC (docs/method.md §10.9) on a controlled flight: the flight's (4) or (5)
     (already tuned: ``first``), the three-axis variant (orbital-pd, or (5) with its own gain per
-    axis) with the per-axis gains chosen by likelihood, and generic. Returns the
+    axis) with the given ξ and with the per-axis gains chosen by likelihood (three more
+    parameters in the BIC), and generic. Returns the
     winner and the table of candidates (best first)."""
     base_model = first.model
     axis = int(np.argmax(np.abs(free_axis(base_model))))
     kind = ModelKind.ORBITAL_PD if base_model.kind.orbital else base_model.kind
     start = float(np.log10(first.factor))
-    three_axis = replace(base_model, kind=kind)
-    three_axis, _ = tuning.best_gains(three_axis, env, t_grid, h, prior, first, axis)
+    three_axis_nominal = replace(base_model, kind=kind)
+    three_axis, _ = tuning.best_gains(three_axis_nominal, env, t_grid, h, prior, first, axis)
     k = first.decimation
     generic = models.MotionModel(ModelKind.GENERIC, base_model.lam, base_model.mu)
     candidates = [(first, 0)]
     for model, log_f, extra in (
-        (three_axis, start, 3),  # its three gains
+        (three_axis_nominal, start, 0),  # the given ξ on every axis
+        (three_axis, start, 3),  # its three fitted gains
         (generic, start + FACTOR_GENERIC, 0),
     ):
+        if extra == 3 and np.allclose(three_axis.gains, three_axis_nominal.gains):
+            continue  # the fit kept the given gains: the same candidate
         try:
             tuned = tuning.tune_noise(
                 model, env, t_grid, h, prior, first.base, log_f, k, first.scale
