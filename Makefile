@@ -12,6 +12,8 @@ $(STAMP): $(LOCK) pyproject.toml
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q -r $(LOCK)
 	$(BIN)/python -m pip install -q --no-deps -e .
+	@echo "compiling the numerical kernels once into numba's cache (replay demo on a bundled sample)"
+	$(BIN)/replay demo -q -o $(VENV)/warmup >/dev/null
 	touch $(STAMP)
 
 # regenerate the lock from the ranges in pyproject.toml (pins kept where they still fit;
