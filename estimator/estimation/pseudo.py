@@ -19,8 +19,8 @@ Bounded memory: the design has one row per sample and up to N + 9 columns. The g
 at most ``MAX_GRID_POINTS`` points (``GridSizeError`` beyond); when there are more samples than
 ``FIT_CELLS`` / (columns at the harmonic limit) rows, the series is fitted to bin means instead
 (equal-width bins in time, the design's columns averaged over the same samples, so the fit is
-exact for the means), outliers are still dropped sample by sample, and every evaluation runs in
-blocks of ``_BLOCK`` rows.
+exact for the means), outliers are still dropped sample by sample, and every evaluation over
+the samples runs in blocks of at most ``_BLOCK_CELLS`` values.
 
 Gaps: the fit *refuses* data with a gap longer than ``max_gap_s`` inside [t0, t0 + T] (the
 series would ring across it), raising ``DataGapError`` that names the gap; choose start/end
@@ -56,7 +56,7 @@ MAX_GRID_POINTS = 5000
 FIT_CELLS = 2**26
 #: Fewest magnetometer samples inside the interval (the trend alone has N_TREND columns).
 MIN_SAMPLES = N_TREND + 3
-_BLOCK = 2**16
+_BLOCK_CELLS = 2**22  # 32 MB of float64 per block of a basis evaluated over the samples
 _geqrf, _ormqr = get_lapack_funcs(("geqrf", "ormqr"), (np.empty(0),))
 
 
@@ -141,13 +141,13 @@ def _basis(tau: np.ndarray, degree: int, harmonics: int, derivative: int = 0) ->
 
 
 def _evaluate(degrees, harmonics, coefficients, tau: np.ndarray, derivative: int = 0):
-    """f_i (or a τ-derivative) at ``tau``, (M, 3), in blocks of ``_BLOCK`` rows."""
+    """f_i (or a τ-derivative) at ``tau``, (M, 3), in blocks of ``_BLOCK_CELLS`` values."""
     out = np.empty((tau.size, 3))
-    for a in range(0, tau.size, _BLOCK):
-        block = tau[a : a + _BLOCK]
-        for i in range(3):
-            basis = _basis(block, int(degrees[i]), int(harmonics[i]), derivative)
-            out[a : a + _BLOCK, i] = basis @ coefficients[i]
+    for i in range(3):
+        d, k = int(degrees[i]), int(harmonics[i])
+        rows = max(1, _BLOCK_CELLS // (d + 1 + 2 * k))
+        for a in range(0, tau.size, rows):
+            out[a : a + rows, i] = _basis(tau[a : a + rows], d, k, derivative) @ coefficients[i]
     return out
 
 
@@ -250,17 +250,19 @@ class _Bins:
         self.first = np.flatnonzero(np.r_[True, idx[1:] != idx[:-1]])
         self.count = np.diff(np.r_[self.first, tau.size])
 
-    def mean(self, columns: Callable[[slice], np.ndarray]) -> np.ndarray:
-        """Per-bin means of ``columns(samples)`` (a slice of the samples → their rows)."""
-        out = []
-        step = max(1, _BLOCK // max(1, int(np.max(self.count))))
+    def mean(self, columns: Callable[[slice], np.ndarray], width: int) -> np.ndarray:
+        """Per-bin means of ``columns(samples)`` (a slice of the samples → their ``width``
+        columns), (bins, width)."""
+        out = np.empty((self.first.size, width))
+        rows = max(1, _BLOCK_CELLS // max(1, width))  # samples per block, ``width`` columns
+        step = max(1, rows // max(1, int(np.max(self.count))))
         for b in range(0, self.first.size, step):
             first = self.first[b : b + step]
             end = self.first[b + step] if b + step < self.first.size else self.tau.size
             values = columns(slice(first[0], end))
             sums = np.add.reduceat(values, first - first[0], axis=0)
-            out.append(sums / self.count[b : b + step, None])
-        return np.concatenate(out)
+            out[b : b + step] = sums / self.count[b : b + step, None]
+        return out
 
 
 def _fit_binned(tau, h, n_bins, max_harmonics, clip, criterion):
@@ -272,7 +274,7 @@ def _fit_binned(tau, h, n_bins, max_harmonics, clip, criterion):
     for round_ in range(3):
         bins = _Bins(tau[keep], n_bins)
         kept = np.column_stack([tau, h])[keep]
-        means = bins.mean(kept.__getitem__)
+        means = bins.mean(kept.__getitem__, 4)
         design = _Design(means[:, 0], means[:, 1:], bins)
         degrees, harmonics, coefficients, _, cap = _fit_ic(
             design, np.ones(bins.first.size, dtype=bool), max_harmonics, criterion, cap
@@ -297,7 +299,7 @@ class _Design:
 
     def __init__(self, tau: np.ndarray, y: np.ndarray, bins: _Bins | None = None):
         self.tau, self.y, self.bins = tau, y, bins
-        self.a = self._columns(lambda x: _basis(x, MAX_DEGREE, 0))
+        self.a = self._columns(lambda x: _basis(x, MAX_DEGREE, 0), N_TREND)
         self.keep: np.ndarray | None = None  # the samples of the factorization below
         self.blocks: list[tuple[int, np.ndarray, np.ndarray]] = []  # (first row, reflectors, τ)
         self.r, self.z = np.zeros((0, 0)), np.zeros((0, 3))
@@ -306,15 +308,17 @@ class _Design:
         """Make sure the columns of the first ``harmonics`` harmonics are there."""
         have = (self.a.shape[1] - N_TREND) // 2
         if harmonics > have:
-            new = self._columns(lambda x: _harmonics(x, have + 1, harmonics))
+            new = self._columns(
+                lambda x: _harmonics(x, have + 1, harmonics), 2 * (harmonics - have)
+            )
             self.a = np.hstack([self.a, new])
 
-    def _columns(self, columns: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
+    def _columns(self, columns: Callable[[np.ndarray], np.ndarray], width: int) -> np.ndarray:
         """``columns(τ)`` at the rows: the samples, or the bin means of the binned samples."""
         bins = self.bins
         if bins is None:
             return columns(self.tau)
-        return bins.mean(lambda s: columns(bins.tau[s]))
+        return bins.mean(lambda s: columns(bins.tau[s]), width)
 
     def factor(self, keep: np.ndarray, cap: int) -> tuple[np.ndarray, np.ndarray]:
         """(R, z): A = QR over the samples ``keep`` for the columns of harmonics 1..≥cap,
