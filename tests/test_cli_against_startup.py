@@ -44,8 +44,10 @@ def test_startup_loads_no_numerics(args):
         assert "numpy" not in modules
 
 
+# the kernels an estimate compiles (the session's estimate fills their cache); the gravity
+# kernels are compiled only by orbit propagation, which an estimate from a TLE never runs
 COMPILE_PROBE = """
-import estimator.dynamics.models, estimator.environment.gravity
+import estimator.dynamics.models
 from replay import console
 console.announce_compilation()
 """
