@@ -201,22 +201,30 @@ def _difference(
     return mask, dtheta, domega
 
 
-def score(
-    estimate: AttitudeSeries, truth: Truth, trim_s: float = TRIM_S, what: str = "truth"
-) -> Score:
-    """Errors of ``estimate`` against ``truth`` (see the module docstring for the measures)."""
-    mask, dtheta, domega = _difference(estimate, truth.t, truth.q, truth.omega, trim_s, what)
-    t = estimate.t[mask]
+def _attitude_figures(
+    name: str, t: np.ndarray, dtheta: np.ndarray, mask: np.ndarray, trim_s: float
+) -> tuple[dict[str, float | int | str], list[tuple[str, np.ndarray, str]]]:
+    """The span and the attitude statistics (deg) of δθ, and its series columns."""
     angle = np.linalg.norm(dtheta, axis=1)
     figures: dict[str, float | int | str] = {
         "points": int(mask.sum()),
         "start": str(format_iso(t[0], "ms")),
         "end": str(format_iso(t[-1], "ms")),
         "trim_s": float(trim_s),
-        **_stats("attitude_error", "deg", angle, np.degrees(1.0)),
+        **_stats(name, "deg", angle, np.degrees(1.0)),
     }
     columns = [(f"dtheta{i}", np.degrees(dtheta[:, i - 1]), "deg") for i in (1, 2, 3)]
-    columns.append(("attitude_error", np.degrees(angle), "deg"))
+    columns.append((name, np.degrees(angle), "deg"))
+    return figures, columns
+
+
+def score(
+    estimate: AttitudeSeries, truth: Truth, trim_s: float = TRIM_S, what: str = "truth"
+) -> Score:
+    """Errors of ``estimate`` against ``truth`` (see the module docstring for the measures)."""
+    mask, dtheta, domega = _difference(estimate, truth.t, truth.q, truth.omega, trim_s, what)
+    t = estimate.t[mask]
+    figures, columns = _attitude_figures("attitude_error", t, dtheta, mask, trim_s)
     if estimate.sig_theta is not None:
         z = dtheta / estimate.sig_theta[mask]
         nees = np.sum(z**2, axis=1)
@@ -248,16 +256,7 @@ def compare(a: AttitudeSeries, b: AttitudeSeries, trim_s: float = 0.0) -> Score:
     g_b = g_a · exp([δθ]×)."""
     mask, dtheta, domega = _difference(a, b.t, b.q, b.omega, trim_s, f"estimate {b.name}")
     t = a.t[mask]
-    angle = np.linalg.norm(dtheta, axis=1)
-    figures: dict[str, float | int | str] = {
-        "points": int(mask.sum()),
-        "start": str(format_iso(t[0], "ms")),
-        "end": str(format_iso(t[-1], "ms")),
-        "trim_s": float(trim_s),
-        **_stats("attitude_difference", "deg", angle, np.degrees(1.0)),
-    }
-    columns = [(f"dtheta{i}", np.degrees(dtheta[:, i - 1]), "deg") for i in (1, 2, 3)]
-    columns.append(("attitude_difference", np.degrees(angle), "deg"))
+    figures, columns = _attitude_figures("attitude_difference", t, dtheta, mask, trim_s)
     if a.sig_theta is not None and b.sig_theta is not None:
         s_b = seconds_since(b.t, a.t[0])
         s = seconds_since(t, a.t[0])
