@@ -243,13 +243,24 @@ def atomic_file(
             except OutputError:
                 raise
             except OSError as exc:
-                name = path if exc.filename in (None, str(temp), temp) else exc.filename
+                shown = path if exc.filename in (None, str(temp), temp) else exc.filename
                 raise OutputError(
-                    f"{name}: cannot write ({_reason(exc)}); nothing written"
+                    f"{shown}: cannot write ({_reason(exc)}); nothing written"
                 ) from exc
     finally:
         remove()
     _fsync_directory(directory)
+
+
+def _verify(verify: Callable[[Path], object] | None, temp: Path, path: Path, what: str) -> None:
+    """Run the caller's check on the temporary; a failure names the real output path."""
+    if verify is None:
+        return
+    try:
+        verify(temp)
+    except (ValueError, OSError) as exc:
+        reason = str(exc).replace(str(temp), str(path))
+        raise OutputError(f"{path}: {what} failed its check ({reason})") from exc
 
 
 def _check(
@@ -258,12 +269,7 @@ def _check(
     st = os.lstat(temp)
     if (st.st_ino, st.st_dev) != identity or not stat.S_ISREG(st.st_mode):
         raise OutputError(f"{path}: the temporary output was replaced during the write")
-    if verify is not None:
-        try:
-            verify(temp)
-        except (ValueError, OSError) as exc:
-            reason = str(exc).replace(str(temp), str(path))
-            raise OutputError(f"{path}: the written file failed its check ({reason})") from exc
+    _verify(verify, temp, path, "the written file")
 
 
 def _publish(temp: Path, path: Path, force: bool) -> None:
@@ -327,12 +333,7 @@ def atomic_directory(
                 yield temp
                 for n in names:
                     _fsync_file(temp / n)
-                if verify is not None:
-                    try:
-                        verify(temp)
-                    except (ValueError, OSError) as exc:
-                        reason = str(exc).replace(str(temp), str(path))
-                        raise OutputError(f"{path}: an output failed its check ({reason})") from exc
+                _verify(verify, temp, path, "an output")
                 if existing:
                     _move_files(temp, path, names, force)
                 else:
