@@ -2,6 +2,8 @@
 Python API of docs/api.md (``replay.load_flight``, ``replay.estimate``, ``replay.score``, ...),
 imported on first use so that the command line starts fast."""
 
+from typing import Any
+
 from estimator import __version__
 
 #: the public API (replay/api.py), loaded lazily
@@ -19,7 +21,7 @@ API = (
 __all__ = ["__version__", *API]
 
 
-def __getattr__(name: str):
+def __getattr__(name: str) -> Any:
     if name in API:
         from replay import api
 

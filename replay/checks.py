@@ -12,12 +12,17 @@
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
+import numpy.typing as npt
 
 from estimator.estimation import sanity
 from replay import console
 from replay.console import UserError
+
+if TYPE_CHECKING:
+    from estimator.environment.orbit import OrbitSource
 
 ALLOW_FIELD = "--allow-implausible-field"
 ALLOW_ORBIT = "--allow-implausible-orbit"
@@ -52,7 +57,9 @@ def _median_text(check: sanity.FieldUnits) -> str:
     )
 
 
-def mag_units(where: str, b_nt, read_as: str, *, allow: bool, at_convert: bool) -> str | None:
+def mag_units(
+    where: str, b_nt: npt.ArrayLike, read_as: str, *, allow: bool, at_convert: bool
+) -> str | None:
     """Refuse magnetometer data (nT, converted from ``read_as``) whose median |B| is outside
     ``sanity.PLAUSIBLE_FIELD_NT``; with ``allow`` return the warning instead."""
     check = sanity.field_units(b_nt, read_as)
@@ -76,7 +83,7 @@ def mag_units(where: str, b_nt, read_as: str, *, allow: bool, at_convert: bool) 
     raise UserError(f"{message}; {ALLOW_FIELD} to go on anyway")
 
 
-def screen_mag(where: str, t, b) -> sanity.SampleScreen:
+def screen_mag(where: str, t: npt.ArrayLike, b: npt.ArrayLike) -> sanity.SampleScreen:
     """Stuck, clipped and saturated magnetometer samples; an error when none is left."""
     screen = sanity.screen_samples(t, b)
     if screen.keep.size and screen.keep.sum() < sanity.STUCK_MIN_SAMPLES:
@@ -101,7 +108,9 @@ def screen_notes(screen: sanity.SampleScreen) -> list[str]:
     ]
 
 
-def check_orbit(where: str, orbit, t, b_nt, *, allow: bool) -> sanity.OrbitCheck:
+def check_orbit(
+    where: str, orbit: OrbitSource, t: npt.ArrayLike, b_nt: npt.ArrayLike, *, allow: bool
+) -> sanity.OrbitCheck:
     """The orbit against the data; ``unreliable`` reasons are an error unless ``allow``."""
     check = sanity.orbit_reasons(orbit, t, b_nt)
     bad = [r.text for r in check.reasons if r.level == "unreliable"]

@@ -20,7 +20,11 @@ are referred to TEME, taken as the mean equator and equinox of date (they differ
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Protocol
+
 import numpy as np
+import numpy.typing as npt
 from sgp4.api import SGP4_ERRORS, WGS72, Satrec
 from sgp4.exporter import export_tle
 
@@ -42,7 +46,13 @@ from estimator.environment.atmosphere import AtmosphereIndices, density
 _OMEGA = np.array([0.0, 0.0, OMEGA_EARTH])
 
 
-def _instants(t) -> tuple[np.ndarray, bool]:
+class OrbitSource(Protocol):
+    """What every orbit source offers: Greenwich r (m) and Earth-relative v (m/s) at ``t``."""
+
+    def state(self, t: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]: ...
+
+
+def _instants(t: npt.ArrayLike) -> tuple[np.ndarray, bool]:
     arr = np.asarray(t, dtype=NS)
     return np.atleast_1d(arr), arr.ndim == 0
 
@@ -118,12 +128,12 @@ class TleOrbit:
         """TLE epochs, sorted, ``datetime64[ns]``."""
         return self._epochs.copy()
 
-    def select(self, t) -> np.ndarray:
+    def select(self, t: npt.ArrayLike) -> np.ndarray:
         """Index (into :attr:`epochs`) of the TLE used at each instant."""
         times, _ = _instants(t)
         return np.searchsorted(self._bounds, unix_ns(times), side="left")
 
-    def state(self, t) -> tuple[np.ndarray, np.ndarray]:
+    def state(self, t: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Greenwich r (m) and Earth-relative v (m/s) at ``t``; ValueError if SGP4 fails."""
         times, scalar = _instants(t)
         index = self.select(times)
@@ -187,7 +197,7 @@ class EphemerisOrbit:
         """The table's instants."""
         return self._t.copy()
 
-    def state(self, t) -> tuple[np.ndarray, np.ndarray]:
+    def state(self, t: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Interpolated Greenwich r (m), v (m/s); ValueError naming ``t`` outside the table."""
         times, scalar = _instants(t)
         ns = unix_ns(times)
@@ -237,7 +247,9 @@ def _lagrange_weights(x: np.ndarray, nodes: np.ndarray) -> tuple[np.ndarray, np.
 # --------------------------------------------------------------------------- integration
 
 
-def _rhs_factory(t0, c: float, indices: AtmosphereIndices, degree: int, order: int | None):
+def _rhs_factory(
+    t0: npt.ArrayLike, c: float, indices: AtmosphereIndices, degree: int, order: int | None
+) -> Callable[[float, np.ndarray], np.ndarray]:
     def rhs(s: float, y: np.ndarray) -> np.ndarray:
         r, v = y[:3], y[3:]
         a = gravity.acceleration(r, degree, order)
@@ -251,10 +263,10 @@ def _rhs_factory(t0, c: float, indices: AtmosphereIndices, degree: int, order: i
 
 
 def propagate(
-    t0,
-    r0,
-    v0,
-    t,
+    t0: npt.ArrayLike,
+    r0: npt.ArrayLike,
+    v0: npt.ArrayLike,
+    t: npt.ArrayLike,
     ballistic_coefficient: float,
     indices: AtmosphereIndices,
     *,
@@ -303,7 +315,15 @@ def propagate(
 # --------------------------------------------------------------------------- elements
 
 
-def elements_to_state(epoch, a_m, e, i, raan, argp, nu) -> tuple[np.ndarray, np.ndarray]:
+def elements_to_state(
+    epoch: npt.ArrayLike,
+    a_m: float,
+    e: float,
+    i: float,
+    raan: float,
+    argp: float,
+    nu: float,
+) -> tuple[np.ndarray, np.ndarray]:
     """Osculating Keplerian elements (m, –, rad ×4; referred to the mean equator and equinox of
     date, taken ≈ TEME) at ``epoch`` → Greenwich r (m) and Earth-relative v (m/s), μ = MU_EARTH.
     """
@@ -327,7 +347,7 @@ def elements_to_state(epoch, a_m, e, i, raan, argp, nu) -> tuple[np.ndarray, np.
 
 
 def circular_like_state(
-    epoch,
+    epoch: npt.ArrayLike,
     perigee_alt: float,
     apogee_alt: float,
     inclination: float,
@@ -345,7 +365,7 @@ def circular_like_state(
     )
 
 
-def section7_orbit() -> tuple[np.datetime64, np.ndarray, np.ndarray]:
+def section7_orbit() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(t0, r0, v0) of the paper's §7 simulation: i = 99°, perigee 800 km, apogee 1000 km,
     2007-03-21 12:00:00 UTC at the ascending node, RAAN 90° (mean equinox of date), ω = 0.
 
@@ -379,7 +399,12 @@ def _nonsingular(r: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 
 def tle_from_state(
-    epoch, r_g, v_g, satnum: int = 99999, bstar: float = 0.0, iterations: int = 8
+    epoch: npt.ArrayLike,
+    r_g: npt.ArrayLike,
+    v_g: npt.ArrayLike,
+    satnum: int = 99999,
+    bstar: float = 0.0,
+    iterations: int = 8,
 ) -> tuple[str, str]:
     """A TLE whose SGP4 state at ``epoch`` reproduces the Greenwich state (r_g, v_g).
 
