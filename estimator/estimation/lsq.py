@@ -25,9 +25,10 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
+import numpy.typing as npt
 
 from estimator.astro.constants import OMEGA_EARTH
 from estimator.astro.frames import (
@@ -38,6 +39,9 @@ from estimator.astro.frames import (
     skew,
 )
 from estimator.dynamics import models
+
+if TYPE_CHECKING:
+    from estimator.environment.grid import Environment
 
 _EZ = np.array([0.0, 0.0, 1.0])
 
@@ -99,12 +103,21 @@ def trajectory(model, env, t_grid, g0, omega0, params):
     return g, omega, jac
 
 
-def model_field(env, t_grid, g) -> np.ndarray:
+def model_field(env: Environment, t_grid: np.ndarray, g: np.ndarray) -> np.ndarray:
     """ĥ(t_n) = g(t_n)ᵀ H(t_n): the model field in the body frame, nT (K,3)."""
     return np.einsum("kji,kj->ki", g, env.field[env.nodes(t_grid, "t_grid")])
 
 
-def misfit(model, env, t_grid, h, g0, omega0, params, eliminate_bias: bool = True) -> float:
+def misfit(
+    model: models.MotionModel,
+    env: Environment,
+    t_grid: np.ndarray,
+    h: npt.ArrayLike,
+    g0: np.ndarray,
+    omega0: np.ndarray,
+    params: np.ndarray,
+    eliminate_bias: bool = True,
+) -> float:
     """Φ of (7) (``eliminate_bias``) or the plain sum of squares Σ|h − ĥ|², nT²."""
     g, _, _ = models.propagate(model, env, t_grid, g0, omega0, params)
     r = np.asarray(h) - model_field(env, t_grid, g)
@@ -124,14 +137,31 @@ class Linearization(NamedTuple):
     design: np.ndarray  #: (K,3,D) ∂ĥ_n/∂z
 
 
-def _linearize(model, env, t_grid, h, g0, omega0, params) -> Linearization:
+def _linearize(
+    model: models.MotionModel,
+    env: Environment,
+    t_grid: np.ndarray,
+    h: npt.ArrayLike,
+    g0: np.ndarray,
+    omega0: np.ndarray,
+    params: np.ndarray,
+) -> Linearization:
     g, omega, jac = trajectory(model, env, t_grid, g0, omega0, params)
     hhat = model_field(env, t_grid, g)
     a = np.einsum("kij,kjl->kil", skew(hhat), jac[:, :3, :])  # ∂ĥ_n/∂z, (K,3,D)
     return Linearization(g, omega, jac, hhat, np.asarray(h) - hhat, a)
 
 
-def _linearize_mounted(model, env, t_grid, h, g0, omega0, params, mu) -> Linearization:
+def _linearize_mounted(
+    model: models.MotionModel,
+    env: Environment,
+    t_grid: np.ndarray,
+    h: npt.ArrayLike,
+    g0: np.ndarray,
+    omega0: np.ndarray,
+    params: np.ndarray,
+    mu: np.ndarray,
+) -> Linearization:
     """As :func:`_linearize` with the measurements turned by the mounting μ, h' = exp([μ]×) h;
     the design gets ∂ĥ-equivalent columns [h']× for μ (left perturbation of exp([μ]×))."""
     hb = np.asarray(h) @ rotvec_to_matrix(mu).T
@@ -148,13 +178,13 @@ def _apply(g0, omega0, params, dz):
 
 
 def gauss_newton(
-    model,
-    env,
-    t_grid,
-    h,
-    g0,
-    omega0,
-    params,
+    model: models.MotionModel,
+    env: Environment,
+    t_grid: npt.ArrayLike,
+    h: npt.ArrayLike,
+    g0: npt.ArrayLike,
+    omega0: npt.ArrayLike,
+    params: npt.ArrayLike,
     fit_params: bool = True,
     max_iter: int = 50,
     ftol: float = 1e-9,
@@ -183,12 +213,20 @@ def gauss_newton(
     damping = 1e-3
     converged = False
 
-    def linearize(g0, omega0, params, mu):
+    def linearize(
+        g0: np.ndarray, omega0: np.ndarray, params: np.ndarray, mu: np.ndarray | None
+    ) -> Linearization:
         if mu is None:
             return _linearize(model, env, t_grid, h, g0, omega0, params)
         return _linearize_mounted(model, env, t_grid, h, g0, omega0, params, mu)
 
-    def apply(g0, omega0, params, mu, dz):
+    def apply(
+        g0: np.ndarray,
+        omega0: np.ndarray,
+        params: np.ndarray,
+        mu: np.ndarray | None,
+        dz: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
         z = _apply(g0, omega0, params, dz[:n_dim])
         if mu is None:
             return (*z, None)
@@ -253,8 +291,17 @@ def _marginal_over_mounting(res: LsqResult, mu: np.ndarray, n_dim: int) -> LsqRe
 
 
 def _result(
-    t_grid, h, g0, omega0, params, state: Linearization, phi, iterations, converged, n_free
-):
+    t_grid: np.ndarray,
+    h: np.ndarray,
+    g0: np.ndarray,
+    omega0: np.ndarray,
+    params: np.ndarray,
+    state: Linearization,
+    phi: float,
+    iterations: int,
+    converged: bool,
+    n_free: int,
+) -> LsqResult:
     g, omega, jac, hhat, r, a = (
         state.g,
         state.omega,
@@ -333,11 +380,11 @@ def _angle_jacobian(g0: np.ndarray, eps: float = 1e-6) -> np.ndarray:
 
 
 def coarse_search(
-    model,
-    env,
-    t_grid,
-    h,
-    h_dot0,
+    model: models.MotionModel,
+    env: Environment,
+    t_grid: npt.ArrayLike,
+    h: npt.ArrayLike,
+    h_dot0: np.ndarray,
     window_s: float = 600.0,
     n_psi: int = 36,
     n_along: int = 41,
@@ -376,14 +423,14 @@ def coarse_search(
 
 
 def solve(
-    model,
-    env,
-    t_grid,
-    h,
-    h_dot0=None,
-    g0=None,
-    omega0=None,
-    params0=None,
+    model: models.MotionModel,
+    env: Environment,
+    t_grid: npt.ArrayLike,
+    h: npt.ArrayLike,
+    h_dot0: npt.ArrayLike | None = None,
+    g0: npt.ArrayLike | None = None,
+    omega0: npt.ArrayLike | None = None,
+    params0: npt.ArrayLike | None = None,
     first_window_s: float = 1200.0,
     progress: Callable[[str], None] | None = None,
 ) -> LsqResult:
@@ -428,4 +475,5 @@ def solve(
         res = gauss_newton(model, env, t_grid, h, cg, cw, params, fit_params=True)
         if best is None or res.phi < best.phi:
             best = res
+    assert best is not None  # there is always at least one candidate
     return best

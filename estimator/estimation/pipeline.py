@@ -33,8 +33,10 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from typing import cast
 
 import numpy as np
+import numpy.typing as npt
 
 from estimator.astro.frames import (
     angles_from_matrix,
@@ -49,6 +51,7 @@ from estimator.dynamics import models
 from estimator.dynamics.microaccel import drag_term, microacceleration, radial_unit
 from estimator.dynamics.models import ModelKind
 from estimator.environment.grid import Environment, build_environment
+from estimator.environment.orbit import OrbitSource
 from estimator.estimation import kalman, lsq, tuning, verdict
 from estimator.estimation.choices import (
     EPS_FACTOR,
@@ -189,7 +192,7 @@ def default_noise(
     q = np.asarray(noise.q_params, dtype=float) * eps_factor
     if model.kind != ModelKind.GENERIC:
         q = q * (1.0 + (free_axis_factor - 1.0) * free_axis(model) ** 2)
-    return replace(noise, q_params=tuple(float(x) for x in q))
+    return replace(noise, q_params=(float(q[0]), float(q[1]), float(q[2])))
 
 
 def free_axis(model: models.MotionModel) -> np.ndarray:
@@ -210,7 +213,13 @@ def nominal_state(model: models.MotionModel, env: Environment) -> tuple[np.ndarr
 
 
 def free_axis_search(
-    model, env, t_grid, h, g_nominal, omega0, window_s: float = 1800.0
+    model: models.MotionModel,
+    env: Environment,
+    t_grid: np.ndarray,
+    h: np.ndarray,
+    g_nominal: np.ndarray,
+    omega0: np.ndarray,
+    window_s: float = 1800.0,
 ) -> tuple[np.ndarray, float]:
     """The rotation ψ about the free axis that best fits the first ``window_s`` of h:
     a 10° scan, then 1° around the best; returns (g0, ψ rad)."""
@@ -305,9 +314,9 @@ def _microaccel_and_std(model, env, nodes, g, omega, params, cov, d, c):
 
 def reconstruct(
     spacecraft: Spacecraft,
-    orbit,
-    t_mag,
-    mag_sensor,
+    orbit: OrbitSource,
+    t_mag: npt.ArrayLike,
+    mag_sensor: npt.ArrayLike,
     options: Options | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> Reconstruction:
@@ -353,7 +362,9 @@ def _check_options(options: Options) -> Options:
     return options
 
 
-def _pseudo(spacecraft: Spacecraft, t_mag, mag_sensor, options: Options) -> PseudoMeasurements:
+def _pseudo(
+    spacecraft: Spacecraft, t_mag: npt.ArrayLike, mag_sensor: npt.ArrayLike, options: Options
+) -> PseudoMeasurements:
     """Step 1: samples to body axes, then the pseudo-measurements (6)."""
     h_body = np.asarray(mag_sensor, dtype=float) @ sensor_rotation(spacecraft).T
     return pseudo_measurements(
@@ -379,7 +390,13 @@ class _Init:
     max_harmonics: int = 0  # of the pseudo-measurements (6): their error correlation
 
 
-def _initial_state(spacecraft, env, pm, t_grid, options: Options) -> _Init:
+def _initial_state(
+    spacecraft: Spacecraft,
+    env: Environment,
+    pm: PseudoMeasurements,
+    t_grid: np.ndarray,
+    options: Options,
+) -> _Init:
     """Step 3 (module docstring)."""
     flight = ModelKind(spacecraft.mode.type)
     kind = flight if options.model == "auto" else ModelKind(options.model)
@@ -449,16 +466,25 @@ class _Estimate:
     summary: dict[str, object]
 
 
-def _estimate(spacecraft, env, t_grid, h, init: _Init, options: Options) -> _Estimate:
+def _estimate(
+    spacecraft: Spacecraft,
+    env: Environment,
+    t_grid: np.ndarray,
+    h: np.ndarray,
+    init: _Init,
+    options: Options,
+) -> _Estimate:
     """Step 4: least squares, or the filter and smoother with the noise policy's K_n, L_n."""
     summary = dict(init.summary)
     if options.method == "lsq":
         res = init.lsq
-        model = init.fit_model
         if res is None:
             model = init.model
             p = init.prior
             res = lsq.solve(model, env, t_grid, h, g0=p.g0, omega0=p.omega0)
+        else:
+            assert init.fit_model is not None  # _initial_state sets both or neither
+            model = init.fit_model
         smoothed, cov = _series_from_lsq(res)
         summary.update(_lsq_summary(res))
         params = np.tile(res.params, (len(t_grid), 1))
@@ -473,39 +499,41 @@ def _estimate(spacecraft, env, t_grid, h, init: _Init, options: Options) -> _Est
             model, options.eps_factor, options.free_axis_factor, options.sigma_meas
         )
         if model.kind == ModelKind.UNCONTROLLED:
+            assert init.lsq is not None  # (3) is always preceded by the least squares of (2)
             base = _uncontrolled_noise(
                 spacecraft, env, init.lsq, options.step_s, options.sigma_meas
             )
         summary["noise_policy"] = options.noise_policy
         if options.noise_policy == "paper":
             noise, filt = base, None
-        else:
+        else:  # "tuned" (_check_options allows no other)
             began = time.perf_counter()
             k = tuning.decimation(t_grid[-1] - t_grid[0], options.step_s, init.max_harmonics)
+            tuned: tuning.Tuned | None
             try:
                 tuned = tuning.tune_noise(model, env, t_grid, h, init.prior, base, k=k)
             except np.linalg.LinAlgError:  # diverged at every factor: keep the preset
                 tuned = None
                 summary["noise_policy"] = "paper (tuning diverged)"
-        if options.noise_policy == "tuned" and tuned is None:
-            noise, filt = base, None
-        elif options.noise_policy == "tuned":
-            if init.choose:
-                tuned, choice = _choose_model(env, t_grid, h, init.prior, tuned)
-                summary["model_choice"] = choice
-                summary["model_choice_text"] = " | ".join(_choice_text(r) for r in choice)
-                model = tuned.model
-            noise, filt = tuned.noise, tuned.filtered
-            summary.update(
-                {
-                    "noise_factor": tuned.factor,
-                    "noise_scale": tuned.scale,
-                    "tuning_loglik": tuned.loglik,
-                    "tuning_runs": tuned.runs,
-                    "tuning_decimation": tuned.decimation,
-                    "tuning_s": time.perf_counter() - began,
-                }
-            )
+            if tuned is None:
+                noise, filt = base, None
+            else:
+                if init.choose:
+                    tuned, choice = _choose_model(env, t_grid, h, init.prior, tuned)
+                    summary["model_choice"] = choice
+                    summary["model_choice_text"] = " | ".join(_choice_text(r) for r in choice)
+                    model = tuned.model
+                noise, filt = tuned.noise, tuned.filtered
+                summary.update(
+                    {
+                        "noise_factor": tuned.factor,
+                        "noise_scale": tuned.scale,
+                        "tuning_loglik": tuned.loglik,
+                        "tuning_runs": tuned.runs,
+                        "tuning_decimation": tuned.decimation,
+                        "tuning_s": time.perf_counter() - began,
+                    }
+                )
     p = init.prior
     if options.method == "ekf":
         if filt is None:
@@ -538,7 +566,9 @@ def _estimate(spacecraft, env, t_grid, h, init: _Init, options: Options) -> _Est
     )
 
 
-def _choose_model(env, t_grid, h, prior: Prior, first: tuning.Tuned):
+def _choose_model(
+    env: Environment, t_grid: np.ndarray, h: np.ndarray, prior: Prior, first: tuning.Tuned
+) -> tuple[tuning.Tuned, list[dict[str, object]]]:
     """Model choice by BIC (docs/method.md §10.9) on a controlled flight: the flight's (4) or (5)
     (already tuned: ``first``), the three-axis variant (orbital-pd, or (5) with its own gain per
     axis) with the given ξ and with the per-axis gains chosen by likelihood (three more
@@ -586,7 +616,7 @@ def _choose_model(env, t_grid, h, prior: Prior, first: tuning.Tuned):
 
 def _choice_text(row: dict[str, object]) -> str:
     """One candidate of the model choice as text: model, ξ, ℓ, BIC, σ1."""
-    xi = ", ".join(f"{x:.4g}" for x in row["xi_per_axis"])
+    xi = ", ".join(f"{x:.4g}" for x in cast("list[float]", row["xi_per_axis"]))
     text = (
         f"{row['model']} ξ ({xi}) s⁻¹: ℓ {row['loglik']:.1f}, BIC {row['bic']:.1f}, "
         f"σ1 {row['sigma_meas_nT']:.0f} nT"
@@ -599,7 +629,14 @@ def _choice_text(row: dict[str, object]) -> str:
 FACTOR_GENERIC = 2.0
 
 
-def _derived(spacecraft, env, pm, t_grid, est: _Estimate, options: Options) -> Reconstruction:
+def _derived(
+    spacecraft: Spacecraft,
+    env: Environment,
+    pm: PseudoMeasurements,
+    t_grid: np.ndarray,
+    est: _Estimate,
+    options: Options,
+) -> Reconstruction:
     """Step 5: angles, ĥ, residuals, ω̇, e, b_a, s and (1) with standard deviations."""
     nodes = env.nodes(t_grid, "t_grid")
     model, smoothed = est.model, est.smoothed
@@ -646,7 +683,11 @@ def _derived(spacecraft, env, pm, t_grid, est: _Estimate, options: Options) -> R
 def _summary(rec: Reconstruction, est: _Estimate, options: Options) -> dict[str, object]:
     """Step 6: the run's figures and the verdict with its reasons."""
     pm = rec.pseudo
-    dim = est.lsq.dim if options.method == "lsq" else kalman.tangent_size(est.model)
+    if options.method == "lsq":
+        assert est.lsq is not None  # the least-squares method always carries its fit
+        dim = est.lsq.dim
+    else:
+        dim = kalman.tangent_size(est.model)
     res = rec.residuals
     sigma = float(np.sqrt(np.sum(res**2) / max(res.size - dim, 1)))
     summary: dict[str, object] = {
@@ -686,7 +727,13 @@ def _summary(rec: Reconstruction, est: _Estimate, options: Options) -> dict[str,
     return summary
 
 
-def _uncontrolled_noise(spacecraft, env, res: lsq.LsqResult, step_s: float, sigma_meas):
+def _uncontrolled_noise(
+    spacecraft: Spacecraft,
+    env: Environment,
+    res: lsq.LsqResult,
+    step_s: float,
+    sigma_meas: float | None,
+) -> kalman.NoiseSettings:
     """The paper's L_n for (3), with the ω variance raised to cover, per step, the gyrostatic
     acceleration that (3) leaves out: q_ω ≥ (max_n |ω̇_(2) − ω̇_(3)| · step)², evaluated along
     the least-squares solution of (2)."""
@@ -702,12 +749,20 @@ def _uncontrolled_noise(spacecraft, env, res: lsq.LsqResult, step_s: float, sigm
     return replace(base, q_omega=max(base.q_omega, (missing * step_s) ** 2))
 
 
-def _mounting_fit(model, env, t_grid, h, res: lsq.LsqResult, summary) -> lsq.LsqResult:
+def _mounting_fit(
+    model: models.MotionModel,
+    env: Environment,
+    t_grid: np.ndarray,
+    h: np.ndarray,
+    res: lsq.LsqResult,
+    summary: dict[str, object],
+) -> lsq.LsqResult:
     """The least squares with the magnetometer mounting error μ fitted too (docs/estimate.md),
     kept when some |μ_i| exceeds MOUNTING_SIGNIFICANCE of its σ (inflated), else ``res``."""
     fit = lsq.gauss_newton(
         model, env, t_grid, h, res.g0, res.omega0, res.params, mounting=np.zeros(3)
     )
+    assert fit.mounting is not None and fit.mounting_cov is not None  # mounting was fitted
     std = np.sqrt(fit.inflation * np.diag(fit.mounting_cov))
     z = np.abs(fit.mounting) / std
     summary["mounting_rotvec_deg"] = np.degrees(fit.mounting).tolist()
@@ -736,6 +791,7 @@ def _std_ranges(state: StateSeries) -> dict[str, object]:
         "std_bias_nT": rng(std[:, 9:12]),
     }
     if state.gyrostat_std is not None:
+        assert state.gyrostat is not None  # set together with gyrostat_std
         out["std_gyrostat_q"] = rng(state.gyrostat_std)
         out["gyrostat_q_final"] = state.gyrostat[-1].tolist()
     return out
