@@ -21,6 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.typing as npt
 
 from estimator.astro.frames import matrix_to_rotvec, rotvec_to_matrix, skew
 from estimator.dynamics.models import MotionModel, flow
@@ -169,6 +170,7 @@ class KalmanResult:
         """Innovation (prediction-error) log-likelihood of the forward pass (docs/method.md §10.8),
         ℓ = −½ Σ_n (ln det S_n + ν_nᵀS_n⁻¹ν_n + 3 ln 2π), with every S_n × ``scale`` (the
         filter's K_n, L_n and P0 all × scale leave ν_n unchanged and scale S_n)."""
+        assert self.logdet_s is not None, "no innovation log-determinants (the EKF sets them)"
         ok = np.isfinite(self.nis) & np.isfinite(self.logdet_s)
         m = int(np.count_nonzero(ok))
         terms = self.logdet_s[ok] + 3.0 * np.log(scale) + self.nis[ok] / scale
@@ -234,7 +236,14 @@ def _solve_spd(m: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 
 def _check_inputs(
-    model: MotionModel, t_grid, h, g0, omega0, params0, bias0, p0
+    model: MotionModel,
+    t_grid: npt.ArrayLike,
+    h: npt.ArrayLike,
+    g0: npt.ArrayLike,
+    omega0: npt.ArrayLike,
+    params0: npt.ArrayLike,
+    bias0: npt.ArrayLike,
+    p0: npt.ArrayLike,
 ) -> tuple[np.ndarray, np.ndarray]:
     npar = model.n_params
     n = tangent_size(model)
@@ -309,6 +318,7 @@ def ekf(
         if n > 0:
             g, omega, phi = flow(model, env, t_grid[n - 1], t_grid[n], g, x[0:3], x[pa])
             x = np.concatenate([omega, x[3:]])
+            assert phi is not None  # flow's jacobian=True
             a = _block_jacobian(phi)
             P = _symmetrize(a @ P @ a.T + L)
         out_pp[n] = P
@@ -401,6 +411,7 @@ def smooth(
         g_b, omega_b, phi_b = flow(
             model, env, t[n + 1], t[n], out_g[n + 1], out_x[n + 1, 0:3], out_x[n + 1, pa]
         )
+        assert phi_b is not None  # flow's jacobian=True
         a_inv = _block_jacobian(phi_b)
         p_n = filtered.cov[n]
         if literal:

@@ -126,10 +126,16 @@ def scaled_noise(
         sigma_meas=float(base.sigma_meas * np.sqrt(scale * r_mult)),
         q_attitude=float(q_att * q_scale),
         q_omega=float(q_om * q_scale),
-        q_params=tuple(float(x) for x in q_par * q_scale),
-        q_gyrostat=tuple(float(x) for x in q_gyr * q_scale),
+        q_params=_triple(q_par * q_scale),
+        q_gyrostat=_triple(q_gyr * q_scale),
         q_bias=float(base.q_bias * q_scale),
     )
+
+
+def _triple(values: np.ndarray) -> tuple[float, float, float]:
+    """A 3-vector as the tuple of floats NoiseSettings and MotionModel hold."""
+    x, y, z = (float(v) for v in values)
+    return x, y, z
 
 
 def factor_range(kind: ModelKind) -> tuple[float, float]:
@@ -156,7 +162,16 @@ MAX_DECIMATION = 10
 class _Runner:
     """Forward filters (12) of one model on the grid decimated by ``k`` (L_n × k per node)."""
 
-    def __init__(self, model, env, t_grid, h, prior: Prior, base: NoiseSettings, k: int):
+    def __init__(
+        self,
+        model: MotionModel,
+        env: Environment,
+        t_grid: np.ndarray,
+        h: np.ndarray,
+        prior: Prior,
+        base: NoiseSettings,
+        k: int,
+    ) -> None:
         self.model, self.env, self.prior, self.base, self.k = model, env, prior, base, k
         self.t, self.h = t_grid[::k], h[::k]
         self.runs = 0
@@ -282,8 +297,8 @@ def best_gains(
     t_grid, h = np.asarray(t_grid, float), np.asarray(h, float)
     log_f = float(np.log10(tuned.factor))
 
-    def loglik(gains) -> float:
-        cand = replace(model, xi=tuple(float(x) for x in gains))
+    def loglik(gains: np.ndarray) -> float:
+        cand = replace(model, xi=_triple(gains))
         run = _Runner(cand, env, t_grid, h, prior, tuned.base, tuned.decimation)
         return profile(run, log_f, tuned.scale)[0]
 
@@ -305,4 +320,4 @@ def best_gains(
                     best, gains, moved = ell, trial, True
         if not moved:
             break
-    return replace(model, xi=tuple(float(x) for x in gains)), runs
+    return replace(model, xi=_triple(gains)), runs
