@@ -40,15 +40,21 @@ perturbation g = ĝ exp([δθ]×); it is the exact derivative of the discrete st
 from __future__ import annotations
 
 import itertools
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from enum import StrEnum
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
+import numpy.typing as npt
 from numba import njit
 
 from estimator.astro import frames
 from estimator.astro.constants import MU_EARTH, OMEGA_EARTH
 from estimator.environment.grid import Environment
+
+if TYPE_CHECKING:
+    from estimator.spacecraft import Spacecraft
 
 
 class ModelKind(StrEnum):
@@ -137,18 +143,25 @@ class MotionModel:
         return self.kind.code
 
 
-def model_for(spacecraft, kind: ModelKind | str | None = None) -> MotionModel:
+def model_for(spacecraft: Spacecraft, kind: ModelKind | str | None = None) -> MotionModel:
     """The model of ``spacecraft`` (kind None → ``spacecraft.mode.type``); ξ from ``[mode] xi``
     (one value or one per axis)."""
     kind = ModelKind(spacecraft.mode.type if kind is None else kind)
     xi = spacecraft.mode.xi
     if kind.controlled and xi is None:
         raise ValueError(f"spacecraft {spacecraft.name!r}: mode {kind!r} needs mode.xi (s⁻¹)")
+    gain: float | tuple[float, float, float]
+    if xi is None:
+        gain = 0.0
+    elif np.ndim(xi) == 0:  # one gain (a 0-d array too)
+        gain = float(cast("float", xi))
+    else:  # one per body axis
+        gain = cast("tuple[float, float, float]", tuple(cast("Iterable[float]", xi)))
     return MotionModel(
         kind=kind,
         lam=float(spacecraft.lam),
         mu=float(spacecraft.mu),
-        xi=0.0 if xi is None else (float(xi) if np.ndim(xi) == 0 else tuple(xi)),
+        xi=gain,
         nominal=frames.nominal_matrix(spacecraft.mode.nominal),
     )
 
@@ -490,7 +503,7 @@ def _accelerations(ctl, envs, nodes, g, w, prm):
 # ---------------------------------------------------------------------------------------------
 
 
-def _params(model: MotionModel, params) -> np.ndarray:
+def _params(model: MotionModel, params: npt.ArrayLike) -> np.ndarray:
     p = np.ascontiguousarray(params, dtype=float)
     if p.shape != (model.n_params,):
         raise ValueError(
@@ -523,7 +536,15 @@ def _env_arrays(env: Environment) -> tuple:
     )
 
 
-def _run(model, env, nodes: list[int], g0, omega0, params, jacobian):
+def _run(
+    model: MotionModel,
+    env: Environment,
+    nodes: list[int],
+    g0: npt.ArrayLike,
+    omega0: npt.ArrayLike,
+    params: npt.ArrayLike,
+    jacobian: bool,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     diffs = [b - a for a, b in itertools.pairwise(nodes)]
     if any(d % 2 for d in diffs):
         raise ValueError("time steps must be multiples of 2 * env.dt (one RK4 step)")
@@ -533,10 +554,10 @@ def _run(model, env, nodes: list[int], g0, omega0, params, jacobian):
         dirn = -1
     else:
         raise ValueError("the time grid must be monotonic (all increasing or all decreasing)")
-    g0 = np.ascontiguousarray(g0, dtype=float)
+    g = np.ascontiguousarray(g0, dtype=float)
     w0 = np.ascontiguousarray(omega0, dtype=float)
-    if g0.shape != (3, 3) or w0.shape != (3,):
-        raise ValueError(f"g0 {g0.shape}, omega0 {w0.shape}: expected (3, 3) and (3,)")
+    if g.shape != (3, 3) or w0.shape != (3,):
+        raise ValueError(f"g0 {g.shape}, omega0 {w0.shape}: expected (3, 3) and (3,)")
     counts = np.array([abs(d) // 2 for d in diffs], dtype=np.int64)
     return _integrate(
         _control_args(model, env),
@@ -545,14 +566,21 @@ def _run(model, env, nodes: list[int], g0, omega0, params, jacobian):
         dirn,
         2.0 * env.dt * dirn,
         counts,
-        g0,
+        g,
         w0,
         _params(model, params),
         bool(jacobian),
     )
 
 
-def angular_acceleration(model: MotionModel, env: Environment, j, g, omega, params) -> np.ndarray:
+def angular_acceleration(
+    model: MotionModel,
+    env: Environment,
+    j: npt.ArrayLike,
+    g: npt.ArrayLike,
+    omega: npt.ArrayLike,
+    params: npt.ArrayLike,
+) -> np.ndarray:
     """ω̇ (s⁻²) of the model's Euler equations at environment nodes ``j`` (N,).
 
     ``g`` (N,3,3), ``omega`` (N,3) rad/s, ``params`` (n_params,) or (N, n_params) in SI.
@@ -575,9 +603,9 @@ def flow(
     env: Environment,
     t_from: float,
     t_to: float,
-    g0,
-    omega0,
-    params,
+    g0: npt.ArrayLike,
+    omega0: npt.ArrayLike,
+    params: npt.ArrayLike,
     jacobian: bool = True,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """Integrate from ``t_from`` to ``t_to`` (s since env.t0; backwards if t_to < t_from).
@@ -592,7 +620,12 @@ def flow(
 
 
 def propagate(
-    model: MotionModel, env: Environment, t_grid, g0, omega0, params
+    model: MotionModel,
+    env: Environment,
+    t_grid: npt.ArrayLike,
+    g0: npt.ArrayLike,
+    omega0: npt.ArrayLike,
+    params: npt.ArrayLike,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """States along ``t_grid`` (s since env.t0, monotonic, steps multiples of 2·dt).
 
@@ -616,7 +649,7 @@ def phase_size(model: MotionModel) -> int:
 
 
 def phase_step(
-    model: MotionModel, env: Environment, t_from: float, t_to: float, x
+    model: MotionModel, env: Environment, t_from: float, t_to: float, x: npt.ArrayLike
 ) -> tuple[np.ndarray, np.ndarray]:
     """F_n of §7 on x = (γg, δg, βg, ω1..3, p/ε (3) [, q (3)], Δ1..3), SI; returns (x', ∂F/∂x).
 
@@ -631,6 +664,7 @@ def phase_step(
     npar = model.n_params
     g0 = frames.matrix_from_angles(x[0], x[1], x[2])
     g1, w1, phi = flow(model, env, t_from, t_to, g0, x[3:6], x[6 : 6 + npar])
+    assert phi is not None  # flow's jacobian=True
     ang1 = np.array(frames.angles_from_matrix(g1), dtype=float)
     x1 = x.copy()
     x1[0:3] = ang1

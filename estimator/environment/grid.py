@@ -13,12 +13,26 @@ drag effects (~1e-3 relative).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
+import numpy.typing as npt
 
 from estimator.astro import frames
 from estimator.astro.constants import MU_EARTH
 from estimator.astro.timescale import add_seconds
+
+if TYPE_CHECKING:
+    from estimator.environment.atmosphere import AtmosphereIndices
+    from estimator.environment.orbit import OrbitSource
+
+
+class HasAtmosphere(Protocol):
+    """What the environment needs of a spacecraft (``estimator.spacecraft.Spacecraft``, a
+    layer above, so not imported here): the atmosphere model and indices."""
+
+    @property
+    def atmosphere(self) -> AtmosphereIndices: ...
 
 
 @dataclass(frozen=True, eq=False)
@@ -69,7 +83,7 @@ class Environment:
         """Node j with t0 + j·dt = t0 + ``t_s`` seconds; ValueError off the grid or outside it."""
         return int(self.nodes(np.asarray([t_s], dtype=float), what)[0])
 
-    def nodes(self, t_s, what: str = "t") -> np.ndarray:
+    def nodes(self, t_s: npt.ArrayLike, what: str = "t") -> np.ndarray:
         """Nodes j (int64, the shape of ``t_s``) with t0 + j·dt = t0 + ``t_s`` seconds: the one
         time → node lookup of the estimator. ValueError when a time is off the grid (by more
         than 10⁻⁶ dt) or outside it."""
@@ -100,7 +114,13 @@ def mean_motion(r: np.ndarray, v: np.ndarray) -> float:
     return float(np.sqrt(MU_EARTH / a**3))
 
 
-def build_environment(orbit, t0, duration_s: float, dt_s: float, spacecraft) -> Environment:
+def build_environment(
+    orbit: OrbitSource,
+    t0: np.datetime64 | str,
+    duration_s: float,
+    dt_s: float,
+    spacecraft: HasAtmosphere,
+) -> Environment:
     """Evaluate the orbit, air density, Sun direction and IGRF field on ``t0 + j * dt_s``.
 
     ``orbit`` is any orbit source with ``.state(t) -> (r, v)`` (Greenwich, m, m/s);
@@ -114,13 +134,14 @@ def build_environment(orbit, t0, duration_s: float, dt_s: float, spacecraft) -> 
     n = round(duration_s / dt_s)
     if n < 2:
         raise ValueError(f"duration_s = {duration_s!r} with dt_s = {dt_s!r}: need ≥ 2 steps")
-    t0 = np.datetime64(t0, "ns")
-    t = add_seconds(t0, np.arange(n + 1) * dt_s)
+    # numpy's stubs lack the (datetime64, unit) form of the constructor that numpy accepts
+    start: np.datetime64 = np.datetime64(t0, "ns")  # type: ignore[call-overload]
+    t = add_seconds(start, np.arange(n + 1) * dt_s)
     r, v = orbit.state(t)
     r = np.asarray(r, dtype=float)
     v = np.asarray(v, dtype=float)
     return Environment(
-        t0=t0,
+        t0=start,
         dt=float(dt_s),
         r=r,
         v=v,
