@@ -21,12 +21,19 @@ tests and their thresholds (named constants below; "suspect" / "unreliable" leve
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from estimator.astro.frames import matrix_to_rotvec
 from estimator.astro.timescale import seconds_since
+
+if TYPE_CHECKING:  # pipeline imports this module
+    from estimator.estimation.kalman import KalmanResult, NoiseSettings
+    from estimator.estimation.lsq import LsqResult
+    from estimator.estimation.pipeline import Reconstruction
 
 #: |h|/|H| outside [1/x, x]: suspect (1.25) / unreliable (2).
 FIELD_RATIO = (1.25, 2.0)
@@ -62,7 +69,13 @@ class Verdict:
 
 
 def judge(
-    rec, filtered=None, smoothed=None, lsq_res=None, noise=None, sigma=None, notes=()
+    rec: Reconstruction,
+    filtered: KalmanResult | None = None,
+    smoothed: KalmanResult | None = None,
+    lsq_res: LsqResult | None = None,
+    noise: NoiseSettings | None = None,
+    sigma: float | None = None,
+    notes: Iterable[tuple[int, str]] = (),
 ) -> Verdict:
     """The verdict on a :class:`~estimator.estimation.pipeline.Reconstruction` (module
     docstring); ``filtered``/``smoothed`` the Kalman results (None for least squares),
