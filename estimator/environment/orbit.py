@@ -21,7 +21,7 @@ are referred to TEME, taken as the mean equator and equinox of date (they differ
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Protocol
+from typing import Protocol, cast
 
 import numpy as np
 import numpy.typing as npt
@@ -365,13 +365,13 @@ def circular_like_state(
     )
 
 
-def section7_orbit() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def section7_orbit() -> tuple[np.datetime64, np.ndarray, np.ndarray]:
     """(t0, r0, v0) of the paper's §7 simulation: i = 99°, perigee 800 km, apogee 1000 km,
     2007-03-21 12:00:00 UTC at the ascending node, RAAN 90° (mean equinox of date), ω = 0.
 
     Perigee and apogee lie on the equator (ω = 0), so their heights are taken above WGS84_A.
     """
-    t0 = parse_iso("2007-03-21T12:00:00")
+    t0 = cast("np.datetime64", parse_iso("2007-03-21T12:00:00"))  # one string: a scalar
     r0, v0 = circular_like_state(t0, 800e3, 1000e3, np.radians(99.0), np.radians(90.0), 0.0, 0.0)
     return t0, r0, v0
 

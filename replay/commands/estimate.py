@@ -11,7 +11,7 @@ import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import typer
 
@@ -21,6 +21,9 @@ from estimator.estimation.choices import (
     METHODS,
     MODELS,
     NOISE_POLICIES,
+    Method,
+    ModelChoice,
+    NoisePolicy,
 )
 from replay import checks, console
 from replay.atomic import check_output
@@ -30,13 +33,13 @@ if TYPE_CHECKING:  # the numerics load when the command runs, not for --help
     import numpy as np
     from rich.table import Table
 
-    from estimator.estimation.pipeline import Options, Reconstruction
+    from estimator.estimation.pipeline import Options, Reconstruction, StateSeries
 
 #: stages reported by the pipeline, plus reading and writing
 _STAGES = 7
 
 
-def _state_columns(state) -> dict[str, np.ndarray]:
+def _state_columns(state: StateSeries) -> dict[str, np.ndarray]:
     """The state table (``replay.mcapfile.schema.SMOOTHED``, the same columns as FILTERED);
     q1..q3, sig_q1..3 when the model is the gyrostat (2)."""
     import numpy as np
@@ -71,7 +74,7 @@ def write_estimate(source: Path, output: Path, rec: Reconstruction, force: bool 
     from replay.mcapfile.reader import read_flight
     from replay.mcapfile.writer import FlightWriter
 
-    results = {
+    results: dict[str, np.ndarray | dict[str, np.ndarray]] = {
         "pseudo-measurements": rec.pseudo.h,
         "filtered state": _state_columns(rec.filtered),
         "smoothed state": _state_columns(rec.smoothed),
@@ -450,15 +453,15 @@ def estimate(
 
     try:
         options = Options(
-            method=method,
-            model=model,
+            method=cast("Method", method),  # each checked against its tuple above
+            model=cast("ModelChoice", model),
             start=_time("--start", start),
             end=_time("--end", end),
             step_s=step,
             sigma_meas=sigma_meas,
             eps_factor=eps_factor,
             free_axis_factor=free_axis_factor,
-            noise_policy=noise,
+            noise_policy=cast("NoisePolicy", noise),
         )
         rec = run_estimate(
             flight,
@@ -481,7 +484,7 @@ def estimate(
         f"σ = {summary['sigma_nT']:.0f} nT"
     )
     if summary.get("verdict") == "unreliable":
-        reasons = "; ".join(str(r) for r in summary.get("verdict_reasons", []))
+        reasons = "; ".join(str(r) for r in cast("list[str]", summary.get("verdict_reasons", [])))
         console.warn(
             f"the estimate is unreliable (written to {output}): {reasons or 'see the summary'}"
         )
@@ -501,7 +504,7 @@ def _time(option: str, text: str | None) -> np.datetime64 | None:
     from estimator.astro.timescale import parse_iso
 
     try:
-        return parse_iso(text)
+        return cast("np.datetime64", parse_iso(text))  # one string: a scalar datetime64
     except ValueError:
         raise UserError(
             "expected an ISO-8601 UTC time, e.g. 2007-03-21T12:00:00Z", option=option, value=text
