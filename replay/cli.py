@@ -13,7 +13,7 @@ import importlib
 import inspect
 import typing
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import typer
 from typer.core import TyperCommand, TyperGroup
@@ -109,7 +109,9 @@ class _Lazy(TyperCommand):
         super().__init__(name=name, help=entry.summary, short_help=entry.summary)
         self.entry = entry
 
-    def make_context(self, info_name: Any, args: list[str], parent: Any = None, **extra: Any):
+    def make_context(
+        self, info_name: Any, args: list[str], parent: Any = None, **extra: Any
+    ) -> Any:  # the real command's context (typer's vendored click)
         return load(info_name or self.name).make_context(info_name, args, parent=parent, **extra)
 
 
@@ -135,7 +137,10 @@ def _with_common_options(func: Any) -> Any:
         console.set_verbosity(quiet, verbose)
         return console.guarded(func, *args, **kwargs)
 
-    command.__signature__ = signature.replace(parameters=[*signature.parameters.values(), *extra])
+    # typeshed's functools._Wrapped does not declare __signature__, which inspect honours
+    cast(Any, command).__signature__ = signature.replace(
+        parameters=[*signature.parameters.values(), *extra]
+    )
     command.__annotations__ = {
         **typing.get_type_hints(func, include_extras=True),
         "quiet": console.Quiet,

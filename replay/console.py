@@ -256,7 +256,8 @@ def announce_compilation(packages: tuple[str, ...] = ("estimator",)) -> None:
         for obj in list(vars(module).values()):
             if isinstance(obj, CPUDispatcher) and obj.__module__ == name:
                 try:
-                    states.append(bool(obj._cache._cache_file._load_index()))
+                    # numba internals, not visible to mypy through numba's unannotated source
+                    states.append(bool(obj._cache._cache_file._load_index()))  # type: ignore[attr-defined]
                 except Exception:  # no disk cache, or numba internals moved: say nothing
                     continue
         if states and not any(states):

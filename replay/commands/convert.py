@@ -6,7 +6,7 @@ import hashlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import numpy as np
 import typer
@@ -29,6 +29,9 @@ from replay.formats.timeseries import (
 from replay.mcapfile.flight import AttachmentData, OrbitSamples, Vectors
 from replay.mcapfile.schema import PROVENANCE_METADATA, REFERENCE, SPACECRAFT_METADATA
 from replay.mcapfile.writer import write_flight
+
+if TYPE_CHECKING:
+    from replay.mcapfile.flight import Table
 
 ORBIT_STEP_S = 10.0
 #: Most /orbit states one conversion writes (--orbit-step over the data's span).
@@ -236,7 +239,7 @@ def run_convert(
     )
 
 
-def _reference_attitude(path: Path):
+def _reference_attitude(path: Path) -> Table:
     """``--attitude``: a CCSDS AEM as the /reference/attitude table (docs/api.md)."""
     from replay.formats.aem import read_aem
     from replay.mcapfile.flight import Table
@@ -286,7 +289,7 @@ class _Stages:
 
         return step
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         if self._progress is not None:
             self._progress.stop()
 

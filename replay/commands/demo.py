@@ -84,6 +84,7 @@ def demo(scenario: str = _SCENARIO, out: Path = _OUT) -> None:
     rrd_path = write_rrd(scene, out / "flight.rrd", force=True)
     if not console.quiet():
         # the figures of `replay score estimate.mcap --truth truth.csv` (docs/api.md)
+        assert scene.truth is not None  # loaded from files["truth"] above
         result = scoring.score(scoring.read_estimate(estimate_mcap), scene.truth)
         title = f"{scene.name}: estimate vs truth.csv (first and last 10 min left out)"
         console.out().print(figures_table(title, result.figures))

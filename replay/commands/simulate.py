@@ -11,6 +11,7 @@ parameter). The physics is :mod:`simulator.simulate`; the scenarios are
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Annotated
 
@@ -72,7 +73,7 @@ def orbit_file(scenario: Scenario, duration_s: float) -> tuple[str, str, object]
     return "orbit.csv", text, EphemerisOrbit(times, parsed[:, :3], parsed[:, 3:])
 
 
-def _toml_list(values) -> str:
+def _toml_list(values: Iterable[float]) -> str:
     return "[" + ", ".join(repr(float(x)) for x in values) + "]"
 
 
@@ -147,7 +148,7 @@ def simulation_files(
     task = progress.add_task(scenario.name, total=3) if progress else None
 
     def advance(what: str) -> None:
-        if progress is not None:
+        if progress is not None and task is not None:  # task is None only without progress
             progress.update(task, advance=1, description=f"{scenario.name}: {what}")
 
     name, orbit_text, orbit = orbit_file(scenario, duration)
@@ -161,6 +162,7 @@ def simulation_files(
         "truth.csv": truth_csv(truth),
     }
     if truth.gyro is not None:
+        assert truth.gyro_t is not None  # set with gyro
         files["gyro.csv"] = _csv(["time", "wx", "wy", "wz"], _rows(truth.gyro_t, truth.gyro, ".9e"))
     advance("done")
     return dict(sorted(files.items()))

@@ -25,6 +25,8 @@ from replay import console
 from replay.console import UserError
 
 if TYPE_CHECKING:
+    import numpy.typing as npt
+
     from replay.viz.scene import ReplayScene
 
 #: the first bytes of a Rerun recording file
@@ -153,7 +155,7 @@ def rrd(
     )
 
 
-def _iso(t) -> str:
+def _iso(t: npt.ArrayLike) -> str:
     from estimator.astro.timescale import format_iso
 
     return str(format_iso(t, "ms"))
