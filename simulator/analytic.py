@@ -7,6 +7,7 @@ estimators can compare with closed-form geometry.
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 
 from estimator.astro import frames
 from estimator.astro.constants import MU_EARTH, OMEGA_EARTH, R_EARTH
@@ -14,14 +15,14 @@ from estimator.environment.grid import Environment
 
 
 def circular_environment(
-    t0,
+    t0: str | np.datetime64,
     duration_s: float,
     dt_s: float,
     altitude_m: float = 400e3,
     inclination_rad: float = np.radians(51.6),
     raan_rad: float = 0.0,
     rho: float = 5e-12,
-    sun_greenwich=(1.0, 0.0, 0.0),
+    sun_greenwich: npt.ArrayLike = (1.0, 0.0, 0.0),
     dipole_nT: float = 30000.0,
 ) -> Environment:
     """A synthetic analytic Environment for tests and demos (no external models).
@@ -51,7 +52,8 @@ def circular_environment(
     field = dipole_nT * (6371.2e3 / rn) ** 3 * (3 * (rhat @ m)[:, None] * rhat - m)
     s = np.asarray(sun_greenwich, dtype=float)
     return Environment(
-        t0=np.datetime64(t0, "ns"),
+        # numpy stubs lack the datetime64(datetime64, unit) overload that numpy accepts
+        t0=np.datetime64(t0, "ns"),  # type: ignore[call-overload]
         dt=float(dt_s),
         r=r,
         v=v,
