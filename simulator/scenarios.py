@@ -27,7 +27,7 @@ from estimator.astro.frames import quat_to_matrix
 from estimator.astro.timescale import add_seconds, julian_date, parse_iso
 from estimator.environment.atmosphere import AtmosphereIndices
 from estimator.environment.orbit import propagate, section7_orbit
-from estimator.spacecraft import Mode, Point, Spacecraft, inertia_ratios
+from estimator.spacecraft import FlightMode, Mode, Point, Spacecraft, inertia_ratios
 from simulator.simulate import Controller, FieldError, RigidBody, Wheels
 
 
@@ -116,8 +116,9 @@ class Scenario:
     def spacecraft(self) -> Spacecraft:
         """What spacecraft.toml describes (the estimator's view of this spacecraft)."""
         lam, mu = inertia_ratios(self.body.inertia)
+        sensor_q = np.asarray(self.magnetometer.sensor_to_body, dtype=float)
         mode = Mode(
-            type=self.controller.mode,
+            type=FlightMode(self.controller.mode),
             xi=None if self.controller.mode == "uncontrolled" else self.controller.xi,
             nominal=self.controller.nominal,
         )
@@ -130,7 +131,7 @@ class Scenario:
             atmosphere=self.atmosphere,
             points=self.points,
             inertia=np.asarray(self.body.inertia, dtype=float) if self.inertia_in_toml else None,
-            sensor_to_body=quat_to_matrix(self.magnetometer.sensor_to_body),
+            sensor_to_body=quat_to_matrix(sensor_q),
         )
 
 
@@ -243,7 +244,9 @@ def get(name: str) -> Scenario:
 
 def start_time(scenario: Scenario) -> np.datetime64:
     """The scenario's start instant, ``datetime64[ns]``."""
-    return parse_iso(scenario.start)
+    t0 = parse_iso(scenario.start)
+    assert isinstance(t0, np.datetime64)  # a single string gives a scalar
+    return t0
 
 
 def tle_lines(scenario: Scenario) -> tuple[str, str]:
