@@ -17,10 +17,12 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
+import numpy.typing as npt
 
 from estimator.astro.geodesy import geodetic
 from estimator.astro.timescale import NS, seconds_since
 from estimator.environment.geomag import igrf_greenwich
+from estimator.environment.orbit import OrbitSource
 
 #: |B| in low Earth orbit, nT (the IGRF from 150 to 2,000 km).
 LEO_FIELD_NT = (15_000.0, 65_000.0)
@@ -58,7 +60,7 @@ class FieldUnits:
     likely_unit: str | None
 
 
-def field_units(b_nt, read_as: str = "nT") -> FieldUnits:
+def field_units(b_nt: npt.ArrayLike, read_as: str = "nT") -> FieldUnits:
     """Median |B| of samples ``b_nt`` (M,3) already converted to nT from ``read_as``; when it
     is outside ``PLAUSIBLE_FIELD_NT`` the unit whose factor puts the raw values in
     ``LEO_FIELD_NT`` (closest to its geometric middle)."""
@@ -130,7 +132,7 @@ def _rails(x: np.ndarray) -> np.ndarray:
     return out
 
 
-def screen_samples(t, b) -> SampleScreen:
+def screen_samples(t: npt.ArrayLike, b: npt.ArrayLike) -> SampleScreen:
     """Stuck, clipped and saturated samples of magnetometer data t (M,), b (M,3) (the raw
     values: any unit, any frame)."""
     t = np.asarray(t, dtype=NS)
@@ -143,10 +145,11 @@ def screen_samples(t, b) -> SampleScreen:
     stuck_axis = np.column_stack([_stuck_runs(t, b[:, i]) for i in range(3)]) & ~rails
     stuck = np.any(stuck_axis, axis=1)
     clipped = np.any(rails, axis=1)
+    per_axis = rails.sum(axis=0)
     return SampleScreen(
         keep=~(stuck | clipped),
         stuck=int(stuck.sum()),
-        clipped=tuple(int(n) for n in rails.sum(axis=0)),
+        clipped=(int(per_axis[0]), int(per_axis[1]), int(per_axis[2])),
         saturated=int(np.all(rails, axis=1).sum()),
     )
 
@@ -177,7 +180,7 @@ class OrbitCheck:
         }
 
 
-def orbit_reasons(orbit, t, b_nt) -> OrbitCheck:
+def orbit_reasons(orbit: OrbitSource, t: npt.ArrayLike, b_nt: npt.ArrayLike) -> OrbitCheck:
     """Check an orbit source (``.state(t)``: Greenwich r, v) against magnetometer samples
     t (M,), b_nt (M,3) nT (any frame): the altitude must be in ``LEO_ALTITUDE_M``, and the
     measured |B| must follow the IGRF |B| along the orbit within ``FIELD_RMS_*_NT``."""
