@@ -17,9 +17,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from estimator.astro.frames import nominal_matrix
 from estimator.astro.timescale import format_iso
@@ -230,7 +233,8 @@ class DrawnFlight:
     @property
     def xi_axes(self) -> tuple[float, float, float]:
         """True ξ per body axis, s⁻¹."""
-        return tuple(self.xi_nominal * f for f in self.xi_factors)
+        f1, f2, f3 = self.xi_factors
+        return (self.xi_nominal * f1, self.xi_nominal * f2, self.xi_nominal * f3)
 
     @property
     def mounting_error_deg(self) -> float:
@@ -242,7 +246,7 @@ def _log_uniform(rng: np.random.Generator, lo: float, hi: float) -> float:
     return float(math.exp(rng.uniform(math.log(lo), math.log(hi))))
 
 
-def _vec(x) -> tuple[float, ...]:
+def _vec(x: npt.ArrayLike) -> tuple[float, ...]:
     return tuple(float(v) for v in np.asarray(x, dtype=float).ravel())
 
 
@@ -263,14 +267,21 @@ def _moments(rng: np.random.Generator, mass: float, gyration: float) -> tuple[fl
     raise RuntimeError("no physical inertia drawn in 1000 tries")  # pragma: no cover
 
 
-def _gain_floors(inertia, mean_motion: float) -> np.ndarray:
+def _gain_floors(inertia: npt.ArrayLike, mean_motion: float) -> np.ndarray:
     """The lowest ξ per body axis that holds against the gravity gradient (XI_GG_MARGIN)."""
     i = np.asarray(inertia, dtype=float)
     spread = np.abs(i[[1, 2, 0]] - i[[2, 0, 1]])  # |I_j − I_k| for axis i = 0, 1, 2
     return mean_motion * np.maximum(1.0, np.sqrt(XI_GG_MARGIN * spread / i))
 
 
-def _outages(rng, duration_s: float, count: int, lo: float, hi: float, taken=()) -> list:
+def _outages(
+    rng: np.random.Generator,
+    duration_s: float,
+    count: int,
+    lo: float,
+    hi: float,
+    taken: Sequence[tuple[float, float]] = (),
+) -> list[tuple[float, float]]:
     """``count`` (start, length) cuts within the inner 90 % of the segment, at least
     OUTAGE_SEPARATION_S apart from each other and from ``taken`` (rejection sampling)."""
     out = list(taken)
@@ -297,7 +308,7 @@ def draw_flight(
     mode: FlightMode | str | None = None,
     hours: float | None = None,
     gaps: int = 0,
-    **overrides,
+    **overrides: Any,
 ) -> DrawnFlight:
     """Draw a flight from the documented ranges (module constants) with ``seed``.
 
@@ -401,7 +412,7 @@ def draw_flight(
     except ValueError:  # a short segment: no outages
         short = []
     long_gaps = _outages(rng_gaps, duration, gaps, *LONG_GAP_RANGE_S, taken=short)
-    values = dict(
+    values: dict[str, Any] = dict(
         seed=seed,
         mode=str(mode),
         hours=hours,

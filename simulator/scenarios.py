@@ -78,7 +78,7 @@ class MagnetometerSpec:
 class GyroSpec:
     """Rate gyro in the body frame: a sample every ``period_s``, white noise and bias (rad/s)."""
 
-    period_s: int = 5
+    period_s: float = 5
     noise: float = 5e-6
     bias: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
