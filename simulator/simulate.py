@@ -23,11 +23,13 @@ Everything here is numerics (arrays in, arrays out); the files are written by
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numba
 import numpy as np
+import numpy.typing as npt
 
 from estimator.astro.constants import MU_EARTH
 from estimator.astro.frames import (
@@ -50,6 +52,7 @@ from estimator.environment.geomag import igrf_greenwich
 from estimator.environment.sun import sun_direction_greenwich
 
 if TYPE_CHECKING:
+    from estimator.environment.orbit import OrbitSource
     from simulator.scenarios import Scenario
 
 MODE_CODES = {"uncontrolled": 0, "orbital": 1, "solar": 2}
@@ -121,7 +124,7 @@ class FieldError:
         """RMS of |ΔH| over one orbit, nT: sqrt(½ Σ_k (|a_k|² + |b_k|²))."""
         return float(np.sqrt(0.5 * np.sum(np.asarray(self.coefficients, dtype=float) ** 2)))
 
-    def greenwich(self, r_g, v_g) -> np.ndarray:
+    def greenwich(self, r_g: np.ndarray, v_g: np.ndarray) -> np.ndarray:
         """ΔH (N,3) nT in Greenwich components at positions r_g, Earth-relative velocities v_g."""
         u = argument_of_latitude(r_g, v_g)
         coef = np.asarray(self.coefficients, dtype=float)
@@ -350,10 +353,10 @@ def _integrate(
 
 
 def external_torques(
-    q_inertial,
+    q_inertial: npt.ArrayLike,
     theta: float,
-    r_g,
-    v_g,
+    r_g: npt.ArrayLike,
+    v_g: npt.ArrayLike,
     rho: float,
     body: RigidBody,
     gravity: bool = True,
@@ -375,8 +378,8 @@ def external_torques(
 
 
 def flight_environment(
-    orbit,
-    t0,
+    orbit: OrbitSource,
+    t0: np.datetime64,
     duration_s: float,
     indices: AtmosphereIndices,
     *,
@@ -401,7 +404,8 @@ def flight_environment(
     log_rho = np.log(density(tc, rc, indices))
     rho = np.exp(np.interp(seconds, coarse, log_rho))
     return FlightEnvironment(
-        t0=np.datetime64(t0, "ns"),
+        # numpy stubs lack the datetime64(datetime64, unit) overload that numpy accepts
+        t0=np.datetime64(t0, "ns"),  # type: ignore[call-overload]
         step_s=step,
         r=np.ascontiguousarray(r),
         v=np.ascontiguousarray(v),
@@ -432,8 +436,8 @@ def control_targets(
 
 def integrate_attitude(
     env: FlightEnvironment,
-    q0_inertial,
-    omega0,
+    q0_inertial: npt.ArrayLike,
+    omega0: npt.ArrayLike,
     body: RigidBody,
     controller: Controller = Controller(),
     wheels: Wheels | None = None,
@@ -509,14 +513,14 @@ def integrate_attitude(
     )
 
 
-def _earth_rotation_quat(theta) -> np.ndarray:
+def _earth_rotation_quat(theta: npt.ArrayLike) -> np.ndarray:
     """Quaternion of ``rotation_z(theta)`` (TEME → Greenwich), continuous in θ."""
     theta = np.asarray(theta, dtype=float)
     zero = np.zeros_like(theta)
     return np.stack([np.cos(theta / 2), zero, zero, -np.sin(theta / 2)], axis=-1)
 
 
-def interpolate_attitude(history: AttitudeHistory, seconds) -> np.ndarray:
+def interpolate_attitude(history: AttitudeHistory, seconds: npt.ArrayLike) -> np.ndarray:
     """Inertial quaternion (body → TEME) at ``seconds`` from t0: slerp between ticks."""
     s = np.asarray(seconds, dtype=float) / history.tick_s
     last = len(history.q_inertial) - 1
@@ -529,7 +533,9 @@ def interpolate_attitude(history: AttitudeHistory, seconds) -> np.ndarray:
     return quat_multiply(qa, rotvec_to_quat(frac * step))
 
 
-def greenwich_attitude(history: AttitudeHistory, t0, seconds) -> np.ndarray:
+def greenwich_attitude(
+    history: AttitudeHistory, t0: npt.ArrayLike, seconds: npt.ArrayLike
+) -> np.ndarray:
     """Attitude matrices g (N,3,3) at ``seconds`` from t0 (slerp in TEME, exact GMST)."""
     q = interpolate_attitude(history, seconds)
     rot = rotation_z(gmst(add_seconds(t0, seconds)))
@@ -567,7 +573,12 @@ def sample_times(
 
 
 def magnetometer(
-    h_greenwich, g, sensor_to_body, bias, sigma: float, rng: np.random.Generator
+    h_greenwich: npt.ArrayLike,
+    g: np.ndarray,
+    sensor_to_body: npt.ArrayLike,
+    bias: npt.ArrayLike,
+    sigma: float,
+    rng: np.random.Generator,
 ) -> np.ndarray:
     """B_sensor = Sᵀ gᵀ H + bias + N(0, σ²) per component (nT); S takes sensor → body."""
     h_body = np.einsum("nji,nj->ni", g, np.asarray(h_greenwich, dtype=float))
@@ -576,7 +587,9 @@ def magnetometer(
     return h_sensor + np.asarray(bias, dtype=float) + noise
 
 
-def gyro(omega, bias, sigma: float, rng: np.random.Generator) -> np.ndarray:
+def gyro(
+    omega: npt.ArrayLike, bias: npt.ArrayLike, sigma: float, rng: np.random.Generator
+) -> np.ndarray:
     """ω_measured = ω + bias + N(0, σ²), body frame, rad/s."""
     omega = np.asarray(omega, dtype=float)
     noise = sigma * rng.standard_normal(omega.shape) if sigma > 0 else 0.0
@@ -586,13 +599,13 @@ def gyro(omega, bias, sigma: float, rng: np.random.Generator) -> np.ndarray:
 # --------------------------------------------------------------------------- truth
 
 
-def point_mass_gravity(r) -> np.ndarray:
+def point_mass_gravity(r: npt.ArrayLike) -> np.ndarray:
     """−μe r/|r|³ (…,3), m/s²: the simulator's gravity (the torque model's field)."""
     r = np.asarray(r, dtype=float)
     return -MU_EARTH * r / np.linalg.norm(r, axis=-1, keepdims=True) ** 3
 
 
-def centred_mean(x, step_s: float, window_s: float = 200.0) -> np.ndarray:
+def centred_mean(x: npt.ArrayLike, step_s: float, window_s: float = 200.0) -> np.ndarray:
     """Mean of the uniformly spaced samples x (N,...) within ±window_s/2 of each one, the
     window truncated at the ends (the quasi-static value, docs/simulator.md)."""
     x = np.asarray(x, dtype=float)
@@ -606,7 +619,7 @@ def centred_mean(x, step_s: float, window_s: float = 200.0) -> np.ndarray:
 
 
 def truth_microacceleration(
-    history: AttitudeHistory, env: FlightEnvironment, points_d, c: float
+    history: AttitudeHistory, env: FlightEnvironment, points_d: npt.ArrayLike, c: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """The specific force felt at body-fixed points P = O + d at every tick (N,P,3) body axes,
     m/s², and its 200 s centred mean.
@@ -634,7 +647,10 @@ def truth_microacceleration(
 
 
 def initial_attitude(
-    env: FlightEnvironment, reference: str, rotvec, nominal=("+X1", "+X3", "-X2")
+    env: FlightEnvironment,
+    reference: str,
+    rotvec: npt.ArrayLike,
+    nominal: Sequence[str] = ("+X1", "+X3", "-X2"),
 ) -> np.ndarray:
     """q0 body → TEME: the reference attitude at t0 turned by ``rotvec`` (body frame).
 
@@ -645,7 +661,7 @@ def initial_attitude(
     if reference == "orbital":
         g_ref = orbital_frame(r, v)[0].T @ nominal_matrix(nominal)
     elif reference == "solar":
-        s = sun_direction_greenwich(env.t0[None])[0]
+        s = sun_direction_greenwich(np.atleast_1d(env.t0))[0]
         x1 = np.cross([0.0, 0.0, 1.0], s)
         x1 /= np.linalg.norm(x1)
         g_ref = np.column_stack([x1, s, np.cross(x1, s)])
@@ -655,7 +671,7 @@ def initial_attitude(
     return matrix_to_quat(rotation_z(env.theta[0]).T @ g0)
 
 
-def field_at(orbit, t, error: FieldError | None = None) -> np.ndarray:
+def field_at(orbit: OrbitSource, t: npt.ArrayLike, error: FieldError | None = None) -> np.ndarray:
     """The simulated field (nT, Greenwich) at the spacecraft position at instants t: IGRF-14,
     plus the field-model error ``error`` when given."""
     r, v = orbit.state(t)
@@ -689,13 +705,15 @@ class Truth:
         return add_seconds(self.t0, np.arange(n) * self.history.tick_s)
 
 
-def run(scenario: Scenario, orbit, duration_s: float, seed: int) -> Truth:
+def run(scenario: Scenario, orbit: OrbitSource, duration_s: float, seed: int) -> Truth:
     """Simulate ``scenario`` along ``orbit`` (``.state(t)``) for ``duration_s`` with ``seed``.
 
     The seed drives only the sensors (sampling instants, magnetometer and gyro noise, through
     independent streams); the initial state is part of the scenario.
     """
-    t0 = np.datetime64(parse_iso(scenario.start), "ns")
+    start = parse_iso(scenario.start)
+    assert isinstance(start, np.datetime64)  # a single string gives a scalar
+    t0 = np.datetime64(start, "ns")
     ctrl = scenario.controller
     env = flight_environment(orbit, t0, duration_s, scenario.atmosphere, tick_s=ctrl.period_s)
     q0 = initial_attitude(env, scenario.initial_reference, scenario.initial_rotvec, ctrl.nominal)
@@ -729,7 +747,8 @@ def run(scenario: Scenario, orbit, duration_s: float, seed: int) -> Truth:
         mag_spec.noise,
         rng_mag,
     )
-    gyro_t = gyro_w = None
+    gyro_t: np.ndarray | None = None
+    gyro_w: np.ndarray | None = None
     if scenario.gyro is not None:
         stride = round(scenario.gyro.period_s / history.tick_s)
         idx = np.arange(0, len(history.omega), stride)
