@@ -29,11 +29,12 @@ within one contiguous segment (``contiguous_segments`` lists them).
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
+import numpy.typing as npt
 from scipy.linalg import get_lapack_funcs, solve_triangular
 from threadpoolctl import threadpool_limits
 
@@ -87,7 +88,7 @@ class FourierFit:
     n_used: int
     n_rejected: int
 
-    def __call__(self, t, derivative: int = 0) -> np.ndarray:
+    def __call__(self, t: npt.ArrayLike, derivative: int = 0) -> np.ndarray:
         """f(t) (nT) or its first/second time derivative (nT/s, nT/s²), shape (M, 3)."""
         tau = np.ravel(seconds_since(np.asarray(t, dtype=NS), self.t0) / self.period_s)
         return _evaluate(self.degrees, self.harmonics, self.coefficients, tau, derivative) / (
@@ -140,7 +141,13 @@ def _basis(tau: np.ndarray, degree: int, harmonics: int, derivative: int = 0) ->
     return cols
 
 
-def _evaluate(degrees, harmonics, coefficients, tau: np.ndarray, derivative: int = 0):
+def _evaluate(
+    degrees: np.ndarray,
+    harmonics: np.ndarray,
+    coefficients: Sequence[np.ndarray],
+    tau: np.ndarray,
+    derivative: int = 0,
+) -> np.ndarray:
     """f_i (or a τ-derivative) at ``tau``, (M, 3), in blocks of ``_BLOCK_CELLS`` values."""
     out = np.empty((tau.size, 3))
     for i in range(3):
@@ -151,7 +158,9 @@ def _evaluate(degrees, harmonics, coefficients, tau: np.ndarray, derivative: int
     return out
 
 
-def contiguous_segments(t, max_gap_s: float = 600.0) -> list[tuple[np.datetime64, np.datetime64]]:
+def contiguous_segments(
+    t: npt.ArrayLike, max_gap_s: float = 600.0
+) -> list[tuple[np.datetime64, np.datetime64]]:
     """(first, last) sample time of each run of samples without a gap longer than max_gap_s."""
     t = np.asarray(t, dtype=NS)
     if t.size == 0:
@@ -162,7 +171,12 @@ def contiguous_segments(t, max_gap_s: float = 600.0) -> list[tuple[np.datetime64
     return [(t[a], t[b]) for a, b in zip(starts, ends, strict=True)]
 
 
-def _check_gaps(t: np.ndarray, start: np.datetime64, end: np.datetime64, max_gap_s: float) -> None:
+def _check_gaps(
+    t: np.ndarray,
+    start: np.datetime64 | np.ndarray,
+    end: np.datetime64 | np.ndarray,
+    max_gap_s: float,
+) -> None:
     edges = np.concatenate([[start], t, [end]]).astype(NS)
     gaps = seconds_since(edges[1:], edges[:-1])
     k = int(np.argmax(gaps))
@@ -180,9 +194,9 @@ def _check_gaps(t: np.ndarray, start: np.datetime64, end: np.datetime64, max_gap
 
 
 def fit_fourier(
-    t,
-    h,
-    t0,
+    t: npt.ArrayLike,
+    h: npt.ArrayLike,
+    t0: np.datetime64 | np.ndarray,
     period_s: float,
     max_harmonics: int,
     clip: float = 5.0,
@@ -207,7 +221,8 @@ def fit_fourier(
                 tau, h, max_harmonics, clip, criterion
             )
     return FourierFit(
-        t0=np.datetime64(t0, "ns"),
+        # numpy stubs lack the datetime64(datetime64 or 0-d array, unit) overload numpy accepts
+        t0=np.datetime64(t0, "ns"),  # type: ignore[call-overload]
         period_s=float(period_s),
         degrees=degrees,
         harmonics=harmonics,
@@ -347,7 +362,9 @@ class _Design:
         """Column indices of the model (degree, harmonics)."""
         return np.concatenate([np.arange(degree + 1), N_TREND + np.arange(2 * harmonics)])
 
-    def evaluate(self, degrees, harmonics, coefficients) -> np.ndarray:
+    def evaluate(
+        self, degrees: np.ndarray, harmonics: np.ndarray, coefficients: Sequence[np.ndarray]
+    ) -> np.ndarray:
         """f_i at every sample, (M, 3)."""
         out = np.empty((self.tau.size, 3))
         for i, (d, k, coef) in enumerate(zip(degrees, harmonics, coefficients, strict=True)):
@@ -356,7 +373,9 @@ class _Design:
         return out
 
 
-def _nested(r: np.ndarray, z: np.ndarray, degree: int, cap: int, criterion: Criterion):
+def _nested(
+    r: np.ndarray, z: np.ndarray, degree: int, cap: int, criterion: Criterion
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The information criterion of every K = 0..cap for one trend degree, from the QR
     (R, z = Qᵀy) of [P0..P8 | harmonics 1..≥cap] (``_Design.factor``).
 
@@ -367,7 +386,8 @@ def _nested(r: np.ndarray, z: np.ndarray, degree: int, cap: int, criterion: Crit
     p = N_TREND + 2 * cap
     cols = _Design.columns(degree, cap)
     rest = np.sum(z[p:] ** 2, axis=0)  # residual of the first p columns
-    rd = np.linalg.qr(np.hstack([r[:p, cols], z[:p]]), mode="r")
+    # numpy stubs type every mode as QRResult; mode="r" returns the R array alone
+    rd: np.ndarray = np.linalg.qr(np.hstack([r[:p, cols], z[:p]]), mode="r")  # type: ignore[assignment]
     n_cols = cols.size
     c = rd[:n_cols, n_cols:]
     rss_full = rest + np.sum(rd[n_cols:, n_cols:] ** 2, axis=0)
@@ -417,7 +437,7 @@ def _content_above(
 
 def _fit_ic(
     design: _Design, keep: np.ndarray, max_harmonics: int, criterion: Criterion, hint: int = 0
-):
+) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, ...], np.ndarray, int]:
     """Trend degree and number of harmonics per component by the information criterion, on the
     samples ``keep``; also returns the final harmonic cap.
 
@@ -441,7 +461,8 @@ def _fit_ic(
         ):
             break
         cap = min(2 * cap, limit)
-    best = [(np.inf, 0, 0, None, 0.0)] * 3  # (criterion, degree, K, coefficients, rms)
+    # (criterion, degree, K, coefficients, rms)
+    best: list[tuple[float, int, int, np.ndarray | None, float]] = [(np.inf, 0, 0, None, 0.0)] * 3
     for degree in range(MIN_DEGREE, MAX_DEGREE + 1):
         ic, rss, rd, c = _nested(r, z, degree, cap, criterion)
         k_best = np.argmin(ic, axis=0)
@@ -453,15 +474,18 @@ def _fit_ic(
                 best[i] = (ic[k, i], degree, k, coef, np.sqrt(rss[k, i] / max(n - mi, 1)))
     degrees = np.array([b[1] for b in best])
     harmonics = np.array([b[2] for b in best])
-    coefficients = tuple(b[3] for b in best)
-    return degrees, harmonics, coefficients, np.array([b[4] for b in best]), cap
+    coefficients = []
+    for b in best:
+        assert b[3] is not None  # every component has a finite criterion at some degree
+        coefficients.append(b[3])
+    return degrees, harmonics, tuple(coefficients), np.array([b[4] for b in best]), cap
 
 
 def pseudo_measurements(
-    t,
-    h_body,
-    start=None,
-    end=None,
+    t: npt.ArrayLike,
+    h_body: npt.ArrayLike,
+    start: np.datetime64 | str | None = None,
+    end: np.datetime64 | str | None = None,
     step_s: float = 60.0,
     max_gap_s: float = 600.0,
     clip: float = 5.0,
@@ -488,12 +512,14 @@ def pseudo_measurements(
         raise ValueError(f"step must be a finite number of seconds ≥ 1 ns, got {step_s}")
     if t.size < 10:
         raise ValueError(f"need at least 10 magnetometer samples, got {t.size}")
+    t0: np.datetime64 | np.ndarray
     if start is None:  # the first whole multiple of the step (UTC) at or after the first sample
         step_ns = round(step_s * 1e9)
         t0 = from_unix_ns(-(-int(unix_ns(t[0])) // step_ns) * step_ns)
     else:
-        t0 = np.datetime64(start, "ns")
-    t_end = t[-1] if end is None else np.datetime64(end, "ns")
+        # numpy stubs lack the datetime64(datetime64 or 0-d array, unit) overload numpy accepts
+        t0 = np.datetime64(start, "ns")  # type: ignore[call-overload]
+    t_end = t[-1] if end is None else np.datetime64(end, "ns")  # type: ignore[call-overload]
     n_steps = int(np.floor(seconds_since(t_end, t0) / step_s + 1e-9))
     if n_steps < 4:
         raise ValueError(
