@@ -21,7 +21,7 @@ import typer
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from estimator.astro.timescale import format_iso, parse_iso
-from estimator.environment.orbit import EphemerisOrbit, TleOrbit, parse_tle_text
+from estimator.environment.orbit import EphemerisOrbit, OrbitSource, TleOrbit, parse_tle_text
 from estimator.spacecraft import FlightMode
 from replay import __version__, console
 from replay.atomic import OutputError, atomic_directory, check_output
@@ -54,7 +54,7 @@ def _csv(header: list[str], rows: list[str]) -> str:
     return ",".join(header) + "\n" + "".join(row + "\n" for row in rows)
 
 
-def orbit_file(scenario: Scenario, duration_s: float) -> tuple[str, str, object]:
+def orbit_file(scenario: Scenario, duration_s: float) -> tuple[str, str, OrbitSource]:
     """(file name, text, orbit) — the orbit used for the truth is parsed from that text."""
     if isinstance(scenario.orbit, TleOrbitSpec):
         line1, line2 = scenarios.tle_lines(scenario)
