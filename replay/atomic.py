@@ -278,6 +278,11 @@ def _publish(temp: Path, path: Path, force: bool) -> None:
             raise OutputError(f"{path}: is a directory (expected a file name)")
         os.replace(temp, path)  # a symlink at ``path`` is replaced, its target left alone
         return
+    _rename_new(temp, path)
+
+
+def _rename_new(temp: Path, path: Path) -> None:
+    """Rename ``temp`` to ``path`` only if ``path`` does not exist (one of two runs wins)."""
     try:
         rename_noreplace(temp, path)
     except FileExistsError:
@@ -338,12 +343,7 @@ def atomic_directory(
                     _move_files(temp, path, names, force)
                 else:
                     os.chmod(temp, 0o777 & ~_umask())
-                    try:
-                        rename_noreplace(temp, path)
-                    except FileExistsError:
-                        raise OutputExistsError(
-                            f"{path} exists (written by another run?); use --force to overwrite"
-                        ) from None
+                    _rename_new(temp, path)
             except OutputError:
                 raise
             except OSError as exc:
