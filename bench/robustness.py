@@ -25,7 +25,7 @@ one: with a magnetometer alone the body attitude is off by the mounting error un
 estimator estimates it (docs/robustness.md).
 
 Writes out/robustness/flights.csv (one row per flight and method) and
-out/robustness/summary.md, and prints the summary with the issue-8 targets.
+out/robustness/summary.md, and prints the summary with the robustness targets.
 """
 
 from __future__ import annotations
@@ -48,7 +48,7 @@ import numpy as np
 MODES = ("uncontrolled", "orbital", "solar")
 METHODS = {"uncontrolled": ("lsq", "ekf"), "orbital": ("ekf",), "solar": ("ekf",)}
 OUT = Path("out/robustness")
-#: issue 8: p90 of the attitude RMS (deg) per mode and method, p90 of |ω error| RMS (s⁻¹),
+#: robustness targets: p90 of the attitude RMS (deg) per mode and method, of |ω error| RMS (s⁻¹),
 #: no flight above 1° unless unreliable, NEES in [1, 9] in ≥ 90 % of the flights
 ATTITUDE_P90_DEG = {("uncontrolled", "lsq"): 0.1, ("orbital", "ekf"): 0.2, ("solar", "ekf"): 0.2}
 OMEGA_P90 = 1e-5
@@ -289,7 +289,7 @@ def markdown(summary: list[dict], command: str, wall_s: float, workers: int) -> 
             rule,
             *body,
             "",
-            "Targets (issue 8): attitude p90 ≤ 0.2° (orbital, solar), ≤ 0.1° (uncontrolled LSQ); "
+            "Targets: attitude p90 ≤ 0.2° (orbital, solar), ≤ 0.1° (uncontrolled LSQ); "
             "|ω err| p90 ≤ 1e-5 s⁻¹; no flight > 1° unless `unreliable`; mean NEES in [1, 9] in "
             "≥ 90 % of flights; no failed flight.",
             "",

@@ -36,7 +36,7 @@ from simulator.simulate import Controller, FieldError, RigidBody, Wheels
 #: Modes drawn when none is asked for (the generic model is an estimator choice, not a flight).
 MODES = (FlightMode.UNCONTROLLED, FlightMode.ORBITAL, FlightMode.SOLAR)
 #: Segment length, h, log-uniform: from the 35–40 min passes of real downlinks to a day of
-#: recorded telemetry (issue 8).
+#: recorded telemetry (as specified).
 HOURS_RANGE = (40.0 / 60.0, 24.0)
 #: Start instant, whole seconds, uniform: years IGRF-14 covers with definitive or predictive
 #: coefficients and with NRLMSIS indices in the ranges below.
@@ -44,7 +44,7 @@ START_RANGE = ("2005-01-01T00:00:00", "2025-12-31T00:00:00")
 #: Perigee and apogee heights above the WGS-72 equatorial radius, km: low Earth orbit from
 #: the Foton/Bion capsules (≈ 250 km) to sun-synchronous small satellites (≈ 1000 km).
 HEIGHT_RANGE_KM = (250.0, 1000.0)
-#: Eccentricity, uniform: near-circular LEO orbits (issue 8: e ≤ 0.02).
+#: Eccentricity, uniform: near-circular LEO orbits (specified: e ≤ 0.02).
 ECCENTRICITY_MAX = 0.02
 #: Inclination, degrees, uniform: Baikonur/Plesetsk launches (50–65°) to sun-synchronous (≈ 98°).
 INCLINATION_RANGE_DEG = (50.0, 100.0)
@@ -74,7 +74,7 @@ SPIN_RANGE_DEG_S = (0.02, 0.3)
 #: Nominal ξ (spacecraft.toml), s⁻¹, log-uniform around the paper's 0.01.
 XI_RANGE = (0.005, 0.02)
 #: True ξ per body axis as a fraction of the nominal one, log-uniform in (1/2, 1); with
-#: LOOSE_PROBABILITY one random axis is loose, in (1/8, 1/2) (issue 8: each axis ξ/8…ξ).
+#: LOOSE_PROBABILITY one random axis is loose, in (1/8, 1/2) (specified: each axis ξ/8…ξ).
 XI_FACTOR_RANGE = (0.5, 1.0)
 XI_LOOSE_RANGE = (0.125, 0.5)
 LOOSE_PROBABILITY = 0.5
@@ -92,7 +92,7 @@ TORQUE_LIMIT_RANGE = (0.02, 0.2)
 #: Wheel layouts: three along the body axes or four in a pyramid about Ox2 (the §7 layout).
 WHEEL_LAYOUTS = ("orthogonal", "pyramid")
 #: Momentum stored in the wheels that the controller does not compensate, |h| N·m·s,
-#: uniform, random direction: 0–5 N·m·s (issue 8) for a controller as stiff as the Foton's at
+#: uniform, random direction: 0–5 N·m·s (specified) for a controller as stiff as the Foton's at
 #: ξ = 0.01 s⁻¹ (the softest axis's I_i ξ_i² ≥ WHEEL_MOMENTUM_STIFFNESS N·m/rad), in
 #: proportion to that stiffness for softer ones: the gyroscopic torque of the uncompensated
 #: momentum then leaves the attitude within a degree or two of its target (1.24 N·m·s on a
@@ -120,13 +120,13 @@ MOUNTINGS = (
     (math.sqrt(0.5), 0.0, 0.0, math.sqrt(0.5)),
 )
 #: True mounting off the nominal, rotation angle, degrees, uniform, random axis: alignment
-#: errors of a few degrees (issue 8).
+#: errors of a few degrees (as specified).
 MOUNTING_ERROR_MAX_DEG = 3.0
-#: Constant magnetometer bias, each sensor component, nT, uniform (issue 8: up to 500 nT).
+#: Constant magnetometer bias, each sensor component, nT, uniform (specified: up to 500 nT).
 BIAS_MAX_NT = 500.0
-#: White noise σ, nT, log-uniform (issue 8: 30–500 nT; the paper's 200 nT inside).
+#: White noise σ, nT, log-uniform (specified: 30–500 nT; the paper's 200 nT inside).
 NOISE_RANGE_NT = (30.0, 500.0)
-#: Mean sampling interval, s, log-uniform (issue 8: 1–30 s) ...
+#: Mean sampling interval, s, log-uniform (specified: 1–30 s) ...
 SAMPLING_RANGE_S = (1.0, 30.0)
 #: ... with jitter: each interval uniform-ish (Beta(2, 2)) within ±jitter × the mean.
 JITTER_RANGE = (0.05, 0.5)
@@ -139,7 +139,7 @@ OUTAGE_SEPARATION_S = 600.0
 #: Long gaps (``gaps`` = N): N non-overlapping cuts of 15–90 min (for the batch engine).
 LONG_GAP_RANGE_S = (15.0 * 60.0, 90.0 * 60.0)
 #: Field-model error, RMS of |ΔH| over an orbit, nT, uniform: real flights show 20–50 nT
-#: against IGRF (issue 8); harmonics k = 1..FIELD_ERROR_HARMONICS of the argument of
+#: against IGRF (specified); harmonics k = 1..FIELD_ERROR_HARMONICS of the argument of
 #: latitude, coefficients N(0, 1/k²) per orbital axis, scaled to the drawn RMS.
 FIELD_ERROR_RANGE_NT = (10.0, 60.0)
 FIELD_ERROR_HARMONICS = 3
@@ -155,7 +155,7 @@ AP_RANGE = (2.0, 40.0)
 POINT_MAX_M = 1.5
 
 
-#: Overrides that pin the first flight of issue 8 on top of any draw (``draw_flight(seed,
+#: Overrides that pin the weak-pitch, wheel-momentum orbital flight on any draw (``draw_flight(seed,
 #: "orbital", 3.0, **WEAK_PITCH_ORBITAL)``): a Foton-class body in the Foton nominal orbital
 #: orientation, ξ = 0.01 s⁻¹ given, the pitch axis (body Ox3, along −OX2) held with a quarter
 #: of the other axes' gain, 3 N·m·s of uncompensated wheel momentum, 200 nT, the magnetometer

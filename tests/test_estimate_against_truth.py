@@ -1,4 +1,4 @@
-"""`replay estimate` on the bundled samples against their truth.csv (issue 4's accuracy targets).
+"""`replay estimate` on the bundled samples against their truth.csv (the accuracy targets).
 
 Each sample goes through `replay convert` and `replay estimate` (files in a temporary
 directory); the estimate MCAP is read back and compared with the simulator's truth, leaving out

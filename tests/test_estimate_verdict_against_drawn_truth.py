@@ -1,4 +1,4 @@
-"""The default estimate on a drawn flight of issue 8's first kind against its simulated truth,
+"""The default estimate on a drawn weak-pitch, wheel-momentum orbital flight against its truth,
 and the verdict on the same data read in the wrong unit.
 
 The flight: orbital orientation (Foton nominal), 3 h, 200 nT noise, the pitch axis (body Ox3,
@@ -58,7 +58,7 @@ def test_weak_pitch_wheel_momentum_orbital_flight(flight):
     err_deg, z = _errors(rec, truth)
     rms = float(np.sqrt(np.mean(err_deg**2)))
     print(f"\nweak pitch: {rms:.3f}° RMS, model {rec.summary['model']}, {rec.summary['verdict']}")
-    assert rms < 0.5  # issue 8's target is 0.2°, not met yet (docs/estimate.md)
+    assert rms < 0.5  # the target is 0.2°, not met yet (docs/estimate.md)
     assert np.mean(np.all(np.abs(z) <= 3.0, axis=1)) >= 0.9  # σ honest, not inflated
     assert float(np.mean(np.sum(z**2, axis=1))) >= 0.5
     assert rec.summary["verdict"] != "unreliable"

@@ -1,4 +1,4 @@
-"""Comparison method: filterpy's UnscentedKalmanFilter and its ``rts_smoother`` (issue 4).
+"""Comparison method: filterpy's UnscentedKalmanFilter and its ``rts_smoother``.
 
 Same model (:func:`estimator.dynamics.models.flow`, without the variational equations), same
 measurement model G_n(x) = gᵀH(t_n) + Δ, same K_n, L_n and NIS gate as
