@@ -225,3 +225,10 @@ def test_exit_2_convert_names_the_option_as_typed(orbital_estimate, tmp_path, op
     assert result.exit_code == ExitCode.BAD_INPUT, result.output
     assert f"error: {option} {typed}:" in result.stderr
     assert not (tmp_path / "f.mcap").exists()
+
+
+def test_exit_2_unknown_scenario_names_the_argument_and_the_choices(tmp_path):
+    result = runner.invoke(app, ["simulate", "nosuch", "-o", str(tmp_path / "sim")])
+    assert result.exit_code == ExitCode.BAD_INPUT, result.output
+    assert "SCENARIO nosuch" in result.output and "foton-orbital" in result.output
+    assert not (tmp_path / "sim").exists()

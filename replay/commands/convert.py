@@ -345,8 +345,8 @@ def convert(
         Path | None,
         typer.Option(
             "--attitude",
-            help="A reference attitude (CCSDS AEM) to keep as /reference/attitude, for "
-            "`replay score`, `replay rrd` and `replay view`.",
+            help="A reference attitude (CCSDS AEM) to keep as /reference/attitude: "
+            "`replay score` compares with it when no --truth is given.",
         ),
     ] = None,
     json_output: console.Json = False,

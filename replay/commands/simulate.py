@@ -300,10 +300,14 @@ def simulate(
         flight = _drawn(seed, hours, mode, gaps)
         hours, name = flight.hours, f"{RANDOM} ({flight.mode})"
     else:
-        try:
-            sc = scenarios.get(scenario)
-        except ValueError as exc:
-            raise UserError(f"{exc}, or {RANDOM}") from None
+        if scenario not in scenarios.SCENARIOS:
+            known = ", ".join(sorted(scenarios.SCENARIOS))
+            raise UserError(
+                f"unknown scenario: expected one of {known}, or {RANDOM}",
+                option="SCENARIO",
+                value=scenario,
+            )
+        sc = scenarios.get(scenario)
         for given, option in ((mode is not None, "--mode"), (gaps != 0, "--gaps")):
             if given:
                 raise UserError(f"only with the scenario {RANDOM}, not {scenario}", option=option)
