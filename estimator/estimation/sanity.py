@@ -14,7 +14,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -22,7 +22,9 @@ import numpy.typing as npt
 from estimator.astro.geodesy import geodetic
 from estimator.astro.timescale import NS, seconds_since
 from estimator.environment.geomag import igrf_greenwich
-from estimator.environment.orbit import OrbitSource
+
+if TYPE_CHECKING:  # the orbit module loads the numba gravity kernels: types only here
+    from estimator.environment.orbit import OrbitSource
 
 #: |B| in low Earth orbit, nT (the IGRF from 150 to 2,000 km).
 LEO_FIELD_NT = (15_000.0, 65_000.0)
