@@ -346,7 +346,7 @@ def convert(
         typer.Option(
             "--attitude",
             help="A reference attitude (CCSDS AEM) to keep as /reference/attitude: "
-            "`replay score` compares with it when no --truth is given.",
+            "`replay score` compares with it when given no truth file.",
         ),
     ] = None,
     json_output: console.Json = False,
