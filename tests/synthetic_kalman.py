@@ -104,3 +104,23 @@ def min_scaled_eigenvalue(cov: np.ndarray) -> float:
     d = np.sqrt(np.diagonal(cov, axis1=1, axis2=2))
     corr = cov / (d[:, :, None] * d[:, None, :])
     return float(np.linalg.eigvalsh(corr).min())
+
+
+def controlled_truth(model: MotionModel, env, g_nom, w_nom, noise: NoiseSettings, seed: int):
+    """A 3 h controlled truth at 60 s: the discrete model with process noise of ``noise`` from
+    a small offset of the nominal (g_nom, w_nom), ε = (1, 3, −1)·10⁻⁸ s⁻², Δ = (50, −40, 20) nT.
+    Returns (t, g, h without measurement noise, rng to draw that noise from)."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(181) * 60.0
+    q_sd = np.sqrt(np.diag(noise.process_noise()))
+    g = np.empty((len(t), 3, 3))
+    g[0] = g_nom @ rotvec_to_matrix([0.01, -0.01, 0.01])
+    w, eps = np.array(w_nom, dtype=float), np.array([1e-8, 3e-8, -1e-8])
+    for n in range(1, len(t)):
+        g1, w, _ = flow(model, env, t[n - 1], t[n], g[n - 1], w, eps, False)
+        eta = rng.normal(0.0, q_sd)
+        g[n] = g1 @ rotvec_to_matrix(eta[0:3])
+        w, eps = w + eta[3:6], eps + eta[6:9]
+    bias = np.array([50.0, -40.0, 20.0])
+    field = env.field[np.rint(t / env.dt).astype(int)]  # H at the nodes, not the code under test
+    return t, g, np.einsum("kji,kj->ki", g, field) + bias, rng

@@ -10,10 +10,10 @@ import dataclasses
 
 import numpy as np
 import pytest
-from synthetic_kalman import T0
+from synthetic_kalman import T0, controlled_truth
 
 from estimator.astro.frames import matrix_to_rotvec, rotation_angle_between, rotvec_to_matrix
-from estimator.dynamics.models import MotionModel, flow
+from estimator.dynamics.models import MotionModel
 from estimator.estimation.kalman import NoiseSettings, ekf_smoother
 from simulator.analytic import circular_environment
 
@@ -41,20 +41,7 @@ def controlled_case(kind: str, seed: int = 3):
     base = NoiseSettings.paper_solar()
     q_eps = np.asarray(base.q_params) * (1 + 9 * free**2)
     noise = dataclasses.replace(base, sigma_meas=200.0, q_params=tuple(q_eps))
-    rng = np.random.default_rng(seed)
-    t = np.arange(181) * 60.0
-    q_sd = np.sqrt(np.diag(noise.process_noise()))
-    g = np.empty((len(t), 3, 3))
-    g[0] = g_nom @ rotvec_to_matrix([0.01, -0.01, 0.01])
-    w, eps = w_nom.copy(), np.array([1e-8, 3e-8, -1e-8])
-    for n in range(1, len(t)):
-        g1, w, _ = flow(model, env, t[n - 1], t[n], g[n - 1], w, eps, False)
-        eta = rng.normal(0.0, q_sd)
-        g[n] = g1 @ rotvec_to_matrix(eta[0:3])
-        w, eps = w + eta[3:6], eps + eta[6:9]
-    bias = np.array([50.0, -40.0, 20.0])
-    field = env.field[np.rint(t / env.dt).astype(int)]  # H at the nodes, not the code under test
-    h = np.einsum("kji,kj->ki", g, field) + bias
+    t, g, h, rng = controlled_truth(model, env, g_nom, w_nom, noise, seed)
     h += rng.normal(0.0, 200.0, h.shape)
     g0 = g_nom @ rotvec_to_matrix(np.radians(30.0) * free)
     att_var = 0.02**2 * np.eye(3) + (1.0 - 0.02**2) * np.outer(free, free)

@@ -10,10 +10,9 @@ evaluation.
 import dataclasses
 
 import numpy as np
-from synthetic_kalman import T0
+from synthetic_kalman import T0, controlled_truth
 
-from estimator.astro.frames import rotvec_to_matrix
-from estimator.dynamics.models import MotionModel, flow
+from estimator.dynamics.models import MotionModel
 from estimator.estimation import kalman, tuning
 from estimator.estimation.choices import EPS_FACTOR
 from estimator.estimation.kalman import NoiseSettings
@@ -37,20 +36,8 @@ def _env():
 
 def _case(model: MotionModel, env, g_nom, w_nom, seed: int = 4):
     truth = tuning.scaled_noise(_base(), model.kind, EPS_TRUE_FACTOR, 1.0)
-    rng = np.random.default_rng(seed)
-    t = np.arange(181) * 60.0
-    q_sd = np.sqrt(np.diag(truth.process_noise()))
-    g = np.empty((len(t), 3, 3))
-    g[0] = g_nom @ rotvec_to_matrix([0.01, -0.01, 0.01])
-    w, eps = w_nom.copy(), np.array([1e-8, 3e-8, -1e-8])
-    for n in range(1, len(t)):
-        g1, w, _ = flow(model, env, t[n - 1], t[n], g[n - 1], w, eps, False)
-        eta = rng.normal(0.0, q_sd)
-        g[n] = g1 @ rotvec_to_matrix(eta[0:3])
-        w, eps = w + eta[3:6], eps + eta[6:9]
-    bias = np.array([50.0, -40.0, 20.0])
-    field = env.field[np.rint(t / env.dt).astype(int)]
-    h = np.einsum("kji,kj->ki", g, field) + bias + rng.normal(0.0, SIGMA_TRUE, (len(t), 3))
+    t, g, h, rng = controlled_truth(model, env, g_nom, w_nom, truth, seed)
+    h = h + rng.normal(0.0, SIGMA_TRUE, (len(t), 3))
     p0 = np.diag(np.r_[np.full(3, 0.02**2), np.full(3, 1e-4**2), np.full(3, 1e-6**2),
                        np.full(3, 500.0**2)])  # fmt: skip
     prior = tuning.Prior(g0=g[0], omega0=w_nom, params0=np.zeros(3), bias0=np.zeros(3), p0=p0)
