@@ -10,6 +10,7 @@ from estimator.estimation.kalman import (
     NoiseSettings,
     _reset_jacobian,
     measurement_jacobian,
+    mounted_measurement_jacobian,
 )
 
 RNG = np.random.default_rng(7)
@@ -73,3 +74,22 @@ def test_bad_noise_settings_are_refused():
         NoiseSettings(q_params=(1.0, -1.0, 1.0)).process_noise()
     with pytest.raises(ValueError, match="sigma_meas"):
         NoiseSettings(sigma_meas=0.0).measurement_noise()
+
+
+def test_mounted_measurement_jacobian_matches_central_differences():
+    # G(x) = R(μ)ᵀ (g exp(δθ))ᵀ H + Δ with the mounting μ last in the state, μ additive
+    mu = np.radians([2.0, -1.5, 2.5])
+    n = N_STATE + 3
+
+    def mounted(dx: np.ndarray) -> np.ndarray:
+        h_body = (G @ rotvec_to_matrix(dx[0:3])).T @ H
+        return rotvec_to_matrix(mu + dx[12:15]).T @ h_body + dx[9:12]
+
+    h_model, b = mounted_measurement_jacobian(G, H, mu, n)
+    np.testing.assert_allclose(h_model, mounted(np.zeros(n)), rtol=1e-12)
+    fd = np.empty((3, n))
+    for i, eps in enumerate([1e-6] * 3 + [1.0] * 9 + [1e-6] * 3):
+        d = np.zeros(n)
+        d[i] = eps
+        fd[:, i] = (mounted(d) - mounted(-d)) / (2 * eps)
+    np.testing.assert_allclose(b, fd, rtol=0, atol=1e-6 * np.linalg.norm(H))

@@ -132,8 +132,9 @@ class KalmanResult:
     """Estimates on the grid ``t`` (seconds since ``env.t0``).
 
     ``params`` (K, n_params): p (m/kg) or ε (s⁻²); p then q (s⁻¹) for the gyrostat (2).
-    ``cov`` (K, n, n) is on the tangent state (δθ body, ω, params, Δ) at each estimate,
-    n = 6 + n_params + 3 (12 or 15).
+    ``cov`` (K, n, n) is on the tangent state (δθ body, ω, params, Δ[, μ]) at each estimate,
+    n = 6 + n_params + 3 (12 or 15), + 3 when the magnetometer mounting μ (rad, body axes) is in
+    the state (``mounting``, (K, 3); None otherwise; docs/kalman.md, *The mounting in the state*).
     ``cov_pred`` holds P'_n of the forward pass (P'_0 = P0), needed by the smoother (13);
     it is None for smoothed results. ``innovations`` are d_n − G_n(x'_n) of the forward pass
     (nT, NaN where h is missing), ``nis`` their normalized squares, ``rejected`` the gated
@@ -155,6 +156,7 @@ class KalmanResult:
     residuals: np.ndarray | None = None
     measurements: np.ndarray | None = None
     cov_pred: np.ndarray | None = None
+    mounting: np.ndarray | None = None
 
     @property
     def sigma(self) -> np.ndarray:
@@ -210,6 +212,35 @@ def measurement_jacobian(
     return h_model, b
 
 
+def mounted_measurement_jacobian(
+    g: np.ndarray, field: np.ndarray, mounting: np.ndarray, n_state: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """With the mounting μ (rad, body axes) last in the state: G = R(μ)ᵀ gᵀH + Δ, R = exp([μ]×)
+    (h = R(μ)ᵀ × the body field: the sensor turned by μ from its nominal mounting), and
+    B (3, n_state) = [[h̃]× Rᵀ, 0, 0, I3, [h̃]× Rᵀ J_l(μ)] with h̃ = R(μ)ᵀ gᵀH, δθ a right
+    perturbation of g and μ additive (J_l the left Jacobian of SO(3)); returns (h̃, B)."""
+    r = rotvec_to_matrix(mounting)
+    h_tilde = r.T @ (g.T @ field)
+    b = np.zeros((3, n_state))
+    b[:, _TH] = skew(h_tilde) @ r.T
+    b[:, n_state - 6 : n_state - 3] = np.eye(3)
+    b[:, n_state - 3 :] = b[:, _TH] @ _left_jacobian(mounting)
+    return h_tilde, b
+
+
+def _left_jacobian(phi: np.ndarray) -> np.ndarray:
+    """J_l(φ) of SO(3): exp([φ + δ]×) = exp([J_l(φ) δ]×) exp([φ]×) to first order in δ."""
+    angle = float(np.linalg.norm(phi))
+    k = skew(phi)
+    if angle < 1e-6:
+        return np.eye(3) + 0.5 * k + k @ k / 6.0
+    return (
+        np.eye(3)
+        + (1.0 - np.cos(angle)) / angle**2 * k
+        + (angle - np.sin(angle)) / angle**3 * (k @ k)
+    )
+
+
 def _reset_jacobian(dtheta: np.ndarray, n_state: int = N_STATE) -> np.ndarray:
     """Jacobian of the attitude-error reset ĝ ← ĝ exp(δθ̂): I − ½[δθ̂]× on the attitude block."""
     r = np.eye(n_state)
@@ -217,10 +248,11 @@ def _reset_jacobian(dtheta: np.ndarray, n_state: int = N_STATE) -> np.ndarray:
     return r
 
 
-def _block_jacobian(phi: np.ndarray) -> np.ndarray:
-    """A = diag(Φ, I3): Φ from ``flow`` on (δθ, ω, params), the biases carried unchanged."""
+def _block_jacobian(phi: np.ndarray, n_state: int | None = None) -> np.ndarray:
+    """A = diag(Φ, I): Φ from ``flow`` on (δθ, ω, params), the biases (and the mounting)
+    carried unchanged; n_state defaults to Φ's size + 3."""
     m = phi.shape[0]
-    a = np.eye(m + 3)
+    a = np.eye(m + 3 if n_state is None else n_state)
     a[:m, :m] = phi
     return a
 
@@ -282,6 +314,7 @@ def ekf(
     bias0: np.ndarray,
     P0: np.ndarray,
     noise: NoiseSettings,
+    mounting_cov: np.ndarray | None = None,
 ) -> KalmanResult:
     """Multiplicative extended Kalman filter (12) with Joseph-form update and NIS gating.
 
@@ -291,14 +324,17 @@ def ekf(
     is then processed (rows with NaN are skipped). A measurement whose NIS exceeds
     ``noise.nis_gate`` is rejected, x̂_n = x'_n, P_n = P'_n, unless it would be the
     (``noise.max_rejected_run`` + 1)-th rejection in a row.
+    ``mounting_cov`` (3, 3, rad², body axes): also estimate the magnetometer mounting μ, a
+    constant with the prior N(0, mounting_cov), appended to the state (beyond the paper;
+    docs/kalman.md, *The mounting in the state*); ``h`` is then the field as the nominal
+    mounting turns it into body axes.
     """
     t_grid, h = _check_inputs(model, t_grid, h, g0, omega0, params0, bias0, P0)
     field = field_at_grid(env, t_grid)
     npar = model.n_params
-    n_st = tangent_size(model)
-    pa, bi = param_slices(npar, 3)  # in x = (ω, params, Δ)
+    n_st, P0, L, mu = _augmented(model, noise, P0, mounting_cov)
+    pa, bi = param_slices(npar, 3)  # in x = (ω, params, Δ[, μ])
     eye = np.eye(n_st)
-    L = noise.process_noise(npar)
     R = noise.measurement_noise()
     k_n = len(t_grid)
     out_g = np.empty((k_n, 3, 3))
@@ -311,7 +347,7 @@ def ekf(
     innov = np.full((k_n, 3), np.nan)
 
     g = np.array(g0, dtype=float)
-    x = np.concatenate([omega0, params0, bias0]).astype(float)
+    x = np.concatenate([omega0, params0, bias0, np.zeros(3 if mu else 0)]).astype(float)
     P = _symmetrize(np.array(P0, dtype=float))
     run = 0  # consecutive rejections
     for n in range(k_n):
@@ -319,11 +355,14 @@ def ekf(
             g, omega, phi = flow(model, env, t_grid[n - 1], t_grid[n], g, x[0:3], x[pa])
             x = np.concatenate([omega, x[3:]])
             assert phi is not None  # flow's jacobian=True
-            a = _block_jacobian(phi)
+            a = _block_jacobian(phi, n_st)
             P = _symmetrize(a @ P @ a.T + L)
         out_pp[n] = P
         if np.all(np.isfinite(h[n])):
-            h_model, b = measurement_jacobian(g, field[n], n_st)
+            if mu:
+                h_model, b = mounted_measurement_jacobian(g, field[n], x[-3:], n_st)
+            else:
+                h_model, b = measurement_jacobian(g, field[n], n_st)
             nu = h[n] - h_model - x[bi]
             pbt = P @ b.T
             s = _symmetrize(b @ pbt + R)
@@ -348,6 +387,7 @@ def ekf(
         out_g[n] = g
         out_x[n] = x
         out_p[n] = P
+    mounting = out_x[:, -3:] if mu else None
     return KalmanResult(
         t=t_grid,
         g=out_g,
@@ -359,10 +399,31 @@ def ekf(
         rejected=rejected,
         innovations=innov,
         logdet_s=logdet,
-        residuals=_residuals(env, t_grid, h, out_g, out_x[:, bi]),
+        residuals=_residuals(env, t_grid, h, out_g, out_x[:, bi], mounting),
         measurements=h,
         cov_pred=out_pp,
+        mounting=mounting,
     )
+
+
+def _augmented(
+    model: MotionModel, noise: NoiseSettings, p0: npt.ArrayLike, mounting_cov: np.ndarray | None
+) -> tuple[int, np.ndarray, np.ndarray, bool]:
+    """(n, P0, L_n, μ in the state): the tangent state with the mounting μ appended (a constant:
+    no process noise) when ``mounting_cov`` is given."""
+    n_st = tangent_size(model)
+    L = noise.process_noise(model.n_params)
+    if mounting_cov is None:
+        return n_st, np.asarray(p0, dtype=float), L, False
+    m = np.asarray(mounting_cov, dtype=float)
+    if m.shape != (3, 3) or not np.all(np.isfinite(m)) or np.any(np.linalg.eigvalsh(m) < 0):
+        raise ValueError(f"mounting_cov: expected a (3, 3) covariance (rad²), got {m!r}")
+    p = np.zeros((n_st + 3, n_st + 3))
+    p[:n_st, :n_st] = p0
+    p[n_st:, n_st:] = m
+    la = np.zeros_like(p)
+    la[:n_st, :n_st] = L
+    return n_st + 3, p, la, True
 
 
 def smooth(
@@ -397,14 +458,20 @@ def smooth(
             f"filtered result has {filtered.params.shape[1]} parameters, the {model.kind} "
             f"model {npar}"
         )
+    mounted = filtered.mounting is not None
     n_st = tangent_size(model)
-    pa, bi = param_slices(npar, 3)  # in x = (ω, params, Δ)
-    eye = np.eye(n_st)
     L = noise.process_noise(npar)
+    if mounted:
+        n_st, _, L, _ = _augmented(model, noise, np.zeros((n_st, n_st)), np.zeros((3, 3)))
+    pa, bi = param_slices(npar, 3)  # in x = (ω, params, Δ[, μ])
+    eye = np.eye(n_st)
     t = filtered.t
     k_n = len(t)
     out_g = filtered.g.copy()
-    out_x = np.concatenate([filtered.omega, filtered.params, filtered.bias], axis=1)
+    parts = [filtered.omega, filtered.params, filtered.bias]
+    if filtered.mounting is not None:
+        parts.append(filtered.mounting)
+    out_x = np.concatenate(parts, axis=1)
     out_q = filtered.cov.copy()
     delta = np.empty(n_st)
     for n in range(k_n - 2, -1, -1):
@@ -412,7 +479,7 @@ def smooth(
             model, env, t[n + 1], t[n], out_g[n + 1], out_x[n + 1, 0:3], out_x[n + 1, pa]
         )
         assert phi_b is not None  # flow's jacobian=True
-        a_inv = _block_jacobian(phi_b)
+        a_inv = _block_jacobian(phi_b, n_st)
         p_n = filtered.cov[n]
         if literal:
             m = a_inv @ filtered.cov_pred[n + 1] @ a_inv.T
@@ -431,6 +498,7 @@ def smooth(
         rj = _reset_jacobian(corr[_TH], n_st)
         out_q[n] = _symmetrize(rj @ q @ rj.T)
     h = filtered.measurements
+    mounting = out_x[:, -3:] if mounted else None
     return KalmanResult(
         t=t.copy(),
         g=out_g,
@@ -442,16 +510,25 @@ def smooth(
         rejected=filtered.rejected.copy(),
         innovations=filtered.innovations.copy(),
         logdet_s=None if filtered.logdet_s is None else filtered.logdet_s.copy(),
-        residuals=_residuals(env, t, h, out_g, out_x[:, bi]),
+        residuals=_residuals(env, t, h, out_g, out_x[:, bi], mounting),
         measurements=h,
+        mounting=mounting,
     )
 
 
 def _residuals(
-    env: Environment, t: np.ndarray, h: np.ndarray, g: np.ndarray, bias: np.ndarray
+    env: Environment,
+    t: np.ndarray,
+    h: np.ndarray,
+    g: np.ndarray,
+    bias: np.ndarray,
+    mounting: np.ndarray | None = None,
 ) -> np.ndarray:
-    """h − G(x) = h − gᵀH − Δ at every node (nT)."""
-    return h - np.einsum("kji,kj->ki", g, field_at_grid(env, t)) - bias
+    """h − G(x) = h − gᵀH − Δ at every node (nT); h − R(μ)ᵀgᵀH − Δ with the mounting μ."""
+    h_body = np.einsum("kji,kj->ki", g, field_at_grid(env, t))
+    if mounting is not None:
+        h_body = np.einsum("kji,kj->ki", rotvec_to_matrix(mounting), h_body)
+    return h - h_body - bias
 
 
 def ekf_smoother(

@@ -42,6 +42,7 @@ from estimator.astro.frames import (
     angles_from_matrix,
     argument_of_latitude,
     matrix_to_quat,
+    matrix_to_rotvec,
     quat_to_matrix,
     rotation_between,
     rotvec_to_matrix,
@@ -88,6 +89,9 @@ PRIOR_OMEGA_SD = 1e-4
 PRIOR_EPS_SD = 1e-6
 #: σ of the magnetometer biases Δ (nT): the population draws constant biases up to 500 nT.
 PRIOR_BIAS_SD = 500.0
+#: σ per body axis of the magnetometer mounting about its nominal (rad), the prior of μ in the
+#: filter's state (docs/kalman.md, *The mounting in the state*).
+MOUNTING_PRIOR_SD = np.radians(1.0)
 
 
 @dataclass(frozen=True)
@@ -248,7 +252,7 @@ def _series_from_kalman(res: kalman.KalmanResult) -> StateSeries:
         omega=res.omega,
         k=res.params[:, :3],
         bias=res.bias,
-        std=np.concatenate([sigma[:, :9], sigma[:, 6 + npar :]], axis=1),
+        std=np.concatenate([sigma[:, :9], sigma[:, 6 + npar : 9 + npar]], axis=1),
         gyrostat=res.params[:, 3:6] if gyro else None,
         gyrostat_std=sigma[:, 9:12] if gyro else None,
     )
@@ -464,6 +468,17 @@ class _Estimate:
     kalman_smoothed: kalman.KalmanResult | None
     noise: kalman.NoiseSettings | None
     summary: dict[str, object]
+    mounting: np.ndarray | None = None  # μ estimated by the filter (rad, body axes)
+
+
+def _mounting_prior(init: _Init) -> np.ndarray:
+    """Prior covariance of the mounting μ in the filter's state (rad², body axes): the least
+    squares' posterior when it fitted μ (the measurements are then already turned by it),
+    else MOUNTING_PRIOR_SD² I."""
+    fit = init.lsq
+    if fit is not None and fit.mounting is not None and fit.mounting_cov is not None:
+        return fit.inflation * fit.mounting_cov
+    return MOUNTING_PRIOR_SD**2 * np.eye(3)
 
 
 def _estimate(
@@ -535,12 +550,25 @@ def _estimate(
                     }
                 )
     p = init.prior
+    mounting = None
     if options.method == "ekf":
-        if filt is None:
+        mounting_cov = _mounting_prior(init) if options.estimate_mounting else None
+        if filt is None or mounting_cov is not None:
             filt = kalman.ekf(
-                model, env, t_grid, h, p.g0, p.omega0, p.params0, p.bias0, p.p0, noise
-            )
+                model, env, t_grid, h, p.g0, p.omega0, p.params0, p.bias0, p.p0, noise,
+                mounting_cov=mounting_cov,
+            )  # fmt: skip
         smooth = kalman.smooth(model, env, filt, noise)
+        if smooth.mounting is not None:
+            mounting = smooth.mounting[0]
+            mu_std = np.sqrt(np.clip(np.diag(smooth.cov[0])[-3:], 0.0, None))
+            total = mounting
+            if init.lsq is not None and init.lsq.mounting is not None:
+                total = matrix_to_rotvec(
+                    rotvec_to_matrix(mounting) @ rotvec_to_matrix(init.lsq.mounting)
+                )
+            summary["mounting_rotvec_deg"] = np.degrees(total).tolist()
+            summary["mounting_std_deg"] = np.degrees(mu_std).tolist()
     else:
         from estimator.estimation import ukf  # filterpy and scipy.stats load only for the UKF
 
@@ -563,6 +591,7 @@ def _estimate(
         smooth,
         noise,
         summary,
+        mounting,
     )
 
 
@@ -644,7 +673,10 @@ def _derived(
     r_g, v_g = env.r[nodes], env.v[nodes]
     gt = np.swapaxes(g, 1, 2)
     hhat = np.einsum("kij,kj->ki", gt, env.field[nodes])
-    residuals = pm.h - hhat - smoothed.bias
+    if est.mounting is None:
+        residuals = pm.h - hhat - smoothed.bias
+    else:  # the filter's measurement model with μ: h = R(μ)ᵀ ĥ + Δ
+        residuals = pm.h - hhat @ rotvec_to_matrix(est.mounting) - smoothed.bias
     a = env.orbital[nodes] @ g
     gamma, delta, beta = angles_from_matrix(a)
     delta_prime = np.angle(np.exp(1j * (delta + argument_of_latitude(r_g, v_g))))
