@@ -3,10 +3,10 @@ turned by a known μ: the discrete model (11) with process noise (``synthetic_ka
 pseudo-measurements h = R(μ)ᵀ gᵀH + Δ + noise (docs/kalman.md, *The mounting in the state*)."""
 
 import numpy as np
+from synthetic_kalman import attitude_error, synthetic_case
 
 from estimator.astro.frames import rotvec_to_matrix
 from estimator.estimation.kalman import ekf, smooth
-from synthetic_kalman import attitude_error, synthetic_case
 
 MU_TRUE = np.radians([2.0, -1.5, 1.0])  # body axes
 PRIOR_SD = np.radians(3.0)
