@@ -25,6 +25,12 @@ class FlightMode(StrEnum):
 
 FOTON_NOMINAL = ("+X1", "+X3", "-X2")
 
+#: Default 1σ per axis of the magnetometer's true mounting about the nominal ``sensor_to_body``
+#: (``[magnetometer] mounting_sd_deg``), degrees: the per-axis RMS of the drawn population's
+#: mounting error (angle uniform 0–3°, random axis; docs/estimate.md, *The magnetometer
+#: mounting*).
+MOUNTING_SD_DEFAULT_DEG = 1.0
+
 
 @dataclass(frozen=True)
 class Point:
@@ -53,7 +59,9 @@ class Mode:
 
 @dataclass(frozen=True)
 class Spacecraft:
-    """Inertia ratios λ = I1/I3, μ = (I2 − I3)/I1; ballistic coefficient c (m²/kg) of (1)."""
+    """Inertia ratios λ = I1/I3, μ = (I2 − I3)/I1; ballistic coefficient c (m²/kg) of (1);
+    ``mounting_sd`` (rad): 1σ per axis of the magnetometer's true mounting about
+    ``sensor_to_body`` (the mounting prior; 0 = the mounting is exact)."""
 
     name: str
     lam: float
@@ -65,6 +73,7 @@ class Spacecraft:
     inertia: np.ndarray | None = None
     sensor_to_body: np.ndarray = field(default_factory=lambda: np.eye(3))
     mag_units: str = "nT"
+    mounting_sd: float = float(np.radians(MOUNTING_SD_DEFAULT_DEG))
 
 
 def inertia_ratios(inertia: npt.ArrayLike) -> tuple[float, float]:

@@ -5,8 +5,9 @@
 turns a draw into a :class:`~simulator.scenarios.Scenario` that ``simulator.simulate.run``
 simulates (``replay.commands.simulate.random_files`` writes it as files). What an operator
 would know (λ, μ, the nominal ξ, c, the mode, the nominal mounting, the indices, the points)
-goes to spacecraft.toml; the rest of the draw is
-the truth (``truth.toml``).
+goes to spacecraft.toml, with no mounting tolerance (``mounting_sd_deg``: the estimator's
+default applies) unless the mounting error is pinned to zero by an override (then 0); the rest
+of the draw is the truth (``truth.toml``).
 
 The draws are taken in a fixed order from one generator, so an override (``**overrides`` of
 :func:`draw_flight`) changes only the overridden field, never the other draws; the long gaps
@@ -542,6 +543,8 @@ def scenario_of(flight: DrawnFlight) -> Scenario:
         magnetometer=MagnetometerSpec(
             sensor_to_body=flight.mounting_nominal,
             mounting_error=flight.mounting_error_rotvec,
+            # the tolerance an operator knows: unstated (the default), 0 when pinned exact
+            mounting_sd_deg=0.0 if not any(flight.mounting_error_rotvec) else None,
             bias=flight.mag_bias_nt,
             noise=flight.mag_noise_nt,
             gap_min=flight.sampling_s - jitter,

@@ -27,7 +27,14 @@ from estimator.astro.frames import quat_to_matrix
 from estimator.astro.timescale import add_seconds, julian_date, parse_iso
 from estimator.environment.atmosphere import AtmosphereIndices
 from estimator.environment.orbit import propagate, section7_orbit
-from estimator.spacecraft import FlightMode, Mode, Point, Spacecraft, inertia_ratios
+from estimator.spacecraft import (
+    MOUNTING_SD_DEFAULT_DEG,
+    FlightMode,
+    Mode,
+    Point,
+    Spacecraft,
+    inertia_ratios,
+)
 from simulator.simulate import Controller, FieldError, RigidBody, Wheels
 
 
@@ -62,10 +69,13 @@ class MagnetometerSpec:
     """Nominal mounting (quaternion sensor → body, scalar first; what spacecraft.toml says), the
     true mounting's error (rotation vector in the sensor frame, rad: true = nominal ∘ error),
     bias (sensor frame, nT), noise σ (nT), sampling gaps (s) and optional outages
-    ((start s, length s), ...)."""
+    ((start s, length s), ...). ``mounting_sd_deg``: the mounting tolerance spacecraft.toml
+    states (1σ per axis, degrees; what an operator knows, never the error itself), None: not
+    stated (the estimator's default)."""
 
     sensor_to_body: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
     mounting_error: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    mounting_sd_deg: float | None = 0.0
     bias: tuple[float, float, float] = (0.0, 0.0, 0.0)
     noise: float = 200.0
     gap_min: float = 1.0
@@ -117,6 +127,7 @@ class Scenario:
         """What spacecraft.toml describes (the estimator's view of this spacecraft)."""
         lam, mu = inertia_ratios(self.body.inertia)
         sensor_q = np.asarray(self.magnetometer.sensor_to_body, dtype=float)
+        sd = self.magnetometer.mounting_sd_deg
         mode = Mode(
             type=FlightMode(self.controller.mode),
             xi=None if self.controller.mode == "uncontrolled" else self.controller.xi,
@@ -132,6 +143,7 @@ class Scenario:
             points=self.points,
             inertia=np.asarray(self.body.inertia, dtype=float) if self.inertia_in_toml else None,
             sensor_to_body=quat_to_matrix(sensor_q),
+            mounting_sd=float(np.radians(MOUNTING_SD_DEFAULT_DEG if sd is None else sd)),
         )
 
 

@@ -57,8 +57,11 @@ class LsqResult:
     Along the grid: ``g`` (K,3,3), ``omega`` (K,3), ``model_field`` ĥ (K,3),
     ``residuals`` h − ĥ − Δ (K,3), ``jacobians`` ∂(δθ_n, ω_n, params)/∂z (K,D,D).
     ``mounting``: the rotation vector μ (rad) of the magnetometer mounting error when it was
-    estimated (h_body = exp([μ]×) h), with ``mounting_cov`` (3, 3); ``cov``/``cov_bias`` are
-    then the marginals over μ, and ``model_field``/``residuals`` in the corrected frame.
+    estimated (h_body = exp([μ]×) h), with ``mounting_cov`` (3, 3) and ``mounting_cross`` the
+    covariance of (z, Δ) with μ (D+3, 3); ``cov``/``cov_bias`` are then the marginals over μ,
+    and ``model_field``/``residuals`` in the corrected frame. With a mounting prior
+    N(0, σ_m² I) (``gauss_newton(..., mounting_sd=σ_m)``) μ is the MAP estimate and these
+    covariances, times ``inflation``, the posterior ones.
     ``inflation`` ≥ 1: the variance factor 1 + 2 Σ_k w_k ρ_k (Bartlett weights, lags ≤ 20) of
     the residuals' autocorrelation ρ_k, since the pseudo-measurements (6) are smoothed and so
     correlated; K_z itself is the paper's σ² C⁻¹ (white errors), ``inflation``·K_z is honest.
@@ -85,6 +88,7 @@ class LsqResult:
     inflation: float
     mounting: np.ndarray | None = None
     mounting_cov: np.ndarray | None = None
+    mounting_cross: np.ndarray | None = None
 
     @property
     def dim(self) -> int:
@@ -191,6 +195,7 @@ def gauss_newton(
     xtol: float = 1e-3,
     callback: Callable[[int, float], None] | None = None,
     mounting: np.ndarray | None = None,
+    mounting_sd: float | None = None,
 ) -> LsqResult:
     """Minimise (7) from (g0, ω0, params) by Gauss–Newton with Levenberg–Marquardt damping.
 
@@ -199,7 +204,10 @@ def gauss_newton(
     below ``xtol`` standard deviations (or no damped step decreases Φ any more).
     ``fit_params=False`` keeps the parameters fixed (the early, short-window stages).
     ``mounting`` (a start μ, rad): also fit the magnetometer mounting error, z + (μ) (with
-    ``fit_params``; docs/estimate.md, *The magnetometer mounting*; beyond the paper).
+    ``fit_params``; docs/estimate.md, *The magnetometer mounting*; beyond the paper);
+    ``mounting_sd`` (σ_m rad, > 0): with the prior μ ~ N(0, σ_m² I), i.e. the MAP estimate,
+    minimising Φ + w |μ|² with w = inflation·σ²/σ_m² (:func:`mounting_weight`, re-evaluated at
+    every iterate from its residuals); None: no prior.
     """
     t_grid = np.asarray(t_grid, dtype=float)
     h = np.asarray(h, dtype=float)
@@ -207,6 +215,8 @@ def gauss_newton(
     mu = None if mounting is None else np.asarray(mounting, dtype=float)
     if mu is not None and not fit_params:
         raise ValueError("the mounting is fitted only with the parameters (fit_params=True)")
+    if mounting_sd is not None and (mu is None or not mounting_sd > 0):
+        raise ValueError(f"mounting_sd {mounting_sd!r}: expected > 0 rad, with a start mounting")
     n_dim = 6 + params.size
     n_free = 6 + (params.size if fit_params else 0) + (0 if mu is None else 3)
     n_dof = max(3 * (len(t_grid) - 1) - n_free, 1)
@@ -232,6 +242,15 @@ def gauss_newton(
             return (*z, None)
         return (*z, matrix_to_rotvec(rotvec_to_matrix(dz[n_dim:]) @ rotvec_to_matrix(mu)))
 
+    def weight(state: Linearization) -> float:
+        """w of the mounting prior at this iterate (0 without a prior)."""
+        if mounting_sd is None:
+            return 0.0
+        return mounting_weight(state.residuals, _phi(state.residuals), n_dof, mounting_sd)
+
+    def prior_cost(w: float, mu: np.ndarray | None) -> float:
+        return 0.0 if mu is None else w * float(mu @ mu)
+
     state = linearize(g0, omega0, params, mu)
     phi = _phi(state.residuals)
     iterations = 0
@@ -239,17 +258,24 @@ def gauss_newton(
         r, a = state.residuals, state.design
         rc = (r - r.mean(axis=0)).reshape(-1)
         ac = (a - a.mean(axis=0)).reshape(-1, a.shape[-1])[:, :n_free]
+        w = weight(state)
         normal = ac.T @ ac
+        grad = ac.T @ rc
+        if mu is not None:  # the prior's rows: w (μ + δμ) ≈ 0 (δμ left-composed: ∂|μ|²/∂δμ = 2μ)
+            normal[n_dim:, n_dim:] += w * np.eye(3)
+            grad[n_dim:] -= w * mu
+        cost = phi + prior_cost(w, mu)
         scale = np.sqrt(np.maximum(np.diag(normal), 1e-300))
         ns = normal / np.outer(scale, scale)
-        gs = (ac.T @ rc) / scale
+        gs = grad / scale
         while True:
             dz = np.zeros(a.shape[-1])
             dz[:n_free] = np.linalg.solve(ns + damping * np.eye(n_free), gs) / scale
             trial_z = apply(g0, omega0, params, mu, dz)
             trial = linearize(*trial_z)
             trial_phi = _phi(trial.residuals)
-            if np.isfinite(trial_phi) and trial_phi <= phi:
+            trial_cost = trial_phi + prior_cost(w, trial_z[3])
+            if np.isfinite(trial_cost) and trial_cost <= cost:
                 damping = max(damping / 5.0, 1e-9)
                 break
             damping *= 10.0
@@ -258,7 +284,7 @@ def gauss_newton(
         if damping > 1e10:
             converged = True
             break
-        decrease = (phi - trial_phi) / max(phi, 1e-300)
+        decrease = (cost - trial_cost) / max(cost, 1e-300)
         (g0, omega0, params, mu), state, phi = trial_z, trial, trial_phi
         std = np.sqrt(phi / n_dof * np.diag(np.linalg.inv(ns))) / scale
         if callback is not None:
@@ -266,10 +292,23 @@ def gauss_newton(
         if decrease < ftol and np.max(np.abs(dz[:n_free]) / std) < xtol:
             converged = True
             break
-    res = _result(t_grid, h, g0, omega0, params, state, phi, iterations, converged, n_free)
+    prior = np.zeros(n_free)
+    if mu is not None:
+        prior[n_dim:] = weight(state)
+    res = _result(t_grid, h, g0, omega0, params, state, phi, iterations, converged, n_free, prior)
     if mu is None:
         return res
     return _marginal_over_mounting(res, mu, n_dim)
+
+
+def mounting_weight(residuals: np.ndarray, phi: float, n_dof: int, mounting_sd: float) -> float:
+    """w = inflation·σ²/σ_m² of the mounting prior in the least-squares scale (nT²/rad²): the
+    prior's information 1/σ_m² against the data's C/(inflation·σ²), σ² = Φ/n_dof and the
+    inflation of the residuals' correlation (:func:`correlation_inflation`), so that
+    inflation·σ²·(C + w I)⁻¹ is the posterior covariance."""
+    sigma2 = phi / max(n_dof, 1)
+    r = residuals - residuals.mean(axis=0)
+    return correlation_inflation(r) * sigma2 / mounting_sd**2
 
 
 def _marginal_over_mounting(res: LsqResult, mu: np.ndarray, n_dim: int) -> LsqResult:
@@ -287,6 +326,7 @@ def _marginal_over_mounting(res: LsqResult, mu: np.ndarray, n_dim: int) -> LsqRe
         angles0_std=std,
         mounting=mu,
         mounting_cov=res.cov_bias[m, m],
+        mounting_cross=res.cov_bias[keep, m],
     )
 
 
@@ -301,6 +341,7 @@ def _result(
     iterations: int,
     converged: bool,
     n_free: int,
+    prior: np.ndarray | None = None,
 ) -> LsqResult:
     g, omega, jac, hhat, r, a = (
         state.g,
@@ -321,6 +362,8 @@ def _result(
     m[:n_free, n_free:] = af.sum(axis=0).T
     m[n_free:, :n_free] = af.sum(axis=0)
     m[n_free:, n_free:] = k * np.eye(3)
+    if prior is not None:  # the prior's information, in the same scale (mounting_weight)
+        m[:n_free, :n_free] += np.diag(prior)
     cov_free = sigma2 * np.linalg.inv(m)
     cov_free = 0.5 * (cov_free + cov_free.T)
     cov_bias = np.zeros((dim + 3, dim + 3))

@@ -71,10 +71,10 @@ from estimator.spacecraft import Spacecraft
 #: |q_i| of the dim-12 least squares exceeds this many standard deviations, else (3).
 GYROSTAT_SIGNIFICANCE = 3.0
 
-#: On uncontrolled flight the mounting error μ fitted with the least squares is applied when
-#: some |μ_i| exceeds this many standard deviations (as the gyrostat q), else μ = 0: a weakly
-#: determined μ (σ 0.02–0.07° on the foton samples) would only add its uncertainty.
-MOUNTING_SIGNIFICANCE = 3.0
+#: The magnetometer mounting (docs/estimate.md, *The magnetometer mounting*): on uncontrolled
+#: flight μ is always fitted with its prior N(0, σ_m² I), σ_m = ``spacecraft.mounting_sd`` (the
+#: MAP estimate, ``_mounting_fit``), and its posterior covariance goes into the body attitude σ;
+#: on controlled flight μ is unobservable and σ_m² I is added to the attitude covariance as is.
 
 # Prior of the controlled models (docs/method.md §7: "x̂0 the nominal state, the parameters and P0
 # close to typical uncontrolled values"; §10.6):
@@ -104,7 +104,9 @@ class Options:
     more on the free axis); ``noise`` (explicit NoiseSettings) overrides both;
     ``max_gap_s``: longest magnetometer gap accepted (see ``pseudo``);
     ``estimate_mounting``: on uncontrolled flight, fit the magnetometer mounting error μ with
-    the least squares and turn the pseudo-measurements by it before the filter."""
+    the least squares (with the prior ``spacecraft.mounting_sd``) and turn the
+    pseudo-measurements by it before the filter; False: μ = 0 and σ_m² I is added to the
+    attitude covariance as on controlled flight."""
 
     method: Method = "ekf"
     model: ModelChoice = "auto"
@@ -125,7 +127,9 @@ class StateSeries:
     """A state on the grid: g (K,3,3) body → Greenwich, q (K,4), ω (K,3) rad/s, k (K,3) = p
     (m/kg) or ε (s⁻²), Δ (K,3) nT, ``std`` (K,12) on (δθ rad, ω, k, Δ); for the gyrostat (2)
     also its q (``gyrostat``, (K,3) s⁻¹) and their standard deviations (``gyrostat_std``),
-    None for the other models."""
+    None for the other models. δθ is the body attitude, its σ with the magnetometer mounting's
+    uncertainty; ``attitude_std_sensor`` (K,3) rad: the attitude σ given the mounting (what
+    the data determine: the sensor-frame attitude), None when equal to ``std[:, :3]``."""
 
     g: np.ndarray
     q: np.ndarray
@@ -135,6 +139,7 @@ class StateSeries:
     std: np.ndarray
     gyrostat: np.ndarray | None = None
     gyrostat_std: np.ndarray | None = None
+    attitude_std_sensor: np.ndarray | None = None
 
 
 @dataclass
@@ -254,14 +259,20 @@ def _series_from_kalman(res: kalman.KalmanResult) -> StateSeries:
     )
 
 
-def _lsq_covariances(res: lsq.LsqResult) -> np.ndarray:
+def _lsq_covariances(res: lsq.LsqResult, given_mounting: bool = False) -> np.ndarray:
     """(K, D+3, D+3) covariance of (δθ_n, ω_n, params, Δ) along the grid: J_n K J_nᵀ, with K
-    the joint covariance of (z*, Δ*) times the residual-correlation ``inflation``."""
+    the joint covariance of (z*, Δ*) times the residual-correlation ``inflation`` — the
+    marginal over a fitted mounting μ, or (``given_mounting``) the conditional given μ,
+    K − K_zμ K_μμ⁻¹ K_μz."""
     k, d = res.jacobians.shape[:2]
     jac = np.zeros((k, d + 3, d + 3))
     jac[:, :d, :d] = res.jacobians
     jac[:, d:, d:] = np.eye(3)
-    return np.einsum("kij,jl,kml->kim", jac, res.inflation * res.cov_bias, jac)
+    joint = res.cov_bias
+    if given_mounting and res.mounting_cov is not None and res.mounting_cross is not None:
+        x = res.mounting_cross
+        joint = joint - x @ np.linalg.solve(res.mounting_cov, x.T)
+    return np.einsum("kij,jl,kml->kim", jac, res.inflation * joint, jac)
 
 
 def _series_from_lsq(res: lsq.LsqResult) -> tuple[StateSeries, np.ndarray]:
@@ -269,6 +280,10 @@ def _series_from_lsq(res: lsq.LsqResult) -> tuple[StateSeries, np.ndarray]:
     d = res.dim
     std_all = np.sqrt(np.clip(np.diagonal(cov, axis1=1, axis2=2), 0.0, None))
     std = np.concatenate([std_all[:, :9], std_all[:, d : d + 3]], axis=1)
+    sensor = None
+    if res.mounting is not None:
+        given = np.diagonal(_lsq_covariances(res, given_mounting=True), axis1=1, axis2=2)
+        sensor = np.sqrt(np.clip(given[:, :3], 0.0, None))
     k = len(res.t)
     gyro = len(res.params) == 6
     series = StateSeries(
@@ -280,6 +295,7 @@ def _series_from_lsq(res: lsq.LsqResult) -> tuple[StateSeries, np.ndarray]:
         std=std,
         gyrostat=np.tile(res.params[3:6], (k, 1)) if gyro else None,
         gyrostat_std=std_all[:, 9:12] if gyro else None,
+        attitude_std_sensor=sensor,
     )
     return series, cov
 
@@ -344,10 +360,52 @@ def reconstruct(
         )
     )
     est = _estimate(spacecraft, env, t_grid, pm.h, init, options)
+    est = _with_mounting(est, init.lsq, spacecraft.mounting_sd)
     stage("derived quantities (1)")
     rec = _derived(spacecraft, env, pm, t_grid, est, options)
     rec.summary = _summary(rec, est, options)
     return rec
+
+
+def _mounting_covariance(
+    est: _Estimate, fit: lsq.LsqResult | None, mounting_sd: float
+) -> np.ndarray:
+    """The mounting's covariance (3,3) rad², body axes, that the attitude σ of ``est`` leaves
+    out: none for the least squares with μ fitted (its marginal holds it), μ's posterior
+    (× inflation) for the filter after that fit, else the prior σ_m² I unreduced."""
+    if fit is not None and fit.mounting_cov is not None:
+        if est.kalman_smoothed is None:
+            return np.zeros((3, 3))
+        return fit.inflation * fit.mounting_cov
+    return mounting_sd**2 * np.eye(3)
+
+
+def _add_attitude_covariance(series: StateSeries, cov: np.ndarray) -> StateSeries:
+    """``series`` with ``cov`` (3,3) added to its attitude covariance (σ_θ from the diagonal);
+    the σ before the addition kept as ``attitude_std_sensor``."""
+    sensor = series.std[:, :3] if series.attitude_std_sensor is None else series.attitude_std_sensor
+    std = series.std.copy()
+    std[:, :3] = np.sqrt(std[:, :3] ** 2 + np.diag(cov))
+    return replace(series, std=std, attitude_std_sensor=sensor)
+
+
+def _with_mounting(est: _Estimate, fit: lsq.LsqResult | None, mounting_sd: float) -> _Estimate:
+    """The estimate with the body attitude covariance (``_mounting_covariance`` added to the
+    filtered and smoothed series and to the smoothed covariance behind (1)); the summary gets
+    ``mounting_sd_deg``."""
+    summary = dict(est.summary, mounting_sd_deg=float(np.degrees(mounting_sd)))
+    extra = _mounting_covariance(est, fit, mounting_sd)
+    if not np.any(extra):
+        return replace(est, summary=summary)
+    cov = est.cov.copy()
+    cov[:, :3, :3] += extra
+    return replace(
+        est,
+        filtered=_add_attitude_covariance(est.filtered, extra),
+        smoothed=_add_attitude_covariance(est.smoothed, extra),
+        cov=cov,
+        summary=summary,
+    )
 
 
 def _check_options(options: Options) -> Options:
@@ -410,7 +468,7 @@ def _initial_state(
         h_dot0 = pm.fit(pm.t[:1], derivative=1)[0]
         res = lsq.solve(fit_model, env, t_grid, pm.h, h_dot0=h_dot0)
         if options.estimate_mounting and uncontrolled:
-            res = _mounting_fit(fit_model, env, t_grid, pm.h, res, summary)
+            res = _mounting_fit(fit_model, env, t_grid, pm.h, res, summary, spacecraft.mounting_sd)
         model = models.model_for(spacecraft, kind)
         if uncontrolled:
             z_q = gyrostat_significance(res)
@@ -706,6 +764,9 @@ def _summary(rec: Reconstruction, est: _Estimate, options: Options) -> dict[str,
         **_std_ranges(rec.smoothed),
         **est.summary,
     }
+    if rec.smoothed.attitude_std_sensor is not None:
+        sensor = np.degrees(rec.smoothed.attitude_std_sensor)
+        summary["std_attitude_sensor_deg"] = [float(np.min(sensor)), float(np.max(sensor))]
     notes = []
     if options.method == "lsq" and est.model.kind not in (
         ModelKind.UNCONTROLLED,
@@ -756,19 +817,30 @@ def _mounting_fit(
     h: np.ndarray,
     res: lsq.LsqResult,
     summary: dict[str, object],
+    mounting_sd: float,
 ) -> lsq.LsqResult:
-    """The least squares with the magnetometer mounting error μ fitted too (docs/estimate.md),
-    kept when some |μ_i| exceeds MOUNTING_SIGNIFICANCE of its σ (inflated), else ``res``."""
+    """The least squares with the magnetometer mounting error μ fitted too, with its prior
+    N(0, σ_m² I) (the MAP estimate; docs/estimate.md, *The magnetometer mounting*); ``res``
+    itself when σ_m = ``mounting_sd`` = 0 (the mounting is exact)."""
+    summary["mounting_fitted"] = mounting_sd > 0
+    if mounting_sd <= 0:
+        return res
     fit = lsq.gauss_newton(
-        model, env, t_grid, h, res.g0, res.omega0, res.params, mounting=np.zeros(3)
+        model,
+        env,
+        t_grid,
+        h,
+        res.g0,
+        res.omega0,
+        res.params,
+        mounting=np.zeros(3),
+        mounting_sd=mounting_sd,
     )
     assert fit.mounting is not None and fit.mounting_cov is not None  # mounting was fitted
     std = np.sqrt(fit.inflation * np.diag(fit.mounting_cov))
-    z = np.abs(fit.mounting) / std
     summary["mounting_rotvec_deg"] = np.degrees(fit.mounting).tolist()
     summary["mounting_std_deg"] = np.degrees(std).tolist()
-    summary["mounting_fitted"] = bool(np.max(z) > MOUNTING_SIGNIFICANCE)
-    return fit if summary["mounting_fitted"] else res
+    return fit
 
 
 def gyrostat_significance(res: lsq.LsqResult) -> np.ndarray:

@@ -15,8 +15,14 @@ tests and their thresholds (named constants below; "suspect" / "unreliable" leve
   where the forward filter's attitude lies outside 3σ of its own covariance from the smoothed
   one (they differ by less than the filter's σ when the model holds);
 * **least squares**: convergence and the condition number of the correlation matrix of K_z;
-* **attitude σ**: the smoothed standard deviations of the attitude (their RMS over the
-  interval, and the largest).
+* **attitude σ**: the smoothed standard deviations of the attitude given the magnetometer
+  mounting (``attitude_std_sensor``: what the data determine, the sensor-frame attitude; their
+  RMS over the interval, and the largest), so that a mounting tolerance alone never makes an
+  estimate unreliable;
+* **mounting**: the part of the body attitude σ that the mounting tolerance (``[magnetometer]
+  mounting_sd_deg``) contributes — unobservable in controlled flight, weakly determined on some
+  uncontrolled ones — when it exceeds the data's part and MOUNTING_DOMINANT_DEG (beyond the
+  paper; docs/estimate.md, *The magnetometer mounting*).
 """
 
 from __future__ import annotations
@@ -54,6 +60,9 @@ ATTITUDE_SD_DEG = 1.0
 #: RMS over the interval of |σ_θ| (the three axes together), degrees: unreliable. An attitude
 #: known to no better than a degree does not give a usable microacceleration (1).
 ATTITUDE_SD_RMS_DEG = 1.0
+#: RMS of |σ_θ| (degrees) the mounting adds to the body attitude σ: suspect above this when it
+#: also exceeds the data's part (the controlled-flight attitude target is 0.2°).
+MOUNTING_DOMINANT_DEG = 0.2
 
 LEVELS = ("good", "suspect", "unreliable")
 
@@ -146,13 +155,30 @@ def judge(
             flag(1, f"least-squares correlation matrix ill-conditioned (condition {cond:.3g})")
     k = len(rec.t)
     inner = slice(k // 10, k - k // 10) if k >= 10 else slice(0, k)
-    sd = rec.smoothed.std[inner, 0:3]
+    body = rec.smoothed.std[inner, 0:3]
+    given = rec.smoothed.attitude_std_sensor
+    sd = body if given is None else given[inner]
     sd_max = float(np.degrees(np.max(sd)))
     sd_rms = float(np.degrees(np.sqrt(np.mean(np.sum(sd**2, axis=1)))))
+    mount_rms = float(np.degrees(np.sqrt(max(np.mean(np.sum(body**2 - sd**2, axis=1)), 0.0))))
     figures["attitude_sd_max_deg"] = sd_max
     figures["attitude_sd_rms_deg"] = sd_rms
+    figures["attitude_sd_mounting_rms_deg"] = mount_rms
     if not np.isfinite(sd_rms) or sd_rms > ATTITUDE_SD_RMS_DEG:
         flag(2, f"attitude σ {sd_rms:.3g}° RMS over the interval (limit {ATTITUDE_SD_RMS_DEG}°)")
     elif sd_max > ATTITUDE_SD_DEG:
         flag(1, f"attitude σ up to {sd_max:.3g}°")
+    if mount_rms > max(sd_rms, MOUNTING_DOMINANT_DEG):
+        why = (
+            "unobservable in controlled flight"
+            if rec.model.kind.controlled
+            else "poorly determined by this flight's data"
+        )
+        flag(
+            1,
+            f"the magnetometer mounting tolerance ([magnetometer] mounting_sd_deg) makes "
+            f"{mount_rms:.3g}° of the body attitude σ (RMS |σ_θ|; the data give the "
+            f"sensor-frame attitude to {sd_rms:.3g}°): the mounting is {why}; only a "
+            "calibrated mounting (a smaller mounting_sd_deg) or another sensor removes it",
+        )
     return Verdict(LEVELS[level], tuple(reasons), figures)

@@ -119,6 +119,8 @@ def spacecraft_toml(scenario: Scenario, seed: int, hours: float, command: str | 
         f"sensor_to_body = {_toml_list(scenario.magnetometer.sensor_to_body)}",
         'units = "nT"',
     ]
+    if scenario.magnetometer.mounting_sd_deg is not None:
+        lines.append(f"mounting_sd_deg = {scenario.magnetometer.mounting_sd_deg!r}")
     return "\n".join(lines) + "\n"
 
 

@@ -13,7 +13,14 @@ import numpy as np
 
 from estimator.astro.frames import nominal_matrix, quat_to_matrix
 from estimator.environment.atmosphere import AtmosphereIndices
-from estimator.spacecraft import FlightMode, Mode, Point, Spacecraft, inertia_ratios
+from estimator.spacecraft import (
+    MOUNTING_SD_DEFAULT_DEG,
+    FlightMode,
+    Mode,
+    Point,
+    Spacecraft,
+    inertia_ratios,
+)
 from replay.formats.errors import RawLogError, read_text
 from replay.formats.timeseries import MAG_UNITS
 
@@ -22,7 +29,7 @@ TOML_KEYS: dict[str, tuple[str, ...]] = {
     "mode": ("type", "xi", "nominal"),
     "atmosphere": ("f107", "f107a", "ap"),
     "points": ("name", "d"),
-    "magnetometer": ("sensor_to_body", "units"),
+    "magnetometer": ("sensor_to_body", "units", "mounting_sd_deg"),
 }
 MODE_TYPES = tuple(m.value for m in FlightMode)
 
@@ -54,6 +61,7 @@ class SpacecraftConfig:
             "points": ";".join(f"{p.name}={','.join(map(repr, p.d.tolist()))}" for p in sc.points),
             "magnetometer.sensor_to_body": ",".join(map(repr, sc.sensor_to_body.ravel().tolist())),
             "magnetometer.units": sc.mag_units,
+            "magnetometer.mounting_sd_deg": repr(float(np.degrees(sc.mounting_sd))),
         }
         if sc.inertia is not None:
             out["inertia"] = ",".join(map(repr, np.asarray(sc.inertia).tolist()))
@@ -376,6 +384,25 @@ def _magnetometer_units(doc: _Document, g: dict[str, Any]) -> str:
     return units
 
 
+#: Largest accepted ``mounting_sd_deg``: beyond it the small-angle mounting prior means nothing.
+MOUNTING_SD_MAX_DEG = 30.0
+
+
+def _mounting_sd(doc: _Document, g: dict[str, Any]) -> float:
+    """``[magnetometer] mounting_sd_deg`` (degrees, ≥ 0; default MOUNTING_SD_DEFAULT_DEG) in rad."""
+    if "mounting_sd_deg" not in g:
+        return float(np.radians(MOUNTING_SD_DEFAULT_DEG))
+    value = doc.number("magnetometer", g, "mounting_sd_deg")
+    if not 0.0 <= value <= MOUNTING_SD_MAX_DEG:
+        raise doc.err(
+            f"expected a 1σ per axis in degrees, 0 ≤ value ≤ {MOUNTING_SD_MAX_DEG:g} "
+            f"(0: the mounting is exact), got {g['mounting_sd_deg']!r}",
+            "magnetometer",
+            "mounting_sd_deg",
+        )
+    return float(np.radians(value))
+
+
 def parse_spacecraft_toml(text: str, source: str = "spacecraft.toml") -> SpacecraftConfig:
     """Parse ``spacecraft.toml`` text into a :class:`SpacecraftConfig`.
 
@@ -401,6 +428,7 @@ def parse_spacecraft_toml(text: str, source: str = "spacecraft.toml") -> Spacecr
         inertia=body.inertia,
         sensor_to_body=_sensor_to_body(doc, g),
         mag_units=_magnetometer_units(doc, g),
+        mounting_sd=_mounting_sd(doc, g),
     )
     return SpacecraftConfig(source, text, raw, sc)
 
