@@ -143,6 +143,20 @@ SUMMARY_FIELDS: dict[str, Field] = {
     "pseudo_samples_used": Field("magnetometer samples used", "", "samples_used"),
     "pseudo_samples_rejected": Field("magnetometer samples rejected", "", "samples_rejected"),
     "std_attitude_deg": Field("attitude σ, min – max", "°", "attitude_sigma_deg", "range"),
+    "std_attitude_sensor_deg": Field(
+        "attitude σ given the mounting (sensor frame), min – max",
+        "°",
+        "attitude_sigma_sensor_deg",
+        "range",
+    ),
+    "mounting_sd_deg": Field("magnetometer mounting σ used (prior)", "°", "mounting_sd_deg"),
+    "mounting_fitted": Field("magnetometer mounting fitted", "", "mounting_fitted"),
+    "mounting_rotvec_deg": Field(
+        "magnetometer mounting fitted μ, axes 1, 2, 3", "°", "mounting_rotvec_deg", "axes"
+    ),
+    "mounting_std_deg": Field(
+        "magnetometer mounting σ after the fit, axes 1, 2, 3", "°", "mounting_std_deg", "axes"
+    ),
     "std_omega": Field("ω σ, min – max", "rad/s", "omega_sigma_rad_s", "range"),
     "std_k": Field("parameter σ (p or ε), min – max", "", "params_sigma", "range"),
     "std_bias_nT": Field("magnetometer bias σ, min – max", "nT", "bias_sigma_nT", "range"),
@@ -183,8 +197,15 @@ SUMMARY_FIELDS: dict[str, Field] = {
         "filter_smoother_outside_3sigma",
     ),
     "lsq_condition": Field("least-squares correlation condition number", "", "lsq_condition"),
-    "attitude_sd_max_deg": Field("attitude σ, max (inner 80 %)", "°", "attitude_sd_max_deg"),
-    "attitude_sd_rms_deg": Field("attitude σ, RMS (inner 80 %)", "°", "attitude_sd_rms_deg"),
+    "attitude_sd_max_deg": Field(
+        "attitude σ given the mounting, max (inner 80 %)", "°", "attitude_sd_max_deg"
+    ),
+    "attitude_sd_rms_deg": Field(
+        "attitude σ given the mounting, RMS (inner 80 %)", "°", "attitude_sd_rms_deg"
+    ),
+    "attitude_sd_mounting_rms_deg": Field(
+        "attitude σ from the mounting, RMS (inner 80 %)", "°", "attitude_sd_mounting_rms_deg"
+    ),
     "input_samples_excluded": Field("input: samples excluded", "", "input_samples_excluded"),
     "input_stuck_samples": Field("input: stuck (constant) samples", "", "input_stuck_samples"),
     "input_clipped_samples": Field(
