@@ -12,6 +12,9 @@ as it was, and a signal ends the process with 128 + its number.
 them in: the whole directory in one rename when it does not exist yet, file by file when it
 does (only the names this run writes are replaced; nothing else in it is touched).
 
+Both create the missing parent directories of the output (as ``mkdir -p``, and nothing else
+outside it) when they start writing, and remove the ones they created if the write fails.
+
 :func:`safe_relative_name` reduces a name taken from a file (an attachment, a topic) to a safe
 relative path under the output directory, or refuses it. docs/reliability.md states the
 guarantees and the tests that check them.
@@ -144,7 +147,8 @@ def check_output(
     """Refuse an output early, before any work: it exists without ``force`` (a dangling symlink
     counts), it is a directory where a file is written (or a file where a directory is), it is
     one of ``inputs`` (unless ``same_as_input_ok``: the output then replaces the input only once
-    it is complete and checked), or its directory is missing or not writable."""
+    it is complete and checked), or its nearest existing parent is not a writable directory
+    (missing parents are created when the output is written: :func:`make_parents`)."""
     path = Path(path)
     exists = os.path.lexists(path)
     if exists and directory and not path.is_dir():
@@ -158,6 +162,8 @@ def check_output(
     if exists and not force and not directory:
         raise OutputExistsError(f"{path} exists (use --force to overwrite)")
     parent = _existing_parent(path if directory and exists else path.parent)
+    if not parent.is_dir():
+        raise OutputError(f"{parent}: is not a directory (in the output path {path})")
     if not os.access(parent, os.W_OK | os.X_OK):
         raise OutputError(f"{parent}: output directory is not writable (permission denied)")
     return path
@@ -176,9 +182,42 @@ def _umask() -> int:
 
 def _existing_parent(path: Path) -> Path:
     path = Path(os.path.abspath(path))
-    while not path.exists() and path != path.parent:
+    while not os.path.lexists(path) and path != path.parent:
         path = path.parent
     return path
+
+
+def make_parents(directory: Path) -> list[Path]:
+    """Create ``directory`` and its missing parents (as ``mkdir -p``); return the ones this
+    call created, outermost first (for :func:`remove_made`). :class:`OutputError` naming the
+    directory if one cannot be made (a file or a dangling symlink in the way, no permission)."""
+    missing = []
+    path = Path(os.path.abspath(directory))
+    while not os.path.lexists(path) and path != path.parent:
+        missing.append(path)
+        path = path.parent
+    made: list[Path] = []
+    for folder in reversed(missing):
+        try:
+            os.mkdir(folder)
+        except FileExistsError:  # made meanwhile by another run: not ours to remove
+            if folder.is_dir():
+                continue
+            remove_made(made)
+            raise OutputError(f"{folder}: exists and is not a directory") from None
+        except OSError as exc:
+            remove_made(made)
+            raise OutputError(f"{folder}: cannot create the directory ({_reason(exc)})") from None
+        made.append(folder)
+    return made
+
+
+def remove_made(made: list[Path]) -> None:
+    """Remove the directories :func:`make_parents` created, innermost first, each only if it
+    is still empty."""
+    for folder in reversed(made):
+        with contextlib.suppress(OSError):
+            os.rmdir(folder)
 
 
 class AtomicFile:
@@ -201,6 +240,7 @@ def atomic_file(
     same directory; on a clean exit it is flushed, fsync'ed, checked by ``verify(temp)`` (any
     exception: not published) and renamed to ``path`` (no-clobber unless ``force``).
 
+    Missing parent directories are created (:func:`make_parents`) and removed again on failure.
     Raises :class:`OutputExistsError` or :class:`OutputError` (path and OS reason); on any
     failure the temporary is removed and a previous ``path`` is untouched.
     """
@@ -210,21 +250,24 @@ def atomic_file(
         raise OutputError(f"{path}: is a directory (expected a file name)")
     if not force and os.path.lexists(path):
         raise OutputExistsError(f"{path} exists (use --force to overwrite)")
-    if not directory.is_dir():
-        raise OutputError(f"{directory}: output directory does not exist")
+    made = make_parents(directory)
     try:
         fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
     except OSError as exc:
+        remove_made(made)
         reason = _reason(exc)
         raise OutputError(f"{directory}: cannot create the output {path.name} ({reason})") from None
     temp = Path(name)
     if hasattr(os, "fchmod"):  # POSIX: the mode a plain open() would give
         os.fchmod(fd, 0o666 & ~_umask())
     identity = os.fstat(fd)[stat.ST_INO], os.fstat(fd)[stat.ST_DEV]
+    published = False
 
     def remove() -> None:
         with contextlib.suppress(OSError):
             os.unlink(temp)
+        if not published:
+            remove_made(made)
 
     file: IO = (
         open(fd, "w", encoding="utf-8", newline="", closefd=True)
@@ -240,6 +283,7 @@ def atomic_file(
                     os.fsync(file.fileno())
                 _check(temp, path, identity, verify)
                 _publish(temp, path, force)
+                published = True
             except OutputError:
                 raise
             except OSError as exc:
@@ -303,7 +347,8 @@ def atomic_directory(
     the directory ``path``: yields a private temporary directory to write them into; on a
     clean exit each is fsync'ed, ``verify(temp_dir)`` runs, and they are moved into ``path``.
 
-    A missing ``path`` (parents are created) is published whole by one no-clobber rename. An
+    A missing ``path`` (its missing parents are created: :func:`make_parents`, and removed
+    again on failure) is published whole by one no-clobber rename. An
     existing ``path`` keeps every other file: without ``force`` any of ``names`` already there
     is an :class:`OutputExistsError` (checked before the caller writes anything); with it,
     those names are replaced one by one. On failure or signal the temporary goes, nothing of
@@ -320,17 +365,19 @@ def atomic_directory(
         taken = [n for n in names if os.path.lexists(path / n)]
         if taken:
             raise OutputExistsError(f"{path / taken[0]} exists (use --force to overwrite)")
+    parent = path if existing else Path(os.path.abspath(path)).parent
+    made = [] if existing else make_parents(parent)
     try:
-        if not existing:
-            Path(os.path.abspath(path)).parent.mkdir(parents=True, exist_ok=True)
-        parent = path if existing else Path(os.path.abspath(path)).parent
         temp = Path(tempfile.mkdtemp(prefix=f".{path.resolve().name or 'out'}.", dir=parent))
     except OSError as exc:
-        where = exc.filename if isinstance(exc, FileExistsError) else parent
-        raise OutputError(f"{where}: cannot write the output ({_reason(exc)})") from exc
+        remove_made(made)
+        raise OutputError(f"{parent}: cannot write the output ({_reason(exc)})") from exc
+    published = False
 
     def remove() -> None:
         shutil.rmtree(temp, ignore_errors=True)
+        if not published:
+            remove_made(made)
 
     try:
         with _removed_on_signal(remove, path):
@@ -344,6 +391,7 @@ def atomic_directory(
                 else:
                     os.chmod(temp, 0o777 & ~_umask())
                     _rename_new(temp, path)
+                published = True
             except OutputError:
                 raise
             except OSError as exc:

@@ -11,11 +11,20 @@ from __future__ import annotations
 import functools
 import importlib
 import inspect
+import sys
 import typing
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, cast
 
 import typer
+from typer._click.exceptions import (
+    BadParameter,
+    ClickException,
+    MissingParameter,
+    NoArgsIsHelpError,
+    UsageError,
+)
 from typer.core import TyperCommand, TyperGroup
 
 from replay import __version__, console
@@ -89,7 +98,37 @@ class _Command(TyperCommand):
 
 
 class _Group(TyperGroup):
-    """Commands listed from :data:`COMMANDS` and imported on first use."""
+    """Commands listed from :data:`COMMANDS` and imported on first use; a usage error (an
+    unknown option, a missing one, a value of the wrong type) is one ``error: ...`` line."""
+
+    def main(
+        self,
+        args: Sequence[str] | None = None,
+        prog_name: str | None = None,
+        complete_var: str | None = None,
+        standalone_mode: bool = True,
+        windows_expand_args: bool = True,
+        **extra: Any,
+    ) -> Any:
+        argv = list(sys.argv[1:] if args is None else args)
+        run = functools.partial(
+            super().main, argv, prog_name, complete_var, False, windows_expand_args, **extra
+        )
+        if not standalone_mode:
+            return run()
+        try:
+            code = run()
+        except NoArgsIsHelpError as exc:  # `replay` alone: the help
+            exc.show()
+            sys.exit(exc.exit_code)
+        except ClickException as exc:
+            text = usage_error(exc, argv) if isinstance(exc, UsageError) else exc.format_message()
+            console.err().print(f"error: {console.safe_text(text)}", markup=False)
+            sys.exit(exc.exit_code)
+        except typer.Abort:
+            sys.stderr.write("Aborted!\n")
+            sys.exit(1)
+        sys.exit(code if isinstance(code, int) else 0)
 
     def list_commands(self, ctx: Any) -> list[str]:
         return list(COMMANDS)
@@ -113,6 +152,38 @@ class _Lazy(TyperCommand):
         self, info_name: Any, args: list[str], parent: Any = None, **extra: Any
     ) -> Any:  # the real command's context (typer's vendored click)
         return load(info_name or self.name).make_context(info_name, args, parent=parent, **extra)
+
+
+#: what a value of the wrong type should have been (pydantic's error types, as typer reports)
+_EXPECTED = {
+    "float_parsing": "expected a number",
+    "int_parsing": "expected an integer",
+    "int_from_float": "expected an integer",
+    "bool_parsing": "expected true or false",
+}
+
+
+def usage_error(exc: UsageError, argv: list[str]) -> str:
+    """A usage error as one line in the words of docs/cli.md: the option as typed, the value
+    as typed, what was expected, and where the help is."""
+    command = next((a for a in argv if a in COMMANDS), None)  # the command typed, if any
+    where = f"replay {command} -h" if command else "replay -h"
+    param = getattr(exc, "param", None)
+    if isinstance(exc, MissingParameter) and param is not None:
+        names = "/".join(param.opts) if param.param_type_name == "option" else param.metavar
+        return f"missing {param.param_type_name} {names or param.name} (see `{where}`)"
+    if isinstance(exc, BadParameter) and param is not None:
+        typed = [a.split("=", 1)[0] for a in argv if a.split("=", 1)[0] in param.opts]
+        name = typed[0] if typed else (param.opts or [param.metavar or param.name])[-1]
+        cause = exc.__cause__
+        errors = getattr(cause, "errors", None)
+        first = errors()[0] if callable(errors) and errors() else {}
+        expected = _EXPECTED.get(first.get("type", ""), exc.message)
+        if "input" in first:
+            return f"{name} {console.shown(first['input'])}: {expected}"
+        return f"{name}: {expected}"
+    text = exc.format_message().rstrip(".")
+    return f"{text[:1].lower()}{text[1:]} (see `{where}`)"
 
 
 @functools.cache

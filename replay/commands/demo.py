@@ -56,7 +56,6 @@ def demo(scenario: str = _SCENARIO, out: Path = _OUT) -> None:
         )
     files = sample_inputs(DEFAULT_DIR / scenario)
     progress = console.progress_enabled()
-    out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
 
     flight_mcap = out / "flight.mcap"

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
@@ -33,10 +34,13 @@ if TYPE_CHECKING:  # the numerics load when the command runs, not for --help
     import numpy as np
     from rich.table import Table
 
+    from estimator.environment.orbit import EphemerisOrbit
     from estimator.estimation.pipeline import Options, Reconstruction, StateSeries
+    from estimator.estimation.sanity import OrbitCheck, Reason, SampleScreen
+    from estimator.spacecraft import Spacecraft
 
-#: stages reported by the pipeline, plus reading and writing
-_STAGES = 7
+#: stages reported by the pipeline after the pseudo-measurements (6), plus writing
+_STAGES = 5
 
 
 def _state_columns(state: StateSeries) -> dict[str, np.ndarray]:
@@ -282,28 +286,106 @@ def summary_table(summary: dict[str, Any], title: str) -> Table:
     return table
 
 
-def check_window(options: Options, t: np.ndarray) -> None:
+def check_window(
+    options: Options, t: np.ndarray, typed: Mapping[str, str | None] | None = None
+) -> None:
     """``--start``/``--end`` must overlap the magnetometer data ``t``; else a
-    :class:`UserError` that gives the data's span."""
+    :class:`UserError` that gives the data's span. ``typed``: the options as the user typed
+    them (``{"--start": ...}``), shown in the message instead of the parsed time."""
     from estimator.astro.timescale import format_iso
 
     first, last = t[0], t[-1]
     span = f"the data span {format_iso(first, 'ms')} .. {format_iso(last, 'ms')}"
     start, end = options.start, options.end
+    check_order(start, end, typed)
+    if start is not None and start >= last:
+        shown = _shown(typed, "--start", start)
+        raise UserError(f"after the end of the data ({span})", option="--start", value=shown)
+    if end is not None and end <= first:
+        shown = _shown(typed, "--end", end)
+        raise UserError(f"before the start of the data ({span})", option="--end", value=shown)
+
+
+def check_order(
+    start: np.datetime64 | None,
+    end: np.datetime64 | None,
+    typed: Mapping[str, str | None] | None = None,
+) -> None:
+    """``--start`` before ``--end`` (when both are given), or a :class:`UserError`."""
     if start is not None and end is not None and start >= end:
         raise UserError(
-            f"not before --end {format_iso(end, 'ms')}", option="--start", value=_iso(start)
+            f"not before --end {_shown(typed, '--end', end)}",
+            option="--start",
+            value=_shown(typed, "--start", start),
         )
-    if start is not None and start >= last:
-        raise UserError(f"after the end of the data ({span})", option="--start", value=_iso(start))
-    if end is not None and end <= first:
-        raise UserError(f"before the start of the data ({span})", option="--end", value=_iso(end))
 
 
-def _iso(t: np.datetime64) -> str:
+def _shown(typed: Mapping[str, str | None] | None, option: str, t: np.datetime64) -> str:
+    """The option as typed, else the time as ISO-8601 to the millisecond."""
+    text = (typed or {}).get(option)
+    if text is not None:
+        return text
     from estimator.astro.timescale import format_iso
 
     return str(format_iso(t, "ms"))
+
+
+@dataclass(frozen=True)
+class _Input:
+    """A flight read and checked by :func:`_read_checked`."""
+
+    spacecraft: Spacecraft
+    orbit: EphemerisOrbit
+    t_mag: np.ndarray  # the samples kept by the screen
+    b_mag: np.ndarray
+    screen: SampleScreen
+    orbit_check: OrbitCheck
+    reasons: list[Reason]
+
+
+def _read_checked(
+    flight_path: Path,
+    options: Options,
+    typed: Mapping[str, str | None] | None,
+    allow_implausible_field: bool,
+    allow_implausible_orbit: bool,
+) -> _Input:
+    """Read the flight and check it against the options before any work: the topics a
+    converted flight has, the attachment names, ``--start``/``--end`` against the data, the
+    magnetometer units, stuck/clipped samples and the orbit (``replay.checks``); the
+    warnings are printed."""
+    from estimator.environment.orbit import EphemerisOrbit
+    from replay.commands.export import export_names
+    from replay.formats.spacecraft_toml import spacecraft_from_toml
+    from replay.mcapfile.reader import read_flight
+
+    flight = read_flight(
+        flight_path, topics=["/mag", "/orbit"], parse_spacecraft=spacecraft_from_toml
+    )
+    if flight.spacecraft is None or flight.mag is None or flight.orbit is None:
+        raise ValueError(
+            f"{flight_path}: needs /mag, /orbit and the spacecraft metadata "
+            "(a file written by `replay convert`)"
+        )
+    export_names(flight, {})  # attachment names unsafe to export: refused, not passed on
+    check_window(options, flight.mag.t, typed)
+    read_as = flight.metadata.get("provenance", {}).get("mag.units_in", "nT")
+    where = flight_path.name
+    notes = [
+        checks.mag_units(
+            where, flight.mag.xyz, read_as, allow=allow_implausible_field, at_convert=False
+        )
+    ]
+    screen = checks.screen_mag(where, flight.mag.t, flight.mag.xyz)
+    t_mag, b_mag = flight.mag.t[screen.keep], flight.mag.xyz[screen.keep]
+    notes += checks.screen_notes(screen)
+    orbit = EphemerisOrbit(flight.orbit.t, flight.orbit.r, flight.orbit.v)
+    orbit_check = checks.check_orbit(where, orbit, t_mag, b_mag, allow=allow_implausible_orbit)
+    reasons = checks.input_reasons(screen, orbit_check)
+    for note in [*notes, *(f"{r.level}: {r.text}" for r in reasons)]:
+        if note:
+            console.warn(note)
+    return _Input(flight.spacecraft, orbit, t_mag, b_mag, screen, orbit_check, reasons)
 
 
 def run_estimate(
@@ -314,18 +396,19 @@ def run_estimate(
     progress: bool = False,
     allow_implausible_field: bool = False,
     allow_implausible_orbit: bool = False,
+    typed: Mapping[str, str | None] | None = None,
 ) -> Reconstruction:
-    """Read, check the input (magnetometer units, stuck/clipped samples left out, the orbit
-    against the data: ``replay.checks``), reconstruct and write; raises ValueError (bad
-    input), :class:`UserError` (a ``--start``/``--end`` outside the data, an implausible
-    input) or FileExistsError."""
+    """Check the output, read and check the input (``--start``/``--end`` against the data,
+    magnetometer units, stuck/clipped samples left out, the orbit against the data:
+    ``replay.checks``), then reconstruct and write. Nothing is printed before the input is
+    checked; the compile notice and the progress bar start once the pseudo-measurements (6)
+    (which check the window and its gaps) are done, before the first numba kernel runs.
+    Raises ValueError (bad input), :class:`UserError` (a ``--start``/``--end`` outside the
+    data, an implausible input) or FileExistsError. ``typed``: ``--start``/``--end`` as typed,
+    for the messages."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from estimator.environment.orbit import EphemerisOrbit
     from estimator.estimation.pipeline import reconstruct
-    from replay.commands.export import export_names
-    from replay.formats.spacecraft_toml import spacecraft_from_toml
-    from replay.mcapfile.reader import read_flight
 
     flight_path, output = Path(flight_path), Path(output)
     if flight_path.is_dir():
@@ -333,54 +416,39 @@ def run_estimate(
     # -o FLIGHT --force updates the flight in place: the input is replaced only by the whole,
     # checked estimate, which keeps every input topic (replay.atomic)
     check_output(output, force=force, inputs=[flight_path], same_as_input_ok=True)
-    console.announce_compilation()
-    with Progress(
+    given = _read_checked(
+        flight_path, options, typed, allow_implausible_field, allow_implausible_orbit
+    )
+    bar = Progress(
         TextColumn("{task.description}"),
         BarColumn(),
         TimeElapsedColumn(),
         console=console.err(),
         disable=not progress,
         transient=True,
-    ) as bar:
-        task = bar.add_task(f"reading {flight_path.name}", total=_STAGES)
-        flight = read_flight(
-            flight_path, topics=["/mag", "/orbit"], parse_spacecraft=spacecraft_from_toml
-        )
-        if flight.spacecraft is None or flight.mag is None or flight.orbit is None:
-            raise ValueError(
-                f"{flight_path}: needs /mag, /orbit and the spacecraft metadata "
-                "(a file written by `replay convert`)"
-            )
-        export_names(flight, {})  # attachment names unsafe to export: refused, not passed on
-        check_window(options, flight.mag.t)
-        read_as = flight.metadata.get("provenance", {}).get("mag.units_in", "nT")
-        where = flight_path.name
-        notes = [
-            checks.mag_units(
-                where, flight.mag.xyz, read_as, allow=allow_implausible_field, at_convert=False
-            )
-        ]
-        screen = checks.screen_mag(where, flight.mag.t, flight.mag.xyz)
-        t_mag, b_mag = flight.mag.t[screen.keep], flight.mag.xyz[screen.keep]
-        notes += checks.screen_notes(screen)
+    )
+    task = bar.add_task("estimating", total=_STAGES)
+    stages: list[str] = []
 
-        orbit = EphemerisOrbit(flight.orbit.t, flight.orbit.r, flight.orbit.v)
-        orbit_check = checks.check_orbit(where, orbit, t_mag, b_mag, allow=allow_implausible_orbit)
-        reasons = checks.input_reasons(screen, orbit_check)
-        for note in [*notes, *(f"{r.level}: {r.text}" for r in reasons)]:
-            if note:
-                console.warn(note)
+    def stage(name: str) -> None:
+        stages.append(name)
+        if len(stages) == 1:  # the first stage, (6), checks the window; then the work begins
+            return
+        if len(stages) == 2:
+            console.announce_compilation()
+            bar.start()
+        bar.update(task, description=name, advance=1)
 
-        def stage(name: str) -> None:
-            bar.update(task, description=name, advance=1)
-
-        rec = reconstruct(flight.spacecraft, orbit, t_mag, b_mag, options, stage)
-        rec.summary.update(screen.summary())
-        rec.summary.update(orbit_check.summary())
-        checks.fold_verdict(rec.summary, reasons)
+    try:
+        rec = reconstruct(given.spacecraft, given.orbit, given.t_mag, given.b_mag, options, stage)
+        rec.summary.update(given.screen.summary())
+        rec.summary.update(given.orbit_check.summary())
+        checks.fold_verdict(rec.summary, given.reasons)
         bar.update(task, description=f"writing {output.name}", advance=1)
         write_estimate(flight_path, output, rec, force=force)
         bar.update(task, advance=1)
+    finally:
+        bar.stop()
     return rec
 
 
@@ -468,6 +536,9 @@ def estimate(
     _positive("--sigma-meas", sigma_meas, "a positive σ1 in nT")
     _positive("--eps-factor", eps_factor, "a positive factor")
     _positive("--free-axis-factor", free_axis_factor, "a positive factor")
+    typed = {"--start": start, "--end": end}
+    t_start, t_end = _time("--start", start), _time("--end", end)
+    check_order(t_start, t_end, typed)
     from estimator.estimation.pipeline import Options
     from estimator.estimation.pseudo import DataGapError
     from replay.mcapfile.flight import McapFileError
@@ -476,8 +547,8 @@ def estimate(
         options = Options(
             method=cast("Method", method),  # each checked against its tuple above
             model=cast("ModelChoice", model),
-            start=_time("--start", start),
-            end=_time("--end", end),
+            start=t_start,
+            end=t_end,
             step_s=step,
             sigma_meas=sigma_meas,
             eps_factor=eps_factor,
@@ -492,6 +563,7 @@ def estimate(
             progress=console.progress_enabled(),
             allow_implausible_field=allow_implausible_field,
             allow_implausible_orbit=allow_implausible_orbit,
+            typed=typed,
         )
     except (DataGapError, McapFileError, FileExistsError, FileNotFoundError, ValueError) as exc:
         console.fail(str(exc))

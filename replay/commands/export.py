@@ -364,7 +364,6 @@ def write_attitude_aem(flight: Flight, path: Path, force: bool = False) -> Path:
         if found != rows:
             raise ValueError(f"{written}: {found} attitude lines read back, {rows} written")
 
-    path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_file(path, force=force, verify=check, text=True) as out:
         out.file.write(text)
     return path

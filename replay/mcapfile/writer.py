@@ -49,7 +49,7 @@ from mcap.records import (
 
 from estimator.astro.timescale import NS
 from replay import __version__
-from replay.atomic import OutputError, OutputExistsError, atomic_file
+from replay.atomic import OutputExistsError, atomic_file
 from replay.mcapfile import schema as mcap_schema
 from replay.mcapfile.codec import (
     FRAME_TRANSFORM_SCHEMA,
@@ -110,7 +110,8 @@ class FlightWriter:
 
     Use as a context manager; an exception (or a signal) inside the block deletes the
     temporary and leaves any previous ``path`` as it was. ``path`` must not exist unless
-    ``force`` (:class:`replay.atomic.OutputExistsError`). Times are ``datetime64[ns]`` (or
+    ``force`` (:class:`replay.atomic.OutputExistsError`); missing parent directories are
+    created. Times are ``datetime64[ns]`` (or
     int64 ns since the UNIX epoch) and must not decrease within a topic.
     """
 
@@ -119,8 +120,6 @@ class FlightWriter:
         self.force = force
         if os.path.lexists(self.path) and not force:
             raise OutputExistsError(f"{self.path} exists (use --force to overwrite)")
-        if not self.path.parent.is_dir():
-            raise OutputError(f"{self.path.parent}: output directory does not exist")
         self._output = contextlib.ExitStack()
         self._size = 0  # bytes written when the file is complete
         self._f: IO[bytes] | None = None

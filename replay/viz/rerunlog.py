@@ -486,7 +486,6 @@ def write_rrd(scene: ReplayScene, path: str | Path, force: bool = False) -> Path
     """Write the scene and its default blueprint to ``path`` atomically
     (:func:`replay.atomic.atomic_file`, read back before it is published)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     rec = new_recording(scene)
     stream = rec.binary_stream()  # type: ignore[misc]  # Rerun's own file sink hangs when a write fails (disk full)
     # active: a viewer opening the file (or the --web server streaming it) shows this layout,
@@ -509,7 +508,6 @@ def write_series_rrd(table: pa.Table, path: str | Path, title: str, force: bool 
     import rerun.blueprint as rrb
 
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     t = table.column("time").to_numpy().astype("datetime64[ns]")
     names = table.column_names[1:]
     groups: dict[str, list[str]] = {}
