@@ -524,7 +524,7 @@ def pseudo_measurements(
     if n_steps < 4:
         raise ValueError(
             f"interval {format_iso(t0, 's')} – {format_iso(t_end, 's')} is shorter than "
-            f"4 steps of {step_s} s"
+            f"4 steps of {step_s:g} s: expected a longer --start/--end window or a shorter --step"
         )
     if n_steps + 1 > MAX_GRID_POINTS:
         span = seconds_since(t_end, t0)

@@ -287,11 +287,15 @@ def summary_table(summary: dict[str, Any], title: str) -> Table:
 
 
 def check_window(
-    options: Options, t: np.ndarray, typed: Mapping[str, str | None] | None = None
+    options: Options,
+    t: np.ndarray,
+    typed: Mapping[str, str | None] | None = None,
+    orbit_t: np.ndarray | None = None,
 ) -> None:
-    """``--start``/``--end`` must overlap the magnetometer data ``t``; else a
-    :class:`UserError` that gives the data's span. ``typed``: the options as the user typed
-    them (``{"--start": ...}``), shown in the message instead of the parsed time."""
+    """``--start``/``--end`` must overlap the magnetometer data ``t`` and lie within the orbit
+    states ``orbit_t`` (the grid needs the orbit at every node); else a :class:`UserError`
+    that gives the span. ``typed``: the options as the user typed them (``{"--start": ...}``),
+    shown in the message instead of the parsed time."""
     from estimator.astro.timescale import format_iso
 
     first, last = t[0], t[-1]
@@ -304,6 +308,15 @@ def check_window(
     if end is not None and end <= first:
         shown = _shown(typed, "--end", end)
         raise UserError(f"before the start of the data ({span})", option="--end", value=shown)
+    if orbit_t is None or not len(orbit_t):
+        return
+    orbit = f"the orbit spans {format_iso(orbit_t[0], 'ms')} .. {format_iso(orbit_t[-1], 'ms')}"
+    if start is not None and start < orbit_t[0]:
+        shown = _shown(typed, "--start", start)
+        raise UserError(f"before the first orbit state ({orbit})", option="--start", value=shown)
+    if end is not None and end > orbit_t[-1]:
+        shown = _shown(typed, "--end", end)
+        raise UserError(f"after the last orbit state ({orbit})", option="--end", value=shown)
 
 
 def check_order(
@@ -368,7 +381,7 @@ def _read_checked(
             "(a file written by `replay convert`)"
         )
     export_names(flight, {})  # attachment names unsafe to export: refused, not passed on
-    check_window(options, flight.mag.t, typed)
+    check_window(options, flight.mag.t, typed, flight.orbit.t)
     read_as = flight.metadata.get("provenance", {}).get("mag.units_in", "nT")
     where = flight_path.name
     notes = [
