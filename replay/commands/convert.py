@@ -89,16 +89,71 @@ def _sha256(data: bytes) -> str:
 
 
 def _split_columns(text: str | None) -> tuple[dict[str, str], dict[str, str]]:
-    mapping = parse_columns_option(text)
+    try:
+        mapping = parse_columns_option(text)
+    except ValueError:
+        raise console.UserError(
+            "expected NAME=COLUMN pairs, e.g. time=t,bx=Bx,by=By,bz=Bz",
+            option="--columns",
+            value=text,
+        ) from None
     mag = {k: v for k, v in mapping.items() if k in ("time", "bx", "by", "bz")}
     gyro = {k: v for k, v in mapping.items() if k in ("time", "wx", "wy", "wz")}
     unknown = set(mapping) - set(mag) - set(gyro)
     if unknown:
-        raise ValueError(
-            f"--columns: unknown name(s) {', '.join(sorted(unknown))} "
-            "(expected time, bx, by, bz, wx, wy, wz)"
+        raise console.UserError(
+            f"unknown name(s) {', '.join(sorted(unknown))}: expected time, bx, by, bz, wx, wy, wz",
+            option="--columns",
+            value=text,
         )
     return mag, gyro
+
+
+def _check_times(time_format: str, time_epoch: str | None) -> None:
+    """``--time-format`` one of :data:`TIME_FORMATS`; ``--time-epoch`` an ISO-8601 time, given
+    exactly when the format is ``epoch`` (checked once, before any file is read)."""
+    from estimator.astro.timescale import parse_iso
+
+    if time_format not in TIME_FORMATS:
+        raise console.UserError(
+            f"expected one of {', '.join(TIME_FORMATS)}", option="--time-format", value=time_format
+        )
+    if time_format == "epoch" and not time_epoch:
+        raise console.UserError(
+            "needs --time-epoch ISO-8601 (the time column holds seconds from it)",
+            option="--time-format",
+            value=time_format,
+        )
+    if time_epoch is None:
+        return
+    if time_format != "epoch":
+        raise console.UserError(
+            f"only with --time-format epoch (the time column is read as {time_format})",
+            option="--time-epoch",
+            value=time_epoch,
+        )
+    try:
+        parse_iso(time_epoch)
+    except ValueError:
+        raise console.UserError(
+            "expected an ISO-8601 UTC time, e.g. 2007-03-21T12:00:00Z",
+            option="--time-epoch",
+            value=time_epoch,
+        ) from None
+
+
+def _check_inputs(files: dict[str, Path | None]) -> None:
+    """Every input given exists and is not a directory (before any is read): else a
+    :class:`UserError` naming the option and the path."""
+    for option, path in files.items():
+        if path is None:
+            continue
+        if Path(path).is_dir():
+            raise console.UserError(
+                "is a directory, expected a file", option=option, value=str(path)
+            )
+        if not Path(path).exists():
+            raise console.UserError("no such file", option=option, value=str(path))
 
 
 def run_convert(
@@ -124,18 +179,31 @@ def run_convert(
 ) -> ConvertResult:
     """Parse and check every input, then write the flight MCAP (atomically: replay.atomic).
 
-    Raises :class:`RawLogError` (file, line, field), ``ValueError`` (an option) or
-    ``FileExistsError`` without writing.
+    Every option and input is checked before any file is read: the options, the output, then
+    that each input exists. Raises :class:`RawLogError` (file, line, field),
+    :class:`~replay.console.UserError` (an option, an input) or ``FileExistsError`` without
+    writing.
     """
     output = Path(output)
-    given = [p for p in (mag, orbit, spacecraft, gyro, attitude) if p is not None]
-    check_output(output, force=force, inputs=given)
-    for path in given:
-        if Path(path).is_dir():
-            raise ValueError(f"{path}: is a directory, expected a file")
+    _check_times(time_format, time_epoch)
     checks.number("--orbit-step", orbit_step_s, low=0.0, unit=" s")
     checks.number("--max-field", max_field_nt, low=0.0, unit=" nT")
     mag_columns, gyro_columns = _split_columns(columns)
+    if units is not None and units not in MAG_UNITS:
+        raise console.UserError(
+            f"expected one of {', '.join(MAG_UNITS)}", option="--units", value=units
+        )
+    given = [p for p in (mag, orbit, spacecraft, gyro, attitude) if p is not None]
+    check_output(output, force=force, inputs=given)
+    _check_inputs(
+        {
+            "--mag": mag,
+            "--orbit": orbit,
+            "--spacecraft": spacecraft,
+            "--gyro": gyro,
+            "--attitude": attitude,
+        }
+    )
     stages = ["spacecraft", "mag", "gyro", "orbit", "write"]
     with _Stages(progress, len(stages)) as step:
         step(f"reading {spacecraft.name}")
@@ -353,14 +421,6 @@ def convert(
 ) -> None:
     """Convert raw telemetry to a flight MCAP file (/mag, /gyro, /orbit, metadata, inputs)."""
     console.set_json(json_output)
-    if time_format not in TIME_FORMATS:
-        raise console.UserError(
-            f"expected one of {', '.join(TIME_FORMATS)}", option="--time-format", value=time_format
-        )
-    if units is not None and units not in MAG_UNITS:
-        raise console.UserError(
-            f"expected one of {', '.join(MAG_UNITS)}", option="--units", value=units
-        )
     try:
         result = run_convert(
             mag,

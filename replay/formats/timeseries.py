@@ -209,11 +209,13 @@ def read_timeseries(
                 continue
             close = difflib.get_close_matches(wanted.lower(), list(lower), n=1)
             hint = [names[lower[close[0]]]] if close else []
+            # --columns maps the telemetry columns; an ephemeris CSV has fixed names
+            remedy = f"map it with --columns {canon}=NAME" if kind != "ephemeris" else ""
             raise RawLogError(
                 path,
                 f"missing column {wanted!r} (header has {', '.join(names)})"
-                + (f"; did you mean {hint[0]!r}? " if hint else "; ")
-                + f"map it with --columns {canon}=NAME",
+                + (f"; did you mean {hint[0]!r}?" if hint else "")
+                + ((" " if hint else "; ") + remedy if remedy else ""),
                 line=header_line,
                 field=wanted,
             )
