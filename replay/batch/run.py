@@ -157,8 +157,6 @@ def run_batch(
         )
     segments = plan(archives, segment_s, overlap_s, settings, min_length_s)
     stages = {"plan": time.perf_counter() - began}
-    outdir.mkdir(parents=True, exist_ok=True)
-    (outdir / SEGMENT_DIR).mkdir(exist_ok=True)
     todo = [s for s in segments if s.skip is None]
     tasks = [
         SegmentTask(s, str((outdir / SEGMENT_DIR / f"{s.name}.mcap").resolve()), settings, force)
@@ -171,6 +169,7 @@ def run_batch(
     stages["cluster"] = time.perf_counter() - mark
     mark = time.perf_counter()
     try:
+        (outdir / SEGMENT_DIR).mkdir(parents=True, exist_ok=True)  # once the cluster is up
         dashboard = client.dashboard_link
         if on_start is not None:
             on_start(segments, dashboard)

@@ -6,6 +6,8 @@ catalogue), ``seams.parquet`` and the stitched ``timeline.mcap`` (docs/batch.md)
 
 from __future__ import annotations
 
+import math
+import re
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -13,7 +15,8 @@ import typer
 
 from estimator.astro.timescale import format_iso, from_unix_ns
 from estimator.estimation.choices import METHODS, MODELS
-from replay import console
+from replay import checks, console
+from replay.atomic import OutputError, check_output
 from replay.console import UserError
 
 
@@ -24,6 +27,26 @@ def _seconds(text: str, option: str) -> float:
         return parse_duration(text, option)
     except ValueError as exc:
         raise UserError(str(exc).split(": ", 1)[1], option=option, value=text) from None
+
+
+#: a Dask scheduler address: [protocol://]host:port
+_ADDRESS = re.compile(r"^(?:[a-z][a-z0-9+.-]*://)?(?:\[[0-9A-Fa-f:.]+\]|[^\s:/\[\]]+):\d{1,5}/?$")
+
+
+def _check_grid(step: float, segment: str, overlap: str, length_s: float) -> None:
+    """A segment of ``--segment`` with ``--overlap`` on each side must fit the grid limit of
+    the pseudo-measurements (6) at ``--step`` (else every full segment would fail)."""
+    from estimator.estimation.pseudo import MAX_GRID_POINTS
+
+    points = math.floor(length_s / step) + 1
+    if points > MAX_GRID_POINTS:
+        raise UserError(
+            f"a --segment {segment} with --overlap {overlap} on each side would have "
+            f"{points:,} grid points, more than the {MAX_GRID_POINTS:,} allowed; expected a "
+            f"step of at least {length_s / (MAX_GRID_POINTS - 1):.3g} s",
+            option="--step",
+            value=step,
+        )
 
 
 def _table(rows: list[dict]) -> Any:
@@ -102,16 +125,28 @@ def batch(
         raise UserError("expected at least 1 worker", option="--workers", value=workers)
     if scheduler is not None and workers is not None:
         raise UserError("--workers is for the local cluster; not with --scheduler")
-    if not step > 0:
+    if not (step > 0 and math.isfinite(step)):
         raise UserError("expected a positive step in seconds", option="--step", value=step)
+    checks.number("--step", step, low=1e-3, low_open=False, unit=" s")  # as `replay estimate`
+    if scheduler is not None and not _ADDRESS.match(scheduler):
+        raise UserError(
+            "expected a Dask scheduler address such as tcp://host:8786",
+            option="--scheduler",
+            value=scheduler,
+        )
     segment_s, overlap_s = _seconds(segment, "--segment"), _seconds(overlap, "--overlap")
     min_s = _seconds(min_length, "--min-length")
     if segment_s < min_s:
         raise UserError(
             f"shorter than --min-length {min_length}", option="--segment", value=segment
         )
+    _check_grid(step, segment, overlap, segment_s + 2 * overlap_s)
     if output.exists() and not output.is_dir():
         raise UserError("exists and is not a directory", option="--output", value=str(output))
+    try:
+        check_output(output, force=force, directory=True)
+    except OutputError as exc:
+        raise UserError(str(exc), option="--output") from None
     try:
         archives = find_archives(archive)
     except FileNotFoundError as exc:

@@ -10,6 +10,7 @@ import typer
 
 from estimator.estimation.pipeline import Options
 from replay import console, scoring
+from replay.atomic import check_output
 from replay.commands.convert import run_convert
 from replay.commands.estimate import run_estimate
 from replay.commands.samples import DEFAULT_DIR
@@ -54,6 +55,7 @@ def demo(scenario: str = _SCENARIO, out: Path = _OUT) -> None:
         raise UserError(
             f"expected one of {', '.join(SCENARIOS)}", option="--scenario", value=scenario
         )
+    check_output(out, force=True, directory=True)  # replaces only its own three files
     files = sample_inputs(DEFAULT_DIR / scenario)
     progress = console.progress_enabled()
     start = time.perf_counter()

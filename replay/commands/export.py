@@ -411,6 +411,10 @@ def export(
     force: console.Force = False,
 ) -> None:
     """Export telemetry, orbit and estimation results of a flight MCAP as CSV or Parquet."""
+    if fmt not in FORMATS:
+        raise console.UserError(
+            f"expected one of {', '.join(FORMATS)}", option="--format", value=fmt
+        )
     try:
         written, warnings = run_export(flight, output, fmt, recover, force)
     except TruncatedMcapError as exc:

@@ -277,11 +277,6 @@ def view(
     if web and connect:
         raise UserError("use either --web or --connect, not both", option="--connect")
     _check_input(mcap, "an estimate MCAP or a .rrd file")  # before the display: say this first
-    if not (web or connect or _has_display()):
-        raise UserError(
-            "no display found: use --web (web viewer on 127.0.0.1), --connect URL, "
-            "or `replay rrd MCAP -o flight.rrd` and open the file elsewhere"
-        )
     recording = is_rrd(mcap)
     if recording and (truth is not None or filtered):
         option = "--truth" if truth is not None else "--filtered"
@@ -301,6 +296,13 @@ def view(
             _check_port_free(option, number)
     if connect:
         _check_viewer(connect)
+    if truth is not None:
+        _check_input(Path(truth), "a truth CSV (time,qw,qx,qy,qz[,wx,wy,wz]) or an .aem")
+    if not (web or connect or _has_display()):  # the options are checked first
+        raise UserError(
+            "no display found: use --web (web viewer on 127.0.0.1), --connect URL, "
+            "or `replay rrd MCAP -o flight.rrd` and open the file elsewhere"
+        )
     if recording:
         if web:
             _serve_web(mcap, port, web_port)
