@@ -68,7 +68,9 @@ COMMANDS: dict[str, _Entry] = {
         "A whole archive in segments on Dask → catalogue, segment estimates, timeline.mcap.",
     ),
     "export": _Entry(
-        "replay.commands.export", "export", "A flight or estimate MCAP → CSV or Parquet files."
+        "replay.commands.export",
+        "export",
+        "A flight or estimate MCAP → CSV, Parquet or CCSDS AEM files.",
     ),
     "rrd": _Entry("replay.commands.view", "rrd", "An estimate MCAP → Rerun .rrd file (headless)."),
     "view": _Entry(

@@ -80,6 +80,7 @@ def batch(
         str,
         typer.Argument(
             help="Flight MCAP written by `replay convert` (any length), a directory or a glob.",
+            metavar="ARCHIVE",
             show_default=False,
         ),
     ],

@@ -14,8 +14,8 @@ from replay.console import UserError
 
 
 def compare(
-    a: Annotated[Path, typer.Argument(help="First estimate MCAP (its grid is used).")],
-    b: Annotated[Path, typer.Argument(help="Second estimate MCAP.")],
+    a: Annotated[Path, typer.Argument(help="First estimate MCAP (its grid is used).", metavar="A")],
+    b: Annotated[Path, typer.Argument(help="Second estimate MCAP.", metavar="B")],
     trim: Annotated[
         float, typer.Option("--trim", help="Seconds left out at each end of A's grid.")
     ] = 0.0,

@@ -393,7 +393,14 @@ def export(
     flight: Annotated[
         Path, typer.Argument(help="Flight MCAP file.", metavar="FLIGHT", show_default=False)
     ],
-    output: Annotated[Path, typer.Option("-o", "--output", help="Directory to write into.")],
+    output: Annotated[
+        Path,
+        typer.Option(
+            "-o",
+            "--output",
+            help="Directory to write into (--format aem: a directory, or the .aem file itself).",
+        ),
+    ],
     fmt: Annotated[
         str,
         typer.Option(
@@ -410,7 +417,8 @@ def export(
     ] = False,
     force: console.Force = False,
 ) -> None:
-    """Export telemetry, orbit and estimation results of a flight MCAP as CSV or Parquet."""
+    """Export telemetry, orbit and estimation results of a flight MCAP as CSV or Parquet files,
+    or the attitude as a CCSDS AEM."""
     if fmt not in FORMATS:
         raise console.UserError(
             f"expected one of {', '.join(FORMATS)}", option="--format", value=fmt

@@ -107,7 +107,12 @@ def check_rrd_output(rrd: Path | None, force: bool, inputs: list[Path]) -> None:
 
 def score(
     estimate: Annotated[
-        Path, typer.Argument(help="Estimate MCAP (`replay estimate` output).", show_default=False)
+        Path,
+        typer.Argument(
+            help="Estimate MCAP (`replay estimate` output).",
+            metavar="ESTIMATE",
+            show_default=False,
+        ),
     ],
     truth: Annotated[
         Path | None,
