@@ -137,12 +137,30 @@ BAD_RUNS = [
     ["simulate", "nowhere", "-o", "{outdir}"],
     ["simulate", "solar-flywheel", "-o", "{outdir}", "--hours", "nan"],
     ["demo", "--scenario", "nowhere"],
+    ["demo", "-o", "{existing}"],
+    # usage errors (the parser's): one line too
+    ["estimate", "{flight}", "-o", "{out}", "--step", "abc", "--json"],
+    ["estimate", "{flight}", "--json"],
+    ["estimate", "{flight}", "-o"],
+    ["nosuchcommand"],
+    ["simulate", "random", "-o", "{outdir}", "--seed", "1.5"],
+    ["view", "{estimate}", "--port", "x"],
+    # option values of every command, checked before any work
+    ["convert", "--mag", "{existing}", "--orbit", "{existing}", "--spacecraft", "{existing}",
+     "-o", "{out}", "--time-epoch", "2007-01-01T00:00:00Z"],
+    ["export", "{estimate}", "-o", "{existing}", "--recover", "--force"],
+    ["score", "{estimate}", "--truth", "{existing}", "--rrd", "{existing}/x.rrd", "--json"],
+    ["compare", "{estimate}", "{missing}", "--json"],
+    ["batch", "{flight}", "-o", "{outdir}", "--scheduler", "nowhere", "--json"],
+    ["batch", "{flight}", "-o", "{outdir}", "--step", "1"],
+    ["view", "{estimate}", "--truth", "{missing}", "--web"],
 ]  # fmt: skip
 
 
 def test_every_option_an_error_names_is_accepted_by_that_command(orbital_estimate, tmp_path):
-    """Bad inputs to every command: exit 2, and each ``--x`` the error names is an option of the
-    command that printed it (the walk over messages collected by running the commands)."""
+    """Bad inputs to every command: exit 2, one ``error: ...`` line on stderr and nothing on
+    stdout (also with --json), and each ``--x`` the error names is an option of the command
+    that printed it (the walk over messages collected by running the commands)."""
     _, flight, estimate = orbital_estimate
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(estimate.read_bytes()[:5000])
@@ -162,6 +180,9 @@ def test_every_option_an_error_names_is_accepted_by_that_command(orbital_estimat
         result = runner.invoke(app, args)
         assert result.exit_code == 2, (args, result.output)
         assert "Traceback" not in result.output and not re.search(r"np\.\w+\(", result.output)
+        assert result.stdout == "", (args, result.stdout)
+        lines = result.stderr.splitlines()
+        assert len(lines) == 1 and lines[0].startswith("error: "), (args, result.stderr)
         for o in OPTION.findall(result.stderr):
             assert o in accepted(args[0]), (args, o, result.stderr)
 

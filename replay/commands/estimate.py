@@ -461,7 +461,8 @@ def run_estimate(
         write_estimate(flight_path, output, rec, force=force)
         bar.update(task, advance=1)
     finally:
-        bar.stop()
+        if len(stages) > 1:  # started
+            bar.stop()
     return rec
 
 
