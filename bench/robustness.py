@@ -12,8 +12,11 @@ uncontrolled 1000–1099, orbital 2000–2099, solar 3000–3099; the hold-out s
 Per flight (``replay.scoring``, the first and last 10 min left out): the attitude error RMS
 (deg) and |ω error| RMS (s⁻¹) of the smoothed estimate against truth.csv (slerp to the
 estimate grid), the fraction of points whose |δθ_i| ≤ 3σ_i on all
-three axes, the mean NEES δθᵀ diag(σ²)⁻¹ δθ (δθ body axes, 3 dof; the estimate MCAP carries
-only the diagonal sig_th1..3, so the correlations of the attitude covariance are left out),
+three axes, the mean NEES δθᵀ diag(σ²)⁻¹ δθ (δθ body axes, 3 dof; σ = sig_th1..3 of the
+estimate MCAP, the body attitude σ with the magnetometer mounting's uncertainty
+(``[magnetometer] mounting_sd_deg``, docs/estimate.md); the MCAP carries only the diagonal, so
+the correlations of the attitude covariance are left out; a constant mounting error per flight
+makes the per-flight NEES χ²(3)-like: at most 77 % of flights in [1, 9] with σ exactly right),
 the filter's mean NIS, the verdict of ``estimate_summary`` (``n/a`` when absent) and the wall
 time. A flight that fails (any exception) is a row with its error, counted in the summary.
 
