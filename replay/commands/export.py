@@ -364,7 +364,6 @@ def write_attitude_aem(flight: Flight, path: Path, force: bool = False) -> Path:
         if found != rows:
             raise ValueError(f"{written}: {found} attitude lines read back, {rows} written")
 
-    path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_file(path, force=force, verify=check, text=True) as out:
         out.file.write(text)
     return path
@@ -394,7 +393,14 @@ def export(
     flight: Annotated[
         Path, typer.Argument(help="Flight MCAP file.", metavar="FLIGHT", show_default=False)
     ],
-    output: Annotated[Path, typer.Option("-o", "--output", help="Directory to write into.")],
+    output: Annotated[
+        Path,
+        typer.Option(
+            "-o",
+            "--output",
+            help="Directory to write into (--format aem: a directory, or the .aem file itself).",
+        ),
+    ],
     fmt: Annotated[
         str,
         typer.Option(
@@ -411,7 +417,12 @@ def export(
     ] = False,
     force: console.Force = False,
 ) -> None:
-    """Export telemetry, orbit and estimation results of a flight MCAP as CSV or Parquet."""
+    """Export telemetry, orbit and estimation results of a flight MCAP as CSV or Parquet files,
+    or the attitude as a CCSDS AEM."""
+    if fmt not in FORMATS:
+        raise console.UserError(
+            f"expected one of {', '.join(FORMATS)}", option="--format", value=fmt
+        )
     try:
         written, warnings = run_export(flight, output, fmt, recover, force)
     except TruncatedMcapError as exc:
