@@ -89,9 +89,6 @@ PRIOR_OMEGA_SD = 1e-4
 PRIOR_EPS_SD = 1e-6
 #: σ of the magnetometer biases Δ (nT): the population draws constant biases up to 500 nT.
 PRIOR_BIAS_SD = 500.0
-#: σ per body axis of the magnetometer mounting about its nominal (rad), the prior of μ in the
-#: filter's state (docs/kalman.md, *The mounting in the state*).
-MOUNTING_PRIOR_SD = np.radians(1.0)
 
 
 @dataclass(frozen=True)
@@ -248,9 +245,17 @@ def free_axis_search(
 
 
 def _series_from_kalman(res: kalman.KalmanResult) -> StateSeries:
+    """The filter's or smoother's series; with the mounting μ in the state, the sensor-frame
+    attitude σ is that of δθ + δμ (first order in μ)."""
     sigma = res.sigma
     npar = res.params.shape[1]
     gyro = npar == 6
+    sensor = None
+    if res.mounting is not None:
+        th, mu = res.cov[:, :3, :3], res.cov[:, -3:, -3:]
+        cross = res.cov[:, :3, -3:]
+        both = th + mu + cross + np.swapaxes(cross, 1, 2)
+        sensor = np.sqrt(np.clip(np.diagonal(both, axis1=1, axis2=2), 0.0, None))
     return StateSeries(
         g=res.g,
         q=matrix_to_quat(res.g),
@@ -260,6 +265,7 @@ def _series_from_kalman(res: kalman.KalmanResult) -> StateSeries:
         std=np.concatenate([sigma[:, :9], sigma[:, 6 + npar : 9 + npar]], axis=1),
         gyrostat=res.params[:, 3:6] if gyro else None,
         gyrostat_std=sigma[:, 9:12] if gyro else None,
+        attitude_std_sensor=sensor,
     )
 
 
@@ -375,8 +381,11 @@ def _mounting_covariance(
     est: _Estimate, fit: lsq.LsqResult | None, mounting_sd: float
 ) -> np.ndarray:
     """The mounting's covariance (3,3) rad², body axes, that the attitude σ of ``est`` leaves
-    out: none for the least squares with μ fitted (its marginal holds it), μ's posterior
-    (× inflation) for the filter after that fit, else the prior σ_m² I unreduced."""
+    out: none for the least squares with μ fitted (its marginal holds it) and for the filter
+    with μ in its state (its covariance holds it), μ's posterior (× inflation) for a filter
+    without μ after that fit (the UKF), else the prior σ_m² I unreduced."""
+    if est.kalman_smoothed is not None and est.kalman_smoothed.mounting is not None:
+        return np.zeros((3, 3))
     if fit is not None and fit.mounting_cov is not None:
         if est.kalman_smoothed is None:
             return np.zeros((3, 3))
@@ -529,14 +538,15 @@ class _Estimate:
     mounting: np.ndarray | None = None  # μ estimated by the filter (rad, body axes)
 
 
-def _mounting_prior(init: _Init) -> np.ndarray:
-    """Prior covariance of the mounting μ in the filter's state (rad², body axes): the least
-    squares' posterior when it fitted μ (the measurements are then already turned by it),
-    else MOUNTING_PRIOR_SD² I."""
+def _mounting_prior(init: _Init, mounting_sd: float) -> np.ndarray | None:
+    """Prior covariance of the mounting μ in the filter's state (rad², body axes;
+    docs/kalman.md, *The mounting in the state*): the least squares' posterior (× inflation)
+    when it fitted μ (the measurements are then already turned by it), else σ_m² I with
+    σ_m = ``mounting_sd``; None (no μ in the state) for an exact mounting, σ_m = 0."""
     fit = init.lsq
     if fit is not None and fit.mounting is not None and fit.mounting_cov is not None:
         return fit.inflation * fit.mounting_cov
-    return MOUNTING_PRIOR_SD**2 * np.eye(3)
+    return mounting_sd**2 * np.eye(3) if mounting_sd > 0 else None
 
 
 def _estimate(
@@ -610,7 +620,9 @@ def _estimate(
     p = init.prior
     mounting = None
     if options.method == "ekf":
-        mounting_cov = _mounting_prior(init) if options.estimate_mounting else None
+        mounting_cov = (
+            _mounting_prior(init, spacecraft.mounting_sd) if options.estimate_mounting else None
+        )
         if filt is None or mounting_cov is not None:
             filt = kalman.ekf(
                 model, env, t_grid, h, p.g0, p.omega0, p.params0, p.bias0, p.p0, noise,
@@ -777,7 +789,7 @@ def _summary(rec: Reconstruction, est: _Estimate, options: Options) -> dict[str,
         assert est.lsq is not None  # the least-squares method always carries its fit
         dim = est.lsq.dim
     else:
-        dim = kalman.tangent_size(est.model)
+        dim = kalman.tangent_size(est.model) + (0 if est.mounting is None else 3)
     res = rec.residuals
     sigma = float(np.sqrt(np.sum(res**2) / max(res.size - dim, 1)))
     summary: dict[str, object] = {
