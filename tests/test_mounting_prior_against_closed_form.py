@@ -105,7 +105,10 @@ def _drawn(seed, mode, **overrides):
     return scenario.spacecraft(), orbit, truth
 
 
-def test_controlled_attitude_sigma_adds_the_prior_and_the_verdict_says_so():
+def test_controlled_filter_carries_the_mounting_in_its_state_and_the_verdict_says_so():
+    """Exact true mounting, estimated once with σ_m = 0 (no μ in the state) and once with
+    σ_m = 0.5°: the data fix the sensor-frame attitude either way; the body attitude σ gets
+    the part of the prior that the dynamics do not resolve, and no more than the prior."""
     spacecraft, orbit, truth = _drawn(2003, "orbital", mounting_error_rotvec=(0.0, 0.0, 0.0))
     assert spacecraft.mounting_sd == 0.0  # pinned exact: the population states 0
     exact = reconstruct(spacecraft, orbit, truth.mag_t, truth.mag, Options())
@@ -113,30 +116,36 @@ def test_controlled_attitude_sigma_adds_the_prior_and_the_verdict_says_so():
     loose = reconstruct(
         replace(spacecraft, mounting_sd=sd), orbit, truth.mag_t, truth.mag, Options()
     )
-    np.testing.assert_array_equal(loose.smoothed.g, exact.smoothed.g)  # the data decide g
+    assert "mounting_rotvec_deg" not in exact.summary and exact.smoothed.attitude_std_sensor is None
+    mu, mu_sd = (np.radians(loose.summary[k]) for k in ("mounting_rotvec_deg", "mounting_std_deg"))
+    assert np.all(mu_sd <= sd) and np.all(mu_sd > 0.1 * sd)  # posterior within the prior
+    assert np.all(np.abs(mu) < 3 * mu_sd)  # the true μ is 0
     for a, b in ((loose.smoothed, exact.smoothed), (loose.filtered, exact.filtered)):
-        np.testing.assert_allclose(a.attitude_std_sensor, b.std[:, :3], rtol=1e-12)
-        np.testing.assert_allclose(a.std[:, :3] ** 2, b.std[:, :3] ** 2 + sd**2, rtol=1e-12)
-        np.testing.assert_array_equal(a.std[:, 3:], b.std[:, 3:])
+        ratio = a.attitude_std_sensor / b.std[:, :3]
+        assert 0.9 < np.median(ratio) < 1.1 and np.max(ratio) < 1.5  # what the data determine
+        body, given = np.median(a.std[:, :3], axis=0), np.median(b.std[:, :3], axis=0)
+        assert np.all(given < body) and np.all(body**2 <= given**2 + sd**2)
     assert loose.summary["mounting_sd_deg"] == pytest.approx(0.5)
     mounting = [r for r in loose.summary["verdict_reasons"] if "mounting_sd_deg" in r]
     assert len(mounting) == 1 and "unobservable in controlled flight" in mounting[0]
     assert loose.summary["verdict"] == "suspect" or exact.summary["verdict"] == "unreliable"
     assert not any("mounting_sd_deg" in r for r in exact.summary["verdict_reasons"])
-    assert loose.summary["attitude_sd_rms_deg"] == exact.summary["attitude_sd_rms_deg"]
+    assert loose.summary["attitude_sd_rms_deg"] == pytest.approx(
+        exact.summary["attitude_sd_rms_deg"], rel=0.15
+    )
 
 
-def test_uncontrolled_filter_adds_the_mounting_posterior():
+def test_uncontrolled_filter_starts_from_the_least_squares_mounting_posterior():
     spacecraft, orbit, truth = _drawn(1007, "uncontrolled")
     assert spacecraft.mounting_sd == pytest.approx(np.radians(MOUNTING_SD_DEFAULT_DEG))
     rec = reconstruct(spacecraft, orbit, truth.mag_t, truth.mag, Options())
     fit = rec.lsq
     assert fit is not None and fit.mounting_cov is not None
-    added = fit.inflation * np.diag(fit.mounting_cov)
+    prior = fit.inflation * np.diag(fit.mounting_cov)
+    posterior = np.radians(rec.summary["mounting_std_deg"]) ** 2
+    assert np.all(posterior <= prior * (1 + 1e-9))  # the filter's μ starts from the fit's
     for s in (rec.smoothed, rec.filtered):
-        np.testing.assert_allclose(s.std[:, :3] ** 2, s.attitude_std_sensor**2 + added, rtol=1e-12)
-    std = np.radians(rec.summary["mounting_std_deg"])
-    np.testing.assert_allclose(std**2, added, rtol=1e-12)
+        assert s.attitude_std_sensor is not None and s.attitude_std_sensor.shape == (len(rec.t), 3)
 
 
 TOML = """[spacecraft]
