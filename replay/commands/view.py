@@ -44,11 +44,16 @@ def estimate_into(mcap: Path, folder: Path) -> Path:
     return output
 
 
-def _check_input(path: Path, what: str) -> None:
+def _check_input(path: Path, what: str, option: str | None = None) -> None:
+    """``path`` is a file, else a :class:`UserError` naming it (and ``option``, as typed)."""
+    name, value = (str(path), None) if option is None else (option, str(path))
     if path.is_dir():
-        raise UserError(f"is a directory, expected {what}", option=str(path))
+        raise UserError(f"is a directory, expected {what}", option=name, value=value)
     if not path.is_file():
-        raise UserError(f"no such file, expected {what}", option=str(path))
+        raise UserError(f"no such file, expected {what}", option=name, value=value)
+
+
+_TRUTH_FILE = "a truth CSV (time,qw,qx,qy,qz[,wx,wy,wz]) or an .aem"
 
 
 def load_scene(mcap: Path, truth: Path | None = None, filtered: bool = False) -> ReplayScene:
@@ -62,7 +67,7 @@ def load_scene(mcap: Path, truth: Path | None = None, filtered: bool = False) ->
     mcap = Path(mcap)
     _check_input(mcap, "an MCAP file")
     if truth is not None:
-        _check_input(Path(truth), "a truth CSV (time,qw,qx,qy,qz[,wx,wy,wz]) or an .aem")
+        _check_input(Path(truth), _TRUTH_FILE, "--truth")
     try:
         reference = None if truth is None else read_reference(truth)
     except ValueError as exc:
@@ -297,7 +302,7 @@ def view(
     if connect:
         _check_viewer(connect)
     if truth is not None:
-        _check_input(Path(truth), "a truth CSV (time,qw,qx,qy,qz[,wx,wy,wz]) or an .aem")
+        _check_input(Path(truth), _TRUTH_FILE, "--truth")
     if not (web or connect or _has_display()):  # the options are checked first
         raise UserError(
             "no display found: use --web (web viewer on 127.0.0.1), --connect URL, "
