@@ -19,6 +19,10 @@ and its time derivative: the attitude that maps h(t0) onto H(t0) up to a rotatio
 field, and the rate whose component across h follows from ḣ = h × ω + gᵀ(Ḣ + ωe × H), leaving
 ψ and the rate component along h to a grid; ``solve`` refines the best candidates by
 Gauss–Newton on windows of growing length and finally over the whole interval.
+
+Beyond the paper, ``gauss_newton(..., mounting=, mounting_sd=)`` also fits the magnetometer
+mounting error μ, with the prior N(0, σ_m² I) added to the cost and the normal equations in
+the residuals' scale (the MAP estimate; docs/estimate.md, *The magnetometer mounting*).
 """
 
 from __future__ import annotations

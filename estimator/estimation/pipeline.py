@@ -8,7 +8,9 @@ Pure functions, no I/O. :func:`reconstruct` runs named steps:
    step is three RK4 steps of 2·dt);
 3. ``_initial_state`` (the :class:`Prior` of the filter):
    * uncontrolled flight: least squares (7) of model (2) with no prior attitude (coarse search,
-     then Gauss–Newton), dim z = 12; the filter runs the gyrostat (2) (15-state) when the fit
+     then Gauss–Newton), dim z = 12, then with the magnetometer mounting μ and its prior
+     N(0, σ_m² I) (``_mounting_fit``, the MAP estimate; the pseudo-measurements are turned by
+     μ before the filter); the filter runs the gyrostat (2) (15-state) when the fit
      finds a significant q (some |q_i| > 3σ_i) and model (3) (q = 0, 12-state) otherwise;
      x̂0 = (z*, Δ*), P0 = the joint covariance of (z*, Δ*) (without q for (3));
    * orbital (4), solar (5), orbital-pd (and generic on a controlled flight): the nominal
@@ -24,6 +26,9 @@ Pure functions, no I/O. :func:`reconstruct` runs named steps:
    controlled flight with ``model="auto"``, the model among (4)/(5), the PD variant with
    gains fitted from the data, and generic by BIC (docs/method.md §10.9); ``paper`` keeps the
    paper's K_n, L_n (× the ε factor for the controlled models);
+   ``_with_mounting``: the body attitude covariance = the estimate's + the mounting's
+   covariance it leaves out (μ's posterior after the filter, σ_m² I where μ is not fitted;
+   docs/estimate.md, *The magnetometer mounting*);
 5. ``_derived``: derived quantities on the grid with standard deviations from the covariances;
 6. ``_summary`` and the verdict (:mod:`estimator.estimation.verdict`, docs/method.md §10.10).
 """
@@ -764,9 +769,9 @@ def _summary(rec: Reconstruction, est: _Estimate, options: Options) -> dict[str,
         **_std_ranges(rec.smoothed),
         **est.summary,
     }
-    if rec.smoothed.attitude_std_sensor is not None:
-        sensor = np.degrees(rec.smoothed.attitude_std_sensor)
-        summary["std_attitude_sensor_deg"] = [float(np.min(sensor)), float(np.max(sensor))]
+    given = rec.smoothed.attitude_std_sensor
+    sensor = np.degrees(rec.smoothed.std[:, :3] if given is None else given)
+    summary["std_attitude_sensor_deg"] = [float(np.min(sensor)), float(np.max(sensor))]
     notes = []
     if options.method == "lsq" and est.model.kind not in (
         ModelKind.UNCONTROLLED,
