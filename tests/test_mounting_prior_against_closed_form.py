@@ -14,7 +14,7 @@ import pytest
 
 from estimator.astro import frames
 from estimator.dynamics import models
-from estimator.estimation import lsq
+from estimator.estimation import lsq, verdict
 from estimator.estimation.pipeline import Options, reconstruct
 from estimator.spacecraft import MOUNTING_SD_DEFAULT_DEG
 from replay.commands.simulate import orbit_file, random_files
@@ -121,7 +121,8 @@ def test_controlled_attitude_sigma_adds_the_prior_and_the_verdict_says_so():
     assert loose.summary["mounting_sd_deg"] == pytest.approx(0.5)
     mounting = [r for r in loose.summary["verdict_reasons"] if "mounting_sd_deg" in r]
     assert len(mounting) == 1 and "unobservable in controlled flight" in mounting[0]
-    assert loose.summary["verdict"] == "suspect" or exact.summary["verdict"] == "unreliable"
+    level = verdict.LEVELS.index
+    assert level(loose.summary["verdict"]) == max(level(exact.summary["verdict"]), 1)
     assert not any("mounting_sd_deg" in r for r in exact.summary["verdict_reasons"])
     assert loose.summary["attitude_sd_rms_deg"] == exact.summary["attitude_sd_rms_deg"]
 
