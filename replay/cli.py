@@ -113,6 +113,7 @@ class _Group(TyperGroup):
         **extra: Any,
     ) -> Any:
         argv = list(sys.argv[1:] if args is None else args)
+        console.set_argv(argv)
         run = functools.partial(
             super().main, argv, prog_name, complete_var, False, windows_expand_args, **extra
         )

@@ -16,7 +16,7 @@ import shlex
 import sys
 import traceback
 from enum import IntEnum
-from typing import TYPE_CHECKING, Annotated, Any, NoReturn
+from typing import TYPE_CHECKING, Annotated, Any, ClassVar, NoReturn
 
 import typer
 
@@ -75,6 +75,23 @@ def shown(value: object) -> str:
 class _State:
     verbosity = 1  # 0 quiet, 1 normal, 2 verbose
     json = False
+    argv: ClassVar[list[str]] = []  # the command line as typed (for the values in messages)
+
+
+def set_argv(argv: list[str]) -> None:
+    """The command line as typed: a number in an error is shown as it was typed there."""
+    _State.argv = list(argv)
+
+
+def typed(option: str) -> str | None:
+    """The text given to ``option`` on the command line (the last one: it is the one used)."""
+    found = None
+    for k, arg in enumerate(_State.argv):
+        if arg == option and k + 1 < len(_State.argv):
+            found = _State.argv[k + 1]
+        elif arg.startswith(f"{option}="):
+            found = arg.split("=", 1)[1]
+    return found
 
 
 def reset() -> None:
@@ -167,9 +184,13 @@ def progress_enabled() -> bool:
 
 
 def fail(error: UserError | str, code: ExitCode = ExitCode.BAD_INPUT) -> NoReturn:
-    """Print ``error: ...`` on stderr and exit with the error's code."""
+    """Print ``error: ...`` on stderr and exit with the error's code; a number the error shows
+    for an option appears as it was typed (``--step 1e-9``, not ``1e-09``)."""
     if isinstance(error, UserError):
         code = error.code
+        text = typed(error.option) if error.option and error.option.startswith("-") else None
+        if text is not None and isinstance(error.value, int | float):
+            error = UserError(error.message, option=error.option, value=text, code=code)
     err().print(f"error: {safe_text(str(error))}", markup=False)
     raise typer.Exit(int(code))
 

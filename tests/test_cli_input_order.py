@@ -255,6 +255,8 @@ def test_a_failed_write_removes_the_folders_it_created(tmp_path, kind):
             "missing option -o/--output (see `replay estimate -h`)",
         ),
         (["estimate", "--json", "{flight}", "-o"], "option '-o' requires an argument"),
+        (["estimate", "{flight}", "-o", "{out}", "--step=1e-9"], "--step 1e-9: expected a finite"),
+        (["score", "--json", "{estimate}", "--trim", "-1.50"], "--trim -1.50: expected a finite"),
         (["simulate", "random", "-o", "{out}", "--seed", "1.5"], "--seed 1.5: expected an integer"),
         (["view", "{estimate}", "--port=x"], "--port x: expected an integer"),
         (["export", "{estimate}", "-o", "{out}", "--format", "xls"], "--format xls: expected one"),
