@@ -443,7 +443,7 @@ def convert(
             attitude=attitude,
         )
     except (RawLogError, FileExistsError, FileNotFoundError, ValueError) as exc:
-        console.fail(str(exc))
+        console.fail(exc if isinstance(exc, console.UserError) else str(exc))  # as typed
     for note in result.notes:
         console.info(note)
     for warning in result.warnings:

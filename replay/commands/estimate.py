@@ -580,7 +580,7 @@ def estimate(
             typed=typed,
         )
     except (DataGapError, McapFileError, FileExistsError, FileNotFoundError, ValueError) as exc:
-        console.fail(str(exc))
+        console.fail(exc if isinstance(exc, UserError) else str(exc))  # as typed
     summary = rec.summary
     if json_output:
         console.emit_json({"output": str(output), **summary_json(summary)})

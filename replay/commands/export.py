@@ -428,7 +428,7 @@ def export(
     except TruncatedMcapError as exc:
         console.fail(f"{exc}; use --recover to keep the messages before the cut")
     except (McapFileError, FileExistsError, ValueError) as exc:
-        console.fail(str(exc))
+        console.fail(exc if isinstance(exc, console.UserError) else str(exc))  # as typed
     for w in warnings:
         console.warn(w)
     if written == [output]:  # --format aem -o NAME.aem
