@@ -31,7 +31,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, cast
 
 import numpy as np
 import numpy.typing as npt
@@ -481,33 +481,22 @@ def _fit_ic(
     return degrees, harmonics, tuple(coefficients), np.array([b[4] for b in best]), cap
 
 
-def pseudo_measurements(
+def interval(
     t: npt.ArrayLike,
-    h_body: npt.ArrayLike,
     start: np.datetime64 | str | None = None,
     end: np.datetime64 | str | None = None,
     step_s: float = 60.0,
     max_gap_s: float = 600.0,
-    clip: float = 5.0,
-    criterion: Criterion = "bic",
-) -> PseudoMeasurements:
-    """Pseudo-measurements (6) from magnetometer samples already rotated to the body frame.
-
-    t (M,) ``datetime64[ns]``, h_body (M,3) nT. The interval starts at ``start`` (default: the
+) -> tuple[np.datetime64, int]:
+    """The interval of the pseudo-measurements (6) on the sample times ``t`` (M,)
+    ``datetime64[ns]``, strictly increasing: (t0, N). It starts at ``start`` (default: the
     first whole multiple of ``step_s`` since 1970 at or after the first sample, so grids are
-    round UTC times) and has N = ⌊(end − start)/step⌋ steps (``end`` default: the last sample), so
-    T = N·step. Raises ``DataGapError`` for a gap longer than ``max_gap_s`` inside [t0, t0 + T]
-    (including before the first and after the last sample), ``ValueError`` for bad input.
-    """
+    round UTC times) and has N = ⌊(end − start)/step⌋ steps (``end`` default: the last
+    sample), so T = N·step. Cheap (no fit): callers check their input with it before any work.
+    Raises ``DataGapError`` for a gap longer than ``max_gap_s`` inside [t0, t0 + T] (including
+    before the first and after the last sample), ``GridSizeError`` for more than
+    ``MAX_GRID_POINTS`` points, ``ValueError`` for fewer than 4 steps or too few samples."""
     t = np.asarray(t, dtype=NS)
-    h = np.asarray(h_body, dtype=float)
-    if t.ndim != 1 or h.shape != (t.size, 3):
-        raise ValueError(f"expected t (M,) and h_body (M,3), got {t.shape} and {h.shape}")
-    bad = ~np.all(np.isfinite(h), axis=1) | np.isnat(t)
-    if bad.any():
-        raise ValueError(f"magnetometer sample {int(np.argmax(bad))} is not finite")
-    if t.size and np.any(np.diff(t.view("int64")) <= 0):
-        raise ValueError("magnetometer times must be strictly increasing")
     if not (step_s >= 1e-9 and np.isfinite(step_s)):
         raise ValueError(f"step must be a finite number of seconds ≥ 1 ns, got {step_s}")
     if t.size < 10:
@@ -534,8 +523,7 @@ def pseudo_measurements(
             f"allowed: choose a step of at least {span / (MAX_GRID_POINTS - 1):.3g} s "
             "or a shorter interval"
         )
-    period = n_steps * step_s
-    t1 = add_seconds(t0, period)
+    t1 = add_seconds(t0, n_steps * step_s)
     inside = (t >= t0) & (t <= t1)
     _check_gaps(t[inside], t0, t1, max_gap_s)
     n_inside = int(inside.sum())
@@ -544,6 +532,38 @@ def pseudo_measurements(
             f"interval {format_iso(t0, 's')} – {format_iso(t1, 's')} holds {n_inside} "
             f"magnetometer samples; the series (6) needs at least {MIN_SAMPLES}"
         )
+    return cast("np.datetime64", t0), n_steps
+
+
+def pseudo_measurements(
+    t: npt.ArrayLike,
+    h_body: npt.ArrayLike,
+    start: np.datetime64 | str | None = None,
+    end: np.datetime64 | str | None = None,
+    step_s: float = 60.0,
+    max_gap_s: float = 600.0,
+    clip: float = 5.0,
+    criterion: Criterion = "bic",
+) -> PseudoMeasurements:
+    """Pseudo-measurements (6) from magnetometer samples already rotated to the body frame.
+
+    t (M,) ``datetime64[ns]``, h_body (M,3) nT, on the interval of :func:`interval` (its
+    errors: ``DataGapError``, ``GridSizeError``, ``ValueError``); ``ValueError`` for bad input.
+    """
+    t = np.asarray(t, dtype=NS)
+    h = np.asarray(h_body, dtype=float)
+    if t.ndim != 1 or h.shape != (t.size, 3):
+        raise ValueError(f"expected t (M,) and h_body (M,3), got {t.shape} and {h.shape}")
+    bad = ~np.all(np.isfinite(h), axis=1) | np.isnat(t)
+    if bad.any():
+        raise ValueError(f"magnetometer sample {int(np.argmax(bad))} is not finite")
+    if t.size and np.any(np.diff(t.view("int64")) <= 0):
+        raise ValueError("magnetometer times must be strictly increasing")
+    t0, n_steps = interval(t, start, end, step_s, max_gap_s)
+    period = n_steps * step_s
+    t1 = add_seconds(t0, period)
+    inside = (t >= t0) & (t <= t1)
+    n_inside = int(inside.sum())
     max_harmonics = max(0, min(int(period // (2 * step_s)), (n_inside - 3) // 4))
     fit = fit_fourier(t[inside], h[inside], t0, period, max_harmonics, clip, criterion)
     grid = add_seconds(t0, step_s * np.arange(n_steps + 1))

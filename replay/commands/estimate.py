@@ -39,8 +39,8 @@ if TYPE_CHECKING:  # the numerics load when the command runs, not for --help
     from estimator.estimation.sanity import OrbitCheck, Reason, SampleScreen
     from estimator.spacecraft import Spacecraft
 
-#: stages reported by the pipeline after the pseudo-measurements (6), plus writing
-_STAGES = 5
+#: stages reported by the pipeline, plus writing
+_STAGES = 6
 
 
 def _state_columns(state: StateSeries) -> dict[str, np.ndarray]:
@@ -365,9 +365,10 @@ def _read_checked(
 ) -> _Input:
     """Read the flight and check it against the options before any work: the topics a
     converted flight has, the attachment names, ``--start``/``--end`` against the data, the
-    magnetometer units, stuck/clipped samples and the orbit (``replay.checks``); the
-    warnings are printed."""
+    magnetometer units, stuck/clipped samples, the window of (6) (``pseudo.interval``) and the
+    orbit (``replay.checks``); the warnings are printed."""
     from estimator.environment.orbit import EphemerisOrbit
+    from estimator.estimation.pseudo import interval
     from replay.commands.export import export_names
     from replay.formats.spacecraft_toml import spacecraft_from_toml
     from replay.mcapfile.reader import read_flight
@@ -392,6 +393,8 @@ def _read_checked(
     screen = checks.screen_mag(where, flight.mag.t, flight.mag.xyz)
     t_mag, b_mag = flight.mag.t[screen.keep], flight.mag.xyz[screen.keep]
     notes += checks.screen_notes(screen)
+    # the window of the pseudo-measurements (6): 4 steps at least, no long gap, a grid not too big
+    interval(t_mag, options.start, options.end, options.step_s, options.max_gap_s)
     orbit = EphemerisOrbit(flight.orbit.t, flight.orbit.r, flight.orbit.v)
     orbit_check = checks.check_orbit(where, orbit, t_mag, b_mag, allow=allow_implausible_orbit)
     reasons = checks.input_reasons(screen, orbit_check)
@@ -413,9 +416,9 @@ def run_estimate(
 ) -> Reconstruction:
     """Check the output, read and check the input (``--start``/``--end`` against the data,
     magnetometer units, stuck/clipped samples left out, the orbit against the data:
-    ``replay.checks``), then reconstruct and write. Nothing is printed before the input is
-    checked; the compile notice and the progress bar start once the pseudo-measurements (6)
-    (which check the window and its gaps) are done, before the first numba kernel runs.
+    ``replay.checks``, the window of (6)), then reconstruct and write. Nothing but the input's
+    warnings is printed before the input is checked; then the compile notice and the progress
+    bar, before the first numba kernel runs.
     Raises ValueError (bad input), :class:`UserError` (a ``--start``/``--end`` outside the
     data, an implausible input) or FileExistsError. ``typed``: ``--start``/``--end`` as typed,
     for the messages."""
@@ -441,18 +444,12 @@ def run_estimate(
         transient=True,
     )
     task = bar.add_task("estimating", total=_STAGES)
-    stages: list[str] = []
 
     def stage(name: str) -> None:
-        stages.append(name)
-        if len(stages) == 1:  # the first stage, (6), checks the window; then the work begins
-            return
-        if len(stages) == 2:
-            console.announce_compilation()
-            bar.start()
         bar.update(task, description=name, advance=1)
 
-    try:
+    console.announce_compilation()  # the input is checked: the work (and numba) begins
+    with bar:
         rec = reconstruct(given.spacecraft, given.orbit, given.t_mag, given.b_mag, options, stage)
         rec.summary.update(given.screen.summary())
         rec.summary.update(given.orbit_check.summary())
@@ -460,9 +457,6 @@ def run_estimate(
         bar.update(task, description=f"writing {output.name}", advance=1)
         write_estimate(flight_path, output, rec, force=force)
         bar.update(task, advance=1)
-    finally:
-        if len(stages) > 1:  # started
-            bar.stop()
     return rec
 
 
