@@ -20,9 +20,11 @@ makes the per-flight NEES χ²(3)-like: at most 77 % of flights in [1, 9] with �
 the filter's mean NIS, the verdict of ``estimate_summary`` (``n/a`` when absent) and the wall
 time. A flight that fails (any exception) is a row with its error, counted in the summary.
 
-The attitude is also scored against the *apparent* truth g_true·S exp([e]×) Sᵀ, the body
-attitude that a magnetometer with the nominal mounting S (true S exp([e]×)) shows: the error
-of the estimator itself, without the mounting error it cannot see unless it estimates it.
+The *sensor frame* is also scored: the estimate turned by its own estimated mounting error
+(``mounting_rotvec_deg`` of the summary, none when it estimated none) against the *apparent*
+truth g_true·S exp([e]×) Sᵀ, the body attitude that a magnetometer with the nominal mounting S
+(true S exp([e]×)) shows: what the data determine, the error of the estimator itself without
+the part of the mounting it cannot resolve.
 ``--perfect-mounting`` (a diagnostic) pins the magnetometer's true mounting to the nominal
 one: with a magnetometer alone the body attitude is off by the mounting error unless the
 estimator estimates it (docs/robustness.md).
@@ -85,9 +87,10 @@ def apparent_rotation(flight) -> np.ndarray:
 
 def score(estimate_path: Path, truth_path: Path, apparent: np.ndarray) -> dict[str, float]:
     """The per-flight figures of the module docstring: ``replay.scoring.score`` of the smoothed
-    estimate against truth.csv (and against the apparent truth g_true·``apparent``), plus the
+    estimate against truth.csv (and, turned by its estimated mounting, against the apparent
+    truth g_true·``apparent``), plus the
     figures of ``estimate_summary``."""
-    from estimator.astro.frames import matrix_to_quat, quat_to_matrix
+    from estimator.astro.frames import matrix_to_quat, quat_to_matrix, rotvec_to_matrix
     from replay.mcapfile.reader import read_flight
     from replay.scoring import TRIM_S, estimate_series, read_reference
     from replay.scoring import score as score_estimate
@@ -96,13 +99,19 @@ def score(estimate_path: Path, truth_path: Path, apparent: np.ndarray) -> dict[s
     series = estimate_series(flight)
     truth = read_reference(truth_path)
     fig = score_estimate(series, truth, TRIM_S).figures
+    summary = flight.metadata.get("estimate_summary", {})
     seen = dataclasses.replace(
         truth,
         q=matrix_to_quat(quat_to_matrix(truth.q) @ apparent),
         omega=None if truth.omega is None else truth.omega @ apparent,
     )
-    fig_seen = score_estimate(series, seen, TRIM_S).figures
-    summary = flight.metadata.get("estimate_summary", {})
+    turn = rotvec_to_matrix(np.radians(json.loads(summary.get("mounting_rotvec_deg", "[0,0,0]"))))
+    sensor = dataclasses.replace(
+        series,
+        q=matrix_to_quat(quat_to_matrix(series.q) @ turn),
+        omega=None if series.omega is None else series.omega @ turn,
+    )
+    fig_seen = score_estimate(sensor, seen, TRIM_S).figures
 
     def number(key: str) -> float:
         try:
@@ -271,7 +280,7 @@ def _fmt(v) -> str:
 COLUMNS = [
     ("mode", "mode"), ("method", "method"), ("flights", "n"), ("failed", "failed"),
     ("att_median_deg", "att. RMS median °"), ("att_p90_deg", "p90 °"), ("att_max_deg", "max °"),
-    ("att_apparent_median_deg", "vs apparent: median °"), ("att_apparent_p90_deg", "p90 °"),
+    ("att_apparent_median_deg", "sensor frame: median °"), ("att_apparent_p90_deg", "p90 °"),
     ("omega_median", "|ω err| median s⁻¹"), ("omega_p90", "p90"), ("omega_max", "max"),
     ("within_3sigma_median", "within 3σ (median)"), ("nis_median", "NIS (median of means)"),
     ("nees_median", "NEES (median of means)"), ("nees_in_1_9", "NEES in [1, 9]"),
