@@ -48,6 +48,14 @@ if TYPE_CHECKING:
     from estimator.environment.grid import Environment
 
 _EZ = np.array([0.0, 0.0, 1.0])
+#: A fit from the coarse search whose residual σ exceeds this angle of the median |h| (rad)
+#: sits in a wrong minimum (drawn flights: 24–27° there, 0.2–0.3° in the right one, before
+#: the mounting fit): the search is repeated wider (``solve``).
+WRONG_MINIMUM_ANGLE = np.radians(2.0)
+#: The wider search: ḣ(t0) perturbed across h by ± this share of |ḣ(t0)| (a 3×3 grid), and
+#: this many candidates kept.
+WIDE_H_DOT_SPREAD = 0.3
+WIDE_KEEP = 12
 
 
 @dataclass(frozen=True)
@@ -437,12 +445,32 @@ def coarse_search(
     n_along: int = 41,
     omega_max: float = 0.01,
     keep: int = 6,
+    h_dot_spread: float = 0.0,
 ) -> list[tuple[float, np.ndarray, np.ndarray]]:
     """Candidate (misfit, g0, ω0) with no prior attitude, best first (see the module docstring).
 
     h (K,3) pseudo-measurements on t_grid, h_dot0 (3,) their time derivative at t_grid[0]
     (nT/s, e.g. from the Fourier series); the misfit is Σ|h − ĥ|² over the first ``window_s``.
+    ``h_dot_spread`` > 0: also ḣ(t0) ± that share of |ḣ(t0)| in the two directions across h
+    (3×3 values; the series' derivative at the interval's edge can be off by tens of %).
     """
+    h = np.asarray(h, dtype=float)
+    h_dot0 = np.asarray(h_dot0, dtype=float)
+    if h_dot_spread > 0:
+        u = h[0] / np.linalg.norm(h[0])
+        e1 = np.cross(u, np.eye(3)[int(np.argmin(np.abs(u)))])
+        e1 /= np.linalg.norm(e1)
+        e2 = np.cross(u, e1)
+        step = h_dot_spread * np.linalg.norm(h_dot0)
+        scored = []
+        for a in (-1.0, 0.0, 1.0):
+            for b in (-1.0, 0.0, 1.0):
+                h_dot = h_dot0 + step * (a * e1 + b * e2)
+                scored += coarse_search(
+                    model, env, t_grid, h, h_dot, window_s, n_psi, n_along, omega_max, keep
+                )
+        scored.sort(key=lambda c: c[0])
+        return scored[:keep]
     t_grid = np.asarray(t_grid, dtype=float)
     h = np.asarray(h, dtype=float)
     j0 = env.index(t_grid[0], "t_grid")
@@ -487,7 +515,10 @@ def solve(
     Gauss–Newton on windows from t0 of ``first_window_s``, doubling while shorter than the
     interval (attitude and rate only on the first), halving the candidates each time; the
     survivors are carried through the whole interval with all of z free, the smallest Φ wins.
-    With g0 the same continuation runs from that single candidate.
+    With g0 the same continuation runs from that single candidate. A result of the coarse
+    search with σ above WRONG_MINIMUM_ANGLE of the median |h| is a wrong minimum: the search
+    runs again with ḣ(t0) spread (WIDE_H_DOT_SPREAD) and WIDE_KEEP candidates, and the smaller
+    Φ of the two wins.
     """
     t_grid = np.asarray(t_grid, dtype=float)
     h = np.asarray(h, dtype=float)
@@ -498,9 +529,36 @@ def solve(
         candidates = [
             (c[1], c[2]) for c in coarse_search(model, env, t_grid, h, np.asarray(h_dot0))
         ]
-    else:
-        w0 = np.zeros(3) if omega0 is None else np.asarray(omega0, float)
-        candidates = [(np.asarray(g0, float), w0)]
+        best = _continuation(model, env, t_grid, h, candidates, params, first_window_s, progress)
+        if best.sigma > WRONG_MINIMUM_ANGLE * float(np.median(np.linalg.norm(h, axis=1))):
+            wide = coarse_search(
+                model, env, t_grid, h, np.asarray(h_dot0), keep=WIDE_KEEP,
+                h_dot_spread=WIDE_H_DOT_SPREAD,
+            )  # fmt: skip
+            again = _continuation(
+                model, env, t_grid, h, [(c[1], c[2]) for c in wide], params, first_window_s,
+                progress,
+            )  # fmt: skip
+            best = again if again.phi < best.phi else best
+        return best
+    w0 = np.zeros(3) if omega0 is None else np.asarray(omega0, float)
+    return _continuation(
+        model, env, t_grid, h, [(np.asarray(g0, float), w0)], params, first_window_s, progress
+    )
+
+
+def _continuation(
+    model: models.MotionModel,
+    env: Environment,
+    t_grid: np.ndarray,
+    h: np.ndarray,
+    candidates: list[tuple[np.ndarray, np.ndarray]],
+    params: np.ndarray,
+    first_window_s: float,
+    progress: Callable[[str], None] | None,
+) -> LsqResult:
+    """Gauss–Newton on windows from t0 of ``first_window_s``, doubling, halving the candidates
+    each time, then the survivors over the whole interval: the smallest Φ (``solve``)."""
     span = t_grid[-1] - t_grid[0]
     fit_params = False  # the parameters stay fixed on the first, shortest window
     window = first_window_s
