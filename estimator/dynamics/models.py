@@ -100,6 +100,7 @@ class MotionModel:
     mu: float
     xi: float | tuple[float, float, float] = 0.0
     nominal: np.ndarray = field(default_factory=frames.nominal_matrix)
+    wheels: bool = False
 
     def __post_init__(self) -> None:
         try:
@@ -122,6 +123,8 @@ class MotionModel:
             object.__setattr__(self, "xi", tuple(float(x) for x in xi))
         else:
             object.__setattr__(self, "xi", float(xi[0]))
+        if self.wheels and self.kind in (ModelKind.GYROSTAT, ModelKind.UNCONTROLLED):
+            raise ValueError(f"MotionModel.wheels: the {self.kind} model has no wheel momentum")
         a = np.asarray(self.nominal, dtype=float)
         if a.shape != (3, 3) or not np.allclose(a @ a.T, np.eye(3), atol=1e-12):
             raise ValueError("MotionModel.nominal: expected a 3x3 rotation matrix (body → orbital)")
@@ -135,7 +138,7 @@ class MotionModel:
     @property
     def n_params(self) -> int:
         """6 for the gyrostat (p then q), 3 otherwise (p for uncontrolled, ε for the others)."""
-        return 6 if self.kind == ModelKind.GYROSTAT else 3
+        return 6 if self.kind == ModelKind.GYROSTAT or self.wheels else 3
 
     @property
     def code(self) -> int:
@@ -262,12 +265,23 @@ def _log(e):
 
 
 @njit(cache=True)
-def _rhs(ctl, g, w, prm, r, v, rho, sun, orb, jac):
+def _orbit_rate(r, v):
+    """Ω = r × v_inertial / |r|² (Greenwich components, rad/s): the angular velocity of the
+    orbital frame OX1X2X3 (v Earth-relative, v_inertial = v + ωe e3 × r)."""
+    vi = v.copy()
+    vi[0] -= OMEGA_EARTH * r[1]
+    vi[1] += OMEGA_EARTH * r[0]
+    rn2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2]
+    return _cross(r, vi) / rn2
+
+
+@njit(cache=True)
+def _rhs(ctl, g, w, prm, r, v, rho, sun, orb, tau, jac):
     """ω̇ of the model and (if jac) ∂ω̇/∂ψ (body right perturbation), ∂ω̇/∂ω, ∂ω̇/∂params.
 
     ``ctl`` = (code, λ, μ, ξ per axis (3,), ω0, u, a_nom) of :func:`_control_args`; ``r``,
     ``v``, ``rho``, ``sun``, ``orb`` the environment at the node (orb rows: OX1..3)."""
-    code, lam, mu, xi, w_orb, u, a_nom = ctl
+    code, lam, mu, xi, w_orb, u, a_nom, _ = ctl
     npar = prm.shape[0]
     x = _tv(g, r)
     rn2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2]
@@ -324,6 +338,28 @@ def _rhs(ctl, g, w, prm, r, v, rho, sun, orb, jac):
             f[i] += prm[i]
             if jac:
                 fp[i, i] = 1.0
+        if npar == 6:
+            # wheel momentum fixed in inertial space, q0 = h/I1 in the inertial frame that is
+            # Greenwich at env.t0: q_b = gᵀ Rz(τ) q0, torque/I1 = q_b × ω as in (2)
+            rz = _rz(tau)
+            mq = _mm(g.T.copy(), rz)
+            qb = np.zeros(3)
+            for i in range(3):
+                qb[i] = mq[i, 0] * prm[3] + mq[i, 1] * prm[4] + mq[i, 2] * prm[5]
+            kq = _cross(qb, w)
+            wt = np.array([1.0, lam / (1.0 + lam * mu), lam])
+            for i in range(3):
+                f[i] += wt[i] * kq[i]
+            if jac:
+                sw = _skew(w)
+                sqb = _skew(qb)
+                dpsi = -_mm(sw, sqb)
+                dq = -_mm(sw, mq)
+                for i in range(3):
+                    for j in range(3):
+                        fpsi[i, j] += wt[i] * dpsi[i, j]
+                        fw[i, j] += wt[i] * sqb[i, j]
+                        fp[i, 3 + j] = wt[i] * dq[i, j]
         if code == 2:
             a2 = _tv(g, orb[1])
             ua = _cross(u, a2)
@@ -348,17 +384,20 @@ def _rhs(ctl, g, w, prm, r, v, rho, sun, orb, jac):
                     fpsi[0, j] += xi[0] * xi[0] * ss[2, j]
                     fpsi[2, j] -= xi[2] * xi[2] * ss[0, j]
         elif code == 5:
-            # δθ = log(a_nomᵀ O g); ∂δθ/∂ψ = Jr⁻¹(δθ) for g → g exp([ψ]×)
+            # δθ = log(a_nomᵀ O g); ∂δθ/∂ψ = Jr⁻¹(δθ) for g → g exp([ψ]×); the reference
+            # rate is the orbital frame's, gᵀΩ, with ∂(gᵀΩ)/∂ψ = [gᵀΩ]×
             dth = _log(_mm(a_nom.T.copy(), _mm(orb, g)))
+            wr = _tv(g, _orbit_rate(r, v))
             for i in range(3):
-                f[i] += -xi[i] * xi[i] * dth[i] - 2.0 * xi[i] * (w[i] - w_orb * u[i])
+                f[i] += -xi[i] * xi[i] * dth[i] - 2.0 * xi[i] * (w[i] - wr[i])
             if jac:
                 _, _, c, _, k, k2 = _so3(dth)
+                swr = _skew(wr)
                 for i in range(3):
                     fw[i, i] -= 2.0 * xi[i]
                     for j in range(3):
                         jinv = (1.0 if i == j else 0.0) + 0.5 * k[i, j] + c * k2[i, j]
-                        fpsi[i, j] -= xi[i] * xi[i] * jinv
+                        fpsi[i, j] += -xi[i] * xi[i] * jinv + 2.0 * xi[i] * swr[i, j]
     return f, fpsi, fw, fp
 
 
@@ -405,8 +444,9 @@ def _step(ctl, envs, j, dirn, h, g0, w0, prm, jac):
         else:
             gs = _mm(_rz(h), gb)
         f, fpsi, fw, fp = _rhs(
-            ctl, gs, w, prm, er[node], ev[node], erho[node], esun[node], eorb[node], jac
-        )
+            ctl, gs, w, prm, er[node], ev[node], erho[node], esun[node], eorb[node],
+            node * ctl[7], jac,
+        )  # fmt: skip
         pw = _cross(phi, w)
         ppw = _cross(phi, pw)
         for m in range(3):
@@ -492,8 +532,9 @@ def _accelerations(ctl, envs, nodes, g, w, prm):
     for i in range(nodes.shape[0]):
         jn = nodes[i]
         f, _, _, _ = _rhs(
-            ctl, g[i], w[i], prm[i], er[jn], ev[jn], erho[jn], esun[jn], eorb[jn], False
-        )
+            ctl, g[i], w[i], prm[i], er[jn], ev[jn], erho[jn], esun[jn], eorb[jn], jn * ctl[7],
+            False,
+        )  # fmt: skip
         out[i] = f
     return out
 
@@ -522,6 +563,7 @@ def _control_args(model: MotionModel, env: Environment) -> tuple:
         float(env.omega0),
         np.ascontiguousarray(model.nominal[1]),
         np.ascontiguousarray(model.nominal),
+        float(env.dt),
     )
 
 

@@ -238,10 +238,11 @@ def free_axis_search(
     return g_nominal @ rotvec_to_matrix(best * axis), best
 
 
-def _series_from_kalman(res: kalman.KalmanResult) -> StateSeries:
+def _series_from_kalman(res: kalman.KalmanResult, gyrostat: bool) -> StateSeries:
+    """``gyrostat``: the parameters are (p, q) of (2), else ε (and the wheel momentum)."""
     sigma = res.sigma
     npar = res.params.shape[1]
-    gyro = npar == 6
+    gyro = gyrostat
     return StateSeries(
         g=res.g,
         q=matrix_to_quat(res.g),
@@ -490,7 +491,9 @@ def _estimate(
         params = np.tile(res.params, (len(t_grid), 1))
         return _Estimate(model, smoothed, smoothed, cov, params, res, None, None, None, summary)
 
-    model = init.model
+    model, prior = init.model, init.prior
+    if model.kind.orbital:
+        model, prior = with_wheels(model, prior, env)
     if options.noise is not None:
         noise, filt = options.noise, None
         summary["noise_policy"] = "given"
@@ -511,7 +514,7 @@ def _estimate(
             k = tuning.decimation(t_grid[-1] - t_grid[0], options.step_s, init.max_harmonics)
             tuned: tuning.Tuned | None
             try:
-                tuned = tuning.tune_noise(model, env, t_grid, h, init.prior, base, k=k)
+                tuned = tuning.tune_noise(model, env, t_grid, h, prior, base, k=k)
             except np.linalg.LinAlgError:  # diverged at every factor: keep the preset
                 tuned = None
                 summary["noise_policy"] = "paper (tuning diverged)"
@@ -519,7 +522,7 @@ def _estimate(
                 noise, filt = base, None
             else:
                 if init.choose:
-                    tuned, choice = _choose_model(env, t_grid, h, init.prior, tuned)
+                    tuned, choice = _choose_model(env, t_grid, h, prior, tuned)
                     summary["model_choice"] = choice
                     summary["model_choice_text"] = " | ".join(_choice_text(r) for r in choice)
                     model = tuned.model
@@ -534,7 +537,7 @@ def _estimate(
                         "tuning_s": time.perf_counter() - began,
                     }
                 )
-    p = init.prior
+    p = prior
     if options.method == "ekf":
         if filt is None:
             filt = kalman.ekf(
@@ -550,12 +553,15 @@ def _estimate(
     summary.update(_kalman_summary(filt, noise))
     if model.kind.controlled:
         summary["xi_per_axis"] = model.gains.tolist()
+    if model.wheels:
+        summary["wheel_momentum_q"] = smooth.params[-1, 3:6].tolist()
+        summary["wheel_momentum_q_std"] = smooth.sigma[-1, 9:12].tolist()
     if init.lsq is not None:
         summary.update(_lsq_summary(init.lsq))
     return _Estimate(
         model,
-        _series_from_kalman(filt),
-        _series_from_kalman(smooth),
+        _series_from_kalman(filt, model.kind == ModelKind.GYROSTAT),
+        _series_from_kalman(smooth, model.kind == ModelKind.GYROSTAT),
         smooth.cov,
         smooth.params,
         init.lsq,
@@ -564,6 +570,23 @@ def _estimate(
         noise,
         summary,
     )
+
+
+def with_wheels(
+    model: models.MotionModel, prior: Prior, env: Environment
+) -> tuple[models.MotionModel, Prior]:
+    """The model with the uncompensated wheel momentum in its state (docs/estimate.md,
+    *Wheel momentum*): q0 = h/I1, fixed in inertial space, prior 0 ± PRIOR_EPS_SD / ω0 per
+    axis (the momentum whose gyroscopic acceleration at the orbital rate is the ε prior)."""
+    n = kalman.tangent_size(model)
+    p0 = np.zeros((n + 3, n + 3))
+    p0[:9, :9] = prior.p0[:9, :9]
+    p0[9:12, 9:12] = np.eye(3) * (PRIOR_EPS_SD / env.omega0) ** 2
+    p0[12:, 12:] = prior.p0[9:, 9:]
+    p0[12:, :9] = prior.p0[9:, :9]
+    p0[:9, 12:] = prior.p0[:9, 9:]
+    params0 = np.concatenate([prior.params0, np.zeros(3)])
+    return replace(model, wheels=True), replace(prior, params0=params0, p0=p0)
 
 
 def _choose_model(
@@ -581,7 +604,9 @@ def _choose_model(
     three_axis_nominal = replace(base_model, kind=kind)
     three_axis, _ = tuning.best_gains(three_axis_nominal, env, t_grid, h, prior, first, axis)
     k = first.decimation
-    generic = models.MotionModel(ModelKind.GENERIC, base_model.lam, base_model.mu)
+    generic = models.MotionModel(
+        ModelKind.GENERIC, base_model.lam, base_model.mu, wheels=base_model.wheels
+    )
     candidates = [(first, 0)]
     for model, log_f, extra in (
         (three_axis_nominal, start, 0),  # the given ξ on every axis
