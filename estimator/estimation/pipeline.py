@@ -492,7 +492,7 @@ def _estimate(
         return _Estimate(model, smoothed, smoothed, cov, params, res, None, None, None, summary)
 
     model, prior = init.model, init.prior
-    if model.kind.orbital:
+    if model.kind.controlled:
         model, prior = with_wheels(model, prior, env)
     if options.noise is not None:
         noise, filt = options.noise, None
