@@ -46,7 +46,7 @@ MAX_TUNING_RUNS = 6
 #: four decades on the solar-flywheel sample) while the reported σ shrink and stop covering
 #: the error.
 FACTOR_RANGE = (-2.0, 5.0)
-CONTROLLED_FACTOR_RANGE = (0.0, 5.0)
+CONTROLLED_FACTOR_RANGE = (-2.0, 5.0)
 #: Candidate gains per axis, × the nominal ξ: steps of √2 over ξ/8…ξ (the range of the drawn
 #: flights' gains; a controller's gains are rarely known better than a factor of two).
 GAIN_RATIOS = tuple(float(2.0 ** (-k / 2)) for k in range(7))
@@ -290,8 +290,9 @@ def best_gains(
     passes: int = GAIN_PASSES,
 ) -> tuple[MotionModel, int]:
     """The per-axis gains of the three-axis ``model`` by the likelihood (module docstring):
-    coordinate ascent over the body axes, each gain among GAIN_RATIOS × the largest nominal ξ
-    (and 0 on the ``free`` axis, the paper's (4)/(5)), with the noise of ``tuned`` (common
+    the best common multiple GAIN_RATIOS × the nominal gains, then coordinate ascent over the
+    body axes, each gain among GAIN_RATIOS × the largest nominal ξ (and 0 on the ``free``
+    axis, the paper's (4)/(5)), with the noise of ``tuned`` (common
     scale concentrated). Returns the model with those gains and the number of filter runs."""
     nominal = float(np.max(model.gains))
     t_grid, h = np.asarray(t_grid, float), np.asarray(h, float)
@@ -305,6 +306,11 @@ def best_gains(
     gains = model.gains
     best = loglik(gains)
     runs = 1
+    for ratio in GAIN_RATIOS[1:]:  # a common scale first: the nominal ξ is often off by it
+        ell = loglik(model.gains * ratio)
+        runs += 1
+        if ell > best:
+            best, gains = ell, model.gains * ratio
     for _ in range(passes):
         moved = False
         for axis in range(3):
