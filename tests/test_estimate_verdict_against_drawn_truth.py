@@ -6,6 +6,8 @@ the axis (4) leaves free) held with ξ/4 while the other two have the nominal ξ
 of wheel momentum the controller does not compensate (``simulator.population.draw_flight``
 with overrides). The magnetometer mounting error is set to zero: a constant sensor rotation
 is indistinguishable from a constant attitude offset of the controlled body (docs/estimate.md).
+The wheel momentum, fixed in inertial space, is in the filter's state (docs/estimate.md, *Wheel
+momentum*): without it the same flight came out at 0.26°.
 """
 
 from __future__ import annotations
@@ -58,7 +60,7 @@ def test_weak_pitch_wheel_momentum_orbital_flight(flight):
     err_deg, z = _errors(rec, truth)
     rms = float(np.sqrt(np.mean(err_deg**2)))
     print(f"\nweak pitch: {rms:.3f}° RMS, model {rec.summary['model']}, {rec.summary['verdict']}")
-    assert rms < 0.5  # the target is 0.2°, not met yet (docs/estimate.md)
+    assert rms < 0.2  # the issue's target (0.106° with the wheel momentum in the state)
     assert np.mean(np.all(np.abs(z) <= 3.0, axis=1)) >= 0.9  # σ honest, not inflated
     assert float(np.mean(np.sum(z**2, axis=1))) >= 0.5
     assert rec.summary["verdict"] != "unreliable"
