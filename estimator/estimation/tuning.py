@@ -40,11 +40,11 @@ MAX_TUNING_RUNS = 6
 #: Range of the process-noise factor searched, in decades from the preset (log10 f). For (2),
 #: (3) down to 10⁻²: at 10⁻⁴ the samples gained (0.037° → 0.019°) but the drawn flights' σ
 #: stopped covering the field-model error (median NEES 14 against 6.9, uncontrolled seeds
-#: 1000–1011). For the controlled models and generic the preset (the paper's ε variance ×
-#: EPS_FACTOR) is the floor: their model error is slow (the control law's inexactness,
-#: field-model error along the orbit), the likelihood below the preset is flat (Δℓ < 4 over
-#: four decades on the solar-flywheel sample) while the reported σ shrink and stop covering
-#: the error.
+#: 1000–1011). For the controlled models and generic the same two decades below the preset
+#: (the paper's ε variance × EPS_FACTOR): with the wheel momentum in the state the likelihood
+#: of most drawn flights peaks there (orbital seeds 2000–2011: attitude p90 0.242° → 0.202°,
+#: median NEES 1.1 → 2.0; with the preset as the floor, as before, σ shrank below it at
+#: f = 10⁻⁴ on the samples: NEES 25).
 FACTOR_RANGE = (-2.0, 5.0)
 CONTROLLED_FACTOR_RANGE = (-2.0, 5.0)
 #: Candidate gains per axis, × the nominal ξ: steps of √2 over ξ/8…ξ (the range of the drawn
