@@ -17,9 +17,14 @@ Right-hand sides (docs/method.md §4), all in body axes, SI units at the API:
 * ``solar`` (5): −2ξω + ξ² (e2 × s) + ε, s = gᵀ (unit Earth→Sun).
 * ``generic``: + ε (ε in s⁻²; paper: 10⁻⁶ s⁻²).
 * ``orbital-pd`` (docs/method.md §10.7, beyond the paper): the three-axis PD law
-  −ξ_i² δθ_i − 2ξ_i(ω_i − ω0 u_i) + ε_i, δθ = log(a_nomᵀ a) the rotation vector from the nominal
-  attitude to g (body frame): (4) with stiffness on the axis (4) leaves free too. Solar (5)
-  already damps the rotation about s; with no target angle about s its three-axis form is (5).
+  −ξ_i² δθ_i − 2ξ_i(ω_i − (gᵀΩ)_i) + ε_i, δθ = log(a_nomᵀ a) the rotation vector from the
+  nominal attitude to g (body frame), Ω = r × v_inertial / |r|² the orbital frame's angular
+  velocity: (4) with stiffness on the axis (4) leaves free too. Solar (5) already damps the
+  rotation about s; with no target angle about s its three-axis form is (5).
+* ``wheels`` (controlled models and generic, beyond the paper): the uncompensated wheel
+  momentum, fixed in inertial space, as three more parameters q0 = h/I1 (inertial axes that are
+  Greenwich at env.t0) after ε: + (q_b × ω)_i (1, λ/(1+λμ), λ)_i, q_b = gᵀ Rz(ωe τ) q0
+  (docs/models.md, *Wheel momentum*).
 
 ξ may differ per body axis (``MotionModel.gains``, ``[mode] xi = [ξ1, ξ2, ξ3]``): each
 component i of the control terms of (4), (5) and ``orbital-pd`` uses ξ_i; equal gains give
@@ -92,7 +97,8 @@ class MotionModel:
 
     ``xi`` is one gain or three, one per body axis (``gains``). ``nominal`` is the body →
     orbital matrix a of the nominal orientation (:func:`estimator.astro.frames.nominal_matrix`,
-    default the Foton nominal), used by (4) and orbital-pd.
+    default the Foton nominal), used by (4) and orbital-pd. ``wheels``: the controlled models
+    and generic carry the wheel momentum q0 (s⁻¹, inertial) after ε (``n_params`` 6).
     """
 
     kind: ModelKind
@@ -137,7 +143,8 @@ class MotionModel:
 
     @property
     def n_params(self) -> int:
-        """6 for the gyrostat (p then q), 3 otherwise (p for uncontrolled, ε for the others)."""
+        """6 for the gyrostat (p then q) and with ``wheels`` (ε then q0), 3 otherwise (p for
+        uncontrolled, ε for the others)."""
         return 6 if self.kind == ModelKind.GYROSTAT or self.wheels else 3
 
     @property
