@@ -138,12 +138,13 @@ def test_sample_against_the_independent_computation(orbital_estimate, tmp_path):
     sig = smoothed.array(["sig_th1", "sig_th2", "sig_th3"])[keep]
     w_err = smoothed.array(["wx", "wy", "wz"])[keep] - truth.omega[idx][keep]
     assert fig["points"] == keep.sum()
-    assert fig["attitude_error_rms_deg"] == pytest.approx(np.sqrt(np.mean(err**2)), rel=1e-9)
-    assert fig["attitude_error_max_deg"] == pytest.approx(err.max(), rel=1e-9)
+    # arccos of the trace (the reference) rounds to ≈ 1e-16/θ rad: 1e-9 relative at θ ≈ 0.03°
+    assert fig["attitude_error_rms_deg"] == pytest.approx(np.sqrt(np.mean(err**2)), rel=1e-8)
+    assert fig["attitude_error_max_deg"] == pytest.approx(err.max(), rel=1e-8)
     ranked = np.sort(err)  # 90th percentile, linear between order statistics
     pos = 0.9 * (len(ranked) - 1)
     p90 = ranked[int(pos)] + (pos - int(pos)) * (ranked[int(pos) + 1] - ranked[int(pos)])
-    assert fig["attitude_error_p90_deg"] == pytest.approx(p90, rel=1e-9)
+    assert fig["attitude_error_p90_deg"] == pytest.approx(p90, rel=1e-8)
     assert fig["within_3sigma_fraction"] == np.mean(np.all(np.abs(dtheta) <= 3 * sig, axis=1))
     assert fig["nees_mean"] == pytest.approx(np.mean(np.sum((dtheta / sig) ** 2, 1)), rel=1e-9)
     omega_rms = np.sqrt(np.mean(np.sum(w_err**2, axis=1)))
