@@ -148,6 +148,12 @@ SUMMARY_FIELDS: dict[str, Field] = {
     "std_bias_nT": Field("magnetometer bias σ, min – max", "nT", "bias_sigma_nT", "range"),
     "std_gyrostat_q": Field("gyrostat q σ, min – max", "1/s", "gyrostat_q_sigma_1_s", "range"),
     "gyrostat_q_final": Field("gyrostat q at the end", "1/s", "gyrostat_q_final_1_s", "axes"),
+    "wheel_momentum_q": Field(
+        "wheel momentum h/I1 at the end, inertial axes", "1/s", "wheel_momentum_q_1_s", "axes"
+    ),
+    "wheel_momentum_q_std": Field(
+        "its σ, inertial axes", "1/s", "wheel_momentum_q_sigma_1_s", "axes"
+    ),
     "free_axis_rotation_deg": Field("free-axis rotation found", "°", "free_axis_rotation_deg"),
     "noise_sigma_meas_nT": Field("σ1 of K_n", "nT", "noise_sigma_meas_nT"),
     "nis_mean": Field("NIS mean (expected 3)", "", "nis_mean"),
