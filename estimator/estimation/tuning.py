@@ -292,15 +292,11 @@ def best_gains(
     """The per-axis gains of the three-axis ``model`` by the likelihood (module docstring):
     the best common multiple GAIN_RATIOS × the nominal gains, then coordinate ascent over the
     body axes, each gain among GAIN_RATIOS × the largest nominal ξ (and 0 on the ``free``
-    axis, the paper's (4)/(5)), with the noise of ``tuned`` at the smallest factor of
-    :func:`factor_range` (common scale concentrated). Returns the model with those gains and
-    the number of filter runs."""
+    axis, the paper's (4)/(5)), with the noise of ``tuned`` (common
+    scale concentrated). Returns the model with those gains and the number of filter runs."""
     nominal = float(np.max(model.gains))
     t_grid, h = np.asarray(t_grid, float), np.asarray(h, float)
-    # at the smallest process noise searched: with a large ε variance the random walk absorbs
-    # a wrong gain and the likelihood is flat in the gains (solar seeds 3000–3011: p90 0.347° →
-    # 0.259° against the gains searched at the tuned factor)
-    log_f = factor_range(model.kind)[0]
+    log_f = float(np.log10(tuned.factor))
 
     def loglik(gains: np.ndarray) -> float:
         cand = replace(model, xi=_triple(gains))
