@@ -169,53 +169,81 @@ def model_for(spacecraft: Spacecraft, kind: ModelKind | str | None = None) -> Mo
 # ---------------------------------------------------------------------------------------------
 # Compiled kernels
 # ---------------------------------------------------------------------------------------------
+#
+# The kernels write into work arrays allocated once per call of :func:`_integrate` (a step
+# allocates nothing): a step is a few microseconds, and the fewer, simpler functions compile
+# faster on a cold cache. ``nogil``: independent integrations may run on several threads.
 
 
-@njit(cache=True)
-def _cross(a, b):
-    return np.array(
-        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-    )
+@njit(cache=True, nogil=True)
+def _cross(a, b, out):
+    """out = a × b (out aliases neither)."""
+    out[0] = a[1] * b[2] - a[2] * b[1]
+    out[1] = a[2] * b[0] - a[0] * b[2]
+    out[2] = a[0] * b[1] - a[1] * b[0]
 
 
-@njit(cache=True)
-def _skew(a):
-    m = np.zeros((3, 3))
+@njit(cache=True, nogil=True)
+def _skew(a, m):
+    """m = [a]×."""
+    m[0, 0] = 0.0
     m[0, 1] = -a[2]
     m[0, 2] = a[1]
     m[1, 0] = a[2]
+    m[1, 1] = 0.0
     m[1, 2] = -a[0]
     m[2, 0] = -a[1]
     m[2, 1] = a[0]
-    return m
+    m[2, 2] = 0.0
 
 
-@njit(cache=True)
-def _mm(a, b):
+@njit(cache=True, nogil=True)
+def _zero(m):
+    for i in range(m.shape[0]):
+        for j in range(m.shape[1]):
+            m[i, j] = 0.0
+
+
+@njit(cache=True, nogil=True)
+def _eye(m):
+    for i in range(m.shape[0]):
+        for j in range(m.shape[1]):
+            m[i, j] = 1.0 if i == j else 0.0
+
+
+@njit(cache=True, nogil=True)
+def _copy(src, dst):
+    """dst = src for 2-d arrays (a loop: an array assignment compiles its error messages)."""
+    for i in range(src.shape[0]):
+        for j in range(src.shape[1]):
+            dst[i, j] = src[i, j]
+
+
+@njit(cache=True, nogil=True)
+def _mm(a, b, out):
+    """out = a b (out aliases neither)."""
     n, k = a.shape
     m = b.shape[1]
-    out = np.zeros((n, m))
+    _zero(out)
     for i in range(n):
         for p in range(k):
             aip = a[i, p]
             if aip != 0.0:
                 for j in range(m):
                     out[i, j] += aip * b[p, j]
-    return out
 
 
-@njit(cache=True)
-def _tv(a, x):
-    """aᵀ x for a 3x3 matrix."""
-    out = np.zeros(3)
+@njit(cache=True, nogil=True)
+def _tv(a, x, out):
+    """out = aᵀ x for a 3x3 matrix."""
     for i in range(3):
         out[i] = a[0, i] * x[0] + a[1, i] * x[1] + a[2, i] * x[2]
-    return out
 
 
-@njit(cache=True)
-def _so3(phi):
-    """exp([φ]×), Jr(φ), and the coefficient c(s), dc/ds (s = |φ|²) of Jr⁻¹ = I + K/2 + c K²."""
+@njit(cache=True, nogil=True)
+def _so3(phi, rot, jr, k, k2):
+    """rot = exp([φ]×), jr = Jr(φ), k = [φ]×, k2 = k²; returns the coefficient c(s) and dc/ds
+    (s = |φ|²) of Jr⁻¹ = I + K/2 + c K²."""
     s = phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2]
     if s < 0.01:
         a = 1.0 - s / 6.0 * (1.0 - s / 20.0 * (1.0 - s / 42.0 * (1.0 - s / 72.0)))
@@ -243,45 +271,55 @@ def _so3(phi):
         csc2 = 1.0 / np.sin(half) ** 2
         c = 1.0 / s - cot / (2.0 * th)
         dc = (-2.0 / (s * th) + (th * csc2 + 2.0 * cot) / (4.0 * s)) / (2.0 * th)
-    k = _skew(phi)
-    k2 = _mm(k, k)
-    rot = np.eye(3) + a * k + b * k2
-    jr = np.eye(3) - b * k + cc * k2
-    return rot, jr, c, dc, k, k2
+    _skew(phi, k)
+    _mm(k, k, k2)
+    for i in range(3):
+        for j in range(3):
+            e = 1.0 if i == j else 0.0
+            rot[i, j] = e + a * k[i, j] + b * k2[i, j]
+            jr[i, j] = e - b * k[i, j] + cc * k2[i, j]
+    return c, dc
 
 
-@njit(cache=True)
-def _log(e):
-    """Rotation vector of a rotation matrix (angle < π)."""
-    v = 0.5 * np.array([e[2, 1] - e[1, 2], e[0, 2] - e[2, 0], e[1, 0] - e[0, 1]])
-    s = np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+@njit(cache=True, nogil=True)
+def _log(e, out):
+    """out = the rotation vector of a rotation matrix (angle < π)."""
+    v0 = 0.5 * (e[2, 1] - e[1, 2])
+    v1 = 0.5 * (e[0, 2] - e[2, 0])
+    v2 = 0.5 * (e[1, 0] - e[0, 1])
+    s = np.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
     if s < 1e-300:
-        return np.zeros(3)
+        out[0] = out[1] = out[2] = 0.0
+        return
     cos_angle = 0.5 * (e[0, 0] + e[1, 1] + e[2, 2] - 1.0)
-    return np.arctan2(s, cos_angle) / s * v
+    fac = np.arctan2(s, cos_angle) / s
+    out[0] = fac * v0
+    out[1] = fac * v1
+    out[2] = fac * v2
 
 
-@njit(cache=True)
-def _rhs(ctl, g, w, prm, r, v, rho, sun, orb, jac):
-    """ω̇ of the model and (if jac) ∂ω̇/∂ψ (body right perturbation), ∂ω̇/∂ω, ∂ω̇/∂params.
+@njit(cache=True, nogil=True)
+def _rhs(ctl, g, w, prm, r, v, rho, sun, orb, jac, f, fpsi, fw, fp, s3, s33):
+    """ω̇ of the model into ``f`` (3,) and, if ``jac``, ∂ω̇/∂ψ (body right perturbation),
+    ∂ω̇/∂ω, ∂ω̇/∂params into ``fpsi``, ``fw`` (3, 3), ``fp`` (3, n_params) (zero otherwise).
 
-    ``ctl`` = (code, λ, μ, ξ per axis (3,), ω0, u, a_nom) of :func:`_control_args`; ``r``,
-    ``v``, ``rho``, ``sun``, ``orb`` the environment at the node (orb rows: OX1..3)."""
-    code, lam, mu, xi, w_orb, u, a_nom = ctl
-    npar = prm.shape[0]
-    x = _tv(g, r)
+    ``ctl`` = (code, λ, μ, ξ per axis (3,), ω0, u, a_nomᵀ) of :func:`_control_args`; ``r``,
+    ``v``, ``rho``, ``sun``, ``orb`` the environment at the node (orb rows: OX1..3);
+    ``s3`` (4, 3), ``s33`` (5, 3, 3) work arrays."""
+    code, lam, mu, xi, w_orb, u, a_nom_t = ctl
+    x = s3[0]
+    _tv(g, r, x)
     rn2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2]
     nu = 3.0 * MU_EARTH / (rn2 * rn2 * np.sqrt(rn2))
     c1 = mu
     c2 = (1.0 - lam) / (1.0 + lam * mu)
     c3 = -(1.0 - lam + lam * mu)
-    f = np.empty(3)
     f[0] = c1 * (w[1] * w[2] - nu * x[1] * x[2])
     f[1] = c2 * (w[0] * w[2] - nu * x[0] * x[2])
     f[2] = c3 * (w[0] * w[1] - nu * x[0] * x[1])
-    fpsi = np.zeros((3, 3))
-    fw = np.zeros((3, 3))
-    fp = np.zeros((3, npar))
+    _zero(fpsi)
+    _zero(fw)
+    _zero(fp)
     if jac:
         fw[0, 1] = c1 * w[2]
         fw[0, 2] = c1 * w[1]
@@ -289,32 +327,44 @@ def _rhs(ctl, g, w, prm, r, v, rho, sun, orb, jac):
         fw[1, 2] = c2 * w[0]
         fw[2, 0] = c3 * w[1]
         fw[2, 1] = c3 * w[0]
-        fx = np.zeros((3, 3))
+        fx, sx = s33[0], s33[1]
+        _zero(fx)
         fx[0, 1] = -nu * c1 * x[2]
         fx[0, 2] = -nu * c1 * x[1]
         fx[1, 0] = -nu * c2 * x[2]
         fx[1, 2] = -nu * c2 * x[0]
         fx[2, 0] = -nu * c3 * x[1]
         fx[2, 1] = -nu * c3 * x[0]
-        fpsi = _mm(fx, _skew(x))
+        _skew(x, sx)
+        _mm(fx, sx, fpsi)
     if code <= 1:
-        vb = _tv(g, v)
+        vb, k, kq = s3[1], s3[2], s3[3]
+        _tv(g, v, vb)
         kappa = rho * np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
         p = prm[0:3]
-        k = kappa * _cross(vb, p)
+        _cross(vb, p, k)
+        for i in range(3):
+            k[i] = kappa * k[i]
         if code == 0:
-            k += _cross(prm[3:6], w)
-        wt = np.array([1.0, lam / (1.0 + lam * mu), lam])
+            _cross(prm[3:6], w, kq)
+            for i in range(3):
+                k[i] += kq[i]
+        wt = (1.0, lam / (1.0 + lam * mu), lam)
         for i in range(3):
             f[i] += wt[i] * k[i]
         if jac:
-            dvb = -kappa * _mm(_skew(p), _skew(vb))
-            svb = _skew(vb)
-            sq = _skew(prm[3:6]) if code == 0 else np.zeros((3, 3))
-            sw = _skew(w)
+            sp, svb, dvb, sq, sw = s33[0], s33[1], s33[2], s33[3], s33[4]
+            _skew(p, sp)
+            _skew(vb, svb)
+            _mm(sp, svb, dvb)
+            if code == 0:
+                _skew(prm[3:6], sq)
+            else:
+                _zero(sq)
+            _skew(w, sw)
             for i in range(3):
                 for j in range(3):
-                    fpsi[i, j] += wt[i] * dvb[i, j]
+                    fpsi[i, j] += wt[i] * (-kappa * dvb[i, j])
                     fp[i, j] = wt[i] * kappa * svb[i, j]
                     if code == 0:
                         fw[i, j] += wt[i] * sq[i, j]
@@ -325,23 +375,29 @@ def _rhs(ctl, g, w, prm, r, v, rho, sun, orb, jac):
             if jac:
                 fp[i, i] = 1.0
         if code == 2:
-            a2 = _tv(g, orb[1])
-            ua = _cross(u, a2)
+            a2, ua = s3[1], s3[2]
+            _tv(g, orb[1], a2)
+            _cross(u, a2, ua)
             for i in range(3):
                 f[i] += -2.0 * xi[i] * (w[i] - w_orb * u[i]) + xi[i] * xi[i] * ua[i]
             if jac:
-                d = _mm(_skew(u), _skew(a2))
+                su, sa, d = s33[0], s33[1], s33[2]
+                _skew(u, su)
+                _skew(a2, sa)
+                _mm(su, sa, d)
                 for i in range(3):
                     fw[i, i] -= 2.0 * xi[i]
                     for j in range(3):
                         fpsi[i, j] += xi[i] * xi[i] * d[i, j]
         elif code == 3:
-            s = _tv(g, sun)
+            s = s3[1]
+            _tv(g, sun, s)
             f[0] += -2.0 * xi[0] * w[0] + xi[0] * xi[0] * s[2]
             f[1] += -2.0 * xi[1] * w[1]
             f[2] += -2.0 * xi[2] * w[2] - xi[2] * xi[2] * s[0]
             if jac:
-                ss = _skew(s)
+                ss = s33[0]
+                _skew(s, ss)
                 for i in range(3):
                     fw[i, i] -= 2.0 * xi[i]
                 for j in range(3):
@@ -349,116 +405,149 @@ def _rhs(ctl, g, w, prm, r, v, rho, sun, orb, jac):
                     fpsi[2, j] -= xi[2] * xi[2] * ss[0, j]
         elif code == 5:
             # δθ = log(a_nomᵀ O g); ∂δθ/∂ψ = Jr⁻¹(δθ) for g → g exp([ψ]×)
-            dth = _log(_mm(a_nom.T.copy(), _mm(orb, g)))
+            og, e, dth = s33[0], s33[1], s3[1]
+            _mm(orb, g, og)
+            _mm(a_nom_t, og, e)
+            _log(e, dth)
             for i in range(3):
                 f[i] += -xi[i] * xi[i] * dth[i] - 2.0 * xi[i] * (w[i] - w_orb * u[i])
             if jac:
-                _, _, c, _, k, k2 = _so3(dth)
+                k, k2 = s33[2], s33[3]
+                c, _ = _so3(dth, s33[0], s33[1], k, k2)
                 for i in range(3):
                     fw[i, i] -= 2.0 * xi[i]
                     for j in range(3):
                         jinv = (1.0 if i == j else 0.0) + 0.5 * k[i, j] + c * k2[i, j]
                         fpsi[i, j] -= xi[i] * xi[i] * jinv
-    return f, fpsi, fw, fp
 
 
-@njit(cache=True)
-def _rz(tau):
+@njit(cache=True, nogil=True)
+def _rz(tau, m):
+    """m = the Earth rotation over τ seconds."""
     c, s = np.cos(OMEGA_EARTH * tau), np.sin(OMEGA_EARTH * tau)
-    m = np.zeros((3, 3))
+    _zero(m)
     m[0, 0] = c
     m[0, 1] = s
     m[1, 0] = -s
     m[1, 1] = c
     m[2, 2] = 1.0
-    return m
 
 
-@njit(cache=True)
-def _step(ctl, envs, j, dirn, h, g0, w0, prm, jac):
-    """One RKMK4 step of length h from node j (nodes j, j+dirn, j+2·dirn); returns g1, ω1, Φ.
+@njit(cache=True, nogil=True)
+def _step(
+    ctl, envs, j, dirn, h, g0, w0, prm, jac, g1, w1, big_phi, rzs, kv, dk, v3, m33, m3n, fp, s3, s33
+):
+    """One RKMK4 step of length h from node j (nodes j, j+dirn, j+2·dirn) into g1, ω1 and
+    (if ``jac``) Φ = ``big_phi``.
 
-    ``ctl`` the model constants (:func:`_rhs`), ``envs`` = (r, v, ρ, sun, orbital) arrays."""
+    ``ctl`` the model constants (:func:`_rhs`), ``envs`` = (r, v, ρ, sun, orbital) arrays;
+    ``rzs`` (2, 3, 3) the Earth rotation over h/2 and h; work arrays ``kv`` (2, 4, 3) and
+    ``dk`` (2, 4, 3, n) (the stages of φ, ω and of their derivatives), ``v3`` (6, 3), ``m33``
+    (10, 3, 3), ``m3n`` (6, 3, n), ``fp`` (3, n_params), ``s3``, ``s33`` (:func:`_rhs`)."""
     er, ev, erho, esun, eorb = envs
     npar = prm.shape[0]
     n = 6 + npar
-    kphi = np.zeros((4, 3))
-    kw = np.zeros((4, 3))
-    dkphi = np.zeros((4, 3, n))
-    dkw = np.zeros((4, 3, n))
-    rz_half = _rz(0.5 * h)
+    kphi, kw, dkphi, dkw = kv[0], kv[1], dk[0], dk[1]
+    phi, w, f, pw, ppw, phi1 = v3[0], v3[1], v3[2], v3[3], v3[4], v3[5]
+    rot, jr, k, k2, gb, gs = m33[0], m33[1], m33[2], m33[3], m33[4], m33[5]
+    fpsi, fw, d, jinv = m33[6], m33[7], m33[8], m33[9]
+    dphi, dw, psi, t1, t2, top = m3n[0], m3n[1], m3n[2], m3n[3], m3n[4], m3n[5]
     for i in range(4):
         ci = 0.0 if i == 0 else (0.5 if i < 3 else 1.0)
+        cih = ci * h
         node = j if i == 0 else (j + dirn if i < 3 else j + 2 * dirn)
+        for m in range(3):
+            if i == 0:
+                phi[m] = 0.0
+                w[m] = w0[m]
+            else:
+                phi[m] = cih * kphi[i - 1, m]
+                w[m] = w0[m] + cih * kw[i - 1, m]
+        c, dc = _so3(phi, rot, jr, k, k2)
+        _mm(g0, rot, gb)
         if i == 0:
-            phi = np.zeros(3)
-            w = w0.copy()
+            src = gb
         else:
-            phi = ci * h * kphi[i - 1]
-            w = w0 + ci * h * kw[i - 1]
-        rot, jr, c, dc, k, k2 = _so3(phi)
-        gb = _mm(g0, rot)
-        if i == 0:
-            gs = gb
-        elif i < 3:
-            gs = _mm(rz_half, gb)
-        else:
-            gs = _mm(_rz(h), gb)
-        f, fpsi, fw, fp = _rhs(
-            ctl, gs, w, prm, er[node], ev[node], erho[node], esun[node], eorb[node], jac
-        )
-        pw = _cross(phi, w)
-        ppw = _cross(phi, pw)
+            _mm(rzs[0] if i < 3 else rzs[1], gb, gs)
+            src = gs
+        _rhs(
+            ctl, src, w, prm, er[node], ev[node], erho[node], esun[node], eorb[node], jac,
+            f, fpsi, fw, fp, s3, s33,
+        )  # fmt: skip
+        _cross(phi, w, pw)
+        _cross(phi, pw, ppw)
         for m in range(3):
             kphi[i, m] = w[m] + 0.5 * pw[m] + c * ppw[m]
             kw[i, m] = f[m]
         if jac:
-            if i == 0:
-                dphi = np.zeros((3, n))
-                dw = np.zeros((3, n))
-            else:
-                dphi = ci * h * dkphi[i - 1]
-                dw = ci * h * dkw[i - 1]
+            for a in range(3):
+                for b in range(n):
+                    if i == 0:
+                        dphi[a, b] = 0.0
+                        dw[a, b] = 0.0
+                    else:
+                        dphi[a, b] = cih * dkphi[i - 1, a, b]
+                        dw[a, b] = cih * dkw[i - 1, a, b]
             for m in range(3):
                 dw[m, 3 + m] += 1.0
-            psi = _mm(jr, dphi)
+            _mm(jr, dphi, psi)
             for a in range(3):
                 for b in range(3):
                     psi[a, b] += rot[b, a]
             pdw = phi[0] * w[0] + phi[1] * w[1] + phi[2] * w[2]
-            d = -0.5 * _skew(w)
+            _skew(w, d)
+            for a in range(3):
+                for b in range(3):
+                    d[a, b] = -0.5 * d[a, b]
             for a in range(3):
                 d[a, a] += c * pdw
                 for b in range(3):
                     d[a, b] += c * (phi[a] * w[b] - 2.0 * w[a] * phi[b])
                     d[a, b] += 2.0 * dc * ppw[a] * phi[b]
-            jinv = np.eye(3) + 0.5 * k + c * k2
-            dkphi[i] = _mm(d, dphi) + _mm(jinv, dw)
-            dkw_i = _mm(fpsi, psi) + _mm(fw, dw)
             for a in range(3):
+                for b in range(3):
+                    jinv[a, b] = (1.0 if a == b else 0.0) + 0.5 * k[a, b] + c * k2[a, b]
+            _mm(d, dphi, t1)
+            _mm(jinv, dw, t2)
+            for a in range(3):
+                for b in range(n):
+                    dkphi[i, a, b] = t1[a, b] + t2[a, b]
+            _mm(fpsi, psi, t1)
+            _mm(fw, dw, t2)
+            for a in range(3):
+                for b in range(n):
+                    dkw[i, a, b] = t1[a, b] + t2[a, b]
                 for b in range(npar):
-                    dkw_i[a, 6 + b] += fp[a, b]
-            dkw[i] = dkw_i
-    phi1 = h / 6.0 * (kphi[0] + 2.0 * kphi[1] + 2.0 * kphi[2] + kphi[3])
-    w1 = w0 + h / 6.0 * (kw[0] + 2.0 * kw[1] + 2.0 * kw[2] + kw[3])
-    rot1, jr1, c, dc, k, k2 = _so3(phi1)
-    g1 = _mm(_rz(h), _mm(g0, rot1))
-    big_phi = np.eye(n)
+                    dkw[i, a, 6 + b] += fp[a, b]
+    h6 = h / 6.0
+    for m in range(3):
+        phi1[m] = h6 * (kphi[0, m] + 2.0 * kphi[1, m] + 2.0 * kphi[2, m] + kphi[3, m])
+        w1[m] = w0[m] + h6 * (kw[0, m] + 2.0 * kw[1, m] + 2.0 * kw[2, m] + kw[3, m])
+    _so3(phi1, rot, jr, k, k2)
+    _mm(g0, rot, gb)
+    _mm(rzs[1], gb, g1)
+    _eye(big_phi)
     if jac:
-        dphi1 = h / 6.0 * (dkphi[0] + 2.0 * dkphi[1] + 2.0 * dkphi[2] + dkphi[3])
-        dw1 = h / 6.0 * (dkw[0] + 2.0 * dkw[1] + 2.0 * dkw[2] + dkw[3])
-        top = _mm(jr1, dphi1)
+        dphi1, dw1 = dphi, dw
+        for a in range(3):
+            for b in range(n):
+                dphi1[a, b] = h6 * (
+                    dkphi[0, a, b] + 2.0 * dkphi[1, a, b] + 2.0 * dkphi[2, a, b] + dkphi[3, a, b]
+                )
+                dw1[a, b] = h6 * (
+                    dkw[0, a, b] + 2.0 * dkw[1, a, b] + 2.0 * dkw[2, a, b] + dkw[3, a, b]
+                )
+        _mm(jr, dphi1, top)
         for a in range(3):
             for b in range(n):
                 big_phi[a, b] = top[a, b]
                 big_phi[3 + a, b] = dw1[a, b]
             for b in range(3):
-                big_phi[a, b] += rot1[b, a]
+                big_phi[a, b] += rot[b, a]
             big_phi[3 + a, 3 + a] += 1.0
-    return g1, w1, big_phi
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _integrate(ctl, envs, j0, dirn, h, counts, g0, w0, prm, jac):
     """Steps of length h from node j0; records state after each block of ``counts[k]`` steps."""
     nk = counts.shape[0]
@@ -466,35 +555,55 @@ def _integrate(ctl, envs, j0, dirn, h, counts, g0, w0, prm, jac):
     out_g = np.empty((nk + 1, 3, 3))
     out_w = np.empty((nk + 1, 3))
     out_phi = np.empty((nk, n, n)) if jac else np.empty((0, n, n))
-    g = g0.copy()
-    w = w0.copy()
-    out_g[0] = g
-    out_w[0] = w
+    rzs = np.empty((2, 3, 3))
+    _rz(0.5 * h, rzs[0])
+    _rz(h, rzs[1])
+    kv, dk = np.empty((2, 4, 3)), np.empty((2, 4, 3, n))
+    v3, m33, m3n = np.empty((6, 3)), np.empty((10, 3, 3)), np.empty((6, 3, n))
+    fp, s3, s33 = np.empty((3, n - 6)), np.empty((4, 3)), np.empty((5, 3, 3))
+    mats = np.empty((3, n, n))  # Φ of the step, the product so far, the next product
+    gs, ws = np.empty((2, 3, 3)), np.empty((2, 3))  # the state before and after a step
+    _copy(g0, gs[0])
+    _copy(g0, out_g[0])
+    for a in range(3):
+        ws[0, a] = out_w[0, a] = w0[a]
     j = j0
+    cur = 0
     for kk in range(nk):
-        acc = np.eye(n)
+        _eye(mats[1])
         for _ in range(counts[kk]):
-            g, w, ph = _step(ctl, envs, j, dirn, h, g, w, prm, jac)
+            _step(
+                ctl, envs, j, dirn, h, gs[cur], ws[cur], prm, jac, gs[1 - cur], ws[1 - cur],
+                mats[0], rzs, kv, dk, v3, m33, m3n, fp, s3, s33,
+            )  # fmt: skip
+            cur = 1 - cur
             if jac:
-                acc = _mm(ph, acc)
+                _mm(mats[0], mats[1], mats[2])
+                _copy(mats[2], mats[1])
             j += 2 * dirn
-        out_g[kk + 1] = g
-        out_w[kk + 1] = w
+        _copy(gs[cur], out_g[kk + 1])
+        for a in range(3):
+            out_w[kk + 1, a] = ws[cur, a]
         if jac:
-            out_phi[kk] = acc
+            _copy(mats[1], out_phi[kk])
     return out_g, out_w, out_phi
 
 
-@njit(cache=True)
-def _accelerations(ctl, envs, nodes, g, w, prm):
+@njit(cache=True, nogil=True)
+def _accelerations(ctl, envs, nodes, g, w, prm, jac):
+    """ω̇ at ``nodes``; ``jac`` is False, passed in so that :func:`_rhs` is the integrator's
+    compiled specialization (a constant False would type as a literal and compile another)."""
     er, ev, erho, esun, eorb = envs
     out = np.empty((nodes.shape[0], 3))
+    npar = prm.shape[1]
+    fpsi, fw, fp = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, npar))
+    s3, s33 = np.empty((4, 3)), np.empty((5, 3, 3))
     for i in range(nodes.shape[0]):
         jn = nodes[i]
-        f, _, _, _ = _rhs(
-            ctl, g[i], w[i], prm[i], er[jn], ev[jn], erho[jn], esun[jn], eorb[jn], False
-        )
-        out[i] = f
+        _rhs(
+            ctl, g[i], w[i], prm[i], er[jn], ev[jn], erho[jn], esun[jn], eorb[jn], jac,
+            out[i], fpsi, fw, fp, s3, s33,
+        )  # fmt: skip
     return out
 
 
@@ -504,7 +613,7 @@ def _accelerations(ctl, envs, nodes, g, w, prm):
 
 
 def _params(model: MotionModel, params: npt.ArrayLike) -> np.ndarray:
-    p = np.ascontiguousarray(params, dtype=float)
+    p = np.array(params, dtype=float, order="C")
     if p.shape != (model.n_params,):
         raise ValueError(
             f"params: shape {p.shape}, expected ({model.n_params},) for the {model.kind} model"
@@ -513,7 +622,8 @@ def _params(model: MotionModel, params: npt.ArrayLike) -> np.ndarray:
 
 
 def _control_args(model: MotionModel, env: Environment) -> tuple:
-    """The model constants of the kernels: (code, λ, μ, ξ per axis, ω0, u = a_nom row 2, a_nom)."""
+    """The model constants of the kernels: (code, λ, μ, ξ per axis, ω0, u = a_nom row 2,
+    a_nomᵀ)."""
     return (
         model.code,
         float(model.lam),
@@ -521,7 +631,7 @@ def _control_args(model: MotionModel, env: Environment) -> tuple:
         np.ascontiguousarray(model.gains),
         float(env.omega0),
         np.ascontiguousarray(model.nominal[1]),
-        np.ascontiguousarray(model.nominal),
+        np.ascontiguousarray(model.nominal.T),
     )
 
 
@@ -554,8 +664,8 @@ def _run(
         dirn = -1
     else:
         raise ValueError("the time grid must be monotonic (all increasing or all decreasing)")
-    g = np.ascontiguousarray(g0, dtype=float)
-    w0 = np.ascontiguousarray(omega0, dtype=float)
+    g = np.array(g0, dtype=float, order="C")  # writable: one compiled specialization
+    w0 = np.array(omega0, dtype=float, order="C")
     if g.shape != (3, 3) or w0.shape != (3,):
         raise ValueError(f"g0 {g.shape}, omega0 {w0.shape}: expected (3, 3) and (3,)")
     counts = np.array([abs(d) // 2 for d in diffs], dtype=np.int64)
@@ -589,13 +699,16 @@ def angular_acceleration(
     n = len(nodes)
     if np.any(nodes < 0) or np.any(nodes >= env.n_nodes):
         raise ValueError(f"node indices must lie in [0, {env.n_nodes - 1}]")
-    g = np.ascontiguousarray(np.broadcast_to(g, (n, 3, 3)), dtype=float)
-    w = np.ascontiguousarray(np.broadcast_to(omega, (n, 3)), dtype=float)
+    # writable C-contiguous copies: one compiled specialization (a broadcast or read-only
+    # array would be another type to compile and to load)
+    g = np.array(np.broadcast_to(g, (n, 3, 3)), dtype=float, order="C")
+    w = np.array(np.broadcast_to(omega, (n, 3)), dtype=float, order="C")
     prm = np.asarray(params, dtype=float)
     if prm.shape[-1:] != (model.n_params,):
         raise ValueError(f"params: last dimension must be {model.n_params} ({model.kind})")
-    prm = np.ascontiguousarray(np.broadcast_to(prm, (n, model.n_params)))
-    return _accelerations(_control_args(model, env), _env_arrays(env), nodes, g, w, prm)
+    prm = np.array(np.broadcast_to(prm, (n, model.n_params)), order="C")
+    nodes = np.array(nodes, order="C")
+    return _accelerations(_control_args(model, env), _env_arrays(env), nodes, g, w, prm, False)
 
 
 def flow(
