@@ -100,6 +100,10 @@ class MotionModel:
     mu: float
     xi: float | tuple[float, float, float] = 0.0
     nominal: np.ndarray = field(default_factory=frames.nominal_matrix)
+    #: the model's constants as the kernels take them (:func:`_control_args`), made once
+    _kernel: tuple[int, float, float, np.ndarray, np.ndarray, np.ndarray] = field(
+        init=False, repr=False
+    )
 
     def __post_init__(self) -> None:
         try:
@@ -126,6 +130,15 @@ class MotionModel:
         if a.shape != (3, 3) or not np.allclose(a @ a.T, np.eye(3), atol=1e-12):
             raise ValueError("MotionModel.nominal: expected a 3x3 rotation matrix (body → orbital)")
         object.__setattr__(self, "nominal", a)
+        kernel = (
+            self.kind.code,
+            float(self.lam),
+            float(self.mu),
+            np.ascontiguousarray(self.gains),
+            np.ascontiguousarray(a[1]),
+            np.ascontiguousarray(a.T),
+        )
+        object.__setattr__(self, "_kernel", kernel)
 
     @property
     def gains(self) -> np.ndarray:
@@ -624,15 +637,8 @@ def _params(model: MotionModel, params: npt.ArrayLike) -> np.ndarray:
 def _control_args(model: MotionModel, env: Environment) -> tuple:
     """The model constants of the kernels: (code, λ, μ, ξ per axis, ω0, u = a_nom row 2,
     a_nomᵀ)."""
-    return (
-        model.code,
-        float(model.lam),
-        float(model.mu),
-        np.ascontiguousarray(model.gains),
-        float(env.omega0),
-        np.ascontiguousarray(model.nominal[1]),
-        np.ascontiguousarray(model.nominal.T),
-    )
+    code, lam, mu, gains, u, a_nom_t = model._kernel
+    return code, lam, mu, gains, float(env.omega0), u, a_nom_t
 
 
 def _env_arrays(env: Environment) -> tuple:

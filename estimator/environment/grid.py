@@ -12,6 +12,7 @@ drag effects (~1e-3 relative).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Protocol
 
@@ -81,6 +82,11 @@ class Environment:
 
     def index(self, t_s: float, what: str = "t") -> int:
         """Node j with t0 + j·dt = t0 + ``t_s`` seconds; ValueError off the grid or outside it."""
+        q = float(t_s) / self.dt  # the test of nodes() on a float, a step of the filters
+        if math.isfinite(q):
+            j = round(q)
+            if abs(q - j) <= 1e-6 and 0 <= j < len(self.r):
+                return j
         return int(self.nodes(np.asarray([t_s], dtype=float), what)[0])
 
     def nodes(self, t_s: npt.ArrayLike, what: str = "t") -> np.ndarray:

@@ -573,13 +573,17 @@ def _choose_model(
     (already tuned: ``first``), the three-axis variant (orbital-pd, or (5) with its own gain per
     axis) with the given ξ and with the per-axis gains chosen by likelihood (three more
     parameters in the BIC), and generic. Returns the
-    winner and the table of candidates (best first)."""
+    winner and the table of candidates (best first). The candidates share their decimated
+    filter runs (``tuning.Memo``): many are the same run."""
     base_model = first.model
     axis = int(np.argmax(np.abs(free_axis(base_model))))
     kind = ModelKind.ORBITAL_PD if base_model.kind.orbital else base_model.kind
     start = float(np.log10(first.factor))
     three_axis_nominal = replace(base_model, kind=kind)
-    three_axis, _ = tuning.best_gains(three_axis_nominal, env, t_grid, h, prior, first, axis)
+    memo: tuning.Memo = {}
+    three_axis, _ = tuning.best_gains(
+        three_axis_nominal, env, t_grid, h, prior, first, axis, memo=memo
+    )
     k = first.decimation
     generic = models.MotionModel(ModelKind.GENERIC, base_model.lam, base_model.mu)
     candidates = [(first, 0)]
@@ -592,7 +596,7 @@ def _choose_model(
             continue  # the fit kept the given gains: the same candidate
         try:
             tuned = tuning.tune_noise(
-                model, env, t_grid, h, prior, first.base, log_f, k, first.scale
+                model, env, t_grid, h, prior, first.base, log_f, k, first.scale, memo=memo
             )
         except np.linalg.LinAlgError:  # diverged even at its best noise: not a candidate
             continue

@@ -159,8 +159,15 @@ def decimation(duration_s: float, step_s: float, max_harmonics: int) -> int:
 MAX_DECIMATION = 10
 
 
+#: ℓ and best common scale of decimated runs already made (:func:`profile`), by run: the
+#: candidates of one model choice revisit many (the start of each tuning, the second pass of
+#: the gain search), and a run depends on nothing but its key (:attr:`_Runner.key`).
+Memo = dict[tuple[object, ...], tuple[float, float]]
+
+
 class _Runner:
-    """Forward filters (12) of one model on the grid decimated by ``k`` (L_n × k per node)."""
+    """Forward filters (12) of one model on the grid decimated by ``k`` (L_n × k per node);
+    ``memo`` (optional) keeps the results of :func:`profile` across runners."""
 
     def __init__(
         self,
@@ -171,10 +178,24 @@ class _Runner:
         prior: Prior,
         base: NoiseSettings,
         k: int,
+        memo: Memo | None = None,
     ) -> None:
         self.model, self.env, self.prior, self.base, self.k = model, env, prior, base, k
         self.t, self.h = t_grid[::k], h[::k]
         self.runs = 0
+        self.memo = memo
+        # everything a run depends on but (f, c): the data, prior and environment by identity
+        # (a memo lives within one reconstruction, while they do), the rest by value
+        self.key = (
+            *(id(x) for x in (env, t_grid, h, prior)),
+            base,
+            k,
+            model.kind,
+            model.lam,
+            model.mu,
+            tuple(model.gains.tolist()),
+            model.nominal.tobytes(),
+        )
 
     def __call__(self, log_f: float, scale: float) -> KalmanResult:
         self.runs += 1
@@ -196,14 +217,23 @@ class _Runner:
 
 
 def profile(runner: _Runner, log_f: float, scale: float) -> tuple[float, float]:
-    """(ℓ at the run's best common scale, that scale × ``scale``) of one decimated run."""
+    """(ℓ at the run's best common scale, that scale × ``scale``) of one decimated run (from
+    ``runner.memo`` if it was made before: counted in ``runner.runs`` all the same)."""
+    key = (*runner.key, float(log_f), float(scale))
+    if runner.memo is not None and key in runner.memo:
+        runner.runs += 1
+        return runner.memo[key]
     try:
         res = runner(log_f, scale)
     except np.linalg.LinAlgError:  # the filter diverged to a singular S_n
-        return -np.inf, scale
-    c = res.best_scale()
-    ell = res.loglik(c)
-    return (ell if np.isfinite(ell) else -np.inf), scale * c
+        out = (-np.inf, scale)
+    else:
+        c = res.best_scale()
+        ell = res.loglik(c)
+        out = ((ell if np.isfinite(ell) else -np.inf), scale * c)
+    if runner.memo is not None:
+        runner.memo[key] = out
+    return out
 
 
 def tune_noise(
@@ -217,6 +247,7 @@ def tune_noise(
     k: int = 1,
     scale0: float = 1.0,
     max_runs: int = MAX_TUNING_RUNS,
+    memo: Memo | None = None,
 ) -> Tuned:
     """Maximize the innovation likelihood over (scale, factor) of ``base`` (module docstring);
     LinAlgError when even the best factor's full-grid filter diverges to a singular S_n.
@@ -227,11 +258,11 @@ def tune_noise(
     next ones, so that P0, which is not scaled, keeps its weight; each run's ℓ is taken at its
     own best c. The noise returned is for the full grid: K_n and L_n of (f, c) both × k, so
     the same gains as (f, c) and covariances × k (k correlated nodes carry the information of
-    one independent error); ``filtered`` is the forward pass on the full grid.
+    one independent error); ``filtered`` is the forward pass on the full grid. ``memo``: the
+    decimated runs already made (:data:`Memo`), shared by the tunings of one model choice.
     """
-    run = _Runner(
-        model, env, np.asarray(t_grid, dtype=float), np.asarray(h, dtype=float), prior, base, k
-    )
+    t_grid, h = np.asarray(t_grid, dtype=float), np.asarray(h, dtype=float)
+    run = _Runner(model, env, t_grid, h, prior, base, k, memo)
     lo, hi = factor_range(model.kind)
     start_log10 = float(np.clip(start_log10, lo, hi))
     evals: dict[float, tuple[float, float]] = {start_log10: profile(run, start_log10, scale0)}
@@ -288,18 +319,20 @@ def best_gains(
     tuned: Tuned,
     free: int,
     passes: int = GAIN_PASSES,
+    memo: Memo | None = None,
 ) -> tuple[MotionModel, int]:
     """The per-axis gains of the three-axis ``model`` by the likelihood (module docstring):
     coordinate ascent over the body axes, each gain among GAIN_RATIOS × the largest nominal ξ
     (and 0 on the ``free`` axis, the paper's (4)/(5)), with the noise of ``tuned`` (common
-    scale concentrated). Returns the model with those gains and the number of filter runs."""
+    scale concentrated). Returns the model with those gains and the number of filter runs
+    (evaluations; those found in ``memo``, :data:`Memo`, are not run again)."""
     nominal = float(np.max(model.gains))
     t_grid, h = np.asarray(t_grid, float), np.asarray(h, float)
     log_f = float(np.log10(tuned.factor))
 
     def loglik(gains: np.ndarray) -> float:
         cand = replace(model, xi=_triple(gains))
-        run = _Runner(cand, env, t_grid, h, prior, tuned.base, tuned.decimation)
+        run = _Runner(cand, env, t_grid, h, prior, tuned.base, tuned.decimation, memo)
         return profile(run, log_f, tuned.scale)[0]
 
     gains = model.gains
