@@ -745,14 +745,16 @@ def propagate(
     g0: npt.ArrayLike,
     omega0: npt.ArrayLike,
     params: npt.ArrayLike,
+    jacobian: bool = True,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """States along ``t_grid`` (s since env.t0, monotonic, steps multiples of 2·dt).
 
     Returns g (K,3,3), ω (K,3) and Phis (K−1, n, n), Phis[k] the Jacobian of the step
-    t_grid[k] → t_grid[k+1] (convention of :func:`flow`).
+    t_grid[k] → t_grid[k+1] (convention of :func:`flow`); Phis is empty (0, n, n) if not
+    ``jacobian`` (g and ω are the same).
     """
     nodes = env.nodes(np.atleast_1d(t_grid), "t_grid").tolist()
-    return _run(model, env, nodes, g0, omega0, params, True)
+    return _run(model, env, nodes, g0, omega0, params, jacobian)
 
 
 def _angle_basis(gamma: float, delta: float, beta: float) -> np.ndarray:

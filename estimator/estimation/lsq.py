@@ -119,7 +119,7 @@ def misfit(
     eliminate_bias: bool = True,
 ) -> float:
     """Φ of (7) (``eliminate_bias``) or the plain sum of squares Σ|h − ĥ|², nT²."""
-    g, _, _ = models.propagate(model, env, t_grid, g0, omega0, params)
+    g, _, _ = models.propagate(model, env, t_grid, g0, omega0, params, jacobian=False)
     r = np.asarray(h) - model_field(env, t_grid, g)
     if eliminate_bias:
         r = r - r.mean(axis=0)
