@@ -185,13 +185,14 @@ def model_for(spacecraft: Spacecraft, kind: ModelKind | str | None = None) -> Mo
 #
 # The kernels write into work arrays allocated once per call of :func:`_integrate` (a step
 # allocates nothing): a step is a few microseconds, and the fewer, simpler functions compile
-# faster on a cold cache. ``nogil``: independent integrations may run on several threads.
-# Only the two entry points (:func:`_integrate`, :func:`_accelerations`) are cached and called
-# from Python; the helpers they call are compiled into them, without the Python and C
-# wrappers a callable function gets (code that would only lengthen a cold start).
+# faster on a cold cache. They keep the GIL: filter runs on two threads were slower, each
+# return from a kernel waiting for the GIL the other thread's Python held. Only the two entry
+# points (:func:`_integrate`, :func:`_accelerations`) are cached and called from Python; the
+# helpers they call are compiled into them, without the Python and C wrappers a callable
+# function gets (code that would only lengthen a cold start).
 
 
-@njit(nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+@njit(no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _cross(a, b, out):
     """out = a × b (out aliases neither)."""
     out[0] = a[1] * b[2] - a[2] * b[1]
@@ -199,7 +200,7 @@ def _cross(a, b, out):
     out[2] = a[0] * b[1] - a[1] * b[0]
 
 
-@njit(nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+@njit(no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _skew(a, m):
     """m = [a]×."""
     m[0, 0] = 0.0
@@ -213,21 +214,21 @@ def _skew(a, m):
     m[2, 2] = 0.0
 
 
-@njit(nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+@njit(no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _zero(m):
     for i in range(m.shape[0]):
         for j in range(m.shape[1]):
             m[i, j] = 0.0
 
 
-@njit(nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+@njit(no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _eye(m):
     for i in range(m.shape[0]):
         for j in range(m.shape[1]):
             m[i, j] = 1.0 if i == j else 0.0
 
 
-@njit(nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+@njit(no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _copy(src, dst):
     """dst = src for 2-d arrays (a loop: an array assignment compiles its error messages)."""
     for i in range(src.shape[0]):
@@ -235,7 +236,7 @@ def _copy(src, dst):
             dst[i, j] = src[i, j]
 
 
-@njit(nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+@njit(no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _mm(a, b, out):
     """out = a b (out aliases neither)."""
     n, k = a.shape
@@ -249,14 +250,14 @@ def _mm(a, b, out):
                     out[i, j] += aip * b[p, j]
 
 
-@njit(nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+@njit(no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _tv(a, x, out):
     """out = aᵀ x for a 3x3 matrix."""
     for i in range(3):
         out[i] = a[0, i] * x[0] + a[1, i] * x[1] + a[2, i] * x[2]
 
 
-@njit(nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+@njit(no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _so3(phi, rot, jr, k, k2):
     """rot = exp([φ]×), jr = Jr(φ), k = [φ]×, k2 = k²; returns the coefficient c(s) and dc/ds
     (s = |φ|²) of Jr⁻¹ = I + K/2 + c K²."""
@@ -297,7 +298,7 @@ def _so3(phi, rot, jr, k, k2):
     return c, dc
 
 
-@njit(nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+@njit(no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _log(e, out):
     """out = the rotation vector of a rotation matrix (angle < π)."""
     v0 = 0.5 * (e[2, 1] - e[1, 2])
@@ -314,7 +315,7 @@ def _log(e, out):
     out[2] = fac * v2
 
 
-@njit(nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+@njit(no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _rhs(ctl, g, w, prm, r, v, rho, sun, orb, jac, f, fpsi, fw, fp, s3, s33):
     """ω̇ of the model into ``f`` (3,) and, if ``jac``, ∂ω̇/∂ψ (body right perturbation),
     ∂ω̇/∂ω, ∂ω̇/∂params into ``fpsi``, ``fw`` (3, 3), ``fp`` (3, n_params) (zero otherwise).
@@ -437,7 +438,7 @@ def _rhs(ctl, g, w, prm, r, v, rho, sun, orb, jac, f, fpsi, fw, fp, s3, s33):
                         fpsi[i, j] -= xi[i] * xi[i] * jinv
 
 
-@njit(nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+@njit(no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _rz(tau, m):
     """m = the Earth rotation over τ seconds."""
     c, s = np.cos(OMEGA_EARTH * tau), np.sin(OMEGA_EARTH * tau)
@@ -449,7 +450,7 @@ def _rz(tau, m):
     m[2, 2] = 1.0
 
 
-@njit(nogil=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+@njit(no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _step(
     ctl, envs, j, dirn, h, g0, w0, prm, jac, g1, w1, big_phi, rzs, kv, dk, v3, m33, m3n, fp, s3, s33
 ):
@@ -563,7 +564,7 @@ def _step(
             big_phi[3 + a, 3 + a] += 1.0
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def _integrate(ctl, envs, j0, dirn, h, counts, g0, w0, prm, jac):
     """Steps of length h from node j0; records state after each block of ``counts[k]`` steps."""
     nk = counts.shape[0]
@@ -605,7 +606,7 @@ def _integrate(ctl, envs, j0, dirn, h, counts, g0, w0, prm, jac):
     return out_g, out_w, out_phi
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True)
 def _accelerations(ctl, envs, nodes, g, w, prm, jac):
     """ω̇ at ``nodes``; ``jac`` is False, passed in so that :func:`_rhs` is the integrator's
     compiled specialization (a constant False would type as a literal and compile another)."""

@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 from typing import cast
 
@@ -587,27 +586,21 @@ def _choose_model(
     )
     k = first.decimation
     generic = models.MotionModel(ModelKind.GENERIC, base_model.lam, base_model.mu)
-    jobs = [
+    candidates = [(first, 0)]
+    for model, log_f, extra in (
         (three_axis_nominal, start, 0),  # the given ξ on every axis
         (three_axis, start, 3),  # its three fitted gains
         (generic, start + FACTOR_GENERIC, 0),
-    ]
-    if np.allclose(three_axis.gains, three_axis_nominal.gains):
-        del jobs[1]  # the fit kept the given gains: the same candidate
-
-    def tune(job: tuple[models.MotionModel, float, int]) -> tuning.Tuned | None:
-        model, log_f, _ = job
+    ):
+        if extra == 3 and np.allclose(three_axis.gains, three_axis_nominal.gains):
+            continue  # the fit kept the given gains: the same candidate
         try:
-            return tuning.tune_noise(
+            tuned = tuning.tune_noise(
                 model, env, t_grid, h, prior, first.base, log_f, k, first.scale, memo=memo
             )
         except np.linalg.LinAlgError:  # diverged even at its best noise: not a candidate
-            return None
-
-    with ThreadPoolExecutor(tuning.THREADS) as pool:  # independent tunings, kept in order
-        tunings = list(pool.map(tune, jobs))
-    candidates = [(first, 0)]
-    candidates += [(t, job[2]) for t, job in zip(tunings, jobs, strict=True) if t is not None]
+            continue
+        candidates.append((tuned, extra))
     rows = [
         {
             "model": tuned.model.kind.value,

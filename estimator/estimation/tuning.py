@@ -24,7 +24,6 @@ Beyond the paper, which picks ξ, K_n, L_n by trial (docs/method.md §8):
 
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -56,9 +55,6 @@ GAIN_RATIOS = tuple(float(2.0 ** (-k / 2)) for k in range(7))
 CONSISTENT_SCALE = 10.0
 #: Passes of the coordinate ascent over the three axes.
 GAIN_PASSES = 2
-#: Filter runs of the gain search made at once: their kernels release the GIL; the Python of
-#: the filter holds it, so that more threads than cores would only wait for it.
-THREADS = 2
 
 
 @dataclass(frozen=True)
@@ -342,32 +338,19 @@ def best_gains(
     gains = model.gains
     best = loglik(gains)
     runs = 1
-    with ThreadPoolExecutor(THREADS) as pool:
-        for _ in range(passes):
-            moved = False
-            for axis in range(3):
-                ratios = (0.0, *GAIN_RATIOS) if axis == free else GAIN_RATIOS
-                values = [ratio * nominal for ratio in ratios]
-                # the trials of an axis differ from the gains of its start on that axis only,
-                # whichever trial is taken on the way: all run at once, then taken in order
-                new = [x for x in values if not np.isclose(x, gains[axis])]
-                trials = [_on_axis(gains, axis, x) for x in new]
-                ells = dict(zip(new, pool.map(loglik, trials), strict=True))
-                for x in values:
-                    if np.isclose(x, gains[axis]):
-                        continue
-                    trial = _on_axis(gains, axis, x)
-                    ell = ells[x] if x in ells else loglik(trial)  # back at the start's gain
-                    runs += 1
-                    if ell > best:
-                        best, gains, moved = ell, trial, True
-            if not moved:
-                break
+    for _ in range(passes):
+        moved = False
+        for axis in range(3):
+            ratios = (0.0, *GAIN_RATIOS) if axis == free else GAIN_RATIOS
+            for ratio in ratios:
+                trial = gains.copy()
+                trial[axis] = ratio * nominal
+                if np.isclose(trial[axis], gains[axis]):
+                    continue
+                ell = loglik(trial)
+                runs += 1
+                if ell > best:
+                    best, gains, moved = ell, trial, True
+        if not moved:
+            break
     return replace(model, xi=_triple(gains)), runs
-
-
-def _on_axis(gains: np.ndarray, axis: int, value: float) -> np.ndarray:
-    """``gains`` with ``value`` on ``axis``."""
-    out = gains.copy()
-    out[axis] = value
-    return out
