@@ -8,7 +8,9 @@ run. Median of 5 runs each:
 * the first ``replay estimate`` after an install: an empty ``NUMBA_CACHE_DIR`` (≤ 10 s)
 
 Wall and CPU (user + system) seconds of the process; CPU is what a loaded machine leaves
-meaningful. Run: ``.venv/bin/python -m bench.bench_startup [--runs N]`` (or ``make bench``).
+meaningful. Run: ``.venv/bin/python -m bench.bench_startup [--runs N] [--before REV|none]``
+(or ``make bench``); a "before" revision that no longer runs with the installed packages is
+left out with a note.
 """
 
 from __future__ import annotations
@@ -102,36 +104,51 @@ def measure(code_dir: Path, work: Path, runs: int) -> dict[str, tuple[float, flo
     return out
 
 
+def _measure_before(rev: str, tmp: Path, runs: int) -> dict[str, tuple[float, float]] | None:
+    """The cases for the code at ``rev`` (a ``git worktree``), or None (with a note) when that
+    code does not run with this environment's packages (the lock moved on since)."""
+    tree = tmp / "before"
+    subprocess.run(
+        ["git", "worktree", "add", "--detach", str(tree), rev],
+        cwd=ROOT, check=True, capture_output=True,
+    )  # fmt: skip
+    try:
+        return measure(tree, tmp / "work-before", runs)
+    except subprocess.CalledProcessError as exc:
+        last = (exc.stderr or b"").decode(errors="replace").strip().splitlines()[-1:]
+        print(f"before = {rev} does not run here ({' '.join(last) or exc}): after only")
+        return None
+    finally:
+        subprocess.run(["git", "worktree", "remove", "--force", str(tree)], cwd=ROOT, check=False)
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=5, help="runs per case (median)")
+    parser.add_argument(
+        "--before",
+        default=None,
+        help="git revision to compare with (default: the commit before the lazy-import CLI; "
+        "'none': only the current code)",
+    )
     args = parser.parse_args(argv)
-    base = _base_commit()
+    rev = _base_commit() if args.before is None else args.before
     with tempfile.TemporaryDirectory(prefix="bench-startup-") as tmp:
-        tree = Path(tmp) / "before"
-        subprocess.run(
-            ["git", "worktree", "add", "--detach", str(tree), base],
-            cwd=ROOT, check=True, capture_output=True,
-        )  # fmt: skip
-        try:
-            before = measure(tree, Path(tmp) / "work-before", args.runs)
-            after = measure(ROOT, Path(tmp) / "work-after", args.runs)
-        finally:
-            subprocess.run(
-                ["git", "worktree", "remove", "--force", str(tree)], cwd=ROOT, check=False
-            )
+        before = None if rev == "none" else _measure_before(rev, Path(tmp), args.runs)
+        after = measure(ROOT, Path(tmp) / "work-after", args.runs)
     load = os.getloadavg()[0]
-    print(f"replay start-up, whole process, median of {args.runs} (before = {base})")
+    print(f"replay start-up, whole process, median of {args.runs} (before = {rev})")
     print(f"load average {load:.1f} on {os.cpu_count()} CPUs (wall time suffers when it is high)")
     print(
         f"{'case':<18} {'before s':>9} {'after s':>9} {'ratio':>7} {'CPU before':>11} "
-        f"{'CPU after':>10} {'target s':>9}  met"
+        f"{'CPU after':>10} {'target s':>9}  met (wall, CPU)"
     )
     for name, target in TARGETS_S.items():
-        (b, bc), (a, ac) = before[name], after[name]
+        a, ac = after[name]
+        b, bc = before[name] if before else (float("nan"), float("nan"))
         print(
             f"{name:<18} {b:9.2f} {a:9.2f} {b / a:6.1f}x {bc:11.2f} {ac:10.2f} {target:9.1f}  "
-            f"{a <= target}"
+            f"{a <= target}, {ac <= target}"
         )
 
 
