@@ -10,7 +10,7 @@ run. Median of 5 runs each:
 Wall and CPU (user + system) seconds of the process; CPU is what a loaded machine leaves
 meaningful. Run: ``.venv/bin/python -m bench.bench_startup [--runs N] [--before REV|none]``
 (or ``make bench``); a "before" revision that no longer runs with the installed packages is
-left out with a note.
+left out with a note. The runs of the two trees alternate (a change of load hits both).
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -81,15 +82,18 @@ def _convert(code_dir: Path, out: Path) -> Path:
     return flight
 
 
-def measure(code_dir: Path, work: Path, runs: int) -> dict[str, tuple[float, float]]:
-    """Median whole-process (wall, CPU) seconds of each case for the code in ``code_dir``."""
+Case = Callable[[], tuple[float, float]]
+
+
+def cases(code_dir: Path, work: Path) -> dict[str, Case]:
+    """The cases for the code in ``code_dir`` (its flight converted, its cache warmed)."""
     work.mkdir(parents=True, exist_ok=True)
     flight = _convert(code_dir, work)
     estimate = ["estimate", str(flight), "-o", str(work / "estimate.mcap"), "--force"]
     cache = work / "numba-cache"
     warm_env = {"NUMBA_CACHE_DIR": str(cache)}
     _timed(code_dir, estimate, warm_env)  # fill the cache
-    cases = {
+    return {
         "version": lambda: _timed(code_dir, ["--version"]),
         "estimate --help": lambda: _timed(code_dir, ["estimate", "--help"]),
         "estimate (warm)": lambda: _timed(code_dir, estimate, warm_env),
@@ -97,29 +101,39 @@ def measure(code_dir: Path, work: Path, runs: int) -> dict[str, tuple[float, flo
             code_dir, estimate, {"NUMBA_CACHE_DIR": tempfile.mkdtemp(dir=work)}
         ),
     }
-    out = {}
-    for name, case in cases.items():
-        wall, cpu = zip(*(case() for _ in range(runs)), strict=True)
-        out[name] = (statistics.median(wall), statistics.median(cpu))
-    return out
 
 
-def _measure_before(rev: str, tmp: Path, runs: int) -> dict[str, tuple[float, float]] | None:
-    """The cases for the code at ``rev`` (a ``git worktree``), or None (with a note) when that
-    code does not run with this environment's packages (the lock moved on since)."""
+def measure(trees: list[dict[str, Case]], runs: int) -> list[dict[str, tuple[float, float]]]:
+    """Median whole-process (wall, CPU) seconds of each case of each tree; the trees' runs
+    alternate, so that a change of the machine's load hits them alike."""
+    samples: list[dict[str, list[tuple[float, float]]]] = [{} for _ in trees]
+    for name in TARGETS_S:
+        for _ in range(runs):
+            for tree, out in zip(trees, samples, strict=True):
+                out.setdefault(name, []).append(tree[name]())
+    return [
+        {
+            name: (statistics.median(w for w, _ in got), statistics.median(c for _, c in got))
+            for name, got in out.items()
+        }
+        for out in samples
+    ]
+
+
+def _before_cases(rev: str, tmp: Path) -> dict[str, Case] | None:
+    """The cases for the code at ``rev`` (a ``git worktree`` in ``tmp``), or None (with a
+    note) when that code does not run with this environment's packages (the lock moved on)."""
     tree = tmp / "before"
     subprocess.run(
         ["git", "worktree", "add", "--detach", str(tree), rev],
         cwd=ROOT, check=True, capture_output=True,
     )  # fmt: skip
     try:
-        return measure(tree, tmp / "work-before", runs)
+        return cases(tree, tmp / "work-before")
     except subprocess.CalledProcessError as exc:
         last = (exc.stderr or b"").decode(errors="replace").strip().splitlines()[-1:]
         print(f"before = {rev} does not run here ({' '.join(last) or exc}): after only")
         return None
-    finally:
-        subprocess.run(["git", "worktree", "remove", "--force", str(tree)], cwd=ROOT, check=False)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -134,8 +148,17 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     rev = _base_commit() if args.before is None else args.before
     with tempfile.TemporaryDirectory(prefix="bench-startup-") as tmp:
-        before = None if rev == "none" else _measure_before(rev, Path(tmp), args.runs)
-        after = measure(ROOT, Path(tmp) / "work-after", args.runs)
+        try:
+            old = None if rev == "none" else _before_cases(rev, Path(tmp))
+            trees = [cases(ROOT, Path(tmp) / "work-after")] + ([old] if old else [])
+            after, *rest = measure(trees, args.runs)
+        finally:
+            if rev != "none":
+                subprocess.run(
+                    ["git", "worktree", "remove", "--force", str(Path(tmp) / "before")],
+                    cwd=ROOT, check=False, capture_output=True,
+                )  # fmt: skip
+    before = rest[0] if rest else None
     load = os.getloadavg()[0]
     print(f"replay start-up, whole process, median of {args.runs} (before = {rev})")
     print(f"load average {load:.1f} on {os.cpu_count()} CPUs (wall time suffers when it is high)")
