@@ -187,12 +187,12 @@ def model_for(spacecraft: Spacecraft, kind: ModelKind | str | None = None) -> Mo
 # allocates nothing): a step is a few microseconds, and the fewer, simpler functions compile
 # faster on a cold cache. They keep the GIL: filter runs on two threads were slower, each
 # return from a kernel waiting for the GIL the other thread's Python held. Only the two entry
-# points (:func:`_integrate`, :func:`_accelerations`) are cached and called from Python; the
-# helpers they call are compiled into them, without the Python and C wrappers a callable
-# function gets (code that would only lengthen a cold start).
+# points (:func:`_integrate`, :func:`_accelerations`) are called from Python (and loaded from
+# the cache by a warm run); the helpers they call are compiled into them, without the Python
+# and C wrappers a callable function gets (code that would only lengthen a cold start).
 
 
-@njit(no_cpython_wrapper=True, no_cfunc_wrapper=True)
+@njit(cache=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _cross(a, b, out):
     """out = a × b (out aliases neither)."""
     out[0] = a[1] * b[2] - a[2] * b[1]
@@ -200,7 +200,7 @@ def _cross(a, b, out):
     out[2] = a[0] * b[1] - a[1] * b[0]
 
 
-@njit(no_cpython_wrapper=True, no_cfunc_wrapper=True)
+@njit(cache=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _skew(a, m):
     """m = [a]×."""
     m[0, 0] = 0.0
@@ -214,21 +214,21 @@ def _skew(a, m):
     m[2, 2] = 0.0
 
 
-@njit(no_cpython_wrapper=True, no_cfunc_wrapper=True)
+@njit(cache=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _zero(m):
     for i in range(m.shape[0]):
         for j in range(m.shape[1]):
             m[i, j] = 0.0
 
 
-@njit(no_cpython_wrapper=True, no_cfunc_wrapper=True)
+@njit(cache=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _eye(m):
     for i in range(m.shape[0]):
         for j in range(m.shape[1]):
             m[i, j] = 1.0 if i == j else 0.0
 
 
-@njit(no_cpython_wrapper=True, no_cfunc_wrapper=True)
+@njit(cache=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _copy(src, dst):
     """dst = src for 2-d arrays (a loop: an array assignment compiles its error messages)."""
     for i in range(src.shape[0]):
@@ -236,7 +236,7 @@ def _copy(src, dst):
             dst[i, j] = src[i, j]
 
 
-@njit(no_cpython_wrapper=True, no_cfunc_wrapper=True)
+@njit(cache=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _mm(a, b, out):
     """out = a b (out aliases neither)."""
     n, k = a.shape
@@ -250,14 +250,14 @@ def _mm(a, b, out):
                     out[i, j] += aip * b[p, j]
 
 
-@njit(no_cpython_wrapper=True, no_cfunc_wrapper=True)
+@njit(cache=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _tv(a, x, out):
     """out = aᵀ x for a 3x3 matrix."""
     for i in range(3):
         out[i] = a[0, i] * x[0] + a[1, i] * x[1] + a[2, i] * x[2]
 
 
-@njit(no_cpython_wrapper=True, no_cfunc_wrapper=True)
+@njit(cache=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _so3(phi, rot, jr, k, k2):
     """rot = exp([φ]×), jr = Jr(φ), k = [φ]×, k2 = k²; returns the coefficient c(s) and dc/ds
     (s = |φ|²) of Jr⁻¹ = I + K/2 + c K²."""
@@ -298,7 +298,7 @@ def _so3(phi, rot, jr, k, k2):
     return c, dc
 
 
-@njit(no_cpython_wrapper=True, no_cfunc_wrapper=True)
+@njit(cache=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _log(e, out):
     """out = the rotation vector of a rotation matrix (angle < π)."""
     v0 = 0.5 * (e[2, 1] - e[1, 2])
@@ -315,7 +315,7 @@ def _log(e, out):
     out[2] = fac * v2
 
 
-@njit(no_cpython_wrapper=True, no_cfunc_wrapper=True)
+@njit(cache=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _rhs(ctl, g, w, prm, r, v, rho, sun, orb, jac, f, fpsi, fw, fp, s3, s33):
     """ω̇ of the model into ``f`` (3,) and, if ``jac``, ∂ω̇/∂ψ (body right perturbation),
     ∂ω̇/∂ω, ∂ω̇/∂params into ``fpsi``, ``fw`` (3, 3), ``fp`` (3, n_params) (zero otherwise).
@@ -438,7 +438,7 @@ def _rhs(ctl, g, w, prm, r, v, rho, sun, orb, jac, f, fpsi, fw, fp, s3, s33):
                         fpsi[i, j] -= xi[i] * xi[i] * jinv
 
 
-@njit(no_cpython_wrapper=True, no_cfunc_wrapper=True)
+@njit(cache=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _rz(tau, m):
     """m = the Earth rotation over τ seconds."""
     c, s = np.cos(OMEGA_EARTH * tau), np.sin(OMEGA_EARTH * tau)
@@ -450,7 +450,7 @@ def _rz(tau, m):
     m[2, 2] = 1.0
 
 
-@njit(no_cpython_wrapper=True, no_cfunc_wrapper=True)
+@njit(cache=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 def _step(
     ctl, envs, j, dirn, h, g0, w0, prm, jac, g1, w1, big_phi, rzs, kv, dk, v3, m33, m3n, fp, s3, s33
 ):
