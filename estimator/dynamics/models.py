@@ -191,8 +191,11 @@ def model_for(spacecraft: Spacecraft, kind: ModelKind | str | None = None) -> Mo
 # the cache by a warm run); the helpers they call are compiled into them, without the Python
 # and C wrappers a callable function gets (code that would only lengthen a cold start).
 
+#: The decorator of the helpers (numba's options the type stubs do not list).
+_helper = njit(cache=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)  # type: ignore[call-overload]
 
-@njit(cache=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+
+@_helper
 def _cross(a, b, out):
     """out = a × b (out aliases neither)."""
     out[0] = a[1] * b[2] - a[2] * b[1]
@@ -200,7 +203,7 @@ def _cross(a, b, out):
     out[2] = a[0] * b[1] - a[1] * b[0]
 
 
-@njit(cache=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+@_helper
 def _skew(a, m):
     """m = [a]×."""
     m[0, 0] = 0.0
@@ -214,21 +217,21 @@ def _skew(a, m):
     m[2, 2] = 0.0
 
 
-@njit(cache=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+@_helper
 def _zero(m):
     for i in range(m.shape[0]):
         for j in range(m.shape[1]):
             m[i, j] = 0.0
 
 
-@njit(cache=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+@_helper
 def _eye(m):
     for i in range(m.shape[0]):
         for j in range(m.shape[1]):
             m[i, j] = 1.0 if i == j else 0.0
 
 
-@njit(cache=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+@_helper
 def _copy(src, dst):
     """dst = src for 2-d arrays (a loop: an array assignment compiles its error messages)."""
     for i in range(src.shape[0]):
@@ -236,7 +239,7 @@ def _copy(src, dst):
             dst[i, j] = src[i, j]
 
 
-@njit(cache=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+@_helper
 def _mm(a, b, out):
     """out = a b (out aliases neither)."""
     n, k = a.shape
@@ -250,14 +253,14 @@ def _mm(a, b, out):
                     out[i, j] += aip * b[p, j]
 
 
-@njit(cache=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+@_helper
 def _tv(a, x, out):
     """out = aᵀ x for a 3x3 matrix."""
     for i in range(3):
         out[i] = a[0, i] * x[0] + a[1, i] * x[1] + a[2, i] * x[2]
 
 
-@njit(cache=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+@_helper
 def _so3(phi, rot, jr, k, k2):
     """rot = exp([φ]×), jr = Jr(φ), k = [φ]×, k2 = k²; returns the coefficient c(s) and dc/ds
     (s = |φ|²) of Jr⁻¹ = I + K/2 + c K²."""
@@ -298,7 +301,7 @@ def _so3(phi, rot, jr, k, k2):
     return c, dc
 
 
-@njit(cache=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+@_helper
 def _log(e, out):
     """out = the rotation vector of a rotation matrix (angle < π)."""
     v0 = 0.5 * (e[2, 1] - e[1, 2])
@@ -315,7 +318,7 @@ def _log(e, out):
     out[2] = fac * v2
 
 
-@njit(cache=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+@_helper
 def _rhs(ctl, g, w, prm, r, v, rho, sun, orb, jac, f, fpsi, fw, fp, s3, s33):
     """ω̇ of the model into ``f`` (3,) and, if ``jac``, ∂ω̇/∂ψ (body right perturbation),
     ∂ω̇/∂ω, ∂ω̇/∂params into ``fpsi``, ``fw`` (3, 3), ``fp`` (3, n_params) (zero otherwise).
@@ -438,7 +441,7 @@ def _rhs(ctl, g, w, prm, r, v, rho, sun, orb, jac, f, fpsi, fw, fp, s3, s33):
                         fpsi[i, j] -= xi[i] * xi[i] * jinv
 
 
-@njit(cache=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+@_helper
 def _rz(tau, m):
     """m = the Earth rotation over τ seconds."""
     c, s = np.cos(OMEGA_EARTH * tau), np.sin(OMEGA_EARTH * tau)
@@ -450,7 +453,7 @@ def _rz(tau, m):
     m[2, 2] = 1.0
 
 
-@njit(cache=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)
+@_helper
 def _step(
     ctl, envs, j, dirn, h, g0, w0, prm, jac, g1, w1, big_phi, rzs, kv, dk, v3, m33, m3n, fp, s3, s33
 ):
