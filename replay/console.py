@@ -261,26 +261,40 @@ Verbose = Annotated[
 ]
 
 
-def announce_compilation(packages: tuple[str, ...] = ("estimator",)) -> None:
-    """Say ``compiling numerical kernels (first run only) ...`` on stderr when a loaded module of
-    ``packages`` has numba kernels of which none is in numba's on-disk cache (the first run
-    after an install, or after an edit of the module). A module with some kernels cached is
-    taken as compiled: kernels a run never calls are never cached."""
+def announce_compilation(
+    packages: tuple[str, ...] = ("estimator",), kernels: tuple[object, ...] = ()
+) -> None:
+    """Say ``compiling numerical kernels (first run only) ...`` on stderr when the numba kernels
+    the command is about to call are not in numba's on-disk cache (the first run after an
+    install, or after an edit of their module). ``kernels``: those dispatchers (the entry
+    points the command calls); without them, any loaded module of ``packages`` with numba
+    kernels of which none is cached (a module with some cached is taken as compiled: kernels
+    a run never calls are never cached)."""
     if quiet() or "numba" not in sys.modules:
         return
     from numba.core.registry import CPUDispatcher
 
+    def cached(obj: object) -> bool | None:
+        try:
+            # numba internals, not visible to mypy through numba's unannotated source
+            return bool(obj._cache._cache_file._load_index())  # type: ignore[attr-defined]
+        except Exception:  # no disk cache, or numba internals moved: say nothing
+            return None
+
+    if kernels:
+        if any(cached(k) is False for k in kernels):
+            err().print("compiling numerical kernels (first run only) ...", markup=False)
+        return
     for name, module in list(sys.modules.items()):
         if name.split(".", 1)[0] not in packages:
             continue
-        states = []
-        for obj in list(vars(module).values()):
-            if isinstance(obj, CPUDispatcher) and obj.__module__ == name:
-                try:
-                    # numba internals, not visible to mypy through numba's unannotated source
-                    states.append(bool(obj._cache._cache_file._load_index()))  # type: ignore[attr-defined]
-                except Exception:  # no disk cache, or numba internals moved: say nothing
-                    continue
+        states = [
+            state
+            for obj in list(vars(module).values())
+            if isinstance(obj, CPUDispatcher)
+            and obj.__module__ == name
+            and (state := cached(obj)) is not None
+        ]
         if states and not any(states):
             err().print("compiling numerical kernels (first run only) ...", markup=False)
             return

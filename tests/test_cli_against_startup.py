@@ -51,20 +51,29 @@ import estimator.dynamics.models
 from replay import console
 console.announce_compilation()
 """
+# as replay estimate asks: the entry kernels it calls (estimator.environment.gravity, loaded
+# but never called by an estimate from a TLE, must not make a warm run announce)
+ENTRY_PROBE = """
+import estimator.environment.gravity
+from estimator.dynamics import models
+from replay import console
+console.announce_compilation(kernels=models.ENTRY_KERNELS)
+"""
 
 
 def test_compile_notice_on_an_empty_numba_cache_only(tmp_path, orbital_estimate):
     """An empty NUMBA_CACHE_DIR (a fresh install): the notice; the cache the session's estimate
     filled: silence."""
     env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
-    fresh = subprocess.run(
-        [sys.executable, "-c", COMPILE_PROBE], capture_output=True, text=True, env=env, timeout=60
-    )
-    assert "compiling numerical kernels (first run only)" in fresh.stderr
-    cached = subprocess.run(
-        [sys.executable, "-c", COMPILE_PROBE], capture_output=True, text=True, timeout=60
-    )
-    assert cached.stderr == ""
+    for probe in (COMPILE_PROBE, ENTRY_PROBE):
+        fresh = subprocess.run(
+            [sys.executable, "-c", probe], capture_output=True, text=True, env=env, timeout=60
+        )
+        assert "compiling numerical kernels (first run only)" in fresh.stderr
+        cached = subprocess.run(
+            [sys.executable, "-c", probe], capture_output=True, text=True, timeout=60
+        )
+        assert cached.stderr == ""
 
 
 def test_every_numba_kernel_is_cached_on_disk():
@@ -75,17 +84,33 @@ def test_every_numba_kernel_is_cached_on_disk():
 
     root = Path(__file__).resolve().parent.parent
     found = 0
+    numba_names = ("njit", "jit", "vectorize", "guvectorize")
+
+    def callee(node: ast.expr) -> str:
+        return node.attr if isinstance(node, ast.Attribute) else getattr(node, "id", "")
+
     for path in [*root.glob("estimator/**/*.py"), *root.glob("simulator/**/*.py")]:
-        for node in ast.walk(ast.parse(path.read_text())):
+        tree = ast.parse(path.read_text())
+        # module-level decorators made by a numba call: ``_helper = njit(cache=True, ...)``
+        made = {
+            t.id: node.value
+            for node in tree.body
+            if isinstance(node, ast.Assign)
+            and isinstance(node.value, ast.Call)
+            and callee(node.value.func) in numba_names
+            for t in node.targets
+            if isinstance(t, ast.Name)
+        }
+        for node in ast.walk(tree):
             if not isinstance(node, ast.FunctionDef):
                 continue
             for dec in node.decorator_list:
                 call = dec if isinstance(dec, ast.Call) else None
                 target = call.func if call else dec
-                name = (
-                    target.attr if isinstance(target, ast.Attribute) else getattr(target, "id", "")
-                )
-                if name in ("njit", "jit", "vectorize", "guvectorize"):
+                name = callee(target)
+                if call is None and name in made:
+                    call, name = made[name], callee(made[name].func)
+                if name in numba_names:
                     found += 1
                     cache = [k for k in (call.keywords if call else []) if k.arg == "cache"]
                     assert cache and getattr(cache[0].value, "value", None) is True, (

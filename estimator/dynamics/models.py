@@ -686,6 +686,11 @@ def _accelerations(ctl, envs, nodes, g, w, prm, jac):
 # ---------------------------------------------------------------------------------------------
 
 
+#: The compiled entry points a run calls (the rest are compiled into them): what a command
+#: checks in numba's cache before it announces a compilation.
+ENTRY_KERNELS = (_integrate, _accelerations)
+
+
 def _params(model: MotionModel, params: npt.ArrayLike) -> np.ndarray:
     p = np.array(params, dtype=float, order="C")
     if p.shape != (model.n_params,):

@@ -454,7 +454,10 @@ def run_estimate(
     def stage(name: str) -> None:
         bar.update(task, description=name, advance=1)
 
-    console.announce_compilation()  # the input is checked: the work (and numba) begins
+    from estimator.dynamics import models
+
+    # the input is checked: the work (and numba) begins; the estimate calls the model kernels
+    console.announce_compilation(kernels=models.ENTRY_KERNELS)
     with bar:
         rec = reconstruct(given.spacecraft, given.orbit, given.t_mag, given.b_mag, options, stage)
         rec.summary.update(given.screen.summary())
