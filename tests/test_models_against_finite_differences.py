@@ -3,6 +3,7 @@ map."""
 
 import numpy as np
 import pytest
+from finite_differences import flow_jacobians
 
 from estimator.astro.frames import matrix_to_rotvec, rotvec_to_matrix
 from estimator.dynamics.models import MotionModel, flow, phase_step, propagate
@@ -49,21 +50,7 @@ def _column_errors(numeric, analytic):
 def test_flow_jacobian(kind, span):
     model, prm = _model(kind), PARAMS[kind]
     span, w0 = _start(kind, span)
-    g1, w1, phi = flow(model, ENV, *span, G0, w0, prm)
-    n = phi.shape[0]
-    steps = np.r_[np.full(3, 1e-6), np.full(3, 1e-9), 1e-4 * np.abs(prm)]
-    numeric = np.empty_like(phi)
-    for k in range(n):
-        outs = []
-        for sign in (1.0, -1.0):
-            d = np.zeros(n)
-            d[k] = sign * steps[k]
-            g, w, none = flow(
-                model, ENV, *span, G0 @ rotvec_to_matrix(d[:3]), w0 + d[3:6], prm + d[6:], False
-            )
-            assert none is None
-            outs.append(np.r_[matrix_to_rotvec(g1.T @ g), w - w1, d[6:]])
-        numeric[:, k] = (outs[0] - outs[1]) / (2 * steps[k])
+    phi, numeric = flow_jacobians(model, ENV, span, G0, w0, prm)
     assert _column_errors(numeric, phi).max() < 1e-5
 
 

@@ -14,10 +14,11 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from finite_differences import flow_jacobians
 
-from estimator.astro.frames import matrix_to_rotvec, quat_to_matrix, rotvec_to_matrix
+from estimator.astro.frames import quat_to_matrix, rotvec_to_matrix
 from estimator.astro.timescale import seconds_since
-from estimator.dynamics.models import MotionModel, angular_acceleration, flow, model_for
+from estimator.dynamics.models import MotionModel, angular_acceleration, model_for
 from estimator.environment.grid import build_environment
 from replay.commands.simulate import orbit_file
 from simulator.analytic import circular_environment
@@ -35,20 +36,7 @@ PARAMS = np.array([1e-7, 2e-8, -1e-7, 4e-4, -6e-4, 3e-4])  # ε (s⁻²), q0 (s�
 def test_wheels_flow_jacobian(kind, span):
     model = MotionModel(kind, lam=0.16, mu=-0.45, xi=(0.01, 0.004, 0.006), wheels=True)
     assert model.n_params == 6
-    g1, w1, phi = flow(model, ENV, *span, G0, W0, PARAMS)
-    n = phi.shape[0]
-    steps = np.r_[np.full(3, 1e-6), np.full(3, 1e-9), 1e-4 * np.abs(PARAMS)]
-    numeric = np.empty_like(phi)
-    for k in range(n):
-        outs = []
-        for sign in (1.0, -1.0):
-            d = np.zeros(n)
-            d[k] = sign * steps[k]
-            g, w, _ = flow(
-                model, ENV, *span, G0 @ rotvec_to_matrix(d[:3]), W0 + d[3:6], PARAMS + d[6:], False
-            )
-            outs.append(np.r_[matrix_to_rotvec(g1.T @ g), w - w1, d[6:]])
-        numeric[:, k] = (outs[0] - outs[1]) / (2 * steps[k])
+    phi, numeric = flow_jacobians(model, ENV, span, G0, W0, PARAMS)
     err = np.linalg.norm(numeric - phi, axis=0) / np.linalg.norm(phi, axis=0)
     assert err.max() < 1e-5
     assert np.abs(phi[3:6, 9:12]).max() > 0  # q0 drives ω
