@@ -164,6 +164,16 @@ class KalmanResult:
         return np.sqrt(np.clip(np.diagonal(self.cov, axis1=1, axis2=2), 0.0, None))
 
     @property
+    def attitude_sigma_sensor(self) -> np.ndarray:
+        """(K, 3) σ of the sensor-frame attitude δθ + δμ (rad, first order in μ) when the
+        mounting μ is in the state, else of δθ: what the data determine."""
+        c = self.cov[:, :3, :3]
+        if self.mounting is not None:
+            cross = self.cov[:, :3, -3:]
+            c = c + self.cov[:, -3:, -3:] + cross + np.swapaxes(cross, 1, 2)
+        return np.sqrt(np.clip(np.diagonal(c, axis1=1, axis2=2), 0.0, None))
+
+    @property
     def n_rejected(self) -> int:
         """Number of measurements rejected by the NIS gate."""
         return int(np.count_nonzero(self.rejected))
@@ -315,6 +325,7 @@ def ekf(
     P0: np.ndarray,
     noise: NoiseSettings,
     mounting_cov: np.ndarray | None = None,
+    mounting_cross: np.ndarray | None = None,
 ) -> KalmanResult:
     """Multiplicative extended Kalman filter (12) with Joseph-form update and NIS gating.
 
@@ -327,12 +338,13 @@ def ekf(
     ``mounting_cov`` (3, 3, rad², body axes): also estimate the magnetometer mounting μ, a
     constant with the prior N(0, mounting_cov), appended to the state (beyond the paper;
     docs/kalman.md, *The mounting in the state*); ``h`` is then the field as the nominal
-    mounting turns it into body axes.
+    mounting turns it into body axes. ``mounting_cross`` (n, 3): the prior's covariance of
+    the state with μ (zero if None).
     """
     t_grid, h = _check_inputs(model, t_grid, h, g0, omega0, params0, bias0, P0)
     field = field_at_grid(env, t_grid)
     npar = model.n_params
-    n_st, P0, L, mu = _augmented(model, noise, P0, mounting_cov)
+    n_st, P0, L, mu = _augmented(model, noise, P0, mounting_cov, mounting_cross)
     pa, bi = param_slices(npar, 3)  # in x = (ω, params, Δ[, μ])
     eye = np.eye(n_st)
     R = noise.measurement_noise()
@@ -407,10 +419,15 @@ def ekf(
 
 
 def _augmented(
-    model: MotionModel, noise: NoiseSettings, p0: npt.ArrayLike, mounting_cov: np.ndarray | None
+    model: MotionModel,
+    noise: NoiseSettings,
+    p0: npt.ArrayLike,
+    mounting_cov: np.ndarray | None,
+    mounting_cross: np.ndarray | None = None,
 ) -> tuple[int, np.ndarray, np.ndarray, bool]:
     """(n, P0, L_n, μ in the state): the tangent state with the mounting μ appended (a constant:
-    no process noise) when ``mounting_cov`` is given."""
+    no process noise) when ``mounting_cov`` is given, correlated with the state by
+    ``mounting_cross``."""
     n_st = tangent_size(model)
     L = noise.process_noise(model.n_params)
     if mounting_cov is None:
@@ -421,6 +438,12 @@ def _augmented(
     p = np.zeros((n_st + 3, n_st + 3))
     p[:n_st, :n_st] = p0
     p[n_st:, n_st:] = m
+    if mounting_cross is not None:
+        x = np.asarray(mounting_cross, dtype=float)
+        if x.shape != (n_st, 3):
+            raise ValueError(f"mounting_cross: expected shape ({n_st}, 3), got {x.shape}")
+        p[:n_st, n_st:] = x
+        p[n_st:, :n_st] = x.T
     la = np.zeros_like(p)
     la[:n_st, :n_st] = L
     return n_st + 3, p, la, True

@@ -26,9 +26,12 @@ Pure functions, no I/O. :func:`reconstruct` runs named steps:
    controlled flight with ``model="auto"``, the model among (4)/(5), the PD variant with
    gains fitted from the data, and generic by BIC (docs/method.md §10.9); ``paper`` keeps the
    paper's K_n, L_n (× the ε factor for the controlled models);
-   ``_with_mounting``: the body attitude covariance = the estimate's + the mounting's
-   covariance it leaves out (μ's posterior after the filter, σ_m² I where μ is not fitted;
-   docs/estimate.md, *The magnetometer mounting*);
+   the EKF carries the magnetometer mounting μ in its state whenever σ_m > 0 (prior: the
+   least squares' posterior on uncontrolled flight, σ_m² I on controlled flight; docs/kalman.md,
+   *The mounting in the state*); ``_with_mounting`` adds to the body attitude covariance the
+   mounting's covariance an estimate leaves out (the UKF: the least squares' posterior, or
+   σ_m² I where μ is not fitted; nothing for the least squares, whose marginal holds it, nor
+   for the EKF; docs/estimate.md, *The magnetometer mounting*);
 5. ``_derived``: derived quantities on the grid with standard deviations from the covariances;
 6. ``_summary`` and the verdict (:mod:`estimator.estimation.verdict`, docs/method.md §10.10).
 """
@@ -78,9 +81,10 @@ from estimator.spacecraft import Spacecraft
 GYROSTAT_SIGNIFICANCE = 3.0
 
 #: The magnetometer mounting (docs/estimate.md, *The magnetometer mounting*): on uncontrolled
-#: flight μ is always fitted with its prior N(0, σ_m² I), σ_m = ``spacecraft.mounting_sd`` (the
-#: MAP estimate, ``_mounting_fit``), and its posterior covariance goes into the body attitude σ;
-#: on controlled flight μ is unobservable and σ_m² I is added to the attitude covariance as is.
+#: flight the least squares always fits μ with its prior N(0, σ_m² I), σ_m =
+#: ``spacecraft.mounting_sd`` (the MAP estimate, ``_mounting_fit``); the EKF carries μ in its
+#: state on every flight (``_mounting_prior``); the UKF, or ``estimate_mounting=False``, gets the
+#: mounting's covariance added to the attitude covariance (``_with_mounting``).
 
 # Prior of the controlled models (docs/method.md §7: "x̂0 the nominal state, the parameters and P0
 # close to typical uncontrolled values"; §10.6):
@@ -109,10 +113,10 @@ class Options:
     (σ1 = ``sigma_meas`` nT if given) with the ε variance × ``eps_factor`` (× ``free_axis_factor``
     more on the free axis); ``noise`` (explicit NoiseSettings) overrides both;
     ``max_gap_s``: longest magnetometer gap accepted (see ``pseudo``);
-    ``estimate_mounting``: on uncontrolled flight, fit the magnetometer mounting error μ with
-    the least squares (with the prior ``spacecraft.mounting_sd``) and turn the
-    pseudo-measurements by it before the filter; False: μ = 0 and σ_m² I is added to the
-    attitude covariance as on controlled flight."""
+    ``estimate_mounting``: estimate the magnetometer mounting error μ (prior
+    ``spacecraft.mounting_sd``): on uncontrolled flight with the least squares, which turns the
+    pseudo-measurements by it before the filter, and in the EKF's state on every flight;
+    False: μ = 0 and σ_m² I is added to the attitude covariance."""
 
     method: Method = "ekf"
     model: ModelChoice = "auto"
@@ -256,12 +260,7 @@ def _series_from_kalman(res: kalman.KalmanResult, gyrostat: bool) -> StateSeries
     sigma = res.sigma
     npar = res.params.shape[1]
     gyro = gyrostat
-    sensor = None
-    if res.mounting is not None:
-        th, mu = res.cov[:, :3, :3], res.cov[:, -3:, -3:]
-        cross = res.cov[:, :3, -3:]
-        both = th + mu + cross + np.swapaxes(cross, 1, 2)
-        sensor = np.sqrt(np.clip(np.diagonal(both, axis1=1, axis2=2), 0.0, None))
+    sensor = None if res.mounting is None else res.attitude_sigma_sensor
     return StateSeries(
         g=res.g,
         q=matrix_to_quat(res.g),
@@ -544,15 +543,22 @@ class _Estimate:
     mounting: np.ndarray | None = None  # μ estimated by the filter (rad, body axes)
 
 
-def _mounting_prior(init: _Init, mounting_sd: float) -> np.ndarray | None:
-    """Prior covariance of the mounting μ in the filter's state (rad², body axes;
-    docs/kalman.md, *The mounting in the state*): the least squares' posterior (× inflation)
-    when it fitted μ (the measurements are then already turned by it), else σ_m² I with
-    σ_m = ``mounting_sd``; None (no μ in the state) for an exact mounting, σ_m = 0."""
+def _mounting_prior(init: _Init, mounting_sd: float) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """Prior of the mounting μ in the filter's state (rad², body axes; docs/kalman.md, *The
+    mounting in the state*): (covariance, cross-covariance with the filter's prior state).
+    When the least squares fitted μ (the measurements are then already turned by it): its
+    posterior and its cross-covariance with (z, Δ), × inflation, as the filter's prior is its
+    (z, Δ) block; else σ_m² I (σ_m = ``mounting_sd``) and none; (None, None) — no μ in the
+    state — for an exact mounting, σ_m = 0."""
     fit = init.lsq
     if fit is not None and fit.mounting is not None and fit.mounting_cov is not None:
-        return fit.inflation * fit.mounting_cov
-    return mounting_sd**2 * np.eye(3) if mounting_sd > 0 else None
+        cross = None
+        if fit.mounting_cross is not None:
+            d = fit.dim
+            keep = np.r_[0 : 6 + init.model.n_params, d : d + 3]  # as the prior's P0
+            cross = fit.inflation * fit.mounting_cross[keep]
+        return fit.inflation * fit.mounting_cov, cross
+    return (mounting_sd**2 * np.eye(3), None) if mounting_sd > 0 else (None, None)
 
 
 def _estimate(
@@ -628,13 +634,15 @@ def _estimate(
     p = prior
     mounting = None
     if options.method == "ekf":
-        mounting_cov = (
-            _mounting_prior(init, spacecraft.mounting_sd) if options.estimate_mounting else None
+        mounting_cov, mounting_cross = (
+            _mounting_prior(init, spacecraft.mounting_sd)
+            if options.estimate_mounting
+            else (None, None)
         )
         if filt is None or mounting_cov is not None:
             filt = kalman.ekf(
                 model, env, t_grid, h, p.g0, p.omega0, p.params0, p.bias0, p.p0, noise,
-                mounting_cov=mounting_cov,
+                mounting_cov=mounting_cov, mounting_cross=mounting_cross,
             )  # fmt: skip
         smooth = kalman.smooth(model, env, filt, noise)
         if smooth.mounting is not None:
@@ -653,7 +661,7 @@ def _estimate(
         filt, smooth = ukf.ukf_smoother(
             model, env, t_grid, h, p.g0, p.omega0, p.params0, p.bias0, p.p0, noise
         )
-    summary.update(_kalman_summary(filt, noise))
+    summary.update(_kalman_summary(filt, noise, model))
     if model.kind.controlled:
         summary["xi_per_axis"] = model.gains.tolist()
     if model.wheels:
@@ -947,9 +955,14 @@ def _std_ranges(state: StateSeries) -> dict[str, object]:
     return out
 
 
-def _kalman_summary(filt: kalman.KalmanResult, noise: kalman.NoiseSettings) -> dict[str, object]:
+def _kalman_summary(
+    filt: kalman.KalmanResult, noise: kalman.NoiseSettings, model: models.MotionModel
+) -> dict[str, object]:
     nis = filt.nis[np.isfinite(filt.nis)]
-    gyro = {"noise_q_gyrostat": list(noise.q_gyrostat)} if filt.params.shape[1] == 6 else {}
+    gyro = {}  # the variance of the last three parameters: q of (2), or the wheel momentum q0
+    if model.n_params == 6:
+        key = "noise_q_wheel_momentum" if model.wheels else "noise_q_gyrostat"
+        gyro = {key: list(noise.q_gyrostat)}
     return {
         "noise_sigma_meas_nT": noise.sigma_meas,
         "noise_q_attitude": noise.q_attitude,

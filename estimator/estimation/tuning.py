@@ -18,8 +18,9 @@ Beyond the paper, which picks ξ, K_n, L_n by trial (docs/method.md §8):
   (:func:`decimation`), and the full-grid filter gets K_n and L_n × k: the estimates of the
   tuned (f, c), the covariances of k-fold fewer independent errors.
 * **Gains.** The per-axis gains of the three-axis variant (docs/method.md §10.7) are chosen the
-  same way, by coordinate ascent over the axes among a few multiples of the nominal ξ
-  (:func:`best_gains`): the nominal ξ of spacecraft.toml is rarely the controller's.
+  same way (:func:`best_gains`): first the best common multiple of the nominal gains, then
+  coordinate ascent over the axes among a few multiples of the nominal ξ: the nominal ξ of
+  spacecraft.toml is rarely the controller's.
 """
 
 from __future__ import annotations
@@ -46,7 +47,6 @@ MAX_TUNING_RUNS = 6
 #: median NEES 1.1 → 2.0; with the preset as the floor, as before, σ shrank below it at
 #: f = 10⁻⁴ on the samples: NEES 25).
 FACTOR_RANGE = (-2.0, 5.0)
-CONTROLLED_FACTOR_RANGE = (-2.0, 5.0)
 #: Candidate gains per axis, × the nominal ξ: steps of √2 over ξ/8…ξ (the range of the drawn
 #: flights' gains; a controller's gains are rarely known better than a factor of two).
 GAIN_RATIOS = tuple(float(2.0 ** (-k / 2)) for k in range(7))
@@ -136,13 +136,6 @@ def _triple(values: np.ndarray) -> tuple[float, float, float]:
     """A 3-vector as the tuple of floats NoiseSettings and MotionModel hold."""
     x, y, z = (float(v) for v in values)
     return x, y, z
-
-
-def factor_range(kind: ModelKind) -> tuple[float, float]:
-    """(lo, hi) of log10 f searched for the model (FACTOR_RANGE, CONTROLLED_FACTOR_RANGE)."""
-    if kind in (ModelKind.UNCONTROLLED, ModelKind.GYROSTAT):
-        return FACTOR_RANGE
-    return CONTROLLED_FACTOR_RANGE
 
 
 def decimation(duration_s: float, step_s: float, max_harmonics: int) -> int:
@@ -264,7 +257,7 @@ def tune_noise(
     """
     t_grid, h = np.asarray(t_grid, dtype=float), np.asarray(h, dtype=float)
     run = _Runner(model, env, t_grid, h, prior, base, k, memo)
-    lo, hi = factor_range(model.kind)
+    lo, hi = FACTOR_RANGE
     start_log10 = float(np.clip(start_log10, lo, hi))
     evals: dict[float, tuple[float, float]] = {start_log10: profile(run, start_log10, scale0)}
     scale = evals[start_log10][1]

@@ -138,7 +138,7 @@ def judge(
         k = len(filtered.t)
         tail = slice(k // 10, k)
         d = matrix_to_rotvec(np.einsum("kji,kjl->kil", smoothed.g[tail], filtered.g[tail]))
-        sd = filtered.sigma[tail, :3]
+        sd = filtered.attitude_sigma_sensor[tail]  # the mounting moves both alike
         share = float(np.mean(np.any(np.abs(d) > 3 * sd, axis=1)))
         figures["filter_smoother_outside_3sigma"] = share
         if share > DISAGREEMENT_SHARE[0]:

@@ -196,6 +196,12 @@ SUMMARY_FIELDS: dict[str, Field] = {
     "noise_q_gyrostat": Field(
         "L_n: gyrostat q variance per step, axes 1, 2, 3", "s⁻²", "noise_q_gyrostat_1_s2", "axes"
     ),
+    "noise_q_wheel_momentum": Field(
+        "L_n: wheel momentum q0 variance per step, axes 1, 2, 3",
+        "s⁻²",
+        "noise_q_wheel_momentum_1_s2",
+        "axes",
+    ),
     "noise_q_bias": Field("L_n: bias Δ variance per step", "nT²", "noise_q_bias_nT2"),
     "nis_expected": Field("NIS expected (χ², 3 dof)", "", "nis_expected"),
     "field_ratio": Field("median |h| / median model |H|", "", "field_ratio"),
