@@ -13,7 +13,8 @@ tests and their thresholds (named constants below; "suspect" / "unreliable" leve
 * **outliers**: the share of grid nodes rejected by the NIS gate;
 * **filter vs smoother**: the share of nodes (after the first tenth, the start from the prior)
   where the forward filter's attitude lies outside 3σ of its own covariance from the smoothed
-  one (they differ by less than the filter's σ when the model holds);
+  one (they differ by less than the filter's σ when the model holds; with the mounting μ in
+  the state, the sensor frames g R(μ) and their σ, since the filter's μ is still learning);
 * **least squares**: convergence and the condition number of the correlation matrix of K_z;
 * **attitude σ**: the smoothed standard deviations of the attitude given the magnetometer
   mounting (``attitude_std_sensor``: what the data determine, the sensor-frame attitude; their
@@ -33,7 +34,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from estimator.astro.frames import matrix_to_rotvec
+from estimator.astro.frames import matrix_to_rotvec, rotvec_to_matrix
 from estimator.astro.timescale import seconds_since
 
 if TYPE_CHECKING:  # pipeline imports this module
@@ -137,8 +138,13 @@ def judge(
     if filtered is not None and smoothed is not None:
         k = len(filtered.t)
         tail = slice(k // 10, k)
-        d = matrix_to_rotvec(np.einsum("kji,kjl->kil", smoothed.g[tail], filtered.g[tail]))
-        sd = filtered.attitude_sigma_sensor[tail]  # the mounting moves both alike
+        g_s, g_f = smoothed.g[tail], filtered.g[tail]
+        if filtered.mounting is not None and smoothed.mounting is not None:
+            # the sensor frames g R(μ): the filter's μ still learns, the smoother's is final
+            g_s = g_s @ rotvec_to_matrix(smoothed.mounting[tail])
+            g_f = g_f @ rotvec_to_matrix(filtered.mounting[tail])
+        d = matrix_to_rotvec(np.einsum("kji,kjl->kil", g_s, g_f))
+        sd = filtered.attitude_sigma_sensor[tail]
         share = float(np.mean(np.any(np.abs(d) > 3 * sd, axis=1)))
         figures["filter_smoother_outside_3sigma"] = share
         if share > DISAGREEMENT_SHARE[0]:
