@@ -4,7 +4,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 LOCK := requirements.lock
 
-.PHONY: demo test lint lock screenshot bench bench-robust bench-batch fuzz mutation samples clean
+.PHONY: demo test aot lint lock screenshot bench bench-robust bench-batch fuzz mutation samples clean
 
 # exact versions from the lock file (runtime and test dependencies), then the package itself
 $(STAMP): $(LOCK) pyproject.toml
@@ -13,8 +13,13 @@ $(STAMP): $(LOCK) pyproject.toml
 	$(BIN)/python -m pip install -q -r $(LOCK)
 	$(BIN)/python -m pip install -q --no-deps -e .
 	@echo "compiling the numerical kernels once into numba's cache (replay demo on a bundled sample)"
-	$(BIN)/replay demo -q -o $(VENV)/warmup >/dev/null
+	FLIGHT_REPLAY_JIT=1 $(BIN)/replay demo -q -o $(VENV)/warmup >/dev/null
 	touch $(STAMP)
+
+# the estimator's kernels compiled ahead of time for the current source (replay.aot; a no-op
+# when that build exists; without a C compiler a note, and numba compiles them at run time)
+aot: $(STAMP)
+	@$(BIN)/python -m replay.aot --if-stale || true
 
 # regenerate the lock from the ranges in pyproject.toml (pins kept where they still fit;
 # make lock LOCK_ARGS=--upgrade for the newest versions); uv is a tool, not a dependency
@@ -24,10 +29,10 @@ lock:
 	$(BIN)/uv pip compile -q --universal --python-version 3.11 --extra test $(LOCK_ARGS) \
 		pyproject.toml -o $(LOCK)
 
-demo: $(STAMP)
+demo: aot
 	$(BIN)/replay demo
 
-test: $(STAMP)
+test: aot
 	$(BIN)/rerun analytics disable >/dev/null 2>&1 || true
 	$(BIN)/python -m pytest
 
@@ -43,10 +48,10 @@ lint: $(STAMP)
 	$(BIN)/lint-imports
 	$(BIN)/mypy
 
-bench: $(STAMP)
+bench: aot
 	$(BIN)/python -m bench
 
-bench-robust: $(STAMP)
+bench-robust: aot
 	$(BIN)/python -m bench.robustness
 
 mutation: $(STAMP)
@@ -58,7 +63,7 @@ mutation: $(STAMP)
 fuzz: $(STAMP)
 	$(BIN)/python tests/fuzz_rounds.py
 
-bench-batch: $(STAMP)
+bench-batch: aot
 	$(BIN)/python -m bench.bench_batch
 
 samples: $(STAMP)

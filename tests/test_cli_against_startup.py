@@ -61,19 +61,75 @@ console.announce_compilation(kernels=models.ENTRY_KERNELS)
 """
 
 
-def test_compile_notice_on_an_empty_numba_cache_only(tmp_path, orbital_estimate):
-    """An empty NUMBA_CACHE_DIR (a fresh install): the notice; the cache the session's estimate
-    filled: silence."""
-    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path)}
+# a run of the entry kernels, which fills numba's cache (compiles only where it is cold)
+FILL_PROBE = """
+import numpy as np
+from estimator.dynamics import models
+from simulator.analytic import circular_environment
+env = circular_environment("2020-01-01T00:00:00", 600.0, 10.0)
+model = models.MotionModel("solar", 0.16, -0.45, 0.01)
+g0, w0, prm = np.eye(3), np.full(3, 1e-3), np.zeros(model.n_params)
+models.flow(model, env, 0.0, 60.0, g0, w0, prm)
+models.angular_acceleration(model, env, np.arange(3), g0, w0, prm)
+"""
+
+
+def test_compile_notice_on_an_empty_numba_cache_only(tmp_path):
+    """Just in time (no ahead-of-time build, here forced by its variable): an empty
+    NUMBA_CACHE_DIR (a fresh install) gives the notice; the cache the session's estimate filled,
+    silence."""
+    from estimator.dynamics.models import JIT_ENV
+
+    jit = {**os.environ, JIT_ENV: "1"}
     for probe in (COMPILE_PROBE, ENTRY_PROBE):
         fresh = subprocess.run(
-            [sys.executable, "-c", probe], capture_output=True, text=True, env=env, timeout=60
+            [sys.executable, "-c", probe],
+            capture_output=True,
+            text=True,
+            env={**jit, "NUMBA_CACHE_DIR": str(tmp_path)},
+            timeout=60,
         )
         assert "compiling numerical kernels (first run only)" in fresh.stderr
+        subprocess.run([sys.executable, "-c", FILL_PROBE], env=jit, timeout=600, check=True)
         cached = subprocess.run(
-            [sys.executable, "-c", probe], capture_output=True, text=True, timeout=60
+            [sys.executable, "-c", probe], capture_output=True, text=True, env=jit, timeout=60
         )
         assert cached.stderr == ""
+
+
+AOT_PROBE = """
+import sys
+from estimator.dynamics import models
+from replay import console
+console.announce_compilation(kernels=models.ENTRY_KERNELS)
+print(models.AHEAD_OF_TIME, "numba" in sys.modules)
+"""
+
+
+def test_ahead_of_time_kernels_load_without_numba(tmp_path):
+    """With the ahead-of-time build (``make``; ``python -m replay.aot``) a run on an empty numba
+    cache neither imports numba nor announces a compilation; with the variable set it is not
+    used."""
+    from estimator.dynamics.models import AHEAD_OF_TIME, JIT_ENV
+
+    if not AHEAD_OF_TIME and JIT_ENV not in os.environ:
+        pytest.skip("no ahead-of-time build of the kernels here (python -m replay.aot)")
+    env = {k: v for k, v in os.environ.items() if k != JIT_ENV}
+    env["NUMBA_CACHE_DIR"] = str(tmp_path)
+    run = subprocess.run(
+        [sys.executable, "-c", AOT_PROBE], capture_output=True, text=True, env=env, timeout=60
+    )
+    if run.stdout.split() != ["True", "False"]:
+        pytest.skip("no ahead-of-time build of the kernels here (python -m replay.aot)")
+    assert run.stderr == ""
+    forced = subprocess.run(
+        [sys.executable, "-c", AOT_PROBE],
+        capture_output=True,
+        text=True,
+        env={**env, JIT_ENV: "1"},
+        timeout=60,
+    )
+    assert forced.stdout.split() == ["False", "True"]
 
 
 def test_every_numba_kernel_is_cached_on_disk():
@@ -91,14 +147,15 @@ def test_every_numba_kernel_is_cached_on_disk():
 
     for path in [*root.glob("estimator/**/*.py"), *root.glob("simulator/**/*.py")]:
         tree = ast.parse(path.read_text())
-        # module-level decorators made by a numba call: ``_helper = njit(cache=True, ...)``
+        # decorators made by a numba call: ``_helper = njit(cache=True, ...)`` (also annotated,
+        # or under the module's ``if`` between the ahead-of-time build and numba)
         made = {
             t.id: node.value
-            for node in tree.body
-            if isinstance(node, ast.Assign)
+            for node in ast.walk(tree)
+            if isinstance(node, ast.Assign | ast.AnnAssign)
             and isinstance(node.value, ast.Call)
             and callee(node.value.func) in numba_names
-            for t in node.targets
+            for t in (node.targets if isinstance(node, ast.Assign) else [node.target])
             if isinstance(t, ast.Name)
         }
         for node in ast.walk(tree):

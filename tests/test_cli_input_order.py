@@ -18,6 +18,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
+from estimator.dynamics.models import JIT_ENV
 from replay.cli import app
 
 runner = CliRunner()
@@ -75,7 +76,8 @@ def test_a_start_after_the_data_fails_before_any_kernel_is_loaded(tiny_flight, t
     typed = "2030-01-01T00:00:00Z"
     args = ["estimate", str(flight), "-o", str(out), "--start", typed, "--json"]
     report = tmp_path / "report.json"
-    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba-cache")}
+    # just in time (the ahead-of-time build loads no dispatcher to look at)
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba-cache"), JIT_ENV: "1"}
     proc = subprocess.run(
         [sys.executable, "-c", KERNEL_PROBE.format(args=args, report=str(report))],
         capture_output=True,

@@ -26,15 +26,23 @@ def _layouts(x: np.ndarray) -> list[np.ndarray]:
     return [x, ro, np.asfortranarray(x), strided]
 
 
+def _signatures() -> tuple[set[object], set[object]]:
+    """numba's specializations of the two entry points so far (just in time only)."""
+    integrate, accelerations = models.ENTRY_KERNELS
+    return set(integrate.signatures), set(accelerations.signatures)
+
+
 @pytest.mark.parametrize("kind", list(models.ModelKind))
 def test_one_specialization_and_the_same_numbers_from_every_layout(kind):
+    """The numbers: whichever way the kernels run; the specializations: numba's (the
+    ahead-of-time build has exactly one signature each, those the just-in-time run of
+    test_one_specialization_just_in_time compiles)."""
     model = models.MotionModel(kind, 0.16, -0.45, 0.01)
     prm = np.full(model.n_params, 1e-6)
     ref = models.flow(model, ENV, 0.0, 120.0, G0, W0, prm)
     nodes = np.arange(0, 30, 3)
     acc_ref = models.angular_acceleration(model, ENV, nodes, G0, W0, prm)
-    integrate = set(models._integrate.signatures)
-    accelerations = set(models._accelerations.signatures)
+    before = None if models.AHEAD_OF_TIME else _signatures()
     for g, w, p in zip(_layouts(G0), _layouts(W0), _layouts(prm), strict=True):
         out = models.flow(model, ENV, 0.0, 120.0, g, w, p)
         assert all(np.array_equal(a, b) for a, b in zip(out, ref, strict=True))
@@ -44,8 +52,43 @@ def test_one_specialization_and_the_same_numbers_from_every_layout(kind):
                 model, ENV, j, np.broadcast_to(g, (10, 3, 3)), w, many
             )
             assert np.array_equal(acc, acc_ref)
-    assert set(models._integrate.signatures) == integrate
-    assert set(models._accelerations.signatures) == accelerations
+    if before is not None:
+        assert _signatures() == before
+
+
+JIT_LAYOUTS = """
+import sys
+sys.argv = ["x"]
+from estimator.dynamics import models
+import tests.test_models_kernels_against_input_layouts as t
+assert not models.AHEAD_OF_TIME
+for kind in models.ModelKind:
+    t.test_one_specialization_and_the_same_numbers_from_every_layout(kind)
+print(*(len(s) for s in t._signatures()))
+"""
+
+
+def test_one_specialization_just_in_time():
+    """Where the ahead-of-time build runs the kernels in this process, numba's: one
+    specialization each over every model and every layout (a fresh process, just in time)."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    if not models.AHEAD_OF_TIME:
+        pytest.skip("this process runs the kernels just in time: the test above counts them")
+    root = Path(__file__).resolve().parent.parent
+    run = subprocess.run(
+        [sys.executable, "-c", JIT_LAYOUTS],
+        capture_output=True,
+        text=True,
+        cwd=root,
+        env={**os.environ, models.JIT_ENV: "1", "PYTHONPATH": str(root)},
+        timeout=600,
+    )
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert run.stdout.split() == ["1", "1"]
 
 
 @pytest.mark.parametrize("kind", ["gyrostat", "solar", "orbital-pd"])

@@ -44,17 +44,20 @@ perturbation g = ĝ exp([δθ]×); it is the exact derivative of the discrete st
 
 from __future__ import annotations
 
+import hashlib
+import importlib
 import itertools
-from collections.abc import Iterable
+import os
+import sys
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from enum import StrEnum
-from typing import TYPE_CHECKING, cast
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 import numpy.typing as npt
-from numba import njit
 
-from estimator.astro import frames
+from estimator.astro import constants, frames
 from estimator.astro.constants import MU_EARTH, OMEGA_EARTH
 from estimator.environment.grid import Environment
 
@@ -201,8 +204,64 @@ def model_for(spacecraft: Spacecraft, kind: ModelKind | str | None = None) -> Mo
 # the cache by a warm run); the helpers they call are compiled into them, without the Python
 # and C wrappers a callable function gets (code that would only lengthen a cold start).
 
-#: The decorator of the helpers (numba's options the type stubs do not list).
-_helper = njit(cache=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)  # type: ignore[call-overload]
+#
+# Two ways to run them (docs/ARCHITECTURE.md, *Compiled kernels*): ahead of time, a CPython
+# extension that ``replay.aot`` builds from this module at install (``make``), imported
+# without numba (numba's import and first dispatch cost ~0.5 s of every run); or just in time,
+# numba at run time with its on-disk cache, where no build matches this source (no C
+# compiler at install, an edited module) or ``JIT_ENV`` is set.
+
+#: Environment variable: set (non-empty) to compile the kernels with numba at run time even
+#: where the ahead-of-time build exists.
+JIT_ENV = "FLIGHT_REPLAY_JIT"
+#: Prefix of the ahead-of-time build's module name (the rest is :func:`source_digest`).
+AOT_PREFIX = "_flight_replay_kernels_"
+
+
+def source_digest() -> str:
+    """Digest of what the compiled kernels are made of: this module's and the constants'
+    source, the numpy and the Python version; it names the ahead-of-time build, so a build
+    of other source is never imported."""
+    h = hashlib.sha256()
+    for module in (sys.modules[__name__], constants):
+        spec = module.__spec__
+        assert spec is not None and spec.origin is not None  # imported from source files
+        with open(spec.origin, "rb") as f:
+            h.update(f.read())
+    h.update(f"{np.__version__} {sys.implementation.cache_tag}".encode())
+    return h.hexdigest()[:20]
+
+
+def _ahead_of_time() -> object | None:
+    """The ahead-of-time build of this source, or None (not built, or ``JIT_ENV`` set)."""
+    if os.environ.get(JIT_ENV):
+        return None
+    try:
+        return importlib.import_module(AOT_PREFIX + source_digest())
+    except ImportError:
+        return None
+
+
+_AOT = _ahead_of_time()
+#: Whether the kernels run from the ahead-of-time build (else numba compiles them).
+AHEAD_OF_TIME = _AOT is not None
+
+#: A kernel decorator (numba's, or the identity): the kernels stay untyped, as numba's are.
+Decorator = Callable[[Callable[..., Any]], Any]
+if _AOT is None:
+    from numba import njit
+
+    #: The decorator of the helpers (numba's options the type stubs do not list).
+    _helper: Decorator = njit(cache=True, no_cpython_wrapper=True, no_cfunc_wrapper=True)  # type: ignore[call-overload]
+    #: The decorator of the entry points.
+    _entry: Decorator = njit(cache=True)
+else:
+
+    def _helper(func: Callable[..., Any]) -> Any:
+        """Python source only: the ahead-of-time build holds the compiled kernels."""
+        return func
+
+    _entry = _helper
 
 
 @_helper
@@ -621,7 +680,7 @@ def _step(
             big_phi[3 + a, 3 + a] += 1.0
 
 
-@njit(cache=True)
+@_entry
 def _integrate(ctl, envs, j0, dirn, h, counts, g0, w0, prm, jac):
     """Steps of length h from node j0; records state after each block of ``counts[k]`` steps."""
     nk = counts.shape[0]
@@ -663,7 +722,7 @@ def _integrate(ctl, envs, j0, dirn, h, counts, g0, w0, prm, jac):
     return out_g, out_w, out_phi
 
 
-@njit(cache=True)
+@_entry
 def _accelerations(ctl, envs, nodes, g, w, prm, jac):
     """ω̇ at ``nodes``; ``jac`` is False, passed in so that :func:`_rhs` is the integrator's
     compiled specialization (a constant False would type as a literal and compile another)."""
@@ -686,9 +745,13 @@ def _accelerations(ctl, envs, nodes, g, w, prm, jac):
 # ---------------------------------------------------------------------------------------------
 
 
-#: The compiled entry points a run calls (the rest are compiled into them): what a command
-#: checks in numba's cache before it announces a compilation.
-ENTRY_KERNELS = (_integrate, _accelerations)
+#: The compiled entry points a run calls (the rest are compiled into them): numba's
+#: dispatchers, which a command checks in numba's cache before it announces a compilation, or
+#: the ahead-of-time build's functions.
+ENTRY_KERNELS: tuple[Any, ...] = (
+    (_integrate, _accelerations) if _AOT is None else (_AOT._integrate, _AOT._accelerations)  # type: ignore[attr-defined]
+)
+_integrate_kernel, _accelerations_kernel = ENTRY_KERNELS
 
 
 def _params(model: MotionModel, params: npt.ArrayLike) -> np.ndarray:
@@ -741,7 +804,7 @@ def _run(
     if g.shape != (3, 3) or w0.shape != (3,):
         raise ValueError(f"g0 {g.shape}, omega0 {w0.shape}: expected (3, 3) and (3,)")
     counts = np.array([abs(d) // 2 for d in diffs], dtype=np.int64)
-    return _integrate(
+    return _integrate_kernel(
         _control_args(model, env),
         _env_arrays(env),
         int(nodes[0]),
@@ -780,7 +843,9 @@ def angular_acceleration(
         raise ValueError(f"params: last dimension must be {model.n_params} ({model.kind})")
     prm = np.array(np.broadcast_to(prm, (n, model.n_params)), order="C")
     nodes = np.array(nodes, order="C")
-    return _accelerations(_control_args(model, env), _env_arrays(env), nodes, g, w, prm, False)
+    return _accelerations_kernel(
+        _control_args(model, env), _env_arrays(env), nodes, g, w, prm, False
+    )
 
 
 def flow(

@@ -40,7 +40,6 @@ from estimator.astro.timescale import (
     seconds_since,
     unix_ns,
 )
-from estimator.environment import gravity
 from estimator.environment.atmosphere import AtmosphereIndices, density
 
 _OMEGA = np.array([0.0, 0.0, OMEGA_EARTH])
@@ -248,8 +247,13 @@ def _lagrange_weights(x: np.ndarray, nodes: np.ndarray) -> tuple[np.ndarray, np.
 
 
 def _rhs_factory(
-    t0: npt.ArrayLike, c: float, indices: AtmosphereIndices, degree: int, order: int | None
+    t0: npt.ArrayLike, c: float, indices: AtmosphereIndices, degree: int | None, order: int | None
 ) -> Callable[[float, np.ndarray], np.ndarray]:
+    from estimator.environment import gravity  # numba: only the numerical propagation needs it
+
+    if degree is None:
+        degree = gravity.MAX_DEGREE
+
     def rhs(s: float, y: np.ndarray) -> np.ndarray:
         r, v = y[:3], y[3:]
         a = gravity.acceleration(r, degree, order)
@@ -270,7 +274,7 @@ def propagate(
     ballistic_coefficient: float,
     indices: AtmosphereIndices,
     *,
-    degree: int = gravity.MAX_DEGREE,
+    degree: int | None = None,
     order: int | None = None,
     rtol: float = 1e-10,
 ) -> EphemerisOrbit:
@@ -278,8 +282,9 @@ def propagate(
     sample it at the instants ``t`` (before and/or after t0) → :class:`EphemerisOrbit`.
 
     r̈ = ∇U(r) − 2ωe × ṙ − ωe × (ωe × r) − c ρa |ṙ| ṙ in the rotating Greenwich frame, with U
-    the EGM2008 geopotential to ``degree``/``order`` (16/16) and ρa NRLMSIS 2.1 evaluated at
-    every stage (c = ``ballistic_coefficient`` m²/kg of formula (1); 0 switches drag off).
+    the EGM2008 geopotential to ``degree``/``order`` (None: the whole model, 16/16) and ρa
+    NRLMSIS 2.1 evaluated at every stage (c = ``ballistic_coefficient`` m²/kg of formula (1);
+    0 switches drag off).
     DOP853, relative tolerance ``rtol``. Sample ``t`` at ≤ 60 s for metre-level interpolation.
     """
     from scipy.integrate import solve_ivp  # only the numerical propagation needs it

@@ -1,0 +1,126 @@
+"""Ahead-of-time build of the estimator's compiled kernels (``python -m replay.aot``).
+
+``make`` runs it once after the install: numba's ``pycc`` compiles the entry points of
+:mod:`estimator.dynamics.models` (and the helpers they call) into a CPython extension named
+after :func:`~estimator.dynamics.models.source_digest`, which the models module then imports
+instead of numba. A run saves numba's import and first dispatch (~0.5 s) and a fresh install
+its first-run compilation. Where no C compiler is found the build fails with a one-line note
+and the kernels are compiled just in time, as before (docs/ARCHITECTURE.md, *Compiled
+kernels*).
+
+The signatures are those the estimator's calls compile to (one specialization per entry point,
+tests/test_models_kernels_against_input_layouts.py): a short just-in-time run on an analytic
+environment produces them, so that they are never written down twice.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import sys
+import sysconfig
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+
+def _signatures() -> dict[str, object]:
+    """The one compiled signature of each entry point, from a just-in-time run."""
+    import numpy as np
+
+    from estimator.astro.frames import rotvec_to_matrix
+    from estimator.dynamics import models
+    from simulator.analytic import circular_environment
+
+    env = circular_environment("2020-01-01T00:00:00", 600.0, 10.0)
+    model = models.MotionModel(models.ModelKind.SOLAR, 0.16, -0.45, 0.01)
+    prm = np.zeros(model.n_params)
+    g0, w0 = rotvec_to_matrix(np.array([0.1, 0.2, 0.3])), np.array([1e-3, -1e-3, 2e-3])
+    models.flow(model, env, 0.0, 60.0, g0, w0, prm)
+    models.angular_acceleration(model, env, np.arange(3), g0, w0, prm)
+    out: dict[str, object] = {}
+    for kernel in models.ENTRY_KERNELS:
+        (sig,) = kernel.nopython_signatures
+        out[kernel.__name__] = sig
+    return out
+
+
+def _built() -> bool:
+    """Whether a build of the current source is importable (without importing it)."""
+    from importlib.util import find_spec
+
+    from estimator.dynamics import models
+
+    return find_spec(models.AOT_PREFIX + models.source_digest()) is not None
+
+
+def build(output_dir: Path) -> Path:
+    """Compile the kernels into ``output_dir`` (atomically: a temporary directory, then a
+    rename) and remove the builds of other source there; returns the extension's path."""
+    os.environ["FLIGHT_REPLAY_JIT"] = "1"  # models.JIT_ENV: the build itself compiles with numba
+    from estimator.dynamics import models
+
+    if models.AHEAD_OF_TIME:  # imported before this function set the variable
+        raise RuntimeError("estimator.dynamics.models was imported before the build began")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # pycc's pending-deprecation notice
+        from numba.pycc import CC
+
+        name = models.AOT_PREFIX + models.source_digest()
+        signatures = _signatures()
+        output_dir.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=output_dir, prefix=".aot-") as tmp:
+            cc = CC(name)
+            cc.output_dir = tmp
+            cc.target_cpu = "host"  # built where it runs, as numba's own JIT does
+            cc.verbose = False
+            for kernel in models.ENTRY_KERNELS:
+                cc.export(kernel.__name__, signatures[kernel.__name__])(kernel.py_func)
+            cc.compile()
+            (built,) = Path(tmp).glob(name + ".*")
+            target = output_dir / built.name
+            os.replace(built, target)
+    for old in output_dir.glob(models.AOT_PREFIX + "*"):
+        if not old.name.startswith(name):
+            if old.is_dir():
+                shutil.rmtree(old, ignore_errors=True)
+            else:
+                old.unlink(missing_ok=True)
+    return target
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--output-dir",
+        type=Path,
+        default=Path(sysconfig.get_paths()["platlib"]),
+        help="where the extension goes (default: this interpreter's site-packages)",
+    )
+    parser.add_argument(
+        "--if-stale",
+        action="store_true",
+        help="build only when no build of the current source can be imported",
+    )
+    args = parser.parse_args(argv)
+    if args.if_stale and _built():
+        return 0
+    start = time.perf_counter()
+    try:
+        target = build(args.output_dir)
+    except Exception as exc:  # no C compiler, no distutils, a numba without pycc ...
+        first = str(exc).strip().splitlines()[:1]
+        print(
+            f"note: the ahead-of-time build of the kernels failed ({type(exc).__name__}: "
+            f"{' '.join(first)}); numba compiles them at the first run instead",
+            file=sys.stderr,
+        )
+        return 1
+    print(f"built {target.name} in {time.perf_counter() - start:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
