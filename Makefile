@@ -16,10 +16,15 @@ $(STAMP): $(LOCK) pyproject.toml
 	FLIGHT_REPLAY_JIT=1 $(BIN)/replay demo -q -o $(VENV)/warmup >/dev/null
 	touch $(STAMP)
 
-# the estimator's kernels compiled ahead of time for the current source (replay.aot; a no-op
-# when that build exists; without a C compiler a note, and numba compiles them at run time)
-aot: $(STAMP)
+# the estimator's kernels compiled ahead of time for the current source (replay.aot): again
+# after an edit of their source; without a C compiler a note, and numba compiles them at run
+# time (not tried again until the source changes)
+AOT := $(VENV)/.aot
+$(AOT): $(STAMP) estimator/dynamics/models.py estimator/astro/constants.py
 	@$(BIN)/python -m replay.aot --if-stale || true
+	@touch $(AOT)
+
+aot: $(AOT)
 
 # regenerate the lock from the ranges in pyproject.toml (pins kept where they still fit;
 # make lock LOCK_ARGS=--upgrade for the newest versions); uv is a tool, not a dependency

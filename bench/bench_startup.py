@@ -4,8 +4,13 @@ run. Median of 5 runs each:
 
 * ``replay --version`` (target ≤ 0.3 s)
 * ``replay estimate --help`` (≤ 0.5 s)
-* ``replay estimate`` on the 3 h solar-flywheel sample, numba cache warm (≤ 1.0 s)
+* ``replay estimate`` on the 3 h solar-flywheel sample, warm (≤ 1.0 s)
 * the first ``replay estimate`` after an install: an empty ``NUMBA_CACHE_DIR`` (≤ 10 s)
+
+With the kernels' ahead-of-time build (``make``; ``python -m replay.aot``) both estimates
+run it; the two just-in-time rows (``FLIGHT_REPLAY_JIT=1``: numba at run time, as without a
+C compiler at install) show the fallback, warm and on an empty numba cache, and the build's
+own time (once, into a temporary directory) is printed beside them.
 
 Wall and CPU (user + system) seconds of the process; CPU is what a loaded machine leaves
 meaningful. Run: ``.venv/bin/python -m bench.bench_startup [--runs N] [--before REV|none]``
@@ -28,11 +33,15 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 SAMPLE = ROOT / "samples" / "solar-flywheel"
+#: models.JIT_ENV (not imported: the "before" tree may not have it; there it changes nothing).
+JIT = "FLIGHT_REPLAY_JIT"
 TARGETS_S = {
     "version": 0.3,
     "estimate --help": 0.5,
     "estimate (warm)": 1.0,
     "estimate (cold)": 10.0,
+    "JIT warm": 1.0,
+    "JIT cold": 10.0,
 }
 
 
@@ -93,12 +102,17 @@ def cases(code_dir: Path, work: Path) -> dict[str, Case]:
     cache = work / "numba-cache"
     warm_env = {"NUMBA_CACHE_DIR": str(cache)}
     _timed(code_dir, estimate, warm_env)  # fill the cache
+    _timed(code_dir, estimate, {**warm_env, JIT: "1"})
     return {
         "version": lambda: _timed(code_dir, ["--version"]),
         "estimate --help": lambda: _timed(code_dir, ["estimate", "--help"]),
         "estimate (warm)": lambda: _timed(code_dir, estimate, warm_env),
         "estimate (cold)": lambda: _timed(
             code_dir, estimate, {"NUMBA_CACHE_DIR": tempfile.mkdtemp(dir=work)}
+        ),
+        "JIT warm": lambda: _timed(code_dir, estimate, {**warm_env, JIT: "1"}),
+        "JIT cold": lambda: _timed(
+            code_dir, estimate, {"NUMBA_CACHE_DIR": tempfile.mkdtemp(dir=work), JIT: "1"}
         ),
     }
 
@@ -152,6 +166,7 @@ def main(argv: list[str] | None = None) -> None:
             old = None if rev == "none" else _before_cases(rev, Path(tmp))
             trees = [cases(ROOT, Path(tmp) / "work-after")] + ([old] if old else [])
             after, *rest = measure(trees, args.runs)
+            build_s = _aot_build_seconds(Path(tmp) / "aot")
         finally:
             if rev != "none":
                 subprocess.run(
@@ -173,6 +188,32 @@ def main(argv: list[str] | None = None) -> None:
             f"{name:<18} {b:9.2f} {a:9.2f} {b / a:6.1f}x {bc:11.2f} {ac:10.2f} {target:9.1f}  "
             f"{a <= target}, {ac <= target}"
         )
+    print(
+        f"ahead-of-time build: {'used' if _ahead_of_time() else 'ABSENT'} by the estimate rows; "
+        f"building it (at install) took {build_s:.1f} s"
+    )
+
+
+def _ahead_of_time() -> bool:
+    """Whether the current tree's kernels run from the ahead-of-time build."""
+    probe = "from estimator.dynamics import models; print(models.AHEAD_OF_TIME)"
+    out = subprocess.run(
+        [sys.executable, "-c", probe], cwd=ROOT, capture_output=True, text=True, check=True
+    )
+    return out.stdout.strip() == "True"
+
+
+def _aot_build_seconds(out: Path) -> float:
+    """Wall seconds of ``python -m replay.aot`` into ``out`` (a fresh directory), NaN if it
+    failed."""
+    start = time.perf_counter()
+    done = subprocess.run(
+        [sys.executable, "-m", "replay.aot", "--output-dir", str(out)],
+        cwd=ROOT,
+        capture_output=True,
+        check=False,
+    )
+    return time.perf_counter() - start if done.returncode == 0 else float("nan")
 
 
 if __name__ == "__main__":
