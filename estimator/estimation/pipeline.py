@@ -595,6 +595,10 @@ def _estimate(
         base = default_noise(
             model, options.eps_factor, options.free_axis_factor, options.sigma_meas
         )
+        if model.wheels and model.kind == ModelKind.SOLAR:
+            # q0 ramps: a random walk per axis that spreads by the ramp over the interval
+            walk = stored_momentum_rate(model, env, prior.g0) ** 2 * t_grid[-1] * options.step_s
+            base = replace(base, q_gyrostat=(float(walk[0]), float(walk[1]), float(walk[2])))
         if model.kind == ModelKind.UNCONTROLLED:
             assert init.lsq is not None  # (3) is always preceded by the least squares of (2)
             base = _uncontrolled_noise(
@@ -699,6 +703,17 @@ def with_wheels(
     p0[:9, 12:] = prior.p0[:9, 9:]
     params0 = np.concatenate([prior.params0, np.zeros(3)])
     return replace(model, wheels=True), replace(prior, params0=params0, p0=p0)
+
+
+def stored_momentum_rate(model: models.MotionModel, env: Environment, g0: np.ndarray) -> np.ndarray:
+    """The rate (s⁻², inertial axes that are Greenwich at env.t0, as q0) at which the wheels of
+    a solar-oriented body store momentum, d(h/I1)/dt (docs/estimate.md, *Wheel momentum*): the
+    controller holds the body fixed in inertial space, so the gravity-gradient torque's mean
+    over an orbit, −(3/2) n² n̂ × I n̂ (n̂ the orbit normal in body axes at the attitude ``g0``,
+    n the mean motion), does not average out, and the wheels take it up."""
+    normal = g0.T @ env.orbital[0][1]
+    ratios = np.array([1.0, model.mu + 1.0 / model.lam, 1.0 / model.lam])  # I / I1
+    return g0 @ (-1.5 * env.omega0**2 * np.cross(normal, ratios * normal))
 
 
 def _choose_model(
