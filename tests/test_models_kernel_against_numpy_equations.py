@@ -1,7 +1,8 @@
 """The compiled (numba) right-hand sides against a plain numpy transcription of the paper.
 
 Each Euler right-hand side of (2)–(5) and of the generic ε model (docs/method.md §4) is written
-out here component by component, as printed in the paper (SI: κ = ρ|v|, p in m/kg), and
+out here component by component, as printed in the paper (SI: κ = ρ|v|, p in m/kg), the wheel
+momentum's term of (5) with its growth rate too (docs/models.md, *Wheel momentum*), and
 evaluated with numpy at random states and environment nodes; ``models.angular_acceleration``
 (the numba kernel) must agree to rounding error. A sign or index slip in either fails.
 """
@@ -11,8 +12,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from estimator.astro.constants import MU_EARTH
-from estimator.astro.frames import rotvec_to_matrix
+from estimator.astro.constants import MU_EARTH, OMEGA_EARTH
+from estimator.astro.frames import rotation_z, rotvec_to_matrix
 from estimator.dynamics.models import MotionModel, angular_acceleration
 from simulator.analytic import circular_environment
 
@@ -132,3 +133,23 @@ def test_generic_eps_model(env):
     expected = _euler(LAM, MU, _body(g, env.r[nodes]), omega) + eps
     got = angular_acceleration(MotionModel("generic", lam=LAM, mu=MU), env, nodes, g, omega, eps)
     np.testing.assert_allclose(got, expected, rtol=1e-10, atol=1e-18)
+
+
+def test_solar_wheel_momentum_with_its_rate(env):
+    """(5) with the wheel momentum q0 growing at a known rate ṙ: q_b = gᵀ Rz(ωe τ)(q0 + τ ṙ),
+    + (q_b × ω)_i (1, λ/(1+λμ), λ)_i, τ the node's time since env.t0."""
+    nodes, g, omega, rng = _states(env, 40, 5)
+    eps, q0 = rng.normal(0.0, 1e-7, 3), rng.normal(0.0, 3e-4, 3)
+    rate = rng.normal(0.0, 2e-7, 3)
+    xi = (0.006, 0.011, 0.003)
+    tau = nodes * env.dt
+    q_inertial = q0 + tau[:, None] * rate
+    q_b = np.einsum("nji,njk,nk->ni", g, rotation_z(OMEGA_EARTH * tau), q_inertial)
+    weights = np.array([1.0, LAM / (1 + LAM * MU), LAM])
+    plain = MotionModel("solar", lam=LAM, mu=MU, xi=xi)
+    expected = angular_acceleration(plain, env, nodes, g, omega, eps)
+    expected = expected + weights * np.cross(q_b, omega)
+    model = MotionModel("solar", lam=LAM, mu=MU, xi=xi, wheels=True, wheel_rate=tuple(rate))
+    got = angular_acceleration(model, env, nodes, g, omega, np.r_[eps, q0])
+    np.testing.assert_allclose(got, expected, rtol=1e-10, atol=1e-18)
+    assert np.abs(expected - angular_acceleration(plain, env, nodes, g, omega, eps)).min() > 0

@@ -1,8 +1,8 @@
 """The wheel-momentum term of the controlled models (``MotionModel(..., wheels=True)``,
 docs/models.md) against central finite differences and against the truth simulator.
 
-* the step Jacobian with the momentum q0 in the parameters (15-state filter) against central
-  differences of the step map;
+* the step Jacobian with the momentum q0 in the parameters (15-state filter), with and without
+  a known growth rate of it, against central differences of the step map;
 * on a drawn weak-pitch orbital flight with 3 N·m·s of uncompensated wheel momentum: the
   simulator's wheel momentum stays fixed in inertial space (while it turns once per orbit in
   body axes), and the model's angular acceleration along the truth, with the true gains and
@@ -31,10 +31,13 @@ W0 = np.array([1.0e-4, -2.0e-4, 1.5e-4])
 PARAMS = np.array([1e-7, 2e-8, -1e-7, 4e-4, -6e-4, 3e-4])  # ε (s⁻²), q0 (s⁻¹)
 
 
+@pytest.mark.parametrize("rate", [(0.0, 0.0, 0.0), (3e-7, -5e-7, 2e-7)])
 @pytest.mark.parametrize("span", [(600.0, 2400.0), (1320.0, 1200.0)])
 @pytest.mark.parametrize("kind", ["orbital", "solar", "orbital-pd", "generic"])
-def test_wheels_flow_jacobian(kind, span):
-    model = MotionModel(kind, lam=0.16, mu=-0.45, xi=(0.01, 0.004, 0.006), wheels=True)
+def test_wheels_flow_jacobian(kind, span, rate):
+    model = MotionModel(
+        kind, lam=0.16, mu=-0.45, xi=(0.01, 0.004, 0.006), wheels=True, wheel_rate=rate
+    )
     assert model.n_params == 6
     phi, numeric = flow_jacobians(model, ENV, span, G0, W0, PARAMS)
     err = np.linalg.norm(numeric - phi, axis=0) / np.linalg.norm(phi, axis=0)

@@ -24,7 +24,8 @@ Right-hand sides (docs/method.md §4), all in body axes, SI units at the API:
 * ``wheels`` (controlled models and generic, beyond the paper): the uncompensated wheel
   momentum, fixed in inertial space, as three more parameters q0 = h/I1 (inertial axes that are
   Greenwich at env.t0) after ε: + (q_b × ω)_i (1, λ/(1+λμ), λ)_i, q_b = gᵀ Rz(ωe τ) q0
-  (docs/models.md, *Wheel momentum*).
+  (docs/models.md, *Wheel momentum*); with a ``wheel_rate`` ṙ (the momentum the wheels store,
+  docs/estimate.md) q0 + τ ṙ in place of q0.
 
 ξ may differ per body axis (``MotionModel.gains``, ``[mode] xi = [ξ1, ξ2, ξ3]``): each
 component i of the control terms of (4), (5) and ``orbital-pd`` uses ξ_i; equal gains give
@@ -101,7 +102,8 @@ class MotionModel:
     ``xi`` is one gain or three, one per body axis (``gains``). ``nominal`` is the body →
     orbital matrix a of the nominal orientation (:func:`estimator.astro.frames.nominal_matrix`,
     default the Foton nominal), used by (4) and orbital-pd. ``wheels``: the controlled models
-    and generic carry the wheel momentum q0 (s⁻¹, inertial) after ε (``n_params`` 6).
+    and generic carry the wheel momentum q0 (s⁻¹, inertial) after ε (``n_params`` 6);
+    ``wheel_rate`` (s⁻², the same axes): its known growth, q0 + τ·rate at τ s after env.t0.
     """
 
     kind: ModelKind
@@ -110,8 +112,9 @@ class MotionModel:
     xi: float | tuple[float, float, float] = 0.0
     nominal: np.ndarray = field(default_factory=frames.nominal_matrix)
     wheels: bool = False
+    wheel_rate: tuple[float, float, float] = (0.0, 0.0, 0.0)
     #: the model's constants as the kernels take them (:func:`_control_args`), made once
-    _kernel: tuple[int, float, float, np.ndarray, np.ndarray, np.ndarray] = field(
+    _kernel: tuple[int, float, float, np.ndarray, np.ndarray, np.ndarray, np.ndarray] = field(
         init=False, repr=False
     )
 
@@ -142,6 +145,12 @@ class MotionModel:
         if a.shape != (3, 3) or not np.allclose(a @ a.T, np.eye(3), atol=1e-12):
             raise ValueError("MotionModel.nominal: expected a 3x3 rotation matrix (body → orbital)")
         object.__setattr__(self, "nominal", a)
+        rate = np.asarray(self.wheel_rate, dtype=float)
+        if rate.shape != (3,) or not np.all(np.isfinite(rate)):
+            raise ValueError(f"MotionModel.wheel_rate = {self.wheel_rate!r}: expected 3 finite s⁻²")
+        if np.any(rate) and not self.wheels:
+            raise ValueError("MotionModel.wheel_rate: needs wheels=True")
+        object.__setattr__(self, "wheel_rate", (float(rate[0]), float(rate[1]), float(rate[2])))
         kernel = (
             self.kind.code,
             float(self.lam),
@@ -149,6 +158,7 @@ class MotionModel:
             np.ascontiguousarray(self.gains),
             np.ascontiguousarray(a[1]),
             np.ascontiguousarray(a.T),
+            np.ascontiguousarray(rate),
         )
         object.__setattr__(self, "_kernel", kernel)
 
@@ -405,11 +415,11 @@ def _rhs(ctl, g, w, prm, r, v, rho, sun, orb, tau, jac, f, fpsi, fw, fp, s3, s33
     """ω̇ of the model into ``f`` (3,) and, if ``jac``, ∂ω̇/∂ψ (body right perturbation),
     ∂ω̇/∂ω, ∂ω̇/∂params into ``fpsi``, ``fw`` (3, 3), ``fp`` (3, n_params) (zero otherwise).
 
-    ``ctl`` = (code, λ, μ, ξ per axis (3,), ω0, u, a_nomᵀ, grid step) of
+    ``ctl`` = (code, λ, μ, ξ per axis (3,), ω0, u, a_nomᵀ, grid step, wheel rate (3,)) of
     :func:`_control_args`; ``r``, ``v``, ``rho``, ``sun``, ``orb`` the environment at the node
     (orb rows: OX1..3), ``tau`` its time since env.t0 (s); ``s3`` (4, 3), ``s33`` (5, 3, 3)
     work arrays."""
-    code, lam, mu, xi, w_orb, u, a_nom_t, _ = ctl
+    code, lam, mu, xi, w_orb, u, a_nom_t, _, rate = ctl
     npar = prm.shape[0]
     x = s3[0]
     _tv(g, r, x)
@@ -480,14 +490,16 @@ def _rhs(ctl, g, w, prm, r, v, rho, sun, orb, tau, jac, f, fpsi, fw, fp, s3, s33
                 fp[i, i] = 1.0
         if npar == 6:
             # wheel momentum fixed in inertial space, q0 = h/I1 in the inertial frame that is
-            # Greenwich at env.t0: q_b = gᵀ Rz(τ) q0, torque/I1 = q_b × ω as in (2)
+            # Greenwich at env.t0: q_b = gᵀ Rz(τ) (q0 + τ ṙ), torque/I1 = q_b × ω as in (2)
             rz, mq, qb, kq = s33[0], s33[1], s3[1], s3[2]
             _rz(tau, rz)
             for i in range(3):
                 for j in range(3):
                     mq[i, j] = g[0, i] * rz[0, j] + g[1, i] * rz[1, j] + g[2, i] * rz[2, j]
             for i in range(3):
-                qb[i] = mq[i, 0] * prm[3] + mq[i, 1] * prm[4] + mq[i, 2] * prm[5]
+                qb[i] = 0.0
+                for j in range(3):
+                    qb[i] += mq[i, j] * (prm[3 + j] + tau * rate[j])
             _cross(qb, w, kq)
             wt = (1.0, lam / (1.0 + lam * mu), lam)
             for i in range(3):
@@ -765,9 +777,9 @@ def _params(model: MotionModel, params: npt.ArrayLike) -> np.ndarray:
 
 def _control_args(model: MotionModel, env: Environment) -> tuple:
     """The model constants of the kernels: (code, λ, μ, ξ per axis, ω0, u = a_nom row 2,
-    a_nomᵀ, the environment's grid step)."""
-    code, lam, mu, gains, u, a_nom_t = model._kernel
-    return code, lam, mu, gains, float(env.omega0), u, a_nom_t, float(env.dt)
+    a_nomᵀ, the environment's grid step, the wheel rate)."""
+    code, lam, mu, gains, u, a_nom_t, rate = model._kernel
+    return code, lam, mu, gains, float(env.omega0), u, a_nom_t, float(env.dt), rate
 
 
 def _env_arrays(env: Environment) -> tuple:

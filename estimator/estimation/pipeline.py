@@ -595,9 +595,9 @@ def _estimate(
         base = default_noise(
             model, options.eps_factor, options.free_axis_factor, options.sigma_meas
         )
-        if model.wheels and model.kind == ModelKind.SOLAR:
-            # q0 ramps: a random walk per axis that spreads by the ramp over the interval
-            walk = stored_momentum_rate(model, env, prior.g0) ** 2 * t_grid[-1] * options.step_s
+        if np.any(model.wheel_rate):
+            # what the ramp leaves out: a random walk per axis spreading by RAMP_ERROR of it
+            walk = (RAMP_ERROR * np.asarray(model.wheel_rate)) ** 2 * t_grid[-1] * options.step_s
             base = replace(base, q_gyrostat=(float(walk[0]), float(walk[1]), float(walk[2])))
         if model.kind == ModelKind.UNCONTROLLED:
             assert init.lsq is not None  # (3) is always preceded by the least squares of (2)
@@ -693,7 +693,9 @@ def with_wheels(
 ) -> tuple[models.MotionModel, Prior]:
     """The model with the uncompensated wheel momentum in its state (docs/estimate.md,
     *Wheel momentum*): q0 = h/I1, fixed in inertial space, prior 0 ± PRIOR_EPS_SD / ω0 per
-    axis (the momentum whose gyroscopic acceleration at the orbital rate is the ε prior)."""
+    axis (the momentum whose gyroscopic acceleration at the orbital rate is the ε prior); in
+    solar orientation growing at the rate the wheels store (``stored_momentum_rate`` at the
+    prior attitude, the model's ``wheel_rate``)."""
     n = kalman.tangent_size(model)
     p0 = np.zeros((n + 3, n + 3))
     p0[:9, :9] = prior.p0[:9, :9]
@@ -702,7 +704,21 @@ def with_wheels(
     p0[12:, :9] = prior.p0[9:, :9]
     p0[:9, 12:] = prior.p0[:9, 9:]
     params0 = np.concatenate([prior.params0, np.zeros(3)])
-    return replace(model, wheels=True), replace(prior, params0=params0, p0=p0)
+    rate = np.zeros(3)
+    if model.kind == ModelKind.SOLAR:
+        rate = stored_momentum_rate(model, env, prior.g0)
+    wheeled = replace(
+        model, wheels=True, wheel_rate=(float(rate[0]), float(rate[1]), float(rate[2]))
+    )
+    return wheeled, replace(prior, params0=params0, p0=p0)
+
+
+#: Spread of the wheel momentum's random walk over the interval, × the predicted ramp
+#: (``stored_momentum_rate``): the wheels also store the orbit mean of the aerodynamic torque,
+#: which the rate leaves out (its centre of pressure is unknown), and the rate was 11–23 % off
+#: the simulated wheels where the gravity gradient dominates, 40–45 % on a 415 km perigee
+#: (tests/test_wheel_storage_against_simulator_truth.py).
+RAMP_ERROR = 1.0
 
 
 def stored_momentum_rate(model: models.MotionModel, env: Environment, g0: np.ndarray) -> np.ndarray:
@@ -736,7 +752,11 @@ def _choose_model(
     )
     k = first.decimation
     generic = models.MotionModel(
-        ModelKind.GENERIC, base_model.lam, base_model.mu, wheels=base_model.wheels
+        ModelKind.GENERIC,
+        base_model.lam,
+        base_model.mu,
+        wheels=base_model.wheels,
+        wheel_rate=base_model.wheel_rate,
     )
     candidates = [(first, 0)]
     for model, log_f, extra in (

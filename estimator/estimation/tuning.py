@@ -189,6 +189,7 @@ class _Runner:
             tuple(model.gains.tolist()),
             model.nominal.tobytes(),
             model.wheels,
+            model.wheel_rate,
         )
 
     def __call__(self, log_f: float, scale: float) -> KalmanResult:
