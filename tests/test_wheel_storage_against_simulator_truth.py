@@ -1,5 +1,6 @@
 """The momentum the wheels of a solar-oriented body store (``pipeline.stored_momentum_rate``,
-docs/estimate.md, *Wheel momentum*) against the truth simulator.
+docs/estimate.md, *The momentum the wheels store in solar orientation*) against the truth
+simulator.
 
 Drawn solar flights (3 h) are simulated; their wheel momentum in inertial axes (the frame
 that is Greenwich at the start, as q0) ramps as the controller hands the gravity-gradient
