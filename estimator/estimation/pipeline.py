@@ -724,10 +724,10 @@ RAMP_ERROR = 1.0
 def stored_momentum_rate(model: models.MotionModel, env: Environment, g0: np.ndarray) -> np.ndarray:
     """The rate (s⁻², inertial axes that are Greenwich at env.t0, as q0) at which the wheels of
     a solar-oriented body store momentum, d(h/I1)/dt (docs/estimate.md, *The momentum the
-    wheels store in solar orientation*): the
-    controller holds the body fixed in inertial space, so the gravity-gradient torque's mean
-    over an orbit, −(3/2) n² n̂ × I n̂ (n̂ the orbit normal in body axes at the attitude ``g0``,
-    n the mean motion), does not average out, and the wheels take it up."""
+    wheels store in solar orientation*): the controller holds the body fixed in inertial
+    space, so the gravity-gradient torque's mean over an orbit, −(3/2) n² n̂ × I n̂ (n̂ the
+    orbit normal in body axes at the attitude ``g0``, n the mean motion), does not average
+    out, and the wheels take it up."""
     normal = g0.T @ env.orbital[0][1]
     ratios = np.array([1.0, model.mu + 1.0 / model.lam, 1.0 / model.lam])  # I / I1
     return g0 @ (-1.5 * env.omega0**2 * np.cross(normal, ratios * normal))
