@@ -387,11 +387,13 @@ def flight_environment(
     steps_per_tick: int = 2,
     density_step_s: float = 10.0,
 ) -> FlightEnvironment:
-    """Orbit (any object with ``.state(t)``), density and GMST on the half-step grid.
+    """Orbit (any object with ``.state(t)``), density and GMST on the half-step grid, over
+    whole control periods ``tick_s`` that cover ``duration_s`` (a drawn length is rarely a
+    whole number of them: the samples run to its end).
 
     Density is evaluated every ``density_step_s`` and interpolated (log-linear) in between.
     """
-    n_ticks = round(duration_s / tick_s)
+    n_ticks = math.ceil(duration_s / tick_s - 1e-9)
     m = 2 * steps_per_tick * n_ticks + 1
     step = tick_s / (2 * steps_per_tick)
     seconds = np.arange(m) * step

@@ -116,3 +116,17 @@ def test_drawn_controlled_flights_hold_their_mode(seed):
     assert np.max(err[settled]) < 5.0, np.max(err[settled])
     limit = flight.torque_limit + 1e-15
     assert np.max(np.abs(truth.history.wheel_torque)) <= limit
+
+
+def test_a_length_not_a_whole_number_of_control_periods_is_covered():
+    """A drawn segment length is rarely a multiple of the control period: the integrated span
+    covers it, so that the last samples (up to the length) have a truth (drawn solar flight
+    3000, 13.4 h at a 2 s period, failed at its last samples)."""
+    sc = scenarios.get("foton-orbital")
+    orbit = TleOrbit([scenarios.tle_lines(sc)])
+    for duration in (600.0, 600.9, 601.9):
+        env = flight_environment(
+            orbit, scenarios.start_time(sc), duration, sc.atmosphere, tick_s=2.0
+        )
+        span = (len(env.theta) - 1) * env.step_s
+        assert duration <= span < duration + 2.0
