@@ -18,18 +18,20 @@ squares.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
 
-from estimator.astro.frames import matrix_to_rotvec, rotvec_to_matrix, skew
+from estimator.astro.frames import matrix_to_rotvec, rotvec_to_matrix
 from estimator.dynamics.models import MotionModel, flow
 from estimator.environment.grid import Environment
 
 #: Tangent-state dimension of the three-parameter models; the gyrostat (2) has 15.
 N_STATE = 12
 _TH, _OM = slice(0, 3), slice(3, 6)
+_I3 = np.eye(3)
 
 # Paper's integration units (§2 of the paper): [ω] = 1e-3 s⁻¹, [p] = cm/kg = 1e-2 m/kg,
 # [ε] = 1e-6 s⁻²; angles in rad. The paper's L_n entries are numbers in the squares of these.
@@ -211,58 +213,98 @@ def param_slices(n_params: int, first: int) -> tuple[slice, slice]:
 
 
 def measurement_jacobian(
-    g: np.ndarray, field: np.ndarray, n_state: int = N_STATE
+    g: np.ndarray, field: np.ndarray, n_state: int = N_STATE, out: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """ĥ = gᵀH and B = ∂G/∂δx (3, n_state) = [[ĥ]×, 0, 0, I3] for the right perturbation of g
-    (the zero block spans ω and the parameters)."""
+    (the zero block spans ω and the parameters). ``out``: a B of an earlier call to refill
+    (only its attitude block changes)."""
     h_model = g.T @ field
-    b = np.zeros((3, n_state))
-    b[:, _TH] = skew(h_model)
-    b[:, n_state - 3 :] = np.eye(3)
+    b = _measurement_template(n_state, mounted=False) if out is None else out
+    b[:, _TH] = _skew(h_model)
     return h_model, b
 
 
 def mounted_measurement_jacobian(
-    g: np.ndarray, field: np.ndarray, mounting: np.ndarray, n_state: int
+    g: np.ndarray,
+    field: np.ndarray,
+    mounting: np.ndarray,
+    n_state: int,
+    out: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """With the mounting μ (rad, body axes) last in the state: G = R(μ)ᵀ gᵀH + Δ, R = exp([μ]×)
     (h = R(μ)ᵀ × the body field: the sensor turned by μ from its nominal mounting), and
     B (3, n_state) = [[h̃]× Rᵀ, 0, 0, I3, [h̃]× Rᵀ J_l(μ)] with h̃ = R(μ)ᵀ gᵀH, δθ a right
-    perturbation of g and μ additive (J_l the left Jacobian of SO(3)); returns (h̃, B)."""
-    r = rotvec_to_matrix(mounting)
+    perturbation of g and μ additive (J_l the left Jacobian of SO(3)); returns (h̃, B).
+    ``out``: a B of an earlier call to refill (only its attitude and μ blocks change)."""
+    r = _rotation(mounting)
     h_tilde = r.T @ (g.T @ field)
-    b = np.zeros((3, n_state))
-    b[:, _TH] = skew(h_tilde) @ r.T
-    b[:, n_state - 6 : n_state - 3] = np.eye(3)
+    b = _measurement_template(n_state, mounted=True) if out is None else out
+    b[:, _TH] = _skew(h_tilde) @ r.T
     b[:, n_state - 3 :] = b[:, _TH] @ _left_jacobian(mounting)
     return h_tilde, b
+
+
+def _measurement_template(n_state: int, mounted: bool) -> np.ndarray:
+    """B (3, n_state) with its constant blocks: I3 on Δ (before μ when ``mounted``), 0 else."""
+    b = np.zeros((3, n_state))
+    last = n_state - 3 if mounted else n_state
+    b[:, last - 3 : last] = _I3
+    return b
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    """[v]× of one vector (3,): :func:`estimator.astro.frames.skew` without its broadcasting."""
+    x, y, z = v.tolist()
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def _rotation(phi: np.ndarray) -> np.ndarray:
+    """exp([φ]×) of one rotation vector (3,), rad: the Rodrigues formula of
+    :func:`estimator.astro.frames.rotvec_to_matrix` (and its small-angle series) on floats."""
+    x, y, z = phi.tolist()
+    angle2 = x * x + y * y + z * z
+    angle = math.sqrt(angle2)
+    if angle < 1e-8:
+        a, b = 1.0 - angle2 / 6, 0.5 - angle2 / 24
+    else:
+        a, b = math.sin(angle) / angle, (1.0 - math.cos(angle)) / angle2
+    bxy, bxz, byz = b * x * y, b * x * z, b * y * z
+    return np.array(
+        [
+            [1.0 - b * (y * y + z * z), bxy - a * z, bxz + a * y],
+            [bxy + a * z, 1.0 - b * (x * x + z * z), byz - a * x],
+            [bxz - a * y, byz + a * x, 1.0 - b * (x * x + y * y)],
+        ]
+    )
 
 
 def _left_jacobian(phi: np.ndarray) -> np.ndarray:
     """J_l(φ) of SO(3): exp([φ + δ]×) = exp([J_l(φ) δ]×) exp([φ]×) to first order in δ."""
     angle = float(np.linalg.norm(phi))
-    k = skew(phi)
+    k = _skew(phi)
     if angle < 1e-6:
-        return np.eye(3) + 0.5 * k + k @ k / 6.0
-    return (
-        np.eye(3)
-        + (1.0 - np.cos(angle)) / angle**2 * k
-        + (angle - np.sin(angle)) / angle**3 * (k @ k)
-    )
+        return _I3 + 0.5 * k + k @ k / 6.0
+    return _I3 + (1.0 - np.cos(angle)) / angle**2 * k + (angle - np.sin(angle)) / angle**3 * (k @ k)
 
 
-def _reset_jacobian(dtheta: np.ndarray, n_state: int = N_STATE) -> np.ndarray:
-    """Jacobian of the attitude-error reset ĝ ← ĝ exp(δθ̂): I − ½[δθ̂]× on the attitude block."""
-    r = np.eye(n_state)
-    r[_TH, _TH] -= 0.5 * skew(dtheta)
+def _reset_jacobian(
+    dtheta: np.ndarray, n_state: int = N_STATE, out: np.ndarray | None = None
+) -> np.ndarray:
+    """Jacobian of the attitude-error reset ĝ ← ĝ exp(δθ̂): I − ½[δθ̂]× on the attitude block.
+    ``out``: one of an earlier call to refill (only its attitude block changes)."""
+    r = np.eye(n_state) if out is None else out
+    r[_TH, _TH] = _I3 - 0.5 * _skew(dtheta)
     return r
 
 
-def _block_jacobian(phi: np.ndarray, n_state: int | None = None) -> np.ndarray:
+def _block_jacobian(
+    phi: np.ndarray, n_state: int | None = None, out: np.ndarray | None = None
+) -> np.ndarray:
     """A = diag(Φ, I): Φ from ``flow`` on (δθ, ω, params), the biases (and the mounting)
-    carried unchanged; n_state defaults to Φ's size + 3."""
+    carried unchanged; n_state defaults to Φ's size + 3. ``out``: an A of an earlier call with
+    a Φ of the same size to refill."""
     m = phi.shape[0]
-    a = np.eye(m + 3 if n_state is None else n_state)
+    a = np.eye(m + 3 if n_state is None else n_state) if out is None else out
     a[:m, :m] = phi
     return a
 
@@ -275,6 +317,64 @@ def _solve_spd(m: np.ndarray, b: np.ndarray) -> np.ndarray:
     """M⁻¹ B for a symmetric M whose diagonal spans many decades (Jacobi-scaled solve)."""
     sc = 1.0 / np.sqrt(np.diag(m))
     return sc[:, None] * np.linalg.solve(_symmetrize(m * np.outer(sc, sc)), sc[:, None] * b)
+
+
+def _predict(p: np.ndarray, a: np.ndarray, process: np.ndarray) -> np.ndarray:
+    """P'_n = A_n P_{n−1} A_nᵀ + L_n of (12), symmetrized; all (n, n)."""
+    return _symmetrize(a @ p @ a.T + process)
+
+
+def _innovation_inverse(bpb: np.ndarray, meas: np.ndarray) -> tuple[np.ndarray, float]:
+    """(S⁻¹, ln |det S|) of S = B P' Bᵀ + K_n (3, 3), symmetrized: by its cofactors (S is
+    symmetric positive definite), by LU where its determinant is not a finite nonzero float
+    (a diverged filter: LinAlgError if S is singular)."""
+    s = (bpb + meas).tolist()
+    a, d, f = s[0][0], s[1][1], s[2][2]
+    b, c, e = 0.5 * (s[0][1] + s[1][0]), 0.5 * (s[0][2] + s[2][0]), 0.5 * (s[1][2] + s[2][1])
+    c00, c01, c02 = d * f - e * e, c * e - b * f, b * e - c * d
+    c11, c12, c22 = a * f - c * c, b * c - a * e, a * d - b * b
+    det = a * c00 + b * c01 + c * c02
+    if det == 0.0 or not math.isfinite(det):
+        sym = np.array([[a, b, c], [b, d, e], [c, e, f]])
+        with np.errstate(all="ignore"):  # a diverged filter: inf, counted by the verdict
+            return np.linalg.inv(sym), float(np.linalg.slogdet(sym)[1])
+    inv = np.array([[c00, c01, c02], [c01, c11, c12], [c02, c12, c22]])
+    inv /= det
+    return inv, math.log(abs(det))
+
+
+def _joseph(
+    p: np.ndarray,
+    b: np.ndarray,
+    pbt: np.ndarray,
+    s_inv: np.ndarray,
+    nu: np.ndarray,
+    meas: np.ndarray,
+    eye: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The update of (12) in Joseph form: C = P' Bᵀ S⁻¹, δx̂ = C ν,
+    P = (I − C B) P' (I − C B)ᵀ + C K Cᵀ. p (n, n), b (3, n), pbt = P' Bᵀ (n, 3), s_inv
+    (3, 3), nu (3,), meas = K_n (3, 3), eye (n, n); returns (δx̂ (n,), P (n, n))."""
+    gain = pbt @ s_inv
+    ikh = eye - gain @ b
+    return gain @ nu, ikh @ p @ ikh.T + gain @ meas @ gain.T
+
+
+def _reset(p: np.ndarray, dtheta: np.ndarray, rj: np.ndarray) -> np.ndarray:
+    """P carried to the reset attitude ĝ exp(δθ̂): R P Rᵀ, R = :func:`_reset_jacobian`
+    (written into ``rj``, (n, n)), symmetrized."""
+    rj = _reset_jacobian(dtheta, len(rj), rj)
+    return _symmetrize(rj @ p @ rj.T)
+
+
+def _smoothed_covariance(
+    p: np.ndarray, d: np.ndarray, a_inv: np.ndarray, q_next: np.ndarray, eye: np.ndarray
+) -> np.ndarray:
+    """Q_n of (13) as a sum of positive semidefinite terms, (I − D) P (I − D)ᵀ + J Q Jᵀ with
+    J = D A⁻¹; p = P_n, d = D_n, a_inv = A⁻¹, q_next = Q_{n+1} + L, eye: all (n, n)."""
+    j = d @ a_inv
+    i_d = eye - d
+    return i_d @ p @ i_d.T + j @ q_next @ j.T
 
 
 def _check_inputs(
@@ -361,41 +461,36 @@ def ekf(
     g = np.array(g0, dtype=float)
     x = np.concatenate([omega0, params0, bias0, np.zeros(3 if mu else 0)]).astype(float)
     P = _symmetrize(np.array(P0, dtype=float))
+    has_h = np.all(np.isfinite(h), axis=1)
+    a, rj = eye.copy(), eye.copy()  # A_n and the reset Jacobian, refilled at every step
+    b = _measurement_template(n_st, mu)
     run = 0  # consecutive rejections
     for n in range(k_n):
         if n > 0:
             g, omega, phi = flow(model, env, t_grid[n - 1], t_grid[n], g, x[0:3], x[pa])
-            x = np.concatenate([omega, x[3:]])
             assert phi is not None  # flow's jacobian=True
-            a = _block_jacobian(phi, n_st)
-            P = _symmetrize(a @ P @ a.T + L)
+            x[0:3] = omega
+            P = _predict(P, _block_jacobian(phi, n_st, a), L)
         out_pp[n] = P
-        if np.all(np.isfinite(h[n])):
+        if has_h[n]:
             if mu:
-                h_model, b = mounted_measurement_jacobian(g, field[n], x[-3:], n_st)
+                h_model, _ = mounted_measurement_jacobian(g, field[n], x[-3:], n_st, b)
             else:
-                h_model, b = measurement_jacobian(g, field[n], n_st)
+                h_model, _ = measurement_jacobian(g, field[n], n_st, b)
             nu = h[n] - h_model - x[bi]
             pbt = P @ b.T
-            s = _symmetrize(b @ pbt + R)
-            s_inv_nu = np.linalg.solve(s, nu)
+            s_inv, logdet[n] = _innovation_inverse(b @ pbt, R)
             innov[n] = nu
-            nis[n] = float(nu @ s_inv_nu)
-            with np.errstate(all="ignore"):  # a diverged filter: inf, counted by the verdict
-                logdet[n] = np.linalg.slogdet(s)[1]
+            nis[n] = float(nu @ s_inv @ nu)
             if nis[n] > noise.nis_gate and run < noise.max_rejected_run:
                 rejected[n] = True
                 run += 1
             else:
                 run = 0
-                gain = np.linalg.solve(s, pbt.T).T
-                dx = gain @ nu
-                ikh = eye - gain @ b
-                P = ikh @ P @ ikh.T + gain @ R @ gain.T
-                g = g @ rotvec_to_matrix(dx[_TH])
-                x = x + dx[3:]
-                rj = _reset_jacobian(dx[_TH], n_st)
-                P = _symmetrize(rj @ P @ rj.T)
+                dx, P = _joseph(P, b, pbt, s_inv, nu, R, eye)
+                g = g @ _rotation(dx[_TH])
+                x += dx[3:]
+                P = _reset(P, dx[_TH], rj)
         out_g[n] = g
         out_x[n] = x
         out_p[n] = P
@@ -497,12 +592,13 @@ def smooth(
     out_x = np.concatenate(parts, axis=1)
     out_q = filtered.cov.copy()
     delta = np.empty(n_st)
+    a_inv, rj = eye.copy(), eye.copy()  # refilled at every step
     for n in range(k_n - 2, -1, -1):
         g_b, omega_b, phi_b = flow(
             model, env, t[n + 1], t[n], out_g[n + 1], out_x[n + 1, 0:3], out_x[n + 1, pa]
         )
         assert phi_b is not None  # flow's jacobian=True
-        a_inv = _block_jacobian(phi_b, n_st)
+        a_inv = _block_jacobian(phi_b, n_st, a_inv)
         p_n = filtered.cov[n]
         if literal:
             m = a_inv @ filtered.cov_pred[n + 1] @ a_inv.T
@@ -513,13 +609,9 @@ def smooth(
         delta[_OM] = omega_b - filtered.omega[n]
         delta[6:] = out_x[n + 1, 3:] - out_x[n, 3:]
         corr = d @ delta
-        out_g[n] = filtered.g[n] @ rotvec_to_matrix(corr[_TH])
+        out_g[n] = filtered.g[n] @ _rotation(corr[_TH])
         out_x[n] += corr[3:]
-        j = d @ a_inv
-        i_d = eye - d
-        q = i_d @ p_n @ i_d.T + j @ (out_q[n + 1] + L) @ j.T
-        rj = _reset_jacobian(corr[_TH], n_st)
-        out_q[n] = _symmetrize(rj @ q @ rj.T)
+        out_q[n] = _reset(_smoothed_covariance(p_n, d, a_inv, out_q[n + 1] + L, eye), corr[_TH], rj)
     h = filtered.measurements
     mounting = out_x[:, -3:] if mounted else None
     return KalmanResult(
