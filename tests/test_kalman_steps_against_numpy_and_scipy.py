@@ -1,0 +1,105 @@
+"""The filter's per-step shortcuts against the general routines they replace.
+
+The EKF (12) inverts its 3 × 3 innovation covariance S_n by cofactors, builds [v]× and
+exp([φ]×) of one vector on floats and refills its Jacobian buffers in place; here each is
+compared with numpy's LU (``inv``, ``slogdet``), scipy's rotations and a freshly built matrix.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from estimator.astro.frames import skew
+from estimator.estimation.kalman import (
+    _block_jacobian,
+    _innovation_inverse,
+    _reset_jacobian,
+    _rotation,
+    _skew,
+    measurement_jacobian,
+    mounted_measurement_jacobian,
+)
+
+RNG = np.random.default_rng(11)
+
+
+@pytest.mark.parametrize("angle", [0.0, 1e-12, 3e-9, 1e-7, 1e-4, 0.3, 2.0, 3.1])
+def test_rotation_matches_scipy(angle):
+    for _ in range(20):
+        axis = RNG.normal(size=3)
+        phi = angle * axis / np.linalg.norm(axis)
+        np.testing.assert_allclose(
+            _rotation(phi), Rotation.from_rotvec(phi).as_matrix(), rtol=0, atol=2e-15
+        )
+
+
+def test_skew_matches_the_cross_product():
+    v, w = RNG.normal(size=3), RNG.normal(size=3)
+    np.testing.assert_allclose(_skew(v) @ w, np.cross(v, w), rtol=1e-15, atol=1e-15)
+    np.testing.assert_array_equal(_skew(v), skew(v))
+
+
+def _innovation_covariance(n_state: int) -> tuple[np.ndarray, np.ndarray]:
+    """B P Bᵀ (3, 3) of a random filter state with the scales of the samples, and K_n."""
+    sig = np.r_[[3e-3] * 3, [1e-5] * 3, [1e-7] * (n_state - 9), [40.0] * 3]
+    c = RNG.normal(size=(n_state, n_state))
+    corr = np.corrcoef(c @ c.T + n_state * np.eye(n_state))
+    p = corr * np.outer(sig, sig)
+    h = RNG.normal(size=3) * 3e4
+    _, b = measurement_jacobian(np.eye(3), h, n_state)
+    return b @ p @ b.T, RNG.uniform(20.0, 300.0) ** 2 * np.eye(3)
+
+
+@pytest.mark.parametrize("n_state", [12, 15, 18])
+def test_innovation_inverse_matches_lu(n_state):
+    for _ in range(50):
+        bpb, k = _innovation_covariance(n_state)
+        s = 0.5 * (bpb + k + (bpb + k).T)
+        s_inv, logdet = _innovation_inverse(bpb, k)
+        cond = np.linalg.cond(s)
+        np.testing.assert_allclose(s_inv, np.linalg.inv(s), rtol=0, atol=cond * 1e-15 / s[0, 0])
+        np.testing.assert_allclose(s_inv @ s, np.eye(3), rtol=0, atol=cond * 1e-15)
+        assert logdet == pytest.approx(np.linalg.slogdet(s)[1], rel=1e-14)
+
+
+def test_innovation_inverse_of_a_diverged_filter_is_that_of_lu():
+    zero = np.zeros((3, 3))
+    with pytest.raises(np.linalg.LinAlgError):
+        _innovation_inverse(np.ones((3, 3)), zero)  # singular: np.linalg.solve raised too
+    huge = np.diag([1e120, 2e120, 3e120])  # det overflows; slogdet does not
+    s_inv, logdet = _innovation_inverse(huge, zero)
+    np.testing.assert_allclose(s_inv, np.linalg.inv(huge), rtol=1e-15)
+    assert logdet == pytest.approx(np.linalg.slogdet(huge)[1], rel=1e-15)
+    s_inv, logdet = _innovation_inverse(np.full((3, 3), np.nan), zero)
+    assert np.isnan(logdet) and np.all(np.isnan(s_inv))
+
+
+def test_refilled_buffers_equal_fresh_matrices():
+    n = 18
+    b = np.full((3, n), np.nan)
+    g = Rotation.from_rotvec(RNG.normal(size=3)).as_matrix()
+    h = RNG.normal(size=3) * 3e4
+    b_fresh = mounted_measurement_jacobian(g, h, np.array([1e-3, -2e-3, 5e-4]), n)[1]
+    b[:] = b_fresh
+    for _ in range(3):  # refills change only the blocks that depend on the state
+        mu = RNG.normal(size=3) * 1e-2
+        g = Rotation.from_rotvec(RNG.normal(size=3)).as_matrix()
+        fresh = mounted_measurement_jacobian(g, h, mu, n)
+        again = mounted_measurement_jacobian(g, h, mu, n, out=b)
+        np.testing.assert_array_equal(again[0], fresh[0])
+        np.testing.assert_array_equal(b, fresh[1])
+    b = measurement_jacobian(g, h, 15)[1].copy()
+    for _ in range(3):
+        g = Rotation.from_rotvec(RNG.normal(size=3)).as_matrix()
+        np.testing.assert_array_equal(
+            measurement_jacobian(g, h, 15, b)[1], measurement_jacobian(g, h, 15)[1]
+        )
+    a = np.eye(n)
+    r = np.eye(n)
+    for _ in range(3):
+        phi = RNG.normal(size=(15, 15))
+        dtheta = RNG.normal(size=3) * 1e-3
+        np.testing.assert_array_equal(_block_jacobian(phi, n, a), _block_jacobian(phi, n))
+        np.testing.assert_array_equal(_reset_jacobian(dtheta, n, r), _reset_jacobian(dtheta, n))
