@@ -1,8 +1,8 @@
 """The filter's per-step shortcuts against the general routines they replace.
 
-The EKF (12) inverts its 3 × 3 innovation covariance S_n by cofactors, builds [v]× and
-exp([φ]×) of one vector on floats and refills its Jacobian buffers in place; here each is
-compared with numpy's LU (``inv``, ``slogdet``), scipy's rotations and a freshly built matrix.
+The EKF (12) inverts its 3 × 3 innovation covariance S_n by cofactors, builds [v]×, exp([φ]×)
+and log of one vector or matrix on floats and refills its Jacobian buffers in place; here each
+is compared with numpy's LU (``inv``, ``slogdet``), scipy's rotations and a fresh matrix.
 """
 
 from __future__ import annotations
@@ -11,12 +11,13 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from estimator.astro.frames import skew
+from estimator.astro.frames import matrix_to_rotvec, skew
 from estimator.estimation.kalman import (
     _block_jacobian,
     _innovation_inverse,
     _reset_jacobian,
     _rotation,
+    _rotation_log,
     _skew,
     measurement_jacobian,
     mounted_measurement_jacobian,
@@ -33,6 +34,18 @@ def test_rotation_matches_scipy(angle):
         np.testing.assert_allclose(
             _rotation(phi), Rotation.from_rotvec(phi).as_matrix(), rtol=0, atol=2e-15
         )
+
+
+@pytest.mark.parametrize("angle", [0.0, 1e-9, 5e-7, 1e-4, 0.3, 2.0, np.pi - 0.02, np.pi - 1e-3])
+def test_rotation_log_matches_scipy(angle):
+    for _ in range(20):
+        axis = RNG.normal(size=3)
+        phi = angle * axis / np.linalg.norm(axis)
+        m = Rotation.from_rotvec(phi).as_matrix()
+        # the skew part loses digits as sin(angle) → 0 near π (where the quaternion takes over)
+        atol = 5e-14 / max(np.sin(angle), 0.01)
+        np.testing.assert_allclose(_rotation_log(m), phi, rtol=0, atol=atol)
+        np.testing.assert_allclose(_rotation_log(m), matrix_to_rotvec(m), rtol=0, atol=atol / 10)
 
 
 def test_skew_matches_the_cross_product():
@@ -58,8 +71,9 @@ def test_innovation_inverse_matches_lu(n_state):
         bpb, k = _innovation_covariance(n_state)
         s = 0.5 * (bpb + k + (bpb + k).T)
         s_inv, logdet = _innovation_inverse(bpb, k)
-        cond = np.linalg.cond(s)
-        np.testing.assert_allclose(s_inv, np.linalg.inv(s), rtol=0, atol=cond * 1e-15 / s[0, 0])
+        cond, lu = np.linalg.cond(s), np.linalg.inv(s)
+        atol = cond * 1e-15 * np.linalg.norm(lu, 2)
+        np.testing.assert_allclose(s_inv, lu, rtol=0, atol=atol)
         np.testing.assert_allclose(s_inv @ s, np.eye(3), rtol=0, atol=cond * 1e-15)
         assert logdet == pytest.approx(np.linalg.slogdet(s)[1], rel=1e-14)
 

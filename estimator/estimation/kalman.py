@@ -278,6 +278,22 @@ def _rotation(phi: np.ndarray) -> np.ndarray:
     )
 
 
+def _rotation_log(m: np.ndarray) -> np.ndarray:
+    """Rotation vector (3,) of one rotation matrix (3, 3), rad: the skew-part formula of
+    :func:`estimator.astro.frames.matrix_to_rotvec` on floats; that function itself within
+    0.01 rad of π (where it goes through the quaternion)."""
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = m.tolist()
+    cos_angle = min(max((m00 + m11 + m22 - 1.0) * 0.5, -1.0), 1.0)
+    angle = math.acos(cos_angle)
+    if angle >= math.pi - 0.01:
+        return matrix_to_rotvec(m)
+    if angle < 1e-6:
+        scale = 0.5 + angle**2 / 12
+    else:
+        scale = angle / (2 * math.sqrt(1.0 - cos_angle * cos_angle))
+    return np.array([(m21 - m12) * scale, (m02 - m20) * scale, (m10 - m01) * scale])
+
+
 def _left_jacobian(phi: np.ndarray) -> np.ndarray:
     """J_l(φ) of SO(3): exp([φ + δ]×) = exp([J_l(φ) δ]×) exp([φ]×) to first order in δ."""
     angle = float(np.linalg.norm(phi))
@@ -605,7 +621,7 @@ def smooth(
         else:
             m = p_n + a_inv @ L @ a_inv.T
         d = _solve_spd(m, p_n).T  # P_n M⁻¹ (M, P_n symmetric)
-        delta[_TH] = matrix_to_rotvec(filtered.g[n].T @ g_b)
+        delta[_TH] = _rotation_log(filtered.g[n].T @ g_b)
         delta[_OM] = omega_b - filtered.omega[n]
         delta[6:] = out_x[n + 1, 3:] - out_x[n, 3:]
         corr = d @ delta
