@@ -32,6 +32,7 @@ from estimator.environment.grid import Environment
 N_STATE = 12
 _TH, _OM = slice(0, 3), slice(3, 6)
 _I3 = np.eye(3)
+_I3.flags.writeable = False
 
 # Paper's integration units (§2 of the paper): [ω] = 1e-3 s⁻¹, [p] = cm/kg = 1e-2 m/kg,
 # [ε] = 1e-6 s⁻²; angles in rad. The paper's L_n entries are numbers in the squares of these.
