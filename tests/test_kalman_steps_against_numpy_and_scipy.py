@@ -2,7 +2,8 @@
 
 The EKF (12) inverts its 3 × 3 innovation covariance S_n by cofactors, builds [v]×, exp([φ]×)
 and log of one vector or matrix on floats and refills its Jacobian buffers in place; here each
-is compared with numpy's LU (``inv``, ``slogdet``), scipy's rotations and a fresh matrix.
+is compared with numpy's LU (``inv``, ``slogdet``), scipy's rotations and a fresh matrix, and
+the whole filter with a plain loop of (12) on LU solves, scipy rotations and fresh matrices.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from estimator.astro.frames import matrix_to_rotvec, skew
+from estimator.dynamics.models import flow
 from estimator.estimation.kalman import (
     _block_jacobian,
     _innovation_inverse,
@@ -19,9 +21,12 @@ from estimator.estimation.kalman import (
     _rotation,
     _rotation_log,
     _skew,
+    ekf,
+    field_at_grid,
     measurement_jacobian,
     mounted_measurement_jacobian,
 )
+from tests.synthetic_kalman import synthetic_case
 
 RNG = np.random.default_rng(11)
 
@@ -92,11 +97,9 @@ def test_innovation_inverse_of_a_diverged_filter_is_that_of_lu():
 
 def test_refilled_buffers_equal_fresh_matrices():
     n = 18
-    b = np.full((3, n), np.nan)
     g = Rotation.from_rotvec(RNG.normal(size=3)).as_matrix()
     h = RNG.normal(size=3) * 3e4
-    b_fresh = mounted_measurement_jacobian(g, h, np.array([1e-3, -2e-3, 5e-4]), n)[1]
-    b[:] = b_fresh
+    b = mounted_measurement_jacobian(g, h, np.array([1e-3, -2e-3, 5e-4]), n)[1].copy()
     for _ in range(3):  # refills change only the blocks that depend on the state
         mu = RNG.normal(size=3) * 1e-2
         g = Rotation.from_rotvec(RNG.normal(size=3)).as_matrix()
@@ -117,3 +120,68 @@ def test_refilled_buffers_equal_fresh_matrices():
         dtheta = RNG.normal(size=3) * 1e-3
         np.testing.assert_array_equal(_block_jacobian(phi, n, a), _block_jacobian(phi, n))
         np.testing.assert_array_equal(_reset_jacobian(dtheta, n, r), _reset_jacobian(dtheta, n))
+
+
+def _plain_ekf(case, h):
+    """(12) as written in docs/kalman.md, 12 states: LU solves, scipy's exp, fresh matrices."""
+    model, env, t, noise = case.model, case.env, case.t, case.noise
+    g, omega, params, bias, p = (np.array(v, dtype=float) for v in case.prior)
+    x = np.r_[omega, params, bias]
+    big_l, big_k = noise.process_noise(), noise.measurement_noise()
+    field = field_at_grid(env, t)
+    out = []
+    run = 0
+    for n in range(len(t)):
+        if n > 0:
+            g, x[0:3], phi = flow(model, env, t[n - 1], t[n], g, x[0:3], x[3:6])
+            a = np.eye(12)
+            a[:9, :9] = phi
+            p = a @ p @ a.T + big_l
+            p = 0.5 * (p + p.T)
+        if np.isnan(h[n]).any():
+            out.append((g, x.copy(), p, np.nan, np.nan))
+            continue
+        h_model = g.T @ field[n]
+        b = np.zeros((3, 12))
+        b[:, 0:3] = np.cross(h_model, np.eye(3)).T  # [ĥ]×: column i = ĥ × e_i
+        b[:, 9:12] = np.eye(3)
+        nu = h[n] - h_model - x[6:9]
+        s = b @ p @ b.T + big_k
+        s = 0.5 * (s + s.T)
+        nis = float(nu @ np.linalg.solve(s, nu))
+        logdet = np.linalg.slogdet(s)[1]
+        if nis > noise.nis_gate and run < noise.max_rejected_run:
+            run += 1
+        else:
+            run = 0
+            c = np.linalg.solve(s, b @ p).T
+            dx = c @ nu
+            ikb = np.eye(12) - c @ b
+            p = ikb @ p @ ikb.T + c @ big_k @ c.T
+            g = g @ Rotation.from_rotvec(dx[0:3]).as_matrix()
+            x = x + dx[3:]
+            r = np.eye(12)
+            r[0:3, 0:3] -= 0.5 * np.cross(dx[0:3], np.eye(3)).T
+            p = r @ p @ r.T
+            p = 0.5 * (p + p.T)
+        out.append((g, x.copy(), p, nis, logdet))
+    return out
+
+
+def test_filter_matches_a_plain_loop_of_lu_solves():
+    case = synthetic_case(3, hours=1.0, step=60.0)
+    h = case.h.copy()
+    h[20, 1] += 5000.0  # one outlier: gated
+    h[35] = np.nan  # one missing node
+    res = ekf(case.model, case.env, case.t, h, *case.prior, case.noise)
+    assert res.n_rejected == 1
+    for n, (g, x, p, nis, logdet) in enumerate(_plain_ekf(case, h)):
+        if n == 35:
+            assert np.isnan(res.nis[n]) and np.isnan(res.logdet_s[n])
+        else:
+            assert res.nis[n] == pytest.approx(nis, rel=1e-10)
+            assert res.logdet_s[n] == pytest.approx(logdet, rel=1e-12)
+        np.testing.assert_allclose(res.g[n], g, rtol=0, atol=1e-13)
+        np.testing.assert_allclose(np.r_[res.omega[n], res.params[n], res.bias[n]], x, rtol=1e-10)
+        scale = np.sqrt(np.outer(np.diag(p), np.diag(p)))
+        np.testing.assert_allclose(res.cov[n] / scale, p / scale, rtol=0, atol=1e-12)
