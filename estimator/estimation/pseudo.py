@@ -35,7 +35,6 @@ from typing import Literal, cast
 
 import numpy as np
 import numpy.typing as npt
-from scipy.linalg import get_lapack_funcs, solve_triangular
 from threadpoolctl import threadpool_limits
 
 from estimator.astro.timescale import (
@@ -58,7 +57,6 @@ FIT_CELLS = 2**26
 #: Fewest magnetometer samples inside the interval (the trend alone has N_TREND columns).
 MIN_SAMPLES = N_TREND + 3
 _BLOCK_CELLS = 2**22  # 32 MB of float64 per block of a basis evaluated over the samples
-_geqrf, _ormqr = get_lapack_funcs(("geqrf", "ormqr"), (np.empty(0),))
 
 
 class DataGapError(ValueError):
@@ -305,18 +303,46 @@ def _fit_binned(tau, h, n_bins, max_harmonics, clip, criterion):
     return degrees, harmonics, coefficients, rms, keep
 
 
+def _householder(a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Householder QR of ``a`` (m, k), m ≥ k, in the compact WY form: (R, V, T) with
+    a = QR, Q = H_1⋯H_k = I − V T Vᵀ, V (m, k) unit lower trapezoidal (the reflectors) and
+    T (k, k) upper triangular by LAPACK's larft recurrence."""
+    h, tau = np.linalg.qr(a, mode="raw")
+    v = h.T  # numpy returns LAPACK's geqrf array transposed: R above the diagonal, V below
+    k = tau.size
+    r = np.triu(v[:k])
+    v[:k] -= r  # v is qr's own copy: R out, the unit diagonal of V in
+    np.fill_diagonal(v, 1.0)
+    g = v.T @ v
+    t = np.zeros((k, k))
+    for i in range(k):  # T[:i, i] = −τ_i T[:i, :i] V[:, :i]ᵀ v_i
+        t[:i, i] = -tau[i] * (t[:i, :i] @ g[:i, i])
+        t[i, i] = tau[i]
+    return r, v, t
+
+
+def _apply_qt(v: np.ndarray, t: np.ndarray, b: np.ndarray) -> None:
+    """b ← Qᵀ b = b − V Tᵀ (Vᵀ b) in place, Q = I − V T Vᵀ (``_householder``)."""
+    b -= v @ (t.T @ (v.T @ b))
+
+
+def _solve_upper(r: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """x with R x = b, R upper triangular (its LU has L = I: the solve is back substitution)."""
+    return np.linalg.solve(r, b)
+
+
 class _Design:
     """The columns [P0..P8 | cos 2πτ, sin 2πτ, cos 4πτ, ...] of (6) at every sample or bin mean
-    (harmonics
-    added on demand as the cap grows) and their Householder QR on the kept samples, extended
-    block by block (no Q formed). Every model (degree d, K harmonics) uses the columns 0..d
-    and the first 2K harmonic ones."""
+    (harmonics added on demand as the cap grows) and their Householder QR on the kept samples,
+    extended block by block (no Q formed: each block's reflectors kept as V, T of
+    Q = I − V T Vᵀ). Every model (degree d, K harmonics) uses the columns 0..d and the first
+    2K harmonic ones."""
 
     def __init__(self, tau: np.ndarray, y: np.ndarray, bins: _Bins | None = None):
         self.tau, self.y, self.bins = tau, y, bins
         self.a = self._columns(lambda x: _basis(x, MAX_DEGREE, 0), N_TREND)
         self.keep: np.ndarray | None = None  # the samples of the factorization below
-        self.blocks: list[tuple[int, np.ndarray, np.ndarray]] = []  # (first row, reflectors, τ)
+        self.blocks: list[tuple[int, np.ndarray, np.ndarray]] = []  # (first row, V, T)
         self.r, self.z = np.zeros((0, 0)), np.zeros((0, 3))
 
     def grow(self, harmonics: int) -> None:
@@ -341,20 +367,19 @@ class _Design:
         squares are Σ_{j ≥ p} z_j²."""
         if self.keep is None or not np.array_equal(keep, self.keep):
             self.keep, self.blocks = keep.copy(), []
-            self.r, self.z = np.zeros((0, 0)), np.asfortranarray(self.y[keep])
+            self.r, self.z = np.zeros((0, 0)), self.y[keep]
         self.grow(cap)
         done, p = self.r.shape[0], N_TREND + 2 * cap
         if p > done:
-            new = np.asfortranarray(self.a[keep, done:p])
-            lwork = 64 * (p - done + 3)
-            for start, v, tau in self.blocks:  # apply the earlier reflectors, then factor
-                new[start:] = _ormqr(b"L", b"T", v, tau, new[start:], lwork)[0]
-            v, tau = _geqrf(new[done:], lwork=lwork)[:2]
-            self.z[done:] = _ormqr(b"L", b"T", v, tau, self.z[done:], lwork)[0]
+            new = np.asfortranarray(self.a[keep, done:p])  # LAPACK's layout, as qr copies it
+            for start, v, t in self.blocks:  # apply the earlier reflectors, then factor
+                _apply_qt(v, t, new[start:])
+            r_new, v, t = _householder(new[done:])
+            _apply_qt(v, t, self.z[done:])
             r = np.zeros((p, p))
-            r[:done, :done], r[:done, done:], r[done:, done:] = self.r, new[:done], v[: p - done]
-            self.r = np.triu(r)
-            self.blocks.append((done, v, tau))
+            r[:done, :done], r[:done, done:], r[done:, done:] = self.r, new[:done], r_new
+            self.r = r
+            self.blocks.append((done, v, t))
         return self.r, self.z
 
     @staticmethod
@@ -425,7 +450,7 @@ def _content_above(
     for i in range(3):
         kb = int(k_best[i])
         m = MIN_DEGREE + 1 + 2 * kb
-        coef = solve_triangular(rd[:m, :m], c[:m, i], check_finite=False)
+        coef = _solve_upper(rd[:m, :m], c[:m, i])
         resid = design.y[keep, i] - design.a[np.ix_(keep, _Design.columns(MIN_DEGREE, kb))] @ coef
         spectrum = np.fft.rfft(np.bincount(idx, weights=resid, minlength=bins))[k]
         rss_k = rss[cap, i] - np.cumsum(2.0 * np.abs(spectrum) ** 2 / n)
@@ -461,8 +486,11 @@ def _fit_ic(
         ):
             break
         cap = min(2 * cap, limit)
-    # (criterion, degree, K, coefficients, rms)
-    best: list[tuple[float, int, int, np.ndarray | None, float]] = [(np.inf, 0, 0, None, 0.0)] * 3
+    # (criterion, degree, K, (R_d, c) of the model's coefficients, rms)
+    empty = (np.zeros((0, 0)), np.zeros(0))
+    best: list[tuple[float, int, int, tuple[np.ndarray, np.ndarray], float]] = [
+        (np.inf, 0, 0, empty, 0.0)
+    ] * 3
     for degree in range(MIN_DEGREE, MAX_DEGREE + 1):
         ic, rss, rd, c = _nested(r, z, degree, cap, criterion)
         k_best = np.argmin(ic, axis=0)
@@ -470,15 +498,14 @@ def _fit_ic(
             k = int(k_best[i])
             if ic[k, i] < best[i][0]:
                 mi = degree + 1 + 2 * k
-                coef = solve_triangular(rd[:mi, :mi], c[:mi, i], check_finite=False)
-                best[i] = (ic[k, i], degree, k, coef, np.sqrt(rss[k, i] / max(n - mi, 1)))
+                system = (rd[:mi, :mi], c[:mi, i])
+                best[i] = (ic[k, i], degree, k, system, np.sqrt(rss[k, i] / max(n - mi, 1)))
+    # every component has a finite criterion at some degree
+    assert all(np.isfinite(b[0]) for b in best)
     degrees = np.array([b[1] for b in best])
     harmonics = np.array([b[2] for b in best])
-    coefficients = []
-    for b in best:
-        assert b[3] is not None  # every component has a finite criterion at some degree
-        coefficients.append(b[3])
-    return degrees, harmonics, tuple(coefficients), np.array([b[4] for b in best]), cap
+    coefficients = tuple(_solve_upper(*b[3]) for b in best)
+    return degrees, harmonics, coefficients, np.array([b[4] for b in best]), cap
 
 
 def interval(
