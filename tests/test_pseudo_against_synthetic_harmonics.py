@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from threadpoolctl import threadpool_limits
 
 from estimator.astro.timescale import add_seconds, format_iso, seconds_since
+from estimator.estimation import pseudo
 from estimator.estimation.pseudo import DataGapError, contiguous_segments, pseudo_measurements
 
 T0 = np.datetime64("2007-03-21T12:00:00", "ns")
@@ -167,3 +169,34 @@ def test_orders_and_values_match_a_direct_lstsq_fit():
         assert np.max(np.abs(pm.h[:, i] - reference)) < 1e-6
         resid = h[keep, i] - _lstsq_basis(tau, d, k) @ coef
         assert abs(pm.rms[i] - np.sqrt(resid @ resid / (keep.sum() - coef.size))) < 1e-6
+
+
+def test_the_blockwise_qr_matches_direct_lstsq_fits():
+    """The design's QR extended by three blocks (harmonic caps 32 → 64 → 90, each block with
+    the earlier blocks' reflectors applied) has RᵀR = AᵀA and gives, for models on both sides
+    of the block boundaries, the residual sums of squares of direct numpy.linalg.lstsq fits;
+    also on a subset of the samples (the factorization started over). Trend degrees 2 and 3
+    only: with degree 8 and 90 harmonics the design's condition number is ~5e15, and lstsq's
+    singular-value cutoff then finds other residuals (1e-2 relative) than any QR."""
+    rng = np.random.default_rng(8)
+    s = _times(rng)
+    w = 2 * np.pi * s / PERIOD
+    h = _harmonic_truth(s) + rng.normal(0.0, SIGMA, (s.size, 3))
+    h[:, 0] += 3000 * np.sin(40 * w + 0.2) + 2500 * np.cos(75 * w)
+    tau = s / PERIOD
+    with threadpool_limits(limits=1, user_api="blas"):  # one BLAS thread, as fit_fourier runs
+        design = pseudo._Design(tau, h)
+        for keep in (np.ones(s.size, dtype=bool), rng.uniform(size=s.size) > 0.1):
+            for cap in (32, 64, 90):
+                r, z = design.factor(keep, cap)
+            assert len(design.blocks) == 3
+            a = _lstsq_basis(tau[keep], pseudo.MAX_DEGREE, 90)  # the design's column order
+            gram = a.T @ a
+            assert np.max(np.abs(r.T @ r - gram)) < 1e-12 * np.max(np.abs(gram))
+            for degree in (2, 3):
+                _, rss, _, _ = pseudo._nested(r, z, degree, 90, "bic")
+                for k in (0, 31, 33, 63, 65, 90):
+                    b = _lstsq_basis(tau[keep], degree, k)
+                    coef, *_ = np.linalg.lstsq(b, h[keep], rcond=None)
+                    reference = np.sum((h[keep] - b @ coef) ** 2, axis=0)
+                    assert np.all(np.abs(rss[k] - reference) < 1e-11 * reference)

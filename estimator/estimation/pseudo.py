@@ -31,6 +31,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Literal, cast
 
 import numpy as np
@@ -303,27 +304,33 @@ def _fit_binned(tau, h, n_bins, max_harmonics, clip, criterion):
     return degrees, harmonics, coefficients, rms, keep
 
 
-def _householder(a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Householder QR of ``a`` (m, k), m ≥ k, in the compact WY form: (R, V, T) with
-    a = QR, Q = H_1⋯H_k = I − V T Vᵀ, V (m, k) unit lower trapezoidal (the reflectors) and
-    T (k, k) upper triangular by LAPACK's larft recurrence."""
-    h, tau = np.linalg.qr(a, mode="raw")
-    v = h.T  # numpy returns LAPACK's geqrf array transposed: R above the diagonal, V below
-    k = tau.size
-    r = np.triu(v[:k])
-    v[:k] -= r  # v is qr's own copy: R out, the unit diagonal of V in
-    np.fill_diagonal(v, 1.0)
-    g = v.T @ v
-    t = np.zeros((k, k))
-    for i in range(k):  # T[:i, i] = −τ_i T[:i, :i] V[:, :i]ᵀ v_i
-        t[:i, i] = -tau[i] * (t[:i, :i] @ g[:i, i])
-        t[i, i] = tau[i]
-    return r, v, t
+class _Reflectors:
+    """Householder reflectors H_1⋯H_k = I − V T Vᵀ (the compact WY form) acting on the rows
+    from ``start`` on: the lower part of numpy's ``qr(mode="raw")`` array ``factor``
+    (transposed back to LAPACK's geqrf layout, its R already copied out), turned into V in
+    place; T upper triangular, formed when first needed."""
 
+    def __init__(self, start: int, factor: np.ndarray, tau: np.ndarray):
+        k = tau.size
+        v = factor[:, :k]
+        v[:k] = np.tril(v[:k], -1)
+        np.fill_diagonal(v, 1.0)
+        self.start, self.v, self.tau = start, v, tau
 
-def _apply_qt(v: np.ndarray, t: np.ndarray, b: np.ndarray) -> None:
-    """b ← Qᵀ b = b − V Tᵀ (Vᵀ b) in place, Q = I − V T Vᵀ (``_householder``)."""
-    b -= v @ (t.T @ (v.T @ b))
+    @cached_property
+    def t(self) -> np.ndarray:
+        """T by LAPACK's larft recurrence T[:i, i] = −τ_i T[:i, :i] V[:, :i]ᵀ v_i."""
+        g = self.v.T @ self.v
+        t = np.zeros_like(g)
+        for i, tau in enumerate(self.tau):
+            t[:i, i] = -tau * (t[:i, :i] @ g[:i, i])
+            t[i, i] = tau
+        return t
+
+    def apply_transpose(self, b: np.ndarray) -> None:
+        """b[start:] ← Qᵀ b[start:] = b − V Tᵀ (Vᵀ b), in place."""
+        rows = b[self.start :]
+        rows -= self.v @ (self.t.T @ (self.v.T @ rows))
 
 
 def _solve_upper(r: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -334,15 +341,14 @@ def _solve_upper(r: np.ndarray, b: np.ndarray) -> np.ndarray:
 class _Design:
     """The columns [P0..P8 | cos 2πτ, sin 2πτ, cos 4πτ, ...] of (6) at every sample or bin mean
     (harmonics added on demand as the cap grows) and their Householder QR on the kept samples,
-    extended block by block (no Q formed: each block's reflectors kept as V, T of
-    Q = I − V T Vᵀ). Every model (degree d, K harmonics) uses the columns 0..d and the first
-    2K harmonic ones."""
+    extended block by block (no Q formed: each block's reflectors kept, ``_Reflectors``).
+    Every model (degree d, K harmonics) uses the columns 0..d and the first 2K harmonic ones."""
 
     def __init__(self, tau: np.ndarray, y: np.ndarray, bins: _Bins | None = None):
         self.tau, self.y, self.bins = tau, y, bins
         self.a = self._columns(lambda x: _basis(x, MAX_DEGREE, 0), N_TREND)
         self.keep: np.ndarray | None = None  # the samples of the factorization below
-        self.blocks: list[tuple[int, np.ndarray, np.ndarray]] = []  # (first row, V, T)
+        self.blocks: list[_Reflectors] = []  # Q is the product of the blocks' reflectors
         self.r, self.z = np.zeros((0, 0)), np.zeros((0, 3))
 
     def grow(self, harmonics: int) -> None:
@@ -364,22 +370,31 @@ class _Design:
     def factor(self, keep: np.ndarray, cap: int) -> tuple[np.ndarray, np.ndarray]:
         """(R, z): A = QR over the samples ``keep`` for the columns of harmonics 1..≥cap,
         z = Qᵀy (all rows). R[:p, :p] factors the first p columns, whose residual sums of
-        squares are Σ_{j ≥ p} z_j²."""
+        squares are Σ_{j ≥ p} z_j².
+
+        Each block of new columns is factored with z appended ([A_new | z], rows ≥ done):
+        the reflectors of the z columns only mix rows below the block's R, so z keeps its
+        sums of squares there and later blocks get those reflectors too (one Q for all)."""
         if self.keep is None or not np.array_equal(keep, self.keep):
             self.keep, self.blocks = keep.copy(), []
             self.r, self.z = np.zeros((0, 0)), self.y[keep]
         self.grow(cap)
         done, p = self.r.shape[0], N_TREND + 2 * cap
         if p > done:
-            new = np.asfortranarray(self.a[keep, done:p])  # LAPACK's layout, as qr copies it
-            for start, v, t in self.blocks:  # apply the earlier reflectors, then factor
-                _apply_qt(v, t, new[start:])
-            r_new, v, t = _householder(new[done:])
-            _apply_qt(v, t, self.z[done:])
+            w = p - done
+            new = np.empty((self.z.shape[0], w + 3), order="F")  # LAPACK's layout: qr copies it
+            new[:, :w] = self.a[keep, done:p]
+            for block in self.blocks:  # apply the earlier reflectors, then factor
+                block.apply_transpose(new[:, :w])
+            new[done:, w:] = self.z[done:]
+            h, tau = np.linalg.qr(new[done:], mode="raw")
+            factor = h.T  # numpy returns geqrf's array transposed: R above the diagonal
             r = np.zeros((p, p))
-            r[:done, :done], r[:done, done:], r[done:, done:] = self.r, new[:done], r_new
+            r[:done, :done], r[:done, done:] = self.r, new[:done, :w]
+            r[done:, done:] = np.triu(factor[:w, :w])
             self.r = r
-            self.blocks.append((done, v, t))
+            self.z[done:] = np.triu(factor[:, w:], -w)  # [Q_newᵀ z; R of the z columns; 0]
+            self.blocks.append(_Reflectors(done, factor, tau))
         return self.r, self.z
 
     @staticmethod
