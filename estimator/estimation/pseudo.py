@@ -31,11 +31,11 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Literal, cast
 
 import numpy as np
 import numpy.typing as npt
-from scipy.linalg import get_lapack_funcs, solve_triangular
 from threadpoolctl import threadpool_limits
 
 from estimator.astro.timescale import (
@@ -58,7 +58,6 @@ FIT_CELLS = 2**26
 #: Fewest magnetometer samples inside the interval (the trend alone has N_TREND columns).
 MIN_SAMPLES = N_TREND + 3
 _BLOCK_CELLS = 2**22  # 32 MB of float64 per block of a basis evaluated over the samples
-_geqrf, _ormqr = get_lapack_funcs(("geqrf", "ormqr"), (np.empty(0),))
 
 
 class DataGapError(ValueError):
@@ -305,18 +304,51 @@ def _fit_binned(tau, h, n_bins, max_harmonics, clip, criterion):
     return degrees, harmonics, coefficients, rms, keep
 
 
+class _Reflectors:
+    """Householder reflectors H_1⋯H_k = I − V T Vᵀ (the compact WY form) acting on the rows
+    from ``start`` on: the lower part of numpy's ``qr(mode="raw")`` array ``factor``
+    (transposed back to LAPACK's geqrf layout, its R already copied out), turned into V in
+    place; T upper triangular, formed when first needed."""
+
+    def __init__(self, start: int, factor: np.ndarray, tau: np.ndarray):
+        k = tau.size
+        v = factor[:, :k]
+        v[:k] = np.tril(v[:k], -1)
+        np.fill_diagonal(v, 1.0)
+        self.start, self.v, self.tau = start, v, tau
+
+    @cached_property
+    def t(self) -> np.ndarray:
+        """T by LAPACK's larft recurrence T[:i, i] = −τ_i T[:i, :i] V[:, :i]ᵀ v_i."""
+        g = self.v.T @ self.v
+        t = np.zeros_like(g)
+        for i, tau in enumerate(self.tau):
+            t[:i, i] = -tau * (t[:i, :i] @ g[:i, i])
+            t[i, i] = tau
+        return t
+
+    def apply_transpose(self, b: np.ndarray) -> None:
+        """b[start:] ← Qᵀ b[start:] = b − V Tᵀ (Vᵀ b), in place."""
+        rows = b[self.start :]
+        rows -= self.v @ (self.t.T @ (self.v.T @ rows))
+
+
+def _solve_upper(r: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """x with R x = b, R upper triangular (its LU has L = I: the solve is back substitution)."""
+    return np.linalg.solve(r, b)
+
+
 class _Design:
     """The columns [P0..P8 | cos 2πτ, sin 2πτ, cos 4πτ, ...] of (6) at every sample or bin mean
-    (harmonics
-    added on demand as the cap grows) and their Householder QR on the kept samples, extended
-    block by block (no Q formed). Every model (degree d, K harmonics) uses the columns 0..d
-    and the first 2K harmonic ones."""
+    (harmonics added on demand as the cap grows) and their Householder QR on the kept samples,
+    extended block by block (no Q formed: each block's reflectors kept, ``_Reflectors``).
+    Every model (degree d, K harmonics) uses the columns 0..d and the first 2K harmonic ones."""
 
     def __init__(self, tau: np.ndarray, y: np.ndarray, bins: _Bins | None = None):
         self.tau, self.y, self.bins = tau, y, bins
         self.a = self._columns(lambda x: _basis(x, MAX_DEGREE, 0), N_TREND)
         self.keep: np.ndarray | None = None  # the samples of the factorization below
-        self.blocks: list[tuple[int, np.ndarray, np.ndarray]] = []  # (first row, reflectors, τ)
+        self.blocks: list[_Reflectors] = []  # Q is the product of the blocks' reflectors
         self.r, self.z = np.zeros((0, 0)), np.zeros((0, 3))
 
     def grow(self, harmonics: int) -> None:
@@ -338,23 +370,31 @@ class _Design:
     def factor(self, keep: np.ndarray, cap: int) -> tuple[np.ndarray, np.ndarray]:
         """(R, z): A = QR over the samples ``keep`` for the columns of harmonics 1..≥cap,
         z = Qᵀy (all rows). R[:p, :p] factors the first p columns, whose residual sums of
-        squares are Σ_{j ≥ p} z_j²."""
+        squares are Σ_{j ≥ p} z_j².
+
+        Each block of new columns is factored with z appended ([A_new | z], rows ≥ done):
+        the reflectors of the z columns only mix rows below the block's R, so z keeps its
+        sums of squares there and later blocks get those reflectors too (one Q for all)."""
         if self.keep is None or not np.array_equal(keep, self.keep):
             self.keep, self.blocks = keep.copy(), []
-            self.r, self.z = np.zeros((0, 0)), np.asfortranarray(self.y[keep])
+            self.r, self.z = np.zeros((0, 0)), self.y[keep]
         self.grow(cap)
         done, p = self.r.shape[0], N_TREND + 2 * cap
         if p > done:
-            new = np.asfortranarray(self.a[keep, done:p])
-            lwork = 64 * (p - done + 3)
-            for start, v, tau in self.blocks:  # apply the earlier reflectors, then factor
-                new[start:] = _ormqr(b"L", b"T", v, tau, new[start:], lwork)[0]
-            v, tau = _geqrf(new[done:], lwork=lwork)[:2]
-            self.z[done:] = _ormqr(b"L", b"T", v, tau, self.z[done:], lwork)[0]
+            w = p - done
+            new = np.empty((self.z.shape[0], w + 3), order="F")  # LAPACK's layout: qr copies it
+            new[:, :w] = self.a[keep, done:p]
+            for block in self.blocks:  # apply the earlier reflectors, then factor
+                block.apply_transpose(new[:, :w])
+            new[done:, w:] = self.z[done:]
+            h, tau = np.linalg.qr(new[done:], mode="raw")
+            factor = h.T  # numpy returns geqrf's array transposed: R above the diagonal
             r = np.zeros((p, p))
-            r[:done, :done], r[:done, done:], r[done:, done:] = self.r, new[:done], v[: p - done]
-            self.r = np.triu(r)
-            self.blocks.append((done, v, tau))
+            r[:done, :done], r[:done, done:] = self.r, new[:done, :w]
+            r[done:, done:] = np.triu(factor[:w, :w])
+            self.r = r
+            self.z[done:] = np.triu(factor[:, w:], -w)  # [Q_newᵀ z; R of the z columns; 0]
+            self.blocks.append(_Reflectors(done, factor, tau))
         return self.r, self.z
 
     @staticmethod
@@ -425,7 +465,7 @@ def _content_above(
     for i in range(3):
         kb = int(k_best[i])
         m = MIN_DEGREE + 1 + 2 * kb
-        coef = solve_triangular(rd[:m, :m], c[:m, i], check_finite=False)
+        coef = _solve_upper(rd[:m, :m], c[:m, i])
         resid = design.y[keep, i] - design.a[np.ix_(keep, _Design.columns(MIN_DEGREE, kb))] @ coef
         spectrum = np.fft.rfft(np.bincount(idx, weights=resid, minlength=bins))[k]
         rss_k = rss[cap, i] - np.cumsum(2.0 * np.abs(spectrum) ** 2 / n)
@@ -461,8 +501,11 @@ def _fit_ic(
         ):
             break
         cap = min(2 * cap, limit)
-    # (criterion, degree, K, coefficients, rms)
-    best: list[tuple[float, int, int, np.ndarray | None, float]] = [(np.inf, 0, 0, None, 0.0)] * 3
+    # (criterion, degree, K, (R_d, c) of the model's coefficients, rms)
+    empty = (np.zeros((0, 0)), np.zeros(0))
+    best: list[tuple[float, int, int, tuple[np.ndarray, np.ndarray], float]] = [
+        (np.inf, 0, 0, empty, 0.0)
+    ] * 3
     for degree in range(MIN_DEGREE, MAX_DEGREE + 1):
         ic, rss, rd, c = _nested(r, z, degree, cap, criterion)
         k_best = np.argmin(ic, axis=0)
@@ -470,15 +513,14 @@ def _fit_ic(
             k = int(k_best[i])
             if ic[k, i] < best[i][0]:
                 mi = degree + 1 + 2 * k
-                coef = solve_triangular(rd[:mi, :mi], c[:mi, i], check_finite=False)
-                best[i] = (ic[k, i], degree, k, coef, np.sqrt(rss[k, i] / max(n - mi, 1)))
+                system = (rd[:mi, :mi], c[:mi, i])
+                best[i] = (ic[k, i], degree, k, system, np.sqrt(rss[k, i] / max(n - mi, 1)))
+    # every component has a finite criterion at some degree
+    assert all(np.isfinite(b[0]) for b in best)
     degrees = np.array([b[1] for b in best])
     harmonics = np.array([b[2] for b in best])
-    coefficients = []
-    for b in best:
-        assert b[3] is not None  # every component has a finite criterion at some degree
-        coefficients.append(b[3])
-    return degrees, harmonics, tuple(coefficients), np.array([b[4] for b in best]), cap
+    coefficients = tuple(_solve_upper(*b[3]) for b in best)
+    return degrees, harmonics, coefficients, np.array([b[4] for b in best]), cap
 
 
 def interval(
