@@ -3,7 +3,10 @@
 Each subcommand lives in ``replay/commands/<name>.py`` and is imported only when it runs (or
 its ``--help`` is asked for): ``replay --version`` and ``replay --help`` load typer and nothing
 of the numerics. Every command gets ``-h/--help``, ``-q/--quiet`` and ``-v/--verbose`` here, and
-runs under :func:`replay.console.guarded` (exit codes of docs/cli.md).
+runs under :func:`replay.console.guarded` (exit codes of docs/cli.md). Option values of the
+plain types (str, bool, float, int, Path) are converted without typer's pydantic adapters, whose
+import costs more than the conversion (:class:`PlainValue`); typer converts everything else, and
+reports every bad value in its own words.
 """
 
 from __future__ import annotations
@@ -11,10 +14,12 @@ from __future__ import annotations
 import functools
 import importlib
 import inspect
+import re
 import sys
 import typing
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, cast
 
 import typer
@@ -25,6 +30,8 @@ from typer._click.exceptions import (
     NoArgsIsHelpError,
     UsageError,
 )
+from typer._coercion import RuntimeParam, TypeDescriptor, build_runtime_param
+from typer._param_types import coerce_cli_path
 from typer.core import TyperCommand, TyperGroup
 
 from replay import __version__, console
@@ -86,17 +93,19 @@ COMMANDS: dict[str, _Entry] = {
 CONTEXT = {"help_option_names": ["-h", "--help"]}
 
 
-def _no_flag_metavars(params: list[Any]) -> list[Any]:
-    """Flags show as ``--force``, without a ``<bool>`` type column."""
+def _prepared(params: list[Any]) -> list[Any]:
+    """Flags show as ``--force``, without a ``<bool>`` type column; values of plain types are
+    converted by :class:`PlainValue`."""
     for p in params:
         if getattr(p, "is_flag", False) and p.metavar is None:
             p.metavar = ""
+        _plain_coercion(p)
     return params
 
 
 class _Command(TyperCommand):
     def get_params(self, ctx: Any) -> list[Any]:
-        return _no_flag_metavars(super().get_params(ctx))
+        return _prepared(super().get_params(ctx))
 
 
 class _Group(TyperGroup):
@@ -141,7 +150,7 @@ class _Group(TyperGroup):
         return None if entry is None else _Lazy(cmd_name, entry)
 
     def get_params(self, ctx: Any) -> list[Any]:
-        return _no_flag_metavars(super().get_params(ctx))
+        return _prepared(super().get_params(ctx))
 
 
 class _Lazy(TyperCommand):
@@ -187,6 +196,69 @@ def usage_error(exc: UsageError, argv: list[str]) -> str:
         return f"{name}: {expected}"
     text = exc.format_message().rstrip(".")
     return f"{text[:1].lower()}{text[1:]} (see `{where}`)"
+
+
+#: a number as typer's pydantic float adapter reads it to the same value (others go to typer)
+_FLOAT = re.compile(r"-?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][-+]?[0-9]{1,3})?")
+_INT = re.compile(r"-?(?:0|[1-9][0-9]{0,17})")
+
+
+def plain_value(annotation: Any, value: Any) -> Any:
+    """``value`` (as typed, or a default) converted to ``annotation`` (str, bool, float, int or
+    Path) the way typer's pydantic coercion converts it, or None when it is left to typer: a value
+    spelt otherwise (``1_000``, `` 5``, ``inf``), a bad one (typer's message), another type."""
+    if (annotation is str and isinstance(value, str)) or (
+        annotation is bool and isinstance(value, bool)
+    ):
+        return value
+    if annotation is float:
+        if type(value) is float:
+            return value
+        if isinstance(value, str) and _FLOAT.fullmatch(value):
+            return float(value)
+    if annotation is int:
+        if type(value) is int:
+            return value
+        if isinstance(value, str) and _INT.fullmatch(value):
+            return int(value)
+    if annotation is Path:
+        if isinstance(value, Path):
+            return value
+        if isinstance(value, str) and value and "\0" not in value:
+            return Path(value)
+    return None
+
+
+@dataclass(frozen=True)
+class PlainValue(RuntimeParam):
+    """typer's conversion of an option of a plain type (:func:`plain_value`), typer's own
+    (a pydantic TypeAdapter, built on first use) for what that leaves; a Path is then checked
+    by typer (``exists``, ``-``, ``resolve_path``) as it would be."""
+
+    descriptor: TypeDescriptor
+
+    def _coerce_value(self, value: Any, param: Any, ctx: Any) -> Any:
+        plain = plain_value(self.annotation, value)
+        if plain is None:
+            typer_own = build_runtime_param(self.descriptor)
+            return typer_own._coerce_value(value, param=param, ctx=ctx)
+        if isinstance(plain, Path):
+            return coerce_cli_path(plain, self.parameter_info, path_type=Path, param=param, ctx=ctx)
+        return plain
+
+
+def _plain_coercion(param: Any) -> None:
+    """Give ``param`` the :class:`PlainValue` conversion when it is one value of a plain type
+    without a parser, range or path type of its own (and typer has not built its own yet)."""
+    d: TypeDescriptor | None = getattr(param, "type_descriptor", None)
+    if d is None:  # not a typer parameter
+        return
+    info = d.parameter_info
+    plain = d.annotation in (str, bool, float, int, Path) and d.file_annotation is None
+    own = (info.parser, info.min, info.max, info.path_type) != (None,) * 4 or info.clamp
+    built = param._runtime_param is not None
+    if plain and not own and not built and param.nargs == 1 and not param.multiple:
+        param._runtime_param = PlainValue(info, d.annotation, d)
 
 
 @functools.cache

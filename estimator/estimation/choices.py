@@ -1,12 +1,19 @@
 """The estimator's method and model choices and its default noise factors.
 
 Kept apart from :mod:`estimator.estimation.pipeline` so that the command line can show them in
-``--help`` without importing the numerics (numba, scipy).
+``--help`` and check its input against the :class:`Options` without importing the numerics
+(numba, scipy).
 """
 
 from __future__ import annotations
 
-from typing import Literal
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Literal
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from estimator.estimation.kalman import NoiseSettings
 
 Method = Literal["ekf", "lsq", "ukf"]
 ModelChoice = Literal[
@@ -26,3 +33,35 @@ NOISE_POLICIES = ("tuned", "paper")
 EPS_FACTOR = 1e4
 #: Further factor on ε along the axis the control leaves free (docs/method.md §10.5).
 FREE_AXIS_FACTOR = 1.0
+
+
+@dataclass(frozen=True)
+class Options:
+    """Run options. ``model``: ``auto`` = ``[mode] type`` of spacecraft.toml (for uncontrolled
+    flight the filter model (2) or (3) by the significance of the least-squares q; for a
+    controlled flight with ``noise_policy="tuned"`` the model chosen by BIC among (4)/(5), the
+    PD variant with fitted gains and generic); any :class:`ModelKind` forces that model
+    (``uncontrolled``/``gyrostat`` after the dim-12 least squares of (2)).
+    ``start``/``end`` (datetime64 or None: the data's span), ``step_s`` = T/N;
+    ``noise_policy``: ``tuned`` (K_n, L_n by the innovation likelihood, starting from the
+    preset below) or ``paper`` (the preset itself): the paper's K_n, L_n for the model
+    (σ1 = ``sigma_meas`` nT if given) with the ε variance × ``eps_factor`` (× ``free_axis_factor``
+    more on the free axis); ``noise`` (explicit NoiseSettings) overrides both;
+    ``max_gap_s``: longest magnetometer gap accepted (see ``pseudo``);
+    ``estimate_mounting``: estimate the magnetometer mounting error μ (prior
+    ``spacecraft.mounting_sd``): on uncontrolled flight with the least squares, which turns the
+    pseudo-measurements by it before the filter, and in the EKF's state on every flight;
+    False: μ = 0 and σ_m² I is added to the attitude covariance."""
+
+    method: Method = "ekf"
+    model: ModelChoice = "auto"
+    start: np.datetime64 | None = None
+    end: np.datetime64 | None = None
+    step_s: float = 60.0
+    noise: NoiseSettings | None = None
+    noise_policy: NoisePolicy = "tuned"
+    sigma_meas: float | None = None
+    eps_factor: float = EPS_FACTOR
+    free_axis_factor: float = FREE_AXIS_FACTOR
+    max_gap_s: float = 600.0
+    estimate_mounting: bool = True

@@ -7,9 +7,10 @@ summary as the metadata record ``estimate_summary``.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
@@ -25,6 +26,7 @@ from estimator.estimation.choices import (
     Method,
     ModelChoice,
     NoisePolicy,
+    Options,
 )
 from replay import checks, console
 from replay.atomic import check_output
@@ -35,7 +37,7 @@ if TYPE_CHECKING:  # the numerics load when the command runs, not for --help
     from rich.table import Table
 
     from estimator.environment.orbit import EphemerisOrbit
-    from estimator.estimation.pipeline import Options, Reconstruction, StateSeries
+    from estimator.estimation.pipeline import Reconstruction, StateSeries
     from estimator.estimation.sanity import OrbitCheck, Reason, SampleScreen
     from estimator.spacecraft import Spacecraft
 
@@ -378,9 +380,8 @@ def _read_checked(
     """Read the flight and check it against the options before any work: the topics a
     converted flight has, the attachment names, ``--start``/``--end`` against the data, the
     magnetometer units, stuck/clipped samples, the window of (6) (``pseudo.interval``) and the
-    orbit (``replay.checks``); the warnings are printed."""
-    from estimator.environment.orbit import EphemerisOrbit
-    from estimator.estimation.pseudo import interval
+    orbit (``replay.checks``); the warnings are printed. The estimator's modules (scipy, numba)
+    load only for the checks that need them, after the file's own checks."""
     from replay.commands.export import export_names
     from replay.formats.spacecraft_toml import spacecraft_from_toml
     from replay.mcapfile.reader import read_flight
@@ -405,6 +406,9 @@ def _read_checked(
     screen = checks.screen_mag(where, flight.mag.t, flight.mag.xyz)
     t_mag, b_mag = flight.mag.t[screen.keep], flight.mag.xyz[screen.keep]
     notes += checks.screen_notes(screen)
+    from estimator.environment.orbit import EphemerisOrbit
+    from estimator.estimation.pseudo import interval
+
     # the window of the pseudo-measurements (6): 4 steps at least, no long gap, a grid not too big
     interval(t_mag, options.start, options.end, options.step_s, options.max_gap_s)
     orbit = EphemerisOrbit(flight.orbit.t, flight.orbit.r, flight.orbit.v)
@@ -434,10 +438,6 @@ def run_estimate(
     Raises ValueError (bad input), :class:`UserError` (a ``--start``/``--end`` outside the
     data, an implausible input) or FileExistsError. ``typed``: ``--start``/``--end`` as typed,
     for the messages."""
-    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-
-    from estimator.estimation.pipeline import reconstruct
-
     flight_path, output = Path(flight_path), Path(output)
     if flight_path.is_dir():
         raise ValueError(f"{flight_path}: is a directory, expected an MCAP file")
@@ -447,20 +447,9 @@ def run_estimate(
     given = _read_checked(
         flight_path, options, typed, allow_implausible_field, allow_implausible_orbit
     )
-    bar = Progress(
-        TextColumn("{task.description}"),
-        BarColumn(),
-        TimeElapsedColumn(),
-        console=console.err(),
-        disable=not progress,
-        transient=True,
-    )
-    task = bar.add_task("estimating", total=_STAGES)
-
-    def stage(name: str) -> None:
-        bar.update(task, description=name, advance=1)
-
+    bar, stage = _progress_bar(progress)
     from estimator.dynamics import models
+    from estimator.estimation.pipeline import reconstruct
 
     # the input is checked: the work (and numba) begins; the estimate calls the model kernels
     console.announce_compilation(kernels=models.ENTRY_KERNELS)
@@ -469,10 +458,31 @@ def run_estimate(
         rec.summary.update(given.screen.summary())
         rec.summary.update(given.orbit_check.summary())
         checks.fold_verdict(rec.summary, given.reasons)
-        bar.update(task, description=f"writing {output.name}", advance=1)
+        stage(f"writing {output.name}")
         write_estimate(flight_path, output, rec, force=force)
-        bar.update(task, advance=1)
+        stage(None)
     return rec
+
+
+def _progress_bar(
+    shown: bool,
+) -> tuple[contextlib.AbstractContextManager[object], Callable[[str | None], None]]:
+    """The progress bar of the stages on stderr (transient) and the function that advances it
+    by one stage (with its new description, or None to keep it); rich's bar only when
+    ``shown``, else nothing at all."""
+    if not shown:
+        return contextlib.nullcontext(), lambda name: None
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    bar = Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TimeElapsedColumn(),
+        console=console.err(),
+        transient=True,
+    )
+    task = bar.add_task("estimating", total=_STAGES)
+    return bar, lambda name: bar.update(task, description=name, advance=1)
 
 
 _METHOD = typer.Option("ekf", "--method", help=f"{' | '.join(METHODS)}.")
@@ -562,8 +572,6 @@ def estimate(
     typed = {"--start": start, "--end": end}
     t_start, t_end = _time("--start", start), _time("--end", end)
     check_order(t_start, t_end, typed)
-    from estimator.estimation.pipeline import Options
-    from estimator.estimation.pseudo import DataGapError
     from replay.mcapfile.flight import McapFileError
 
     try:
@@ -588,7 +596,8 @@ def estimate(
             allow_implausible_orbit=allow_implausible_orbit,
             typed=typed,
         )
-    except (DataGapError, McapFileError, FileExistsError, FileNotFoundError, ValueError) as exc:
+    # pseudo.DataGapError, a ValueError, needs no import of the numerics to be caught here
+    except (McapFileError, FileExistsError, FileNotFoundError, ValueError) as exc:
         console.fail(exc if isinstance(exc, UserError) else str(exc))  # as typed
     summary = rec.summary
     if json_output:

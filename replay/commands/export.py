@@ -15,8 +15,6 @@ from pathlib import Path
 from typing import Annotated
 
 import numpy as np
-import pyarrow as pa
-import pyarrow.parquet as pq
 import typer
 
 from replay import console
@@ -372,6 +370,9 @@ def write_attitude_aem(flight: Flight, path: Path, force: bool = False) -> Path:
 def _write_parquet(
     path: Path, table: Table, extra: dict[str, list[str]], units: dict[str, str]
 ) -> None:
+    import pyarrow as pa  # only here: `replay estimate` imports this module for export_names
+    import pyarrow.parquet as pq
+
     arrays = {"time": pa.array(table.t.astype("datetime64[ns]"), pa.timestamp("ns", tz="UTC"))}
     arrays.update({k: pa.array(v, pa.string()) for k, v in extra.items()})
     arrays.update({k: pa.array(np.asarray(v, float)) for k, v in table.columns.items()})
