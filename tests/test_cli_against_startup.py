@@ -44,6 +44,28 @@ def test_startup_loads_no_numerics(args):
         assert "numpy" not in modules
 
 
+@pytest.mark.parametrize("quiet", [False, True])
+def test_estimate_loads_only_what_it_uses(tmp_path, orbital_estimate, quiet):
+    """A missing input, an output that is a directory, a --start after the data: refused
+    before the numerics load; an estimate loads neither typer's pydantic adapters nor pyarrow
+    (Parquet export), and with -q (nothing printed) not rich."""
+    _, flight, _ = orbital_estimate
+    q = ["-q"] if quiet else []
+    numerics = {"scipy", "numba", "filterpy", "pyarrow", "pydantic", "rerun"}
+    for args in (
+        ["estimate", str(tmp_path / "missing.mcap"), "-o", str(tmp_path / "a.mcap"), *q],
+        ["estimate", str(flight), "-o", str(tmp_path), *q],  # a directory
+        ["estimate", str(flight), "-o", str(tmp_path / "c.mcap"), "--start", "2099-01-01", *q],
+    ):
+        assert not {m.split(".")[0] for m in _modules(args)} & numerics, args
+    loaded = {
+        m.split(".")[0]
+        for m in _modules(["estimate", str(flight), "-o", str(tmp_path / "d.mcap"), *q])
+    }
+    assert {"scipy", "numba"} <= loaded  # the estimate ran
+    assert not loaded & ({"pydantic", "pyarrow", "rich"} if quiet else {"pydantic", "pyarrow"})
+
+
 # the kernels an estimate compiles (the session's estimate fills their cache); the gravity
 # kernels are compiled only by orbit propagation, which an estimate from a TLE never runs
 COMPILE_PROBE = """
