@@ -7,6 +7,9 @@
 * :func:`screen_mag` / :func:`check_orbit` — stuck/clipped/saturated samples and the orbit
   against the data (:mod:`estimator.estimation.sanity`) for ``replay estimate``;
 * :func:`terminal_text` — a name taken from a file, safe to print (no escape sequences).
+
+numpy and :mod:`estimator.estimation.sanity` load on the first check that needs them, so that
+``--help`` and the option checks of a command do without them.
 """
 
 from __future__ import annotations
@@ -14,15 +17,15 @@ from __future__ import annotations
 import math
 from typing import TYPE_CHECKING
 
-import numpy as np
-import numpy.typing as npt
-
-from estimator.estimation import sanity
 from replay import console
 from replay.console import UserError
 
 if TYPE_CHECKING:
+    import numpy as np
+    import numpy.typing as npt
+
     from estimator.environment.orbit import OrbitSource
+    from estimator.estimation import sanity
 
 ALLOW_FIELD = "--allow-implausible-field"
 ALLOW_ORBIT = "--allow-implausible-orbit"
@@ -50,6 +53,8 @@ def number(
 
 
 def _median_text(check: sanity.FieldUnits) -> str:
+    from estimator.estimation import sanity
+
     low, high = sanity.LEO_FIELD_NT
     return (
         f"median |B| = {check.median_nt:,.4g} nT, far outside the {low:,.0f}–{high:,.0f} nT "
@@ -62,6 +67,8 @@ def mag_units(
 ) -> str | None:
     """Refuse magnetometer data (nT, converted from ``read_as``) whose median |B| is outside
     ``sanity.PLAUSIBLE_FIELD_NT``; with ``allow`` return the warning instead."""
+    from estimator.estimation import sanity
+
     check = sanity.field_units(b_nt, read_as)
     if check.plausible:
         return None
@@ -85,6 +92,8 @@ def mag_units(
 
 def screen_mag(where: str, t: npt.ArrayLike, b: npt.ArrayLike) -> sanity.SampleScreen:
     """Stuck, clipped and saturated magnetometer samples; an error when none is left."""
+    from estimator.estimation import sanity
+
     screen = sanity.screen_samples(t, b)
     if screen.keep.size and screen.keep.sum() < sanity.STUCK_MIN_SAMPLES:
         raise UserError(
@@ -100,6 +109,8 @@ def screen_notes(screen: sanity.SampleScreen) -> list[str]:
     """What the screen left out, as warnings (empty when nothing)."""
     if not screen.excluded:
         return []
+    from estimator.estimation import sanity
+
     return [
         f"{screen.excluded:,} of {screen.keep.size:,} magnetometer samples left out of the fit: "
         f"{screen.stuck:,} stuck (a component unchanged for ≥ {sanity.STUCK_MIN_SAMPLES} samples "
@@ -112,6 +123,8 @@ def check_orbit(
     where: str, orbit: OrbitSource, t: npt.ArrayLike, b_nt: npt.ArrayLike, *, allow: bool
 ) -> sanity.OrbitCheck:
     """The orbit against the data; ``unreliable`` reasons are an error unless ``allow``."""
+    from estimator.estimation import sanity
+
     check = sanity.orbit_reasons(orbit, t, b_nt)
     bad = [r.text for r in check.reasons if r.level == "unreliable"]
     if bad and not allow:
@@ -130,6 +143,8 @@ _LEVELS = ("good", "suspect", "unreliable")
 def input_reasons(screen: sanity.SampleScreen, orbit: sanity.OrbitCheck) -> list[sanity.Reason]:
     """The input checks' reasons for the verdict: the orbit's, and ``suspect`` when more than
     ``EXCLUDED_SUSPECT`` of the samples were left out."""
+    from estimator.estimation import sanity
+
     reasons = list(orbit.reasons)
     if screen.keep.size and screen.excluded > EXCLUDED_SUSPECT * screen.keep.size:
         reasons.append(
@@ -165,6 +180,8 @@ def terminal_text(name: str) -> str:
 def finite_tables(where: str, tables: dict[str, np.ndarray | dict[str, np.ndarray]]) -> None:
     """Refuse to write results with NaN or infinity (named by table; a table is an array or
     a dict of columns)."""
+    import numpy as np
+
     for name, values in tables.items():
         if isinstance(values, dict):
             values = np.column_stack(list(values.values()))
