@@ -572,8 +572,6 @@ def estimate(
     typed = {"--start": start, "--end": end}
     t_start, t_end = _time("--start", start), _time("--end", end)
     check_order(t_start, t_end, typed)
-    from replay.mcapfile.flight import McapFileError
-
     try:
         options = Options(
             method=cast("Method", method),  # each checked against its tuple above
@@ -596,8 +594,8 @@ def estimate(
             allow_implausible_orbit=allow_implausible_orbit,
             typed=typed,
         )
-    # pseudo.DataGapError, a ValueError, needs no import of the numerics to be caught here
-    except (McapFileError, FileExistsError, FileNotFoundError, ValueError) as exc:
+    # ValueError: also McapFileError, pseudo.DataGapError and UserError (no import needed here)
+    except (FileExistsError, FileNotFoundError, ValueError) as exc:
         console.fail(exc if isinstance(exc, UserError) else str(exc))  # as typed
     summary = rec.summary
     if json_output:
