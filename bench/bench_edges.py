@@ -11,7 +11,9 @@ by part, in fresh processes (CPU seconds of the process, median of the runs):
   reader, the spacecraft parser) and the checks;
 * the estimate — ``reconstruct`` and the verdict;
 * writing — ``write_estimate`` (the copy, the /estimate/* topics, fsync, the read-back check);
-* the end — the summary table or ``--json`` and the result line (none with ``-q``).
+* the end — the summary table or ``--json`` and the result line (none with ``-q``);
+* the exit — the interpreter's teardown after the atexit functions (``replay.cli.end_process``
+  skips it after an estimate).
 
 Also the whole process (wall and CPU, interpreter start-up and exit included). The parts are
 marked by wrapping functions of ``replay.commands.estimate`` in the probe, so the command runs
@@ -39,9 +41,15 @@ SAMPLE = ROOT / "samples" / "solar-flywheel"
 
 #: the probe: runs ``replay ARGS`` in this process and prints the CPU time at each mark
 PROBE = """
-import json, sys, time
+import atexit, json, sys, time
 clock = time.process_time
 marks = {"start": clock()}
+
+@atexit.register  # the first registered, the last run: the command and its exit are done
+def report():
+    marks["end"] = clock()
+    sys.stderr.write("MARKS " + json.dumps(marks) + "\\n")
+
 import replay.cli as cli
 marks["cli imported"] = clock()
 cli.load("estimate")
@@ -61,16 +69,13 @@ def around(name, f):
 
 E._read_checked = around("read", E._read_checked)
 E.write_estimate = around("write", E.write_estimate)
-try:
-    cli.app(sys.argv[1:], prog_name="replay")
-except SystemExit:
-    pass
-marks["end"] = clock()
-sys.stderr.write("MARKS " + json.dumps(marks) + "\\n")
+sys.argv[0] = "replay"
+cli.app(prog_name="replay")  # the process's own command line, as `replay ARGS` runs it
 """
 
 #: (part, first mark, last mark)
 PARTS = [
+    ("interpreter start-up", "", "start"),
     ("import replay.cli", "start", "cli imported"),
     ("load the estimate command", "cli imported", "command loaded"),
     ("import the estimator", "command loaded", "estimator imported"),
@@ -98,7 +103,9 @@ def run_once(code: Path, args: list[str]) -> dict[str, float]:
     wall, cpu = time.perf_counter() - start, _children_cpu() - cpu
     line = next(x for x in out.stderr.splitlines() if x.startswith("MARKS "))
     marks = json.loads(line.removeprefix("MARKS "))
+    marks[""] = 0.0
     parts = {name: marks[b] - marks[a] for name, a, b in PARTS if a in marks and b in marks}
+    parts["exit (teardown)"] = cpu - marks["end"]
     return {**parts, "whole process, CPU": cpu, "whole process, wall": wall}
 
 

@@ -11,11 +11,14 @@ reports every bad value in its own words.
 
 from __future__ import annotations
 
+import atexit
 import functools
 import importlib
 import inspect
+import os
 import re
 import sys
+import threading
 import typing
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -42,6 +45,9 @@ class _Entry:
     module: str
     function: str
     summary: str  # the line of ``replay --help`` (the module is not imported for it)
+    #: the process ends without the interpreter's teardown once the command is done
+    #: (:func:`end_process`): commands whose outputs are all closed and published when they return
+    quick_exit: bool = False
 
 
 #: The commands in pipeline order (the order of ``replay --help``).
@@ -58,6 +64,7 @@ COMMANDS: dict[str, _Entry] = {
         "replay.commands.estimate",
         "estimate",
         "Reconstruct the attitude and microacceleration → estimate MCAP.",
+        quick_exit=True,
     ),
     "score": _Entry(
         "replay.commands.score",
@@ -140,7 +147,11 @@ class _Group(TyperGroup):
         except typer.Abort:
             sys.stderr.write("Aborted!\n")
             sys.exit(1)
-        sys.exit(code if isinstance(code, int) else 0)
+        code = code if isinstance(code, int) else 0
+        command = next((a for a in argv if a in COMMANDS), None)
+        if args is None and command is not None and COMMANDS[command].quick_exit:
+            end_process(code)  # this process's own command line: the process ends with it
+        sys.exit(code)
 
     def list_commands(self, ctx: Any) -> list[str]:
         return list(COMMANDS)
@@ -164,6 +175,22 @@ class _Lazy(TyperCommand):
         self, info_name: Any, args: list[str], parent: Any = None, **extra: Any
     ) -> Any:  # the real command's context (typer's vendored click)
         return load(info_name or self.name).make_context(info_name, args, parent=parent, **extra)
+
+
+def end_process(code: int) -> None:
+    """End the process with ``code`` as a normal exit would, the interpreter's teardown of
+    every module and object aside (~0.2 s of CPU after an estimate, numba's and LLVM's most of
+    it; it writes nothing): the atexit functions run and stdout/stderr are flushed, then
+    ``os._exit``. Returns (for a normal exit) when another thread runs or a flush fails."""
+    if threading.active_count() > 1:
+        return
+    atexit._run_exitfuncs()
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+    except (OSError, ValueError):  # a closed pipe: the interpreter reports it as it does
+        return
+    os._exit(code)
 
 
 #: what a value of the wrong type should have been (pydantic's error types, as typer reports)

@@ -139,3 +139,43 @@ def test_every_numba_kernel_is_cached_on_disk():
                         f"{path.relative_to(root)}: {node.name} is compiled without cache=True"
                     )
     assert found > 10  # the kernels of models, gravity and the simulator were seen
+
+
+QUICK_EXIT_PROBE = """
+import atexit, sys
+class Teardown:  # collected only by the interpreter's teardown
+    def __del__(self):
+        sys.stderr.write("teardown ran\\n")
+keep = Teardown()
+atexit.register(lambda: sys.stderr.write("atexit ran\\n"))
+sys.argv = ["replay", *{args!r}]
+from replay.cli import app
+app(prog_name="replay")
+"""
+
+
+@pytest.mark.parametrize("command", ["estimate", "export"])
+def test_an_estimate_ends_without_the_teardown(tmp_path, orbital_estimate, command):
+    """``replay estimate`` (its own command line) ends by ``os._exit`` once done: the atexit
+    functions run, stdout holds the whole ``--json`` object, the output reads back, the exit
+    code is the command's; the interpreter's teardown (an object's ``__del__``) does not run.
+    Other commands (``export``) end normally."""
+    from replay.mcapfile.reader import read_flight
+
+    _, flight, _ = orbital_estimate
+    out = tmp_path / ("estimate.mcap" if command == "estimate" else "export")
+    args = [command, str(flight), "-o", str(out)] + (["--json"] if command == "estimate" else [])
+    run = subprocess.run(
+        [sys.executable, "-c", QUICK_EXIT_PROBE.format(args=args)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert run.returncode == 0, run.stderr
+    if command == "estimate":
+        assert run.stderr.endswith("atexit ran\n"), run.stderr  # and no teardown after it
+        assert json.loads(run.stdout)["output"] == str(out)
+        assert len(read_flight(out).tables["/estimate/smoothed"].t) > 0
+    else:
+        assert run.stderr.endswith("atexit ran\nteardown ran\n"), run.stderr
+        assert (out / "README.txt").exists()
