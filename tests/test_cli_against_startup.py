@@ -44,6 +44,28 @@ def test_startup_loads_no_numerics(args):
         assert "numpy" not in modules
 
 
+@pytest.mark.parametrize("quiet", [False, True])
+def test_estimate_loads_only_what_it_uses(tmp_path, orbital_estimate, quiet):
+    """A missing input, an output that is a directory, a --start after the data: refused
+    before the numerics load; an estimate loads neither typer's pydantic adapters nor pyarrow
+    (Parquet export), and with -q (nothing printed) not rich."""
+    _, flight, _ = orbital_estimate
+    q = ["-q"] if quiet else []
+    numerics = {"scipy", "numba", "filterpy", "pyarrow", "pydantic", "rerun"}
+    for args in (
+        ["estimate", str(tmp_path / "missing.mcap"), "-o", str(tmp_path / "a.mcap"), *q],
+        ["estimate", str(flight), "-o", str(tmp_path), *q],  # a directory
+        ["estimate", str(flight), "-o", str(tmp_path / "c.mcap"), "--start", "2099-01-01", *q],
+    ):
+        assert not {m.split(".")[0] for m in _modules(args)} & numerics, args
+    loaded = {
+        m.split(".")[0]
+        for m in _modules(["estimate", str(flight), "-o", str(tmp_path / "d.mcap"), *q])
+    }
+    assert {"scipy", "numba"} <= loaded  # the estimate ran
+    assert not loaded & ({"pydantic", "pyarrow", "rich"} if quiet else {"pydantic", "pyarrow"})
+
+
 # the kernels an estimate compiles (the session's estimate fills their cache); the gravity
 # kernels are compiled only by orbit propagation, which an estimate from a TLE never runs
 COMPILE_PROBE = """
@@ -174,3 +196,43 @@ def test_every_numba_kernel_is_cached_on_disk():
                         f"{path.relative_to(root)}: {node.name} is compiled without cache=True"
                     )
     assert found > 10  # the kernels of models, gravity and the simulator were seen
+
+
+QUICK_EXIT_PROBE = """
+import atexit, sys
+class Teardown:  # collected only by the interpreter's teardown
+    def __del__(self):
+        sys.stderr.write("teardown ran\\n")
+keep = Teardown()
+atexit.register(lambda: sys.stderr.write("atexit ran\\n"))
+sys.argv = ["replay", *{args!r}]
+from replay.cli import app
+app(prog_name="replay")
+"""
+
+
+@pytest.mark.parametrize("command", ["estimate", "export"])
+def test_an_estimate_ends_without_the_teardown(tmp_path, orbital_estimate, command):
+    """``replay estimate`` (its own command line) ends by ``os._exit`` once done: the atexit
+    functions run, stdout holds the whole ``--json`` object, the output reads back, the exit
+    code is the command's; the interpreter's teardown (an object's ``__del__``) does not run.
+    Other commands (``export``) end normally."""
+    from replay.mcapfile.reader import read_flight
+
+    _, flight, _ = orbital_estimate
+    out = tmp_path / ("estimate.mcap" if command == "estimate" else "export")
+    args = [command, str(flight), "-o", str(out)] + (["--json"] if command == "estimate" else [])
+    run = subprocess.run(
+        [sys.executable, "-c", QUICK_EXIT_PROBE.format(args=args)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert run.returncode == 0, run.stderr
+    if command == "estimate":
+        assert run.stderr.endswith("atexit ran\n"), run.stderr  # and no teardown after it
+        assert json.loads(run.stdout)["output"] == str(out)
+        assert len(read_flight(out).tables["/estimate/smoothed"].t) > 0
+    else:
+        assert run.stderr.endswith("atexit ran\nteardown ran\n"), run.stderr
+        assert (out / "README.txt").exists()
