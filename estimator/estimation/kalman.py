@@ -143,7 +143,9 @@ class KalmanResult:
     (nT, NaN where h is missing), ``nis`` their normalized squares, ``rejected`` the gated
     steps (a smoothed result carries those of its forward pass), ``logdet_s`` ln det S_n of
     the innovation covariance (NaN where h is missing); ``residuals`` are h − G(x) at the
-    result's own estimates; ``measurements`` the h processed.
+    result's own estimates; ``measurements`` the h processed. ``smoother_stopped_at``: the
+    node where a smoother's backward pass diverged (a correction beyond
+    SMOOTHER_MAX_CORRECTION or not finite); nodes 0..it keep the forward pass's estimate.
     """
 
     t: np.ndarray
@@ -160,6 +162,7 @@ class KalmanResult:
     measurements: np.ndarray | None = None
     cov_pred: np.ndarray | None = None
     mounting: np.ndarray | None = None
+    smoother_stopped_at: int | None = None
 
     @property
     def sigma(self) -> np.ndarray:
@@ -561,6 +564,13 @@ def _augmented(
     return n_st + 3, p, la, True
 
 
+#: Largest attitude correction of one smoother step, rad: a rotation vector longer than π
+#: is no correction of the filter's attitude any more but a backward pass that diverged
+#: (drawn flights of 17–22 h whose filter had lost the attitude: the corrections grew to
+#: 33 rad, then NaN).
+SMOOTHER_MAX_CORRECTION = math.pi
+
+
 def smooth(
     model: MotionModel,
     env: Environment,
@@ -583,7 +593,10 @@ def smooth(
     instead of shrink. ``literal=True`` uses the stored P'_{n+1} as printed in the paper.
     Q_n is the paper's P_n + J (Q_{n+1} − P'_{n+1}) Jᵀ rewritten as a sum of positive
     semidefinite terms (equal when P'_{n+1} = A P_n Aᵀ + L), so it cannot become indefinite
-    (the paper's remark on the RTS covariance recursion).
+    (the paper's remark on the RTS covariance recursion). A backward pass that diverges (an
+    attitude correction beyond SMOOTHER_MAX_CORRECTION, or not finite) stops there: the nodes
+    before keep the forward pass's estimate, and ``smoother_stopped_at`` says where (the
+    verdict calls the estimate unreliable).
     """
     if filtered.cov_pred is None or filtered.measurements is None:
         raise ValueError("smooth() needs the forward-pass result of ekf() (cov_pred, h)")
@@ -610,6 +623,7 @@ def smooth(
     out_q = filtered.cov.copy()
     delta = np.empty(n_st)
     a_inv, rj = eye.copy(), eye.copy()  # refilled at every step
+    stopped = None
     for n in range(k_n - 2, -1, -1):
         g_b, omega_b, phi_b = flow(
             model, env, t[n + 1], t[n], out_g[n + 1], out_x[n + 1, 0:3], out_x[n + 1, pa]
@@ -626,6 +640,9 @@ def smooth(
         delta[_OM] = omega_b - filtered.omega[n]
         delta[6:] = out_x[n + 1, 3:] - out_x[n, 3:]
         corr = d @ delta
+        if not (np.all(np.isfinite(corr)) and _norm3(corr[_TH]) <= SMOOTHER_MAX_CORRECTION):
+            stopped = n  # the backward pass diverged: nodes 0..n keep the filter's estimate
+            break
         out_g[n] = filtered.g[n] @ _rotation(corr[_TH])
         out_x[n] += corr[3:]
         out_q[n] = _reset(_smoothed_covariance(p_n, d, a_inv, out_q[n + 1] + L, eye), corr[_TH], rj)
@@ -645,7 +662,12 @@ def smooth(
         residuals=_residuals(env, t, h, out_g, out_x[:, bi], mounting),
         measurements=h,
         mounting=mounting,
+        smoother_stopped_at=stopped,
     )
+
+
+def _norm3(v: np.ndarray) -> float:
+    return math.sqrt(float(v[0]) ** 2 + float(v[1]) ** 2 + float(v[2]) ** 2)
 
 
 def _residuals(

@@ -298,7 +298,7 @@ def gauss_newton(
             break
         decrease = (cost - trial_cost) / max(cost, 1e-300)
         (g0, omega0, params, mu), state, phi = trial_z, trial, trial_phi
-        std = np.sqrt(phi / n_dof * np.diag(np.linalg.inv(ns))) / scale
+        std = np.sqrt(phi / n_dof * np.diag(spd_inverse(ns))) / scale
         if callback is not None:
             callback(iterations, phi)
         if decrease < ftol and np.max(np.abs(dz[:n_free]) / std) < xtol:
@@ -311,6 +311,25 @@ def gauss_newton(
     if mu is None:
         return res
     return _marginal_over_mounting(res, mu, n_dim)
+
+
+#: Smallest eigenvalue kept in :func:`spd_inverse`, relative to the largest (of the
+#: Jacobi-scaled matrix): a direction the data leave unresolved to rounding gets the variance
+#: of this much information, large and finite, not rounding noise of either sign.
+EIGEN_FLOOR = 1e-12
+
+
+def spd_inverse(m: np.ndarray) -> np.ndarray:
+    """The inverse of a symmetric positive semidefinite normal matrix ``m`` (n, n), itself
+    symmetric positive definite: Jacobi-scaled (the parameters' units, rad to nT, span many
+    decades), inverted by eigen-decomposition with the eigenvalues floored at EIGEN_FLOOR of
+    the largest. (``np.linalg.inv`` of the unscaled matrix of a day-long fit gave negative
+    variances.)"""
+    d = np.sqrt(np.maximum(np.diag(m), 1e-300))
+    lam, v = np.linalg.eigh(m / np.outer(d, d))
+    lam = np.maximum(lam, EIGEN_FLOOR * max(float(lam[-1]), 1e-300))
+    inv = (v / lam) @ v.T
+    return inv / np.outer(d, d)
 
 
 def mounting_weight(residuals: np.ndarray, phi: float, n_dof: int, mounting_sd: float) -> float:
@@ -376,8 +395,7 @@ def _result(
     m[n_free:, n_free:] = k * np.eye(3)
     if prior is not None:  # the prior's information, in the same scale (mounting_weight)
         m[:n_free, :n_free] += np.diag(prior)
-    cov_free = sigma2 * np.linalg.inv(m)
-    cov_free = 0.5 * (cov_free + cov_free.T)
+    cov_free = sigma2 * spd_inverse(m)
     cov_bias = np.zeros((dim + 3, dim + 3))
     idx = np.r_[np.arange(n_free), dim + np.arange(3)]
     cov_bias[np.ix_(idx, idx)] = cov_free

@@ -135,6 +135,12 @@ def judge(
         if share > OUTLIER_SHARE[0]:
             sev = 2 if share > OUTLIER_SHARE[1] else 1
             flag(sev, f"{100 * share:.1f} % of the nodes rejected by the NIS gate")
+    if smoothed is not None and smoothed.smoother_stopped_at is not None:
+        flag(
+            2,
+            f"the smoother diverged at node {smoothed.smoother_stopped_at} of "
+            f"{len(smoothed.t)}: the filter's estimate is kept up to there",
+        )
     if filtered is not None and smoothed is not None:
         k = len(filtered.t)
         tail = slice(k // 10, k)
