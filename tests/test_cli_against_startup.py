@@ -47,8 +47,9 @@ def test_startup_loads_no_numerics(args):
 @pytest.mark.parametrize("quiet", [False, True])
 def test_estimate_loads_only_what_it_uses(tmp_path, orbital_estimate, quiet):
     """A missing input, an output that is a directory, a --start after the data: refused
-    before the numerics load; an estimate loads neither typer's pydantic adapters nor pyarrow
-    (Parquet export), and with -q (nothing printed) not rich."""
+    before the numerics load; an estimate loads neither typer's pydantic adapters, pyarrow
+    (Parquet export) nor scipy (the UKF, scoring, the viewer), with the kernels' build not
+    numba, and with -q (nothing printed) not rich."""
     _, flight, _ = orbital_estimate
     q = ["-q"] if quiet else []
     numerics = {"scipy", "numba", "filterpy", "pyarrow", "pydantic", "rerun"}
@@ -58,12 +59,16 @@ def test_estimate_loads_only_what_it_uses(tmp_path, orbital_estimate, quiet):
         ["estimate", str(flight), "-o", str(tmp_path / "c.mcap"), "--start", "2099-01-01", *q],
     ):
         assert not {m.split(".")[0] for m in _modules(args)} & numerics, args
-    loaded = {
-        m.split(".")[0]
-        for m in _modules(["estimate", str(flight), "-o", str(tmp_path / "d.mcap"), *q])
-    }
-    assert {"scipy", "numba"} <= loaded  # the estimate ran
-    assert not loaded & ({"pydantic", "pyarrow", "rich"} if quiet else {"pydantic", "pyarrow"})
+    out = tmp_path / "d.mcap"
+    modules = _modules(["estimate", str(flight), "-o", str(out), *q])
+    loaded = {m.split(".")[0] for m in modules}
+    assert out.is_file() and "estimator.estimation.pipeline" in modules  # the estimate ran
+    unused = {"pydantic", "pyarrow", "scipy"} | ({"rich"} if quiet else set())
+    from estimator.dynamics.models import AHEAD_OF_TIME
+
+    if AHEAD_OF_TIME:  # the kernels' build (docs/ARCHITECTURE.md, *Compiled kernels*)
+        unused.add("numba")
+    assert not loaded & unused, loaded & unused
 
 
 # the kernels an estimate compiles (the session's estimate fills their cache); the gravity
