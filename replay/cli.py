@@ -179,9 +179,10 @@ class _Lazy(TyperCommand):
 
 def end_process(code: int) -> None:
     """End the process with ``code`` as a normal exit would, the interpreter's teardown of
-    every module and object aside (~0.2 s of CPU after an estimate, numba's and LLVM's most of
-    it; it writes nothing): the atexit functions run and stdout/stderr are flushed, then
-    ``os._exit``. Returns (for a normal exit) when another thread runs or a flush fails."""
+    every module and object aside (~0.2 s of CPU after an estimate whose kernels ran just in
+    time, numba's and LLVM's most of it; it writes nothing): the atexit functions run and
+    stdout/stderr are flushed, then ``os._exit``. Returns (for a normal exit) when another
+    thread runs or a flush fails."""
     if threading.active_count() > 1:
         return
     atexit._run_exitfuncs()
