@@ -56,6 +56,12 @@ WRONG_MINIMUM_ANGLE = np.radians(2.0)
 #: this many candidates kept.
 WIDE_H_DOT_SPREAD = 0.3
 WIDE_KEEP = 12
+#: The continuation's windows grow ×2; where the best σ on the longer window exceeds this
+#: multiple of the last accepted one, the start carried over the new part fell into another
+#: minimum (drawn 18–22 h flights: 36 nT over 10.7 h, 10,800 nT over 20.8 h), and the step
+#: is retried shorter, its factor square-rooted, down to MIN_GROWTH.
+SIGMA_JUMP = 2.0
+MIN_GROWTH = 1.1
 
 
 @dataclass(frozen=True)
@@ -526,6 +532,7 @@ def solve(
     params0: npt.ArrayLike | None = None,
     first_window_s: float = 1200.0,
     progress: Callable[[str], None] | None = None,
+    mounting_sd: float = 0.0,
 ) -> LsqResult:
     """Least squares (7) over the whole grid, with a coarse search when g0 is not given.
 
@@ -536,7 +543,11 @@ def solve(
     With g0 the same continuation runs from that single candidate. A result of the coarse
     search with σ above WRONG_MINIMUM_ANGLE of the median |h| is a wrong minimum: the search
     runs again with ḣ(t0) spread (WIDE_H_DOT_SPREAD) and WIDE_KEEP candidates, and the smaller
-    Φ of the two wins.
+    Φ of the two wins. ``mounting_sd`` (σ_m rad) > 0: the magnetometer mounting μ is fitted
+    with its prior N(0, σ_m² I) on every window where the parameters are (``gauss_newton``),
+    so that the result carries μ: a mis-mounted sensor's motion is no solution of the model,
+    and a window of hours fitted without μ drifts to a wrong minimum (docs/estimate.md, *The
+    magnetometer mounting*).
     """
     t_grid = np.asarray(t_grid, dtype=float)
     h = np.asarray(h, dtype=float)
@@ -547,7 +558,9 @@ def solve(
         candidates = [
             (c[1], c[2]) for c in coarse_search(model, env, t_grid, h, np.asarray(h_dot0))
         ]
-        best = _continuation(model, env, t_grid, h, candidates, params, first_window_s, progress)
+        best = _continuation(
+            model, env, t_grid, h, candidates, params, first_window_s, progress, mounting_sd
+        )
         if best.sigma > WRONG_MINIMUM_ANGLE * float(np.median(np.linalg.norm(h, axis=1))):
             wide = coarse_search(
                 model, env, t_grid, h, np.asarray(h_dot0), keep=WIDE_KEEP,
@@ -555,14 +568,15 @@ def solve(
             )  # fmt: skip
             again = _continuation(
                 model, env, t_grid, h, [(c[1], c[2]) for c in wide], params, first_window_s,
-                progress,
+                progress, mounting_sd,
             )  # fmt: skip
             best = again if again.phi < best.phi else best
         return best
     w0 = np.zeros(3) if omega0 is None else np.asarray(omega0, float)
     return _continuation(
-        model, env, t_grid, h, [(np.asarray(g0, float), w0)], params, first_window_s, progress
-    )
+        model, env, t_grid, h, [(np.asarray(g0, float), w0)], params, first_window_s, progress,
+        mounting_sd,
+    )  # fmt: skip
 
 
 def _continuation(
@@ -574,29 +588,51 @@ def _continuation(
     params: np.ndarray,
     first_window_s: float,
     progress: Callable[[str], None] | None,
+    mounting_sd: float = 0.0,
 ) -> LsqResult:
-    """Gauss–Newton on windows from t0 of ``first_window_s``, doubling, halving the candidates
-    each time, then the survivors over the whole interval: the smallest Φ (``solve``)."""
+    """Gauss–Newton on windows from t0 of ``first_window_s``, doubling (a step whose σ jumps
+    beyond SIGMA_JUMP × the last is retried shorter), halving the candidates each time, then
+    the survivors over the whole interval: the smallest Φ (``solve``). With
+    ``mounting_sd`` > 0 each candidate carries its μ from the second window on (the first keeps
+    the parameters fixed, and μ is fitted only with them)."""
     span = t_grid[-1] - t_grid[0]
     fit_params = False  # the parameters stay fixed on the first, shortest window
     window = first_window_s
-    while window < span:
-        sub = t_grid <= t_grid[0] + window
+    mounted = mounting_sd > 0
+    starts = [(g, w, np.zeros(3)) for g, w in candidates]
+
+    def fit(sub: slice | np.ndarray, g: np.ndarray, w: np.ndarray, mu: np.ndarray) -> LsqResult:
+        with_mu = mounted and fit_params
+        return gauss_newton(
+            model, env, t_grid[sub], h[sub], g, w, params, fit_params,
+            mounting=mu if with_mu else None, mounting_sd=mounting_sd if with_mu else None,
+        )  # fmt: skip
+
+    growth, done_window, done_sigma = 2.0, 0.0, np.inf
+    while True:
+        final = window >= span
+        sub = slice(None) if final else t_grid <= t_grid[0] + window
+        if final:
+            fit_params = True
         refined = []
-        for cg, cw in candidates:
-            res = gauss_newton(model, env, t_grid[sub], h[sub], cg, cw, params, fit_params)
-            refined.append((res.sigma, res.g0, res.omega0, res.params))
+        for cg, cw, cmu in starts:
+            res = fit(sub, cg, cw, cmu)
+            mu = cmu if res.mounting is None else res.mounting
+            refined.append((res.sigma, res.g0, res.omega0, mu, res.params, res))
         refined.sort(key=lambda c: c[0])
-        candidates = [(c[1], c[2]) for c in refined[: max(1, len(refined) // 2)]]
-        params = refined[0][3]
+        if refined[0][0] > SIGMA_JUMP * done_sigma and growth > MIN_GROWTH:
+            # the start, carried far beyond the fitted window, fell into another minimum
+            growth = float(np.sqrt(growth))
+            window = done_window * growth
+            continue
+        if final:
+            return min((c[5] for c in refined), key=lambda r: r.phi)
+        starts = [(c[1], c[2], c[3]) for c in refined[: max(1, len(refined) // 2)]]
+        params = refined[0][4]
+        if fit_params:  # the first window's σ (parameters fixed) is no reference
+            done_sigma = refined[0][0]
+        done_window = window
         fit_params = True
         if progress is not None:
             progress(f"least squares: {window / 60:.0f} min window, σ = {refined[0][0]:.0f} nT")
-        window *= 2.0
-    best = None
-    for cg, cw in candidates:
-        res = gauss_newton(model, env, t_grid, h, cg, cw, params, fit_params=True)
-        if best is None or res.phi < best.phi:
-            best = res
-    assert best is not None  # there is always at least one candidate
-    return best
+        window *= growth

@@ -8,9 +8,10 @@ Pure functions, no I/O. :func:`reconstruct` runs named steps:
    step is three RK4 steps of 2·dt);
 3. ``_initial_state`` (the :class:`Prior` of the filter):
    * uncontrolled flight: least squares (7) of model (2) with no prior attitude (coarse search,
-     then Gauss–Newton), dim z = 12, then with the magnetometer mounting μ and its prior
-     N(0, σ_m² I) (``_mounting_fit``, the MAP estimate; the pseudo-measurements are turned by
-     μ before the filter); the filter runs the gyrostat (2) (15-state) when the fit
+     then Gauss–Newton), dim z = 12, with the magnetometer mounting μ and its prior
+     N(0, σ_m² I) from the second window of the continuation on (``lsq.solve(...,
+     mounting_sd=)``, the MAP estimate; the pseudo-measurements are turned by μ before the
+     filter); the filter runs the gyrostat (2) (15-state) when the fit
      finds a significant q (some |q_i| > 3σ_i) and model (3) (q = 0, 12-state) otherwise;
      x̂0 = (z*, Δ*), P0 = the joint covariance of (z*, Δ*) (without q for (3));
    * orbital (4), solar (5), orbital-pd (and generic on a controlled flight): the nominal
@@ -80,7 +81,7 @@ GYROSTAT_SIGNIFICANCE = 3.0
 
 #: The magnetometer mounting (docs/estimate.md, *The magnetometer mounting*): on uncontrolled
 #: flight the least squares always fits μ with its prior N(0, σ_m² I), σ_m =
-#: ``spacecraft.mounting_sd`` (the MAP estimate, ``_mounting_fit``); the EKF carries μ in its
+#: ``spacecraft.mounting_sd`` (the MAP estimate, in ``lsq.solve``); the EKF carries μ in its
 #: state on every flight (``_mounting_prior``); the UKF, or ``estimate_mounting=False``, gets the
 #: mounting's covariance added to the attitude covariance (``_with_mounting``).
 
@@ -450,9 +451,10 @@ def _initial_state(
             spacecraft, ModelKind.GYROSTAT if uncontrolled else ModelKind.GENERIC
         )
         h_dot0 = pm.fit(pm.t[:1], derivative=1)[0]
-        res = lsq.solve(fit_model, env, t_grid, pm.h, h_dot0=h_dot0)
+        mounting_sd = spacecraft.mounting_sd if options.estimate_mounting and uncontrolled else 0.0
+        res = lsq.solve(fit_model, env, t_grid, pm.h, h_dot0=h_dot0, mounting_sd=mounting_sd)
         if options.estimate_mounting and uncontrolled:
-            res = _mounting_fit(fit_model, env, t_grid, pm.h, res, summary, spacecraft.mounting_sd)
+            _mounting_summary(res, summary, spacecraft.mounting_sd)
         model = models.model_for(spacecraft, kind)
         if uncontrolled:
             z_q = gyrostat_significance(res)
@@ -898,37 +900,18 @@ def _uncontrolled_noise(
     return replace(base, q_omega=max(base.q_omega, (missing * step_s) ** 2))
 
 
-def _mounting_fit(
-    model: models.MotionModel,
-    env: Environment,
-    t_grid: np.ndarray,
-    h: np.ndarray,
-    res: lsq.LsqResult,
-    summary: dict[str, object],
-    mounting_sd: float,
-) -> lsq.LsqResult:
-    """The least squares with the magnetometer mounting error μ fitted too, with its prior
-    N(0, σ_m² I) (the MAP estimate; docs/estimate.md, *The magnetometer mounting*); ``res``
-    itself when σ_m = ``mounting_sd`` = 0 (the mounting is exact)."""
+def _mounting_summary(res: lsq.LsqResult, summary: dict[str, object], mounting_sd: float) -> None:
+    """The summary's figures of the magnetometer mounting error μ that the least squares fitted
+    with its prior N(0, σ_m² I) (the MAP estimate, ``lsq.solve(..., mounting_sd=)``;
+    docs/estimate.md, *The magnetometer mounting*); σ_m = ``mounting_sd`` = 0: the mounting
+    is exact and nothing was fitted."""
     summary["mounting_fitted"] = mounting_sd > 0
     if mounting_sd <= 0:
-        return res
-    fit = lsq.gauss_newton(
-        model,
-        env,
-        t_grid,
-        h,
-        res.g0,
-        res.omega0,
-        res.params,
-        mounting=np.zeros(3),
-        mounting_sd=mounting_sd,
-    )
-    assert fit.mounting is not None and fit.mounting_cov is not None  # mounting was fitted
-    std = np.sqrt(fit.inflation * np.diag(fit.mounting_cov))
-    summary["mounting_rotvec_deg"] = np.degrees(fit.mounting).tolist()
+        return
+    assert res.mounting is not None and res.mounting_cov is not None  # solve fitted it
+    std = np.sqrt(res.inflation * np.diag(res.mounting_cov))
+    summary["mounting_rotvec_deg"] = np.degrees(res.mounting).tolist()
     summary["mounting_std_deg"] = np.degrees(std).tolist()
-    return fit
 
 
 def gyrostat_significance(res: lsq.LsqResult) -> np.ndarray:
