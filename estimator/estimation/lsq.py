@@ -543,11 +543,15 @@ def solve(
     With g0 the same continuation runs from that single candidate. A result of the coarse
     search with σ above WRONG_MINIMUM_ANGLE of the median |h| is a wrong minimum: the search
     runs again with ḣ(t0) spread (WIDE_H_DOT_SPREAD) and WIDE_KEEP candidates, and the smaller
-    Φ of the two wins. ``mounting_sd`` (σ_m rad) > 0: the magnetometer mounting μ is fitted
-    with its prior N(0, σ_m² I) on every window where the parameters are (``gauss_newton``),
-    so that the result carries μ: a mis-mounted sensor's motion is no solution of the model,
-    and a window of hours fitted without μ drifts to a wrong minimum (docs/estimate.md, *The
-    magnetometer mounting*).
+    Φ of the two wins; if that is still a wrong minimum, the continuation of the first
+    candidates runs once more from a window of half the length (a rotor's moment turns ω
+    within 20 min on some drawn flights), and again the smaller Φ wins.
+
+    ``mounting_sd`` (σ_m rad) > 0: the magnetometer mounting μ is fitted with its prior
+    N(0, σ_m² I) on every window where the parameters are (``gauss_newton``), so that the
+    result carries μ: a mis-mounted sensor's motion is no solution of the model, and a window
+    of hours fitted without μ drifts to a wrong minimum (docs/estimate.md, *The magnetometer
+    mounting*).
     """
     t_grid = np.asarray(t_grid, dtype=float)
     h = np.asarray(h, dtype=float)
@@ -561,7 +565,8 @@ def solve(
         best = _continuation(
             model, env, t_grid, h, candidates, params, first_window_s, progress, mounting_sd
         )
-        if best.sigma > WRONG_MINIMUM_ANGLE * float(np.median(np.linalg.norm(h, axis=1))):
+        wrong = WRONG_MINIMUM_ANGLE * float(np.median(np.linalg.norm(h, axis=1)))
+        if best.sigma > wrong:
             wide = coarse_search(
                 model, env, t_grid, h, np.asarray(h_dot0), keep=WIDE_KEEP,
                 h_dot_spread=WIDE_H_DOT_SPREAD,
@@ -569,6 +574,14 @@ def solve(
             again = _continuation(
                 model, env, t_grid, h, [(c[1], c[2]) for c in wide], params, first_window_s,
                 progress, mounting_sd,
+            )  # fmt: skip
+            best = again if again.phi < best.phi else best
+        if best.sigma > wrong:
+            # a large gyrostatic moment turns ω within the first window, where the
+            # parameters are still fixed at zero: start the continuation from a shorter one
+            again = _continuation(
+                model, env, t_grid, h, candidates, params, first_window_s / 2, progress,
+                mounting_sd,
             )  # fmt: skip
             best = again if again.phi < best.phi else best
         return best
