@@ -62,6 +62,10 @@ WIDE_KEEP = 12
 #: is retried shorter, its factor square-rooted, down to MIN_GROWTH.
 SIGMA_JUMP = 2.0
 MIN_GROWTH = 1.1
+#: A wrong minimum after the wide search: the continuation runs again from a first window of
+#: this share of ``first_window_s`` (a large gyrostatic moment turns ω within 20 min, while
+#: the parameters are still fixed at zero there: drawn flight 1072, 120° → 0.1°).
+RETRY_FIRST_WINDOW = 0.5
 
 
 @dataclass(frozen=True)
@@ -544,8 +548,8 @@ def solve(
     search with σ above WRONG_MINIMUM_ANGLE of the median |h| is a wrong minimum: the search
     runs again with ḣ(t0) spread (WIDE_H_DOT_SPREAD) and WIDE_KEEP candidates, and the smaller
     Φ of the two wins; if that is still a wrong minimum, the continuation of the first
-    candidates runs once more from a window of half the length (a rotor's moment turns ω
-    within 20 min on some drawn flights), and again the smaller Φ wins.
+    candidates runs once more from a first window RETRY_FIRST_WINDOW as long, and again the
+    smaller Φ wins.
 
     ``mounting_sd`` (σ_m rad) > 0: the magnetometer mounting μ is fitted with its prior
     N(0, σ_m² I) on every window where the parameters are (``gauss_newton``), so that the
@@ -576,12 +580,10 @@ def solve(
                 progress, mounting_sd,
             )  # fmt: skip
             best = again if again.phi < best.phi else best
-        if best.sigma > wrong:
-            # a large gyrostatic moment turns ω within the first window, where the
-            # parameters are still fixed at zero: start the continuation from a shorter one
+        if best.sigma > wrong and RETRY_FIRST_WINDOW < 1.0:
             again = _continuation(
-                model, env, t_grid, h, candidates, params, first_window_s / 2, progress,
-                mounting_sd,
+                model, env, t_grid, h, candidates, params, RETRY_FIRST_WINDOW * first_window_s,
+                progress, mounting_sd,
             )  # fmt: skip
             best = again if again.phi < best.phi else best
         return best
