@@ -569,6 +569,13 @@ def _augmented(
 #: (drawn flights of 17–22 h whose filter had lost the attitude: the corrections grew to
 #: 33 rad, then NaN).
 SMOOTHER_MAX_CORRECTION = math.pi
+#: Largest ratio of a node's smoothed attitude variance (trace of the δθ block) to its
+#: filtered one before the backward pass counts as diverged: the exact RTS smoother (13) has
+#: Q_n ≤ P_n, and a Q_n beyond it is the backward flow amplifying a departed smoothed state
+#: (the control laws damp forward in time, so their backward flow is unstable; drawn solar
+#: flight 3092: σ 1° filtered, 23° smoothed at 13 nodes before a correction exceeded π).
+#: The factor 2 leaves room for the relinearization about x̃_{n+1}.
+SMOOTHER_MAX_VARIANCE_RATIO = 2.0
 
 
 def smooth(
@@ -594,7 +601,8 @@ def smooth(
     Q_n is the paper's P_n + J (Q_{n+1} − P'_{n+1}) Jᵀ rewritten as a sum of positive
     semidefinite terms (equal when P'_{n+1} = A P_n Aᵀ + L), so it cannot become indefinite
     (the paper's remark on the RTS covariance recursion). A backward pass that diverges (an
-    attitude correction beyond SMOOTHER_MAX_CORRECTION, or not finite) stops there: the nodes
+    attitude correction beyond SMOOTHER_MAX_CORRECTION, an attitude variance beyond
+    SMOOTHER_MAX_VARIANCE_RATIO × the filter's, or not finite) stops there: the nodes
     before keep the forward pass's estimate, and ``smoother_stopped_at`` says where (the
     verdict calls the estimate unreliable).
     """
@@ -643,9 +651,13 @@ def smooth(
         if not (np.all(np.isfinite(corr)) and _norm3(corr[_TH]) <= SMOOTHER_MAX_CORRECTION):
             stopped = n  # the backward pass diverged: nodes 0..n keep the filter's estimate
             break
+        q_n = _reset(_smoothed_covariance(p_n, d, a_inv, out_q[n + 1] + L, eye), corr[_TH], rj)
+        if not np.trace(q_n[_TH, _TH]) <= SMOOTHER_MAX_VARIANCE_RATIO * np.trace(p_n[_TH, _TH]):
+            stopped = n  # the smoothed σ outgrows the filter's: the pass diverges from here
+            break
         out_g[n] = filtered.g[n] @ _rotation(corr[_TH])
         out_x[n] += corr[3:]
-        out_q[n] = _reset(_smoothed_covariance(p_n, d, a_inv, out_q[n + 1] + L, eye), corr[_TH], rj)
+        out_q[n] = q_n
     h = filtered.measurements
     mounting = out_x[:, -3:] if mounted else None
     return KalmanResult(
