@@ -571,11 +571,14 @@ def _augmented(
 SMOOTHER_MAX_CORRECTION = math.pi
 #: Largest ratio of a node's smoothed attitude variance (trace of the δθ block) to its
 #: filtered one before the backward pass counts as diverged: the exact RTS smoother (13) has
-#: Q_n ≤ P_n, and a Q_n beyond it is the backward flow amplifying a departed smoothed state
+#: Q_n ≤ P_n, and a Q_n far beyond it is the backward flow amplifying a departed smoothed state
 #: (the control laws damp forward in time, so their backward flow is unstable; drawn solar
-#: flight 3092: σ 1° filtered, 23° smoothed at 13 nodes before a correction exceeded π).
-#: The factor 2 leaves room for the relinearization about x̃_{n+1}.
-SMOOTHER_MAX_VARIANCE_RATIO = 2.0
+#: flight 3092: σ 1° filtered, 23° smoothed at 13 nodes before a correction exceeded π, a
+#: variance ratio of 10⁷). The relinearization about x̃_{n+1} alone reached 1.6 (orbital
+#: tuning seeds 2000–2029, at their first nodes; solar 3000–3029 1.1, uncontrolled 1000–1011
+#: 1.0; 8.3 on the hold-out orbital 12026, 1.1 h, at node 1); 3092 is the same from 2 to 100
+#: (1.32°–1.34° RMS), and 100 (σ × 10) leaves the most room to a start transient.
+SMOOTHER_MAX_VARIANCE_RATIO = 100.0
 
 
 def smooth(
