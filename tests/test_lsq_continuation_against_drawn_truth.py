@@ -13,53 +13,33 @@
 
 import numpy as np
 import pytest
+from drawn_lsq import DrawnLsqCase, drawn_lsq_case
 
 from estimator.astro import frames
-from estimator.astro.timescale import seconds_since
-from estimator.dynamics import models
-from estimator.environment.grid import build_environment
 from estimator.estimation import lsq
-from estimator.estimation.pipeline import Options, _check_options, _pseudo
-from replay.commands.simulate import orbit_file
-from simulator.population import draw_flight, scenario_of
-from simulator.simulate import greenwich_attitude, run
 
 pytestmark = pytest.mark.slow
 
 
-def _case(seed: int):
-    drawn = draw_flight(seed, "uncontrolled")
-    scenario = scenario_of(drawn)
-    _, _, orbit = orbit_file(scenario, drawn.hours * 3600.0)
-    truth = run(scenario, orbit, drawn.hours * 3600.0, drawn.seed)
-    spacecraft = scenario.spacecraft()
-    options = _check_options(Options())
-    pm = _pseudo(spacecraft, truth.mag_t, truth.mag, options)
-    t_grid = seconds_since(pm.t, pm.t[0])
-    env = build_environment(orbit, pm.t[0], t_grid[-1], options.step_s / 6.0, spacecraft)
-    g_true = greenwich_attitude(truth.history, truth.t0, seconds_since(pm.t, truth.t0))
-    model = models.model_for(spacecraft, models.ModelKind.GYROSTAT)
-    return model, env, t_grid, pm, g_true, spacecraft.mounting_sd
-
-
-def _error_deg(case, mounting_sd: float) -> tuple[float, float]:
+def _error_deg(case: DrawnLsqCase, mounting_sd: float) -> tuple[float, float]:
     """(body attitude error RMS in degrees, residual σ as an angle of |h| in degrees)."""
-    model, env, t_grid, pm, g_true, _ = case
-    h_dot0 = pm.fit(pm.t[:1], derivative=1)[0]
-    res = lsq.solve(model, env, t_grid, pm.h, h_dot0=h_dot0, mounting_sd=mounting_sd)
-    d = frames.matrix_to_rotvec(np.einsum("kji,kjl->kil", res.g, g_true))
-    angle = res.sigma / float(np.median(np.linalg.norm(pm.h, axis=1)))
+    h_dot0 = case.pm.fit(case.pm.t[:1], derivative=1)[0]
+    res = lsq.solve(
+        case.model, case.env, case.t_grid, case.pm.h, h_dot0=h_dot0, mounting_sd=mounting_sd
+    )
+    d = frames.matrix_to_rotvec(np.einsum("kji,kjl->kil", res.g, case.g_true))
+    angle = res.sigma / float(np.median(np.linalg.norm(case.pm.h, axis=1)))
     return float(np.degrees(np.sqrt(np.mean(np.sum(d**2, axis=1))))), float(np.degrees(angle))
 
 
 @pytest.fixture(scope="module")
 def mis_mounted():
-    return _case(1064)
+    return drawn_lsq_case(1064)
 
 
 @pytest.fixture(scope="module")
 def rotor():
-    return _case(1072)
+    return drawn_lsq_case(1072)
 
 
 def test_without_the_mounting_nor_the_shorter_steps_the_continuation_drifts(
@@ -77,17 +57,17 @@ def test_the_shorter_steps_keep_the_minimum_but_not_the_mounting(mis_mounted):
 
 
 def test_with_the_mounting_the_long_continuation_follows_the_truth(mis_mounted):
-    assert mis_mounted[-1] > 0  # the drawn flight states a tolerance: the default
-    error, angle = _error_deg(mis_mounted, mounting_sd=mis_mounted[-1])
+    assert mis_mounted.mounting_sd > 0  # the drawn flight states a tolerance: the default
+    error, angle = _error_deg(mis_mounted, mounting_sd=mis_mounted.mounting_sd)
     assert error < 0.3 and angle < 0.2
 
 
 def test_without_the_shorter_first_window_every_candidate_is_wrong(rotor, monkeypatch):
     monkeypatch.setattr(lsq, "RETRY_FIRST_WINDOW", 1.0)
-    error, angle = _error_deg(rotor, mounting_sd=rotor[-1])
+    error, angle = _error_deg(rotor, mounting_sd=rotor.mounting_sd)
     assert error > 30.0 and angle > 2.0
 
 
 def test_the_shorter_first_window_finds_the_truth(rotor):
-    error, angle = _error_deg(rotor, mounting_sd=rotor[-1])
+    error, angle = _error_deg(rotor, mounting_sd=rotor.mounting_sd)
     assert error < 0.5 and angle < 0.2

@@ -5,41 +5,24 @@ of the truth (within the drawn mounting error, 0.98°, which this fit does not e
 
 import numpy as np
 import pytest
+from drawn_lsq import drawn_lsq_case
 
 from estimator.astro import frames
-from estimator.astro.timescale import seconds_since
-from estimator.dynamics import models
-from estimator.environment.grid import build_environment
 from estimator.estimation import lsq
-from estimator.estimation.pipeline import Options, _check_options, _pseudo
-from replay.commands.simulate import orbit_file
-from simulator.population import draw_flight, scenario_of
-from simulator.simulate import greenwich_attitude, run
 
 pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
 def case():
-    drawn = draw_flight(1018, "uncontrolled", 2.0)
-    scenario = scenario_of(drawn)
-    _, _, orbit = orbit_file(scenario, drawn.hours * 3600.0)
-    truth = run(scenario, orbit, drawn.hours * 3600.0, drawn.seed)
-    spacecraft = scenario.spacecraft()
-    options = _check_options(Options())
-    pm = _pseudo(spacecraft, truth.mag_t, truth.mag, options)
-    t_grid = seconds_since(pm.t, pm.t[0])
-    env = build_environment(orbit, pm.t[0], t_grid[-1], options.step_s / 6.0, spacecraft)
-    g_true = greenwich_attitude(truth.history, truth.t0, seconds_since(pm.t, truth.t0))
-    model = models.model_for(spacecraft, models.ModelKind.GYROSTAT)
-    return model, env, t_grid, pm, g_true, drawn.mounting_error_deg
+    return drawn_lsq_case(1018, 2.0)
 
 
 def _solve(case):
-    model, env, t_grid, pm, g_true, _ = case
-    res = lsq.solve(model, env, t_grid, pm.h, h_dot0=pm.fit(pm.t[:1], derivative=1)[0])
-    d = frames.matrix_to_rotvec(np.einsum("kji,kjl->kil", res.g, g_true))
-    angle = res.sigma / float(np.median(np.linalg.norm(pm.h, axis=1)))
+    h_dot0 = case.pm.fit(case.pm.t[:1], derivative=1)[0]
+    res = lsq.solve(case.model, case.env, case.t_grid, case.pm.h, h_dot0=h_dot0)
+    d = frames.matrix_to_rotvec(np.einsum("kji,kjl->kil", res.g, case.g_true))
+    angle = res.sigma / float(np.median(np.linalg.norm(case.pm.h, axis=1)))
     return angle, float(np.degrees(np.sqrt(np.mean(np.sum(d**2, axis=1)))))
 
 
@@ -53,4 +36,4 @@ def test_the_first_search_alone_lands_in_a_wrong_minimum(case, monkeypatch):
 def test_the_wider_search_finds_the_truth(case):
     angle, error_deg = _solve(case)
     assert angle < np.radians(0.5)
-    assert error_deg < case[-1] + 0.5  # the mounting error is not fitted here
+    assert error_deg < case.drawn.mounting_error_deg + 0.5  # the mounting error is not fitted here
