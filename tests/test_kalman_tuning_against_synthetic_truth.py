@@ -82,3 +82,6 @@ def test_loglik_against_direct_evaluation():
     scan = np.exp(np.linspace(-3, 3, 2001)) * res.best_scale()
     best = scan[int(np.argmax([res.loglik(c) for c in scan]))]
     assert np.isclose(best, res.best_scale(), rtol=5e-3)
+    # a scale that is no variance factor (a run whose S_n lost definiteness) has no likelihood
+    for scale in (0.0, -1.0, float("nan")):
+        assert res.loglik(scale) == -np.inf

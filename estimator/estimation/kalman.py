@@ -187,8 +187,11 @@ class KalmanResult:
     def loglik(self, scale: float = 1.0) -> float:
         """Innovation (prediction-error) log-likelihood of the forward pass (docs/method.md §10.8),
         ℓ = −½ Σ_n (ln det S_n + ν_nᵀS_n⁻¹ν_n + 3 ln 2π), with every S_n × ``scale`` (the
-        filter's K_n, L_n and P0 all × scale leave ν_n unchanged and scale S_n)."""
+        filter's K_n, L_n and P0 all × scale leave ν_n unchanged and scale S_n); −∞ for a
+        scale that is not positive (:meth:`best_scale` of a run whose S_n lost definiteness)."""
         assert self.logdet_s is not None, "no innovation log-determinants (the EKF sets them)"
+        if not scale > 0:
+            return -np.inf
         ok = np.isfinite(self.nis) & np.isfinite(self.logdet_s)
         m = int(np.count_nonzero(ok))
         terms = self.logdet_s[ok] + 3.0 * np.log(scale) + self.nis[ok] / scale
