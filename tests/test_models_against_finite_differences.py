@@ -54,6 +54,21 @@ def test_flow_jacobian(kind, span):
     assert _column_errors(numeric, phi).max() < 1e-5
 
 
+@pytest.mark.parametrize("span", SPANS)
+@pytest.mark.parametrize("kind", [*CONTROLLED, "generic"])
+def test_flow_jacobian_aero(kind, span):
+    """With the wheel momentum q0 and the aerodynamic p of ``aero``: ∂/∂ψ and ∂/∂p of
+    κ (v_b × p) (ε, q0, p of comparable effect: κ |v| |p| ≈ 1e-7 s⁻²)."""
+    xi = (0.01, 0.004, 0.0015) if kind == "orbital-pd" else (0.0 if kind == "generic" else 0.01)
+    model = MotionModel(kind, lam=0.16, mu=-0.45, xi=xi, wheels=True, aero=True)
+    prm = np.r_[PARAMS[kind], 1e-4, -2e-4, 3e-5, 2e-4, -3e-4, 1e-4]
+    span, w0 = _start(kind, span)
+    phi, numeric = flow_jacobians(model, ENV, span, G0, w0, prm)
+    assert phi.shape == (15, 15)
+    assert np.abs(phi[3:6, 12:15]).max() > 0
+    assert _column_errors(numeric, phi).max() < 1e-5
+
+
 @pytest.mark.parametrize("span", SPANS[:2])
 def test_flow_jacobian_fast_spin(span):
     """0.8 rad per RK step: the closed-form branches of exp, Jr and Jr⁻¹."""

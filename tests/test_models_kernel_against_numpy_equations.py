@@ -153,3 +153,28 @@ def test_solar_wheel_momentum_with_its_rate(env):
     got = angular_acceleration(model, env, nodes, g, omega, np.r_[eps, q0])
     np.testing.assert_allclose(got, expected, rtol=1e-10, atol=1e-18)
     assert np.abs(expected - angular_acceleration(plain, env, nodes, g, omega, eps)).min() > 0
+
+
+@pytest.mark.parametrize("kind", ["orbital", "solar", "orbital-pd", "generic"])
+def test_controlled_aerodynamic_moment(env, kind):
+    """``aero``: the controlled models and generic with the wheel momentum gain the moment of
+    (2), (3), + κ (v_b × p)_i (1, λ/(1+λμ), λ)_i with p after ε and q0."""
+    nodes, g, omega, rng = _states(env, 40, 6)
+    eps, q0, p = rng.normal(0.0, 1e-7, 3), rng.normal(0.0, 3e-4, 3), rng.normal(0.0, 3e-4, 3)
+    xi = 0.0 if kind == "generic" else (0.006, 0.011, 0.003)
+    v = _body(g, env.v[nodes])
+    kappa = env.rho[nodes] * np.linalg.norm(v, axis=1)
+    v1, v2, v3 = v.T
+    a1 = kappa * (v2 * p[2] - v3 * p[1])
+    a2 = kappa * (v3 * p[0] - v1 * p[2])
+    a3 = kappa * (v1 * p[1] - v2 * p[0])
+    aero = np.stack([a1, LAM * a2 / (1 + LAM * MU), LAM * a3], axis=1)
+    wheeled = MotionModel(kind, lam=LAM, mu=MU, xi=xi, wheels=True)
+    expected = angular_acceleration(wheeled, env, nodes, g, omega, np.r_[eps, q0]) + aero
+    model = MotionModel(kind, lam=LAM, mu=MU, xi=xi, wheels=True, aero=True)
+    assert model.n_params == 9
+    got = angular_acceleration(model, env, nodes, g, omega, np.r_[eps, q0, p])
+    np.testing.assert_allclose(got, expected, rtol=1e-10, atol=1e-18)
+    assert np.abs(aero).min() > 0
+    with pytest.raises(ValueError, match="needs wheels"):
+        MotionModel(kind, lam=LAM, mu=MU, xi=xi, aero=True)

@@ -26,6 +26,8 @@ Right-hand sides (docs/method.md §4), all in body axes, SI units at the API:
   Greenwich at env.t0) after ε: + (q_b × ω)_i (1, λ/(1+λμ), λ)_i, q_b = gᵀ Rz(ωe τ) q0
   (docs/models.md, *Wheel momentum*); with a ``wheel_rate`` ṙ (the momentum the wheels store,
   docs/estimate.md) q0 + τ ṙ in place of q0.
+* ``aero`` (with ``wheels``, beyond the paper): the aerodynamic moment of (2), (3) in the
+  controlled models and generic too, p (m/kg) after q0: + κ (v × p)_i (1, λ/(1+λμ), λ)_i.
 
 ξ may differ per body axis (``MotionModel.gains``, ``[mode] xi = [ξ1, ξ2, ξ3]``): each
 component i of the control terms of (4), (5) and ``orbital-pd`` uses ξ_i; equal gains give
@@ -104,6 +106,8 @@ class MotionModel:
     default the Foton nominal), used by (4) and orbital-pd. ``wheels``: the controlled models
     and generic carry the wheel momentum q0 (s⁻¹, inertial) after ε (``n_params`` 6);
     ``wheel_rate`` (s⁻², the same axes): its known growth, q0 + τ·rate at τ s after env.t0.
+    ``aero`` (with ``wheels``): the aerodynamic moment κ (v_b × p) of (2), (3) too, p (m/kg)
+    after q0 (``n_params`` 9).
     """
 
     kind: ModelKind
@@ -113,6 +117,7 @@ class MotionModel:
     nominal: np.ndarray = field(default_factory=frames.nominal_matrix)
     wheels: bool = False
     wheel_rate: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    aero: bool = False
     #: the model's constants as the kernels take them (:func:`_control_args`), made once
     _kernel: tuple[int, float, float, np.ndarray, np.ndarray, np.ndarray, np.ndarray] = field(
         init=False, repr=False
@@ -141,6 +146,8 @@ class MotionModel:
             object.__setattr__(self, "xi", float(xi[0]))
         if self.wheels and self.kind in (ModelKind.GYROSTAT, ModelKind.UNCONTROLLED):
             raise ValueError(f"MotionModel.wheels: the {self.kind} model has no wheel momentum")
+        if self.aero and not self.wheels:
+            raise ValueError("MotionModel.aero: needs wheels=True (p follows ε and q0)")
         a = np.asarray(self.nominal, dtype=float)
         if a.shape != (3, 3) or not np.allclose(a @ a.T, np.eye(3), atol=1e-12):
             raise ValueError("MotionModel.nominal: expected a 3x3 rotation matrix (body → orbital)")
@@ -169,8 +176,10 @@ class MotionModel:
 
     @property
     def n_params(self) -> int:
-        """6 for the gyrostat (p then q) and with ``wheels`` (ε then q0), 3 otherwise (p for
-        uncontrolled, ε for the others)."""
+        """6 for the gyrostat (p then q) and with ``wheels`` (ε then q0), 9 with ``aero`` too
+        (ε, q0, p), 3 otherwise (p for uncontrolled, ε for the others)."""
+        if self.aero:
+            return 9
         return 6 if self.kind == ModelKind.GYROSTAT or self.wheels else 3
 
     @property
@@ -488,7 +497,7 @@ def _rhs(ctl, g, w, prm, r, v, rho, sun, orb, tau, jac, f, fpsi, fw, fp, s3, s33
             f[i] += prm[i]
             if jac:
                 fp[i, i] = 1.0
-        if npar == 6:
+        if npar >= 6:
             # wheel momentum fixed in inertial space, q0 = h/I1 in the inertial frame that is
             # Greenwich at env.t0: q_b = gᵀ Rz(τ) (q0 + τ ṙ), torque/I1 = q_b × ω as in (2)
             rz, mq, qb, kq = s33[0], s33[1], s3[1], s3[2]
@@ -515,6 +524,24 @@ def _rhs(ctl, g, w, prm, r, v, rho, sun, orb, tau, jac, f, fpsi, fw, fp, s3, s33
                         fpsi[i, j] -= wt[i] * dpsi[i, j]
                         fw[i, j] += wt[i] * sqb[i, j]
                         fp[i, 3 + j] = -wt[i] * dq[i, j]
+        if npar == 9:
+            # the restoring aerodynamic moment of (2), (3): κ (v_b × p), p = prm[6:9]
+            vb, k = s3[1], s3[2]
+            _tv(g, v, vb)
+            kappa = rho * np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+            _cross(vb, prm[6:9], k)
+            wt = (1.0, lam / (1.0 + lam * mu), lam)
+            for i in range(3):
+                f[i] += wt[i] * kappa * k[i]
+            if jac:
+                sp, svb, dvb = s33[0], s33[1], s33[2]
+                _skew(prm[6:9], sp)
+                _skew(vb, svb)
+                _mm(sp, svb, dvb)
+                for i in range(3):
+                    for j in range(3):
+                        fpsi[i, j] -= wt[i] * kappa * dvb[i, j]
+                        fp[i, 6 + j] = wt[i] * kappa * svb[i, j]
         if code == 2:
             a2, ua = s3[1], s3[2]
             _tv(g, orb[1], a2)

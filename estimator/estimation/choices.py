@@ -51,7 +51,9 @@ class Options:
     ``estimate_mounting``: estimate the magnetometer mounting error μ (prior
     ``spacecraft.mounting_sd``): on uncontrolled flight with the least squares, which turns the
     pseudo-measurements by it before the filter, and in the EKF's state on every flight;
-    False: μ = 0 and σ_m² I is added to the attitude covariance."""
+    False: μ = 0 and σ_m² I is added to the attitude covariance;
+    ``estimate_aero``: the controlled models' EKF carries the aerodynamic moment's p
+    (docs/estimate.md, *The aerodynamic moment in the controlled models*)."""
 
     method: Method = "ekf"
     model: ModelChoice = "auto"
@@ -65,3 +67,4 @@ class Options:
     free_axis_factor: float = FREE_AXIS_FACTOR
     max_gap_s: float = 600.0
     estimate_mounting: bool = True
+    estimate_aero: bool = True

@@ -70,6 +70,7 @@ class NoiseSettings:
     q_params: tuple[float, float, float] = (1e-5 * _UNIT_P**2,) * 3
     q_bias: float = 11.0**2
     q_gyrostat: tuple[float, float, float] = (GYROSTAT_Q_VARIANCE,) * 3
+    q_aero: tuple[float, float, float] = (0.0,) * 3
     nis_gate: float = CHI2_3_9999
     max_rejected_run: int = 2
 
@@ -106,17 +107,20 @@ class NoiseSettings:
         )
 
     def process_noise(self, n_params: int = 3) -> np.ndarray:
-        """L_n on the tangent state (δθ, ω, k, Δ), (12, 12); for n_params = 6 (the gyrostat (2))
-        (δθ, ω, p, q, Δ), (15, 15) with ``q_gyrostat`` on q."""
-        if n_params not in (3, 6):
-            raise ValueError(f"n_params must be 3 or 6, got {n_params}")
+        """L_n on the tangent state (δθ, ω, k, Δ), (12, 12); for n_params = 6 (the gyrostat (2),
+        or ε and the wheel momentum q0) (δθ, ω, p, q, Δ), (15, 15) with ``q_gyrostat`` on q;
+        for 9 (ε, q0 and the aerodynamic p) (18, 18) with ``q_aero`` on p."""
+        if n_params not in (3, 6, 9):
+            raise ValueError(f"n_params must be 3, 6 or 9, got {n_params}")
         parts = [
             np.full(3, self.q_attitude, dtype=float),
             np.full(3, self.q_omega, dtype=float),
             np.asarray(self.q_params, dtype=float).ravel(),
         ]
-        if n_params == 6:
+        if n_params >= 6:
             parts.append(np.asarray(self.q_gyrostat, dtype=float).ravel())
+        if n_params == 9:
+            parts.append(np.asarray(self.q_aero, dtype=float).ravel())
         parts.append(np.full(3, self.q_bias, dtype=float))
         q = np.concatenate(parts)
         if q.shape != (9 + n_params,) or np.any(q < 0) or not np.all(np.isfinite(q)):

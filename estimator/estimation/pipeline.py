@@ -556,6 +556,8 @@ def _estimate(
     model, prior = init.model, init.prior
     if model.kind.controlled:
         model, prior = with_wheels(model, prior, env)
+        if options.estimate_aero and options.method == "ekf":  # the UKF keeps (4), (5) as they were
+            model, prior = with_aero(model, prior, spacecraft)
     if options.noise is not None:
         noise, filt = options.noise, None
         summary["noise_policy"] = "given"
@@ -572,6 +574,8 @@ def _estimate(
             base = _uncontrolled_noise(
                 spacecraft, env, init.lsq, options.step_s, options.sigma_meas
             )
+        if model.aero:
+            base = replace(base, q_aero=aero_walk(spacecraft, model, options.step_s))
         summary["noise_policy"] = options.noise_policy
         if options.noise_policy == "paper":
             noise, filt = base, None
@@ -611,6 +615,11 @@ def _estimate(
             if options.estimate_mounting
             else (None, None)
         )
+        n_st = kalman.tangent_size(model)
+        if mounting_cross is not None and len(mounting_cross) < n_st:
+            # the parameters the least squares had not (q0, p): uncorrelated with μ, before Δ
+            extra = np.zeros((n_st - len(mounting_cross), 3))
+            mounting_cross = np.vstack([mounting_cross[:-3], extra, mounting_cross[-3:]])
         if filt is None or mounting_cov is not None:
             filt = kalman.ekf(
                 model, env, t_grid, h, p.g0, p.omega0, p.params0, p.bias0, p.p0, noise,
@@ -639,6 +648,9 @@ def _estimate(
     if model.wheels:
         summary["wheel_momentum_q"] = smooth.params[-1, 3:6].tolist()
         summary["wheel_momentum_q_std"] = smooth.sigma[-1, 9:12].tolist()
+    if model.aero:
+        summary["aero_p"] = smooth.params[-1, 6:9].tolist()
+        summary["aero_p_std"] = smooth.sigma[-1, 12:15].tolist()
     if init.lsq is not None:
         summary.update(_lsq_summary(init.lsq))
     return _Estimate(
@@ -679,6 +691,51 @@ def with_wheels(
         model, wheels=True, wheel_rate=(float(rate[0]), float(rate[1]), float(rate[2]))
     )
     return wheeled, replace(prior, params0=params0, p0=p0)
+
+
+#: σ of the centre-of-pressure offset per body axis (m) and the radius of gyration (m) that set
+#: the aerodynamic prior (:func:`aero_prior_sd`): the Foton's r_cp is (7, −3, 4) cm on a body of
+#: about 0.8 m (docs/simulator.md); "tens of cm" off the centre of mass at most.
+AERO_CP_SD = 0.1
+AERO_GYRATION_RADIUS = 0.8
+#: Spread of p's random walk over a day, × its prior σ: p is a constant of the body; the walk
+#: only lets the filter follow the density model's day-to-day error (tens of per cent).
+AERO_DRIFT_PER_DAY = 0.3
+
+
+def aero_prior_sd(spacecraft: Spacecraft, model: models.MotionModel) -> float:
+    """σ_p (m/kg) per axis of the aerodynamic p = m c r_cp / I1 (T_aero / I1 = κ v × p):
+    with I1 = λ m r_g², p = c r_cp / (λ r_g²), r_cp ~ AERO_CP_SD, r_g = AERO_GYRATION_RADIUS,
+    c the ballistic coefficient of spacecraft.toml."""
+    c = float(spacecraft.ballistic_coefficient)
+    return c * AERO_CP_SD / (model.lam * AERO_GYRATION_RADIUS**2)
+
+
+def aero_walk(
+    spacecraft: Spacecraft, model: models.MotionModel, step_s: float
+) -> tuple[float, float, float]:
+    """The random-walk variance of p per grid step, (m/kg)²: AERO_DRIFT_PER_DAY × σ_p a day."""
+    q = (AERO_DRIFT_PER_DAY * aero_prior_sd(spacecraft, model)) ** 2 * step_s / 86400.0
+    return (q, q, q)
+
+
+def with_aero(
+    model: models.MotionModel, prior: Prior, spacecraft: Spacecraft
+) -> tuple[models.MotionModel, Prior]:
+    """The wheeled model with the aerodynamic moment κ (v_b × p) of (2), (3) in its state too
+    (docs/estimate.md, *The aerodynamic moment in the controlled models*): p after q0,
+    prior 0 ± :func:`aero_prior_sd` per axis."""
+    assert model.wheels  # p follows ε and q0
+    n = kalman.tangent_size(model)  # (δθ, ω, ε, q0, Δ)
+    k = 6 + model.n_params  # where p goes in
+    p0 = np.zeros((n + 3, n + 3))
+    p0[:k, :k] = prior.p0[:k, :k]
+    p0[k : k + 3, k : k + 3] = np.eye(3) * aero_prior_sd(spacecraft, model) ** 2
+    p0[k + 3 :, k + 3 :] = prior.p0[k:, k:]
+    p0[k + 3 :, :k] = prior.p0[k:, :k]
+    p0[:k, k + 3 :] = prior.p0[:k, k:]
+    params0 = np.concatenate([prior.params0, np.zeros(3)])
+    return replace(model, aero=True), replace(prior, params0=params0, p0=p0)
 
 
 #: Spread of the wheel momentum's random walk over the interval, × the predicted ramp
@@ -726,6 +783,7 @@ def _choose_model(
         base_model.mu,
         wheels=base_model.wheels,
         wheel_rate=base_model.wheel_rate,
+        aero=base_model.aero,
     )
     candidates = [(first, 0)]
     for model, log_f, extra in (
@@ -945,9 +1003,11 @@ def _kalman_summary(
 ) -> dict[str, object]:
     nis = filt.nis[np.isfinite(filt.nis)]
     gyro = {}  # the variance of the last three parameters: q of (2), or the wheel momentum q0
-    if model.n_params == 6:
+    if model.n_params >= 6:
         key = "noise_q_wheel_momentum" if model.wheels else "noise_q_gyrostat"
         gyro = {key: list(noise.q_gyrostat)}
+    if model.aero:
+        gyro["noise_q_aero"] = list(noise.q_aero)
     return {
         "noise_sigma_meas_nT": noise.sigma_meas,
         "noise_q_attitude": noise.q_attitude,

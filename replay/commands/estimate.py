@@ -174,6 +174,10 @@ SUMMARY_FIELDS: dict[str, Field] = {
     "wheel_momentum_q_std": Field(
         "its σ, inertial axes", "1/s", "wheel_momentum_q_sigma_1_s", "axes"
     ),
+    "aero_p": Field(
+        "aerodynamic p = m c r_cp / I1 at the end, body axes", "m/kg", "aero_p_m_kg", "axes"
+    ),
+    "aero_p_std": Field("its σ, body axes", "m/kg", "aero_p_sigma_m_kg", "axes"),
     "free_axis_rotation_deg": Field("free-axis rotation found", "°", "free_axis_rotation_deg"),
     "noise_sigma_meas_nT": Field("σ1 of K_n", "nT", "noise_sigma_meas_nT"),
     "nis_mean": Field("NIS mean (expected 3)", "", "nis_mean"),
@@ -202,6 +206,12 @@ SUMMARY_FIELDS: dict[str, Field] = {
         "L_n: wheel momentum q0 variance per step, axes 1, 2, 3",
         "s⁻²",
         "noise_q_wheel_momentum_1_s2",
+        "axes",
+    ),
+    "noise_q_aero": Field(
+        "L_n: aerodynamic p variance per step, axes 1, 2, 3",
+        "(m/kg)²",
+        "noise_q_aero_m2_kg2",
         "axes",
     ),
     "noise_q_bias": Field("L_n: bias Δ variance per step", "nT²", "noise_q_bias_nT2"),
