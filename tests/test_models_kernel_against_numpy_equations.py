@@ -158,7 +158,9 @@ def test_solar_wheel_momentum_with_its_rate(env):
 @pytest.mark.parametrize("kind", ["orbital", "solar", "orbital-pd", "generic"])
 def test_controlled_aerodynamic_moment(env, kind):
     """``aero``: the controlled models and generic with the wheel momentum gain the moment of
-    (2), (3), + κ (v_b × p)_i (1, λ/(1+λμ), λ)_i with p after ε and q0."""
+    (2), (3), + κ (v_b × p)_i (1, λ/(1+λμ), λ)_i with p after ε and q0; the orbital ones also
+    the momentum the wheels took up from it along the nominal attitude, q0 + S(τ) p with
+    S(τ) = ∫ κ Rz(ωe s)ᵀ [v]× Oᵀ a_nom ds (trapezoid on the grid)."""
     nodes, g, omega, rng = _states(env, 40, 6)
     eps, q0, p = rng.normal(0.0, 1e-7, 3), rng.normal(0.0, 3e-4, 3), rng.normal(0.0, 3e-4, 3)
     xi = 0.0 if kind == "generic" else (0.006, 0.011, 0.003)
@@ -172,6 +174,19 @@ def test_controlled_aerodynamic_moment(env, kind):
     wheeled = MotionModel(kind, lam=LAM, mu=MU, xi=xi, wheels=True)
     expected = angular_acceleration(wheeled, env, nodes, g, omega, np.r_[eps, q0]) + aero
     model = MotionModel(kind, lam=LAM, mu=MU, xi=xi, wheels=True, aero=True)
+    if kind.startswith("orbital"):
+        tau_all = np.arange(env.n_nodes) * env.dt
+        rz_all = rotation_z(OMEGA_EARTH * tau_all)
+        g_nom = np.einsum("nji,jk->nik", env.orbital, model.nominal)
+        torque = [
+            env.rho[j] * np.linalg.norm(env.v[j]) * rz_all[j].T @ np.cross(env.v[j], g_nom[j] @ p)
+            for j in range(env.n_nodes)
+        ]
+        stored = np.r_[[np.zeros(3)], np.cumsum(0.5 * env.dt * np.add(torque[1:], torque[:-1]), 0)]
+        tau = nodes * env.dt
+        q_b = np.einsum("nji,njk,nk->ni", g, rotation_z(OMEGA_EARTH * tau), stored[nodes])
+        weights = np.array([1.0, LAM / (1 + LAM * MU), LAM])
+        expected = expected + weights * np.cross(q_b, omega)
     assert model.n_params == 9
     got = angular_acceleration(model, env, nodes, g, omega, np.r_[eps, q0, p])
     np.testing.assert_allclose(got, expected, rtol=1e-10, atol=1e-18)

@@ -424,12 +424,15 @@ def _rhs(ctl, g, w, prm, r, v, rho, sun, orb, tau, jac, f, fpsi, fw, fp, s3, s33
     """ω̇ of the model into ``f`` (3,) and, if ``jac``, ∂ω̇/∂ψ (body right perturbation),
     ∂ω̇/∂ω, ∂ω̇/∂params into ``fpsi``, ``fw`` (3, 3), ``fp`` (3, n_params) (zero otherwise).
 
-    ``ctl`` = (code, λ, μ, ξ per axis (3,), ω0, u, a_nomᵀ, grid step, wheel rate (3,)) of
+    ``ctl`` = (code, λ, μ, ξ per axis (3,), ω0, u, a_nomᵀ, grid step, wheel rate (3,), the
+    stored aerodynamic momentum (M, 3, 3) or (1, 3, 3) zeros) of
     :func:`_control_args`; ``r``, ``v``, ``rho``, ``sun``, ``orb`` the environment at the node
     (orb rows: OX1..3), ``tau`` its time since env.t0 (s); ``s3`` (4, 3), ``s33`` (5, 3, 3)
     work arrays."""
-    code, lam, mu, xi, w_orb, u, a_nom_t, _, rate = ctl
+    code, lam, mu, xi, w_orb, u, a_nom_t, dt, rate, store = ctl
     npar = prm.shape[0]
+    stored = npar == 9 and store.shape[0] > 1
+    node = int(tau / dt + 0.5)
     x = s3[0]
     _tv(g, r, x)
     rn2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2]
@@ -508,7 +511,11 @@ def _rhs(ctl, g, w, prm, r, v, rho, sun, orb, tau, jac, f, fpsi, fw, fp, s3, s33
             for i in range(3):
                 qb[i] = 0.0
                 for j in range(3):
-                    qb[i] += mq[i, j] * (prm[3 + j] + tau * rate[j])
+                    qj = prm[3 + j] + tau * rate[j]
+                    if stored:  # + the momentum taken up from the aerodynamic moment, S p
+                        for m in range(3):
+                            qj += store[node, j, m] * prm[6 + m]
+                    qb[i] += mq[i, j] * qj
             _cross(qb, w, kq)
             wt = (1.0, lam / (1.0 + lam * mu), lam)
             for i in range(3):
@@ -524,6 +531,9 @@ def _rhs(ctl, g, w, prm, r, v, rho, sun, orb, tau, jac, f, fpsi, fw, fp, s3, s33
                         fpsi[i, j] -= wt[i] * dpsi[i, j]
                         fw[i, j] += wt[i] * sqb[i, j]
                         fp[i, 3 + j] = -wt[i] * dq[i, j]
+                        if stored:
+                            for m in range(3):
+                                fp[i, 6 + m] -= wt[i] * dq[i, j] * store[node, j, m]
         if npar == 9:
             # the restoring aerodynamic moment of (2), (3): κ (v_b × p), p = prm[6:9]
             vb, k = s3[1], s3[2]
@@ -541,7 +551,7 @@ def _rhs(ctl, g, w, prm, r, v, rho, sun, orb, tau, jac, f, fpsi, fw, fp, s3, s33
                 for i in range(3):
                     for j in range(3):
                         fpsi[i, j] -= wt[i] * kappa * dvb[i, j]
-                        fp[i, 6 + j] = wt[i] * kappa * svb[i, j]
+                        fp[i, 6 + j] += wt[i] * kappa * svb[i, j]
         if code == 2:
             a2, ua = s3[1], s3[2]
             _tv(g, orb[1], a2)
@@ -802,11 +812,45 @@ def _params(model: MotionModel, params: npt.ArrayLike) -> np.ndarray:
     return p
 
 
+def stored_aero(model: MotionModel, env: Environment) -> np.ndarray:
+    """S (M, 3, 3) per node: the momentum (/I1, inertial axes as q0) the wheels have taken up
+    from the aerodynamic moment by node j is S[j] p (docs/models.md, *Aerodynamic moment*).
+
+    The controller holds the body, so the wheels absorb the external torque: d(h/I1)/dt =
+    Rz(ωe τ)ᵀ g κ (v_b × p) = κ Rz(ωe τ)ᵀ [v]× g p, integrated (trapezoid, from env.t0) along
+    the nominal attitude g = Oᵀ a_nom of the orbital models. In orbital orientation the
+    gyroscopic torque of that momentum cancels the moment's component across the orbit normal
+    (the body turns at ω0); without it the filter would count it twice. Zero (1, 3, 3) for the
+    other models (solar: the body hardly turns, ω × h ≈ 0; generic: no nominal attitude)."""
+    if not (model.aero and model.kind.orbital):
+        return np.zeros((1, 3, 3))
+    cache = env.__dict__.setdefault("_stored_aero", {})
+    key = model.nominal.tobytes()
+    if key not in cache:
+        tau = np.arange(env.n_nodes) * env.dt
+        c, s = np.cos(OMEGA_EARTH * tau), np.sin(OMEGA_EARTH * tau)
+        rz = np.zeros((len(tau), 3, 3))  # Rz(ωe τ) of _rz: inertial (Greenwich at t0) → Greenwich
+        rz[:, 0, 0], rz[:, 0, 1], rz[:, 1, 0], rz[:, 1, 1], rz[:, 2, 2] = c, s, -s, c, 1.0
+        v = np.asarray(env.v, dtype=float)
+        kappa = np.asarray(env.rho, dtype=float) * np.linalg.norm(v, axis=1)
+        sv = np.zeros((len(tau), 3, 3))
+        sv[:, 0, 1], sv[:, 0, 2], sv[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
+        sv[:, 1, 0], sv[:, 2, 0], sv[:, 2, 1] = v[:, 2], -v[:, 1], v[:, 0]
+        g_nom = np.transpose(env.orbital, (0, 2, 1)) @ model.nominal
+        rate = kappa[:, None, None] * np.transpose(rz, (0, 2, 1)) @ sv @ g_nom
+        out = np.zeros_like(rate)
+        out[1:] = np.cumsum(0.5 * env.dt * (rate[1:] + rate[:-1]), axis=0)
+        cache[key] = np.ascontiguousarray(out)
+    return cache[key]
+
+
 def _control_args(model: MotionModel, env: Environment) -> tuple:
     """The model constants of the kernels: (code, λ, μ, ξ per axis, ω0, u = a_nom row 2,
-    a_nomᵀ, the environment's grid step, the wheel rate)."""
+    a_nomᵀ, the environment's grid step, the wheel rate, the stored aerodynamic momentum
+    :func:`stored_aero`)."""
     code, lam, mu, gains, u, a_nom_t, rate = model._kernel
-    return code, lam, mu, gains, float(env.omega0), u, a_nom_t, float(env.dt), rate
+    store = stored_aero(model, env)
+    return code, lam, mu, gains, float(env.omega0), u, a_nom_t, float(env.dt), rate, store
 
 
 def _env_arrays(env: Environment) -> tuple:

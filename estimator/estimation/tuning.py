@@ -128,7 +128,7 @@ def scaled_noise(
         q_omega=float(q_om * q_scale),
         q_params=_triple(q_par * q_scale),
         q_gyrostat=_triple(q_gyr * q_scale),
-        q_aero=_triple(np.asarray(base.q_aero, dtype=float) * q_scale),
+        q_aero=_triple(np.asarray(base.q_aero, dtype=float) * l_mult),
         q_bias=float(base.q_bias * q_scale),
     )
 
