@@ -27,7 +27,9 @@ Right-hand sides (docs/method.md §4), all in body axes, SI units at the API:
   (docs/models.md, *Wheel momentum*); with a ``wheel_rate`` ṙ (the momentum the wheels store,
   docs/estimate.md) q0 + τ ṙ in place of q0.
 * ``aero`` (with ``wheels``, beyond the paper): the aerodynamic moment of (2), (3) in the
-  controlled models and generic too, p (m/kg) after q0: + κ (v × p)_i (1, λ/(1+λμ), λ)_i.
+  controlled models and generic too, p (m/kg) after q0: + κ (v × p)_i (1, λ/(1+λμ), λ)_i;
+  the orbital models also carry the momentum the wheels take up from it, q0 + S(τ) p in
+  place of q0 (:func:`stored_aero`).
 
 ξ may differ per body axis (``MotionModel.gains``, ``[mode] xi = [ξ1, ξ2, ξ3]``): each
 component i of the control terms of (4), (5) and ``orbital-pd`` uses ξ_i; equal gains give
