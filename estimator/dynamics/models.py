@@ -26,6 +26,10 @@ Right-hand sides (docs/method.md §4), all in body axes, SI units at the API:
   Greenwich at env.t0) after ε: + (q_b × ω)_i (1, λ/(1+λμ), λ)_i, q_b = gᵀ Rz(ωe τ) q0
   (docs/models.md, *Wheel momentum*); with a ``wheel_rate`` ṙ (the momentum the wheels store,
   docs/estimate.md) q0 + τ ṙ in place of q0.
+* ``aero`` (with ``wheels``, beyond the paper): the aerodynamic moment of (2), (3) in the
+  controlled models and generic too, p (m/kg) after q0: + κ (v × p)_i (1, λ/(1+λμ), λ)_i;
+  the orbital models also carry the momentum the wheels take up from it, q0 + S(τ) p in
+  place of q0 (:func:`stored_aero`).
 
 ξ may differ per body axis (``MotionModel.gains``, ``[mode] xi = [ξ1, ξ2, ξ3]``): each
 component i of the control terms of (4), (5) and ``orbital-pd`` uses ξ_i; equal gains give
@@ -104,6 +108,8 @@ class MotionModel:
     default the Foton nominal), used by (4) and orbital-pd. ``wheels``: the controlled models
     and generic carry the wheel momentum q0 (s⁻¹, inertial) after ε (``n_params`` 6);
     ``wheel_rate`` (s⁻², the same axes): its known growth, q0 + τ·rate at τ s after env.t0.
+    ``aero`` (with ``wheels``): the aerodynamic moment κ (v_b × p) of (2), (3) too, p (m/kg)
+    after q0 (``n_params`` 9).
     """
 
     kind: ModelKind
@@ -113,6 +119,7 @@ class MotionModel:
     nominal: np.ndarray = field(default_factory=frames.nominal_matrix)
     wheels: bool = False
     wheel_rate: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    aero: bool = False
     #: the model's constants as the kernels take them (:func:`_control_args`), made once
     _kernel: tuple[int, float, float, np.ndarray, np.ndarray, np.ndarray, np.ndarray] = field(
         init=False, repr=False
@@ -141,6 +148,8 @@ class MotionModel:
             object.__setattr__(self, "xi", float(xi[0]))
         if self.wheels and self.kind in (ModelKind.GYROSTAT, ModelKind.UNCONTROLLED):
             raise ValueError(f"MotionModel.wheels: the {self.kind} model has no wheel momentum")
+        if self.aero and not self.wheels:
+            raise ValueError("MotionModel.aero: needs wheels=True (p follows ε and q0)")
         a = np.asarray(self.nominal, dtype=float)
         if a.shape != (3, 3) or not np.allclose(a @ a.T, np.eye(3), atol=1e-12):
             raise ValueError("MotionModel.nominal: expected a 3x3 rotation matrix (body → orbital)")
@@ -169,8 +178,10 @@ class MotionModel:
 
     @property
     def n_params(self) -> int:
-        """6 for the gyrostat (p then q) and with ``wheels`` (ε then q0), 3 otherwise (p for
-        uncontrolled, ε for the others)."""
+        """6 for the gyrostat (p then q) and with ``wheels`` (ε then q0), 9 with ``aero`` too
+        (ε, q0, p), 3 otherwise (p for uncontrolled, ε for the others)."""
+        if self.aero:
+            return 9
         return 6 if self.kind == ModelKind.GYROSTAT or self.wheels else 3
 
     @property
@@ -415,12 +426,15 @@ def _rhs(ctl, g, w, prm, r, v, rho, sun, orb, tau, jac, f, fpsi, fw, fp, s3, s33
     """ω̇ of the model into ``f`` (3,) and, if ``jac``, ∂ω̇/∂ψ (body right perturbation),
     ∂ω̇/∂ω, ∂ω̇/∂params into ``fpsi``, ``fw`` (3, 3), ``fp`` (3, n_params) (zero otherwise).
 
-    ``ctl`` = (code, λ, μ, ξ per axis (3,), ω0, u, a_nomᵀ, grid step, wheel rate (3,)) of
+    ``ctl`` = (code, λ, μ, ξ per axis (3,), ω0, u, a_nomᵀ, grid step, wheel rate (3,), the
+    stored aerodynamic momentum (M, 3, 3) or (1, 3, 3) zeros) of
     :func:`_control_args`; ``r``, ``v``, ``rho``, ``sun``, ``orb`` the environment at the node
     (orb rows: OX1..3), ``tau`` its time since env.t0 (s); ``s3`` (4, 3), ``s33`` (5, 3, 3)
     work arrays."""
-    code, lam, mu, xi, w_orb, u, a_nom_t, _, rate = ctl
+    code, lam, mu, xi, w_orb, u, a_nom_t, dt, rate, store = ctl
     npar = prm.shape[0]
+    stored = npar == 9 and store.shape[0] > 1
+    node = int(tau / dt + 0.5)
     x = s3[0]
     _tv(g, r, x)
     rn2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2]
@@ -488,7 +502,7 @@ def _rhs(ctl, g, w, prm, r, v, rho, sun, orb, tau, jac, f, fpsi, fw, fp, s3, s33
             f[i] += prm[i]
             if jac:
                 fp[i, i] = 1.0
-        if npar == 6:
+        if npar >= 6:
             # wheel momentum fixed in inertial space, q0 = h/I1 in the inertial frame that is
             # Greenwich at env.t0: q_b = gᵀ Rz(τ) (q0 + τ ṙ), torque/I1 = q_b × ω as in (2)
             rz, mq, qb, kq = s33[0], s33[1], s3[1], s3[2]
@@ -499,7 +513,11 @@ def _rhs(ctl, g, w, prm, r, v, rho, sun, orb, tau, jac, f, fpsi, fw, fp, s3, s33
             for i in range(3):
                 qb[i] = 0.0
                 for j in range(3):
-                    qb[i] += mq[i, j] * (prm[3 + j] + tau * rate[j])
+                    qj = prm[3 + j] + tau * rate[j]
+                    if stored:  # + the momentum taken up from the aerodynamic moment, S p
+                        for m in range(3):
+                            qj += store[node, j, m] * prm[6 + m]
+                    qb[i] += mq[i, j] * qj
             _cross(qb, w, kq)
             wt = (1.0, lam / (1.0 + lam * mu), lam)
             for i in range(3):
@@ -515,6 +533,27 @@ def _rhs(ctl, g, w, prm, r, v, rho, sun, orb, tau, jac, f, fpsi, fw, fp, s3, s33
                         fpsi[i, j] -= wt[i] * dpsi[i, j]
                         fw[i, j] += wt[i] * sqb[i, j]
                         fp[i, 3 + j] = -wt[i] * dq[i, j]
+                        if stored:
+                            for m in range(3):
+                                fp[i, 6 + m] -= wt[i] * dq[i, j] * store[node, j, m]
+        if npar == 9:
+            # the restoring aerodynamic moment of (2), (3): κ (v_b × p), p = prm[6:9]
+            vb, k = s3[1], s3[2]
+            _tv(g, v, vb)
+            kappa = rho * np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+            _cross(vb, prm[6:9], k)
+            wt = (1.0, lam / (1.0 + lam * mu), lam)
+            for i in range(3):
+                f[i] += wt[i] * kappa * k[i]
+            if jac:
+                sp, svb, dvb = s33[0], s33[1], s33[2]
+                _skew(prm[6:9], sp)
+                _skew(vb, svb)
+                _mm(sp, svb, dvb)
+                for i in range(3):
+                    for j in range(3):
+                        fpsi[i, j] -= wt[i] * kappa * dvb[i, j]
+                        fp[i, 6 + j] += wt[i] * kappa * svb[i, j]
         if code == 2:
             a2, ua = s3[1], s3[2]
             _tv(g, orb[1], a2)
@@ -775,11 +814,45 @@ def _params(model: MotionModel, params: npt.ArrayLike) -> np.ndarray:
     return p
 
 
+def stored_aero(model: MotionModel, env: Environment) -> np.ndarray:
+    """S (M, 3, 3) per node: the momentum (/I1, inertial axes as q0) the wheels have taken up
+    from the aerodynamic moment by node j is S[j] p (docs/models.md, *Aerodynamic moment*).
+
+    The controller holds the body, so the wheels absorb the external torque: d(h/I1)/dt =
+    Rz(ωe τ)ᵀ g κ (v_b × p) = κ Rz(ωe τ)ᵀ [v]× g p, integrated (trapezoid, from env.t0) along
+    the nominal attitude g = Oᵀ a_nom of the orbital models. In orbital orientation the
+    gyroscopic torque of that momentum cancels the moment's component across the orbit normal
+    (the body turns at ω0); without it the filter would count it twice. Zero (1, 3, 3) for the
+    other models (solar: the body hardly turns, ω × h ≈ 0; generic: no nominal attitude)."""
+    if not (model.aero and model.kind.orbital):
+        return np.zeros((1, 3, 3))
+    cache = env.__dict__.setdefault("_stored_aero", {})
+    key = model.nominal.tobytes()
+    if key not in cache:
+        tau = np.arange(env.n_nodes) * env.dt
+        c, s = np.cos(OMEGA_EARTH * tau), np.sin(OMEGA_EARTH * tau)
+        rz = np.zeros((len(tau), 3, 3))  # Rz(ωe τ) of _rz: inertial (Greenwich at t0) → Greenwich
+        rz[:, 0, 0], rz[:, 0, 1], rz[:, 1, 0], rz[:, 1, 1], rz[:, 2, 2] = c, s, -s, c, 1.0
+        v = np.asarray(env.v, dtype=float)
+        kappa = np.asarray(env.rho, dtype=float) * np.linalg.norm(v, axis=1)
+        sv = np.zeros((len(tau), 3, 3))
+        sv[:, 0, 1], sv[:, 0, 2], sv[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
+        sv[:, 1, 0], sv[:, 2, 0], sv[:, 2, 1] = v[:, 2], -v[:, 1], v[:, 0]
+        g_nom = np.transpose(env.orbital, (0, 2, 1)) @ model.nominal
+        rate = kappa[:, None, None] * np.transpose(rz, (0, 2, 1)) @ sv @ g_nom
+        out = np.zeros_like(rate)
+        out[1:] = np.cumsum(0.5 * env.dt * (rate[1:] + rate[:-1]), axis=0)
+        cache[key] = np.ascontiguousarray(out)
+    return cache[key]
+
+
 def _control_args(model: MotionModel, env: Environment) -> tuple:
     """The model constants of the kernels: (code, λ, μ, ξ per axis, ω0, u = a_nom row 2,
-    a_nomᵀ, the environment's grid step, the wheel rate)."""
+    a_nomᵀ, the environment's grid step, the wheel rate, the stored aerodynamic momentum
+    :func:`stored_aero`)."""
     code, lam, mu, gains, u, a_nom_t, rate = model._kernel
-    return code, lam, mu, gains, float(env.omega0), u, a_nom_t, float(env.dt), rate
+    store = stored_aero(model, env)
+    return code, lam, mu, gains, float(env.omega0), u, a_nom_t, float(env.dt), rate, store
 
 
 def _env_arrays(env: Environment) -> tuple:
