@@ -52,7 +52,7 @@ class Options:
     ``spacecraft.mounting_sd``): on uncontrolled flight with the least squares, which turns the
     pseudo-measurements by it before the filter, and in the EKF's state on every flight;
     False: μ = 0 and σ_m² I is added to the attitude covariance;
-    ``estimate_aero``: the controlled models' EKF carries the aerodynamic moment's p
+    ``estimate_aero``: in orbital orientation the EKF carries the aerodynamic moment's p
     (docs/estimate.md, *The aerodynamic moment in the controlled models*)."""
 
     method: Method = "ekf"

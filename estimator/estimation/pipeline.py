@@ -556,8 +556,8 @@ def _estimate(
     model, prior = init.model, init.prior
     if model.kind.controlled:
         model, prior = with_wheels(model, prior, env)
-        if options.estimate_aero and options.method == "ekf":  # the UKF keeps (4), (5) as they were
-            model, prior = with_aero(model, prior, spacecraft)
+        if options.estimate_aero and options.method == "ekf" and aero_applies(spacecraft):
+            model, prior = with_aero(model, prior, spacecraft)  # not the UKF: (4), (5) as were
     if options.noise is not None:
         noise, filt = options.noise, None
         summary["noise_policy"] = "given"
@@ -701,6 +701,15 @@ AERO_GYRATION_RADIUS = 0.8
 #: Spread of p's random walk over a day, × its prior σ: p is a constant of the body; the walk
 #: only lets the filter follow the density model's day-to-day error (tens of per cent).
 AERO_DRIFT_PER_DAY = 0.3
+
+
+def aero_applies(spacecraft: Spacecraft) -> bool:
+    """Whether the controlled filter carries the aerodynamic moment: in orbital orientation
+    (the flight's mode), where the momentum the wheels store from it is modelled too
+    (``models.stored_aero``); not in solar orientation, where on the drawn tuning flights it
+    made the body attitude worse (p50 1.16° → 1.53°; docs/estimate.md, *The aerodynamic
+    moment in the controlled models*)."""
+    return ModelKind(spacecraft.mode.type).orbital
 
 
 def aero_prior_sd(spacecraft: Spacecraft, model: models.MotionModel) -> float:
