@@ -830,14 +830,10 @@ def stored_aero(model: MotionModel, env: Environment) -> np.ndarray:
     key = model.nominal.tobytes()
     if key not in cache:
         tau = np.arange(env.n_nodes) * env.dt
-        c, s = np.cos(OMEGA_EARTH * tau), np.sin(OMEGA_EARTH * tau)
-        rz = np.zeros((len(tau), 3, 3))  # Rz(ωe τ) of _rz: inertial (Greenwich at t0) → Greenwich
-        rz[:, 0, 0], rz[:, 0, 1], rz[:, 1, 0], rz[:, 1, 1], rz[:, 2, 2] = c, s, -s, c, 1.0
+        rz = frames.rotation_z(OMEGA_EARTH * tau)  # as _rz: inertial (Greenwich at t0) → Greenwich
         v = np.asarray(env.v, dtype=float)
         kappa = np.asarray(env.rho, dtype=float) * np.linalg.norm(v, axis=1)
-        sv = np.zeros((len(tau), 3, 3))
-        sv[:, 0, 1], sv[:, 0, 2], sv[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
-        sv[:, 1, 0], sv[:, 2, 0], sv[:, 2, 1] = v[:, 2], -v[:, 1], v[:, 0]
+        sv = frames.skew(v)
         g_nom = np.transpose(env.orbital, (0, 2, 1)) @ model.nominal
         rate = kappa[:, None, None] * np.transpose(rz, (0, 2, 1)) @ sv @ g_nom
         out = np.zeros_like(rate)
