@@ -557,7 +557,7 @@ def _estimate(
     if model.kind.controlled:
         model, prior = with_wheels(model, prior, env)
         if options.estimate_aero and options.method == "ekf" and aero_applies(spacecraft):
-            model, prior = with_aero(model, prior, spacecraft)  # not the UKF: (4), (5) as were
+            model, prior = with_aero(model, prior, spacecraft)  # the UKF keeps its states
     if options.noise is not None:
         noise, filt = options.noise, None
         summary["noise_policy"] = "given"
