@@ -53,7 +53,9 @@ class Options:
     pseudo-measurements by it before the filter, and in the EKF's state on every flight;
     False: μ = 0 and σ_m² I is added to the attitude covariance;
     ``estimate_aero``: in orbital orientation the EKF carries the aerodynamic moment's p
-    (docs/estimate.md, *The aerodynamic moment in the controlled models*)."""
+    (docs/estimate.md, *The aerodynamic moment in the controlled models*);
+    ``use_gyro``: the EKF takes a rate gyro's samples, when given, as measurements of ω, its
+    bias in the state (docs/kalman.md, *The gyro*)."""
 
     method: Method = "ekf"
     model: ModelChoice = "auto"
@@ -68,3 +70,4 @@ class Options:
     max_gap_s: float = 600.0
     estimate_mounting: bool = True
     estimate_aero: bool = True
+    use_gyro: bool = True

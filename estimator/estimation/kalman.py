@@ -27,6 +27,8 @@ import numpy.typing as npt
 from estimator.astro.frames import matrix_to_rotvec, rotvec_to_matrix
 from estimator.dynamics.models import MotionModel, flow
 from estimator.environment.grid import Environment
+from estimator.estimation import gyro as gyro_prior
+from estimator.estimation.gyro import GyroMeasurements
 
 #: Tangent-state dimension of the three-parameter models; the gyrostat (2) has 15.
 N_STATE = 12
@@ -150,6 +152,10 @@ class KalmanResult:
     result's own estimates; ``measurements`` the h processed. ``smoother_stopped_at``: the
     node where a smoother's backward pass diverged (a correction beyond
     SMOOTHER_MAX_CORRECTION or not finite); nodes 0..it keep the forward pass's estimate.
+    With a gyro (docs/kalman.md, *The gyro*) its bias b_g (rad/s, body axes) follows Δ in the
+    state (before μ): ``gyro_bias`` (K, 3), ``gyro_nis`` the NIS of the gyro's innovations
+    (NaN where none), ``gyro_rejected`` those gated, ``gyro_bias_walk`` the variance per second
+    of b_g's random walk ((rad/s)²/s); None and 0 without a gyro.
     """
 
     t: np.ndarray
@@ -167,6 +173,10 @@ class KalmanResult:
     cov_pred: np.ndarray | None = None
     mounting: np.ndarray | None = None
     smoother_stopped_at: int | None = None
+    gyro_bias: np.ndarray | None = None
+    gyro_nis: np.ndarray | None = None
+    gyro_rejected: np.ndarray | None = None
+    gyro_bias_walk: float = 0.0
 
     @property
     def sigma(self) -> np.ndarray:
@@ -255,11 +265,13 @@ def mounted_measurement_jacobian(
     return h_tilde, b
 
 
-def _measurement_template(n_state: int, mounted: bool) -> np.ndarray:
-    """B (3, n_state) with its constant blocks: I3 on Δ (before μ when ``mounted``), 0 else."""
+def _measurement_template(n_state: int, mounted: bool, bias_at: int | None = None) -> np.ndarray:
+    """B (3, n_state) with its constant blocks: I3 on Δ, 0 else; Δ starts at ``bias_at``
+    (default: last, or before μ when ``mounted``)."""
     b = np.zeros((3, n_state))
-    last = n_state - 3 if mounted else n_state
-    b[:, last - 3 : last] = _I3
+    if bias_at is None:
+        bias_at = n_state - (6 if mounted else 3)
+    b[:, bias_at : bias_at + 3] = _I3
     return b
 
 
@@ -453,6 +465,8 @@ def ekf(
     noise: NoiseSettings,
     mounting_cov: np.ndarray | None = None,
     mounting_cross: np.ndarray | None = None,
+    gyro: GyroMeasurements | None = None,
+    gyro_bias_cov: np.ndarray | None = None,
 ) -> KalmanResult:
     """Multiplicative extended Kalman filter (12) with Joseph-form update and NIS gating.
 
@@ -467,12 +481,28 @@ def ekf(
     docs/kalman.md, *The mounting in the state*); ``h`` is then the field as the nominal
     mounting turns it into body axes. ``mounting_cross`` (n, 3): the prior's covariance of
     the state with μ (zero if None).
+    ``gyro``: ω measured at the nodes (:func:`estimator.estimation.gyro.on_grid`, beyond the
+    paper; docs/kalman.md, *The gyro*), processed after each magnetometer update with its own
+    NIS gate; the gyro bias b_g, a random walk of BIAS_WALK² per second from the prior
+    N(0, ``gyro_bias_cov``) (default PRIOR_BIAS_SD² I), follows Δ in the state.
     """
     t_grid, h = _check_inputs(model, t_grid, h, g0, omega0, params0, bias0, P0)
     field = field_at_grid(env, t_grid)
     npar = model.n_params
-    n_st, P0, L, mu = _augmented(model, noise, P0, mounting_cov, mounting_cross)
-    pa, bi = param_slices(npar, 3)  # in x = (ω, params, Δ[, μ])
+    walk = 0.0
+    if gyro is not None:
+        if gyro.omega.shape != (len(t_grid), 3) or gyro.variance.shape != (len(t_grid), 3):
+            raise ValueError(f"gyro: expected ω and variance of shape ({len(t_grid)}, 3)")
+        if gyro_bias_cov is None:
+            gyro_bias_cov = gyro_prior.PRIOR_BIAS_SD**2 * np.eye(3)
+        walk = gyro_prior.BIAS_WALK**2
+    step = float(np.median(np.diff(t_grid))) if len(t_grid) > 1 else 0.0
+    n_st, P0, L, mu, gb_t = _augmented(
+        model, noise, P0, mounting_cov, mounting_cross, gyro_bias_cov if gyro else None,
+        walk * step,
+    )  # fmt: skip
+    pa, bi = param_slices(npar, 3)  # in x = (ω, params, Δ[, b_g][, μ])
+    gb = None if gb_t is None else slice(gb_t.start - 3, gb_t.stop - 3)  # b_g in x
     eye = np.eye(n_st)
     R = noise.measurement_noise()
     k_n = len(t_grid)
@@ -484,14 +514,20 @@ def ekf(
     logdet = np.full(k_n, np.nan)
     rejected = np.zeros(k_n, dtype=bool)
     innov = np.full((k_n, 3), np.nan)
+    gyro_nis = np.full(k_n, np.nan)
+    gyro_rejected = np.zeros(k_n, dtype=bool)
 
     g = np.array(g0, dtype=float)
-    x = np.concatenate([omega0, params0, bias0, np.zeros(3 if mu else 0)]).astype(float)
+    x = np.concatenate([omega0, params0, bias0, np.zeros(n_st - 9 - npar)]).astype(float)
     P = _symmetrize(np.array(P0, dtype=float))
     has_h = np.all(np.isfinite(h), axis=1)
+    has_w = np.zeros(k_n, dtype=bool) if gyro is None else np.all(np.isfinite(gyro.omega), axis=1)
     a, rj = eye.copy(), eye.copy()  # A_n and the reset Jacobian, refilled at every step
-    b = _measurement_template(n_st, mu)
-    run = 0  # consecutive rejections
+    b = _measurement_template(n_st, mu, bias_at=6 + npar)
+    b_w = np.zeros((3, n_st))
+    if gb_t is not None:
+        b_w[:, _OM], b_w[:, gb_t] = _I3, _I3
+    run = run_w = 0  # consecutive rejections (magnetometer, gyro)
     for n in range(k_n):
         if n > 0:
             g, omega, phi = flow(model, env, t_grid[n - 1], t_grid[n], g, x[0:3], x[pa])
@@ -518,6 +554,20 @@ def ekf(
                 g = g @ _rotation(dx[_TH])
                 x += dx[3:]
                 P = _reset(P, dx[_TH], rj)
+        if has_w[n]:
+            assert gyro is not None and gb is not None
+            nu, pbt, s_inv, r_w, gyro_nis[n] = _gyro_update(
+                P, x, gyro.omega[n], gyro.variance[n], b_w, gb
+            )
+            if gyro_nis[n] > noise.nis_gate and run_w < noise.max_rejected_run:
+                gyro_rejected[n] = True
+                run_w += 1
+            else:
+                run_w = 0
+                dx, P = _joseph(P, b_w, pbt, s_inv, nu, r_w, eye)
+                g = g @ _rotation(dx[_TH])
+                x += dx[3:]
+                P = _reset(P, dx[_TH], rj)
         out_g[n] = g
         out_x[n] = x
         out_p[n] = P
@@ -537,6 +587,10 @@ def ekf(
         measurements=h,
         cov_pred=out_pp,
         mounting=mounting,
+        gyro_bias=None if gb is None else out_x[:, gb],
+        gyro_nis=None if gyro is None else gyro_nis,
+        gyro_rejected=None if gyro is None else gyro_rejected,
+        gyro_bias_walk=walk,
     )
 
 
@@ -546,29 +600,54 @@ def _augmented(
     p0: npt.ArrayLike,
     mounting_cov: np.ndarray | None,
     mounting_cross: np.ndarray | None = None,
-) -> tuple[int, np.ndarray, np.ndarray, bool]:
-    """(n, P0, L_n, μ in the state): the tangent state with the mounting μ appended (a constant:
-    no process noise) when ``mounting_cov`` is given, correlated with the state by
-    ``mounting_cross``."""
+    gyro_bias_cov: np.ndarray | None = None,
+    gyro_bias_step: float = 0.0,
+) -> tuple[int, np.ndarray, np.ndarray, bool, slice | None]:
+    """(n, P0, L_n, μ in the state, the slice of b_g in the tangent state or None): the
+    tangent state with the gyro bias b_g appended when ``gyro_bias_cov`` is given (a random
+    walk of variance ``gyro_bias_step`` per step), then the mounting μ (a constant: no process
+    noise) when ``mounting_cov`` is given, correlated with the state by ``mounting_cross``."""
     n_st = tangent_size(model)
     L = noise.process_noise(model.n_params)
-    if mounting_cov is None:
-        return n_st, np.asarray(p0, dtype=float), L, False
-    m = np.asarray(mounting_cov, dtype=float)
-    if m.shape != (3, 3) or not np.all(np.isfinite(m)) or np.any(np.linalg.eigvalsh(m) < 0):
-        raise ValueError(f"mounting_cov: expected a (3, 3) covariance (rad²), got {m!r}")
-    p = np.zeros((n_st + 3, n_st + 3))
+    extra = [c for c in (gyro_bias_cov, mounting_cov) if c is not None]
+    for name, c in (("gyro_bias_cov", gyro_bias_cov), ("mounting_cov", mounting_cov)):
+        if c is None:
+            continue
+        m = np.asarray(c, dtype=float)
+        if m.shape != (3, 3) or not np.all(np.isfinite(m)) or np.any(np.linalg.eigvalsh(m) < 0):
+            raise ValueError(f"{name}: expected a (3, 3) covariance, got {m!r}")
+    n = n_st + 3 * len(extra)
+    p = np.zeros((n, n))
     p[:n_st, :n_st] = p0
-    p[n_st:, n_st:] = m
-    if mounting_cross is not None:
-        x = np.asarray(mounting_cross, dtype=float)
-        if x.shape != (n_st, 3):
-            raise ValueError(f"mounting_cross: expected shape ({n_st}, 3), got {x.shape}")
-        p[:n_st, n_st:] = x
-        p[n_st:, :n_st] = x.T
     la = np.zeros_like(p)
     la[:n_st, :n_st] = L
-    return n_st + 3, p, la, True
+    gyro = None
+    if gyro_bias_cov is not None:
+        gyro = slice(n_st, n_st + 3)
+        p[gyro, gyro] = gyro_bias_cov
+        la[gyro, gyro] = gyro_bias_step * _I3
+    if mounting_cov is not None:
+        p[n - 3 :, n - 3 :] = mounting_cov
+        if mounting_cross is not None:
+            x = np.asarray(mounting_cross, dtype=float)
+            if x.shape != (n_st, 3):
+                raise ValueError(f"mounting_cross: expected shape ({n_st}, 3), got {x.shape}")
+            p[:n_st, n - 3 :] = x
+            p[n - 3 :, :n_st] = x.T
+    return n, p, la, mounting_cov is not None, gyro
+
+
+def _gyro_update(
+    p: np.ndarray, x: np.ndarray, w: np.ndarray, var: np.ndarray, b: np.ndarray, gb: slice
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
+    """The gyro's innovation ν = ω_meas − ω − b_g (3,) with B (3, n) = [0, I3 on ω, …, I3 on
+    b_g, …] (``b``, prefilled; ``gb`` the slice of b_g in x = the tangent state less δθ):
+    (ν, P Bᵀ, S⁻¹, R, NIS) for the Joseph update."""
+    nu = w - x[0:3] - x[gb]
+    pbt = p[:, 3:6] + p[:, gb.start + 3 : gb.stop + 3]
+    r = np.diag(var)
+    s_inv, _ = _innovation_inverse(b @ pbt, r)
+    return nu, pbt, s_inv, r, float(nu @ s_inv @ nu)
 
 
 #: Largest attitude correction of one smoother step, rad: a rotation vector longer than π
@@ -625,16 +704,23 @@ def smooth(
             f"model {npar}"
         )
     mounted = filtered.mounting is not None
+    with_gyro = filtered.gyro_bias is not None
     n_st = tangent_size(model)
-    L = noise.process_noise(npar)
-    if mounted:
-        n_st, _, L, _ = _augmented(model, noise, np.zeros((n_st, n_st)), np.zeros((3, 3)))
-    pa, bi = param_slices(npar, 3)  # in x = (ω, params, Δ[, μ])
+    step = float(np.median(np.diff(filtered.t))) if len(filtered.t) > 1 else 0.0
+    n_st, _, L, _, gb_t = _augmented(
+        model, noise, np.zeros((n_st, n_st)), np.zeros((3, 3)) if mounted else None,
+        gyro_bias_cov=np.zeros((3, 3)) if with_gyro else None,
+        gyro_bias_step=filtered.gyro_bias_walk * step,
+    )  # fmt: skip
+    pa, bi = param_slices(npar, 3)  # in x = (ω, params, Δ[, b_g][, μ])
+    gb = None if gb_t is None else slice(gb_t.start - 3, gb_t.stop - 3)
     eye = np.eye(n_st)
     t = filtered.t
     k_n = len(t)
     out_g = filtered.g.copy()
     parts = [filtered.omega, filtered.params, filtered.bias]
+    if filtered.gyro_bias is not None:
+        parts.append(filtered.gyro_bias)
     if filtered.mounting is not None:
         parts.append(filtered.mounting)
     out_x = np.concatenate(parts, axis=1)
@@ -685,6 +771,10 @@ def smooth(
         measurements=h,
         mounting=mounting,
         smoother_stopped_at=stopped,
+        gyro_bias=None if gb is None else out_x[:, gb],
+        gyro_nis=None if filtered.gyro_nis is None else filtered.gyro_nis.copy(),
+        gyro_rejected=None if filtered.gyro_rejected is None else filtered.gyro_rejected.copy(),
+        gyro_bias_walk=filtered.gyro_bias_walk,
     )
 
 

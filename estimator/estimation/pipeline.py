@@ -62,7 +62,7 @@ from estimator.dynamics.microaccel import drag_term, microacceleration, radial_u
 from estimator.dynamics.models import ModelKind
 from estimator.environment.grid import Environment, build_environment
 from estimator.environment.orbit import OrbitSource
-from estimator.estimation import kalman, lsq, tuning, verdict
+from estimator.estimation import gyro, kalman, lsq, tuning, verdict
 from estimator.estimation.choices import (
     EPS_FACTOR,
     FREE_AXIS_FACTOR,
@@ -78,6 +78,17 @@ from estimator.spacecraft import Spacecraft
 #: For uncontrolled flight (``model="auto"``) the filter uses the gyrostat (2) when some
 #: |q_i| of the dim-12 least squares exceeds this many standard deviations, else (3).
 GYROSTAT_SIGNIFICANCE = 3.0
+
+#: With a gyro, the final filter's ω process noise is the tuned one × this factor, so that ω
+#: follows the gyro, not the reduced control law (docs/kalman.md, *The gyro*). Through that
+#: law ω̇ depends on the attitude, and a gyro that pins ω̇ then pulls the body attitude by
+#: whatever the model lacks: with the tuned noise (× 1) or the factor chosen by the joint
+#: innovation likelihood (× 1 to × 100), drawn orbital flights 2019 and 2024 ended 5° off in
+#: the body frame (0.45° and 1.4° without the gyro). Scan over 10³–10⁶ on the 30 tuning
+#: flights with a gyro (orbital 2001–2039, solar 3000–3024): sensor-frame p90 0.255°, 0.244°,
+#: 0.260°, 0.256° at 10³, 10^3.5, 10⁴, 10⁵ (0.390° without the gyro), body p90 2.26–2.39°
+#: (2.36° without).
+GYRO_OMEGA_NOISE_FACTOR = 10.0**3.5
 
 #: The magnetometer mounting (docs/estimate.md, *The magnetometer mounting*): on uncontrolled
 #: flight the least squares always fits μ with its prior N(0, σ_m² I), σ_m =
@@ -226,7 +237,6 @@ def _series_from_kalman(res: kalman.KalmanResult, gyrostat: bool) -> StateSeries
     in μ)."""
     sigma = res.sigma
     npar = res.params.shape[1]
-    gyro = gyrostat
     sensor = None if res.mounting is None else res.attitude_sigma_sensor
     return StateSeries(
         g=res.g,
@@ -235,8 +245,8 @@ def _series_from_kalman(res: kalman.KalmanResult, gyrostat: bool) -> StateSeries
         k=res.params[:, :3],
         bias=res.bias,
         std=np.concatenate([sigma[:, :9], sigma[:, 6 + npar : 9 + npar]], axis=1),
-        gyrostat=res.params[:, 3:6] if gyro else None,
-        gyrostat_std=sigma[:, 9:12] if gyro else None,
+        gyrostat=res.params[:, 3:6] if gyrostat else None,
+        gyrostat_std=sigma[:, 9:12] if gyrostat else None,
         attitude_std_sensor=sensor,
     )
 
@@ -317,10 +327,14 @@ def reconstruct(
     mag_sensor: npt.ArrayLike,
     options: Options | None = None,
     progress: Callable[[str], None] | None = None,
+    t_gyro: npt.ArrayLike | None = None,
+    gyro_body: npt.ArrayLike | None = None,
 ) -> Reconstruction:
     """Run the whole pipeline (module docstring). ``t_mag`` (M,) datetime64[ns], ``mag_sensor``
     (M,3) nT in the sensor frame; ``orbit`` any source with ``.state(t)``. ``progress`` is
-    called with the name of each stage as it starts."""
+    called with the name of each stage as it starts. ``t_gyro`` (G,) datetime64[ns] and
+    ``gyro_body`` (G,3) rad/s in body axes: a rate gyro, measurements of ω for the EKF
+    (``Options.use_gyro``; docs/kalman.md, *The gyro*)."""
     options = _check_options(options or Options())
 
     def stage(name: str) -> None:
@@ -341,12 +355,45 @@ def reconstruct(
             options.method, "least squares (7)"
         )
     )
-    est = _estimate(spacecraft, env, t_grid, pm.h, init, options)
+    gyro_grid = _gyro(t_gyro, gyro_body, pm.t[0], t_grid, options, init.summary)
+    est = _estimate(spacecraft, env, t_grid, pm.h, init, options, gyro_grid)
     est = _with_mounting(est, init.lsq, spacecraft.mounting_sd)
     stage("derived quantities (1)")
     rec = _derived(spacecraft, env, pm, t_grid, est, options)
     rec.summary = _summary(rec, est, options)
     return rec
+
+
+def _gyro(
+    t_gyro: npt.ArrayLike | None,
+    gyro_body: npt.ArrayLike | None,
+    t0: np.datetime64,
+    t_grid: np.ndarray,
+    options: Options,
+    summary: dict[str, object],
+) -> gyro.GyroMeasurements | None:
+    """The gyro on the grid for the EKF, or None (no gyro, ``use_gyro`` off, another method,
+    too few samples); what was decided goes to ``summary["gyro"]``."""
+    if t_gyro is None or gyro_body is None:
+        return None
+    if not options.use_gyro:
+        summary["gyro"] = "not used (use_gyro off)"
+        return None
+    if options.method != "ekf":
+        summary["gyro"] = f"not used by the {options.method} method (only the EKF uses it)"
+        return None
+    t_s = seconds_since(np.asarray(t_gyro, dtype=NS), t0)
+    on_grid = gyro.on_grid(t_grid, t_s, gyro_body, options.step_s)
+    if on_grid is None:
+        summary["gyro"] = (
+            f"not used: fewer than {gyro.MIN_SAMPLES} samples in the interval, or no white noise"
+        )
+        return None
+    summary["gyro"] = "used"
+    summary["gyro_samples"] = on_grid.samples
+    summary["gyro_nodes"] = on_grid.nodes
+    summary["gyro_sigma_rad_s"] = on_grid.sigma.tolist()
+    return on_grid
 
 
 def _mounting_covariance(
@@ -536,8 +583,11 @@ def _estimate(
     h: np.ndarray,
     init: _Init,
     options: Options,
+    gyro_grid: gyro.GyroMeasurements | None = None,
 ) -> _Estimate:
-    """Step 4: least squares, or the filter and smoother with the noise policy's K_n, L_n."""
+    """Step 4: least squares, or the filter and smoother with the noise policy's K_n, L_n
+    (chosen on the magnetometer alone; with ``gyro_grid`` the final filter takes the gyro too,
+    its ω process noise × GYRO_OMEGA_NOISE_FACTOR)."""
     summary = dict(init.summary)
     if options.method == "lsq":
         res = init.lsq
@@ -620,12 +670,26 @@ def _estimate(
             # the parameters the least squares had not (q0, p): uncorrelated with μ, before Δ
             extra = np.zeros((n_st - len(mounting_cross), 3))
             mounting_cross = np.vstack([mounting_cross[:-3], extra, mounting_cross[-3:]])
-        if filt is None or mounting_cov is not None:
+        if gyro_grid is not None:
+            noise = replace(noise, q_omega=noise.q_omega * GYRO_OMEGA_NOISE_FACTOR)
+            filt = kalman.ekf(
+                model, env, t_grid, h, p.g0, p.omega0, p.params0, p.bias0, p.p0, noise,
+                mounting_cov=mounting_cov, mounting_cross=mounting_cross, gyro=gyro_grid,
+            )  # fmt: skip
+        elif filt is None or mounting_cov is not None:
             filt = kalman.ekf(
                 model, env, t_grid, h, p.g0, p.omega0, p.params0, p.bias0, p.p0, noise,
                 mounting_cov=mounting_cov, mounting_cross=mounting_cross,
             )  # fmt: skip
         smooth = kalman.smooth(model, env, filt, noise)
+        if smooth.gyro_bias is not None and filt.gyro_nis is not None:
+            gb_at = 9 + model.n_params
+            summary["gyro_bias_rad_s"] = smooth.gyro_bias[0].tolist()
+            summary["gyro_bias_std_rad_s"] = smooth.sigma[0, gb_at : gb_at + 3].tolist()
+            gyro_nis = filt.gyro_nis[np.isfinite(filt.gyro_nis)]
+            summary["gyro_nis_mean"] = float(np.mean(gyro_nis)) if gyro_nis.size else np.nan
+            summary["gyro_rejected"] = int(np.count_nonzero(filt.gyro_rejected))
+            summary["gyro_omega_noise_factor"] = GYRO_OMEGA_NOISE_FACTOR
         if smooth.mounting is not None:
             mounting = smooth.mounting[0]
             mu_std = np.sqrt(np.clip(np.diag(smooth.cov[0])[-3:], 0.0, None))
@@ -1011,18 +1075,18 @@ def _kalman_summary(
     filt: kalman.KalmanResult, noise: kalman.NoiseSettings, model: models.MotionModel
 ) -> dict[str, object]:
     nis = filt.nis[np.isfinite(filt.nis)]
-    gyro = {}  # the variance of the last three parameters: q of (2), or the wheel momentum q0
+    extra = {}  # the variance of the last three parameters: q of (2), or the wheel momentum q0
     if model.n_params >= 6:
         key = "noise_q_wheel_momentum" if model.wheels else "noise_q_gyrostat"
-        gyro = {key: list(noise.q_gyrostat)}
+        extra = {key: list(noise.q_gyrostat)}
     if model.aero:
-        gyro["noise_q_aero"] = list(noise.q_aero)
+        extra["noise_q_aero"] = list(noise.q_aero)
     return {
         "noise_sigma_meas_nT": noise.sigma_meas,
         "noise_q_attitude": noise.q_attitude,
         "noise_q_omega": noise.q_omega,
         "noise_q_params": list(noise.q_params),
-        **gyro,
+        **extra,
         "noise_q_bias": noise.q_bias,
         "nis_mean": float(np.mean(nis)) if nis.size else float("nan"),
         "nis_p95": float(np.percentile(nis, 95)) if nis.size else float("nan"),

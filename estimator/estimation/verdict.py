@@ -10,6 +10,7 @@ tests and their thresholds (named constants below; "suspect" / "unreliable" leve
   would need to explain;
 * **mean NIS** of the forward filter against χ²(3) (mean 3): far above, the filter is
   inconsistent with its own noise; far below, its covariances are inflated;
+* **gyro** (when one is used): the mean NIS of its innovations against χ²(3), the same bands;
 * **outliers**: the share of grid nodes rejected by the NIS gate;
 * **filter vs smoother**: the share of nodes (after the first tenth, the start from the prior)
   where the forward filter's attitude lies outside 3σ of its own covariance from the smoothed
@@ -135,6 +136,18 @@ def judge(
         if share > OUTLIER_SHARE[0]:
             sev = 2 if share > OUTLIER_SHARE[1] else 1
             flag(sev, f"{100 * share:.1f} % of the nodes rejected by the NIS gate")
+    if filtered is not None and filtered.gyro_nis is not None:
+        gyro_nis = filtered.gyro_nis[np.isfinite(filtered.gyro_nis)]
+        mean_gyro = float(np.mean(gyro_nis)) if gyro_nis.size else float("nan")
+        figures["gyro_nis_mean"] = mean_gyro
+        if not np.isfinite(mean_gyro) or mean_gyro > NIS_UNRELIABLE:
+            flag(
+                2,
+                f"gyro mean NIS {mean_gyro:.3g} (expected 3): the gyro's rates contradict the "
+                "magnetometer's motion (units? rad/s expected, or a gyro not in body axes)",
+            )
+        elif not NIS_SUSPECT[0] <= mean_gyro <= NIS_SUSPECT[1]:
+            flag(1, f"gyro mean NIS {mean_gyro:.3g} outside {NIS_SUSPECT} (expected 3)")
     if smoothed is not None and smoothed.smoother_stopped_at is not None:
         flag(
             2,

@@ -40,6 +40,7 @@ if TYPE_CHECKING:  # the numerics load when the command runs, not for --help
     from estimator.estimation.pipeline import Reconstruction, StateSeries
     from estimator.estimation.sanity import OrbitCheck, Reason, SampleScreen
     from estimator.spacecraft import Spacecraft
+    from replay.mcapfile.flight import Vectors
 
 #: stages reported by the pipeline, plus writing
 _STAGES = 6
@@ -178,6 +179,19 @@ SUMMARY_FIELDS: dict[str, Field] = {
         "aerodynamic p = m c r_cp / I1 at the end, body axes", "m/kg", "aero_p_m_kg", "axes"
     ),
     "aero_p_std": Field("its σ, body axes", "m/kg", "aero_p_sigma_m_kg", "axes"),
+    "gyro": Field("rate gyro", "", "gyro"),
+    "gyro_samples": Field("gyro samples used", "", "gyro_samples"),
+    "gyro_nodes": Field("grid nodes with a gyro measurement", "", "gyro_nodes"),
+    "gyro_sigma_rad_s": Field(
+        "gyro white noise σ (from the data), axes 1, 2, 3", "rad/s", "gyro_sigma_rad_s", "axes"
+    ),
+    "gyro_bias_rad_s": Field("gyro bias b_g, body axes", "rad/s", "gyro_bias_rad_s", "axes"),
+    "gyro_bias_std_rad_s": Field("its σ, body axes", "rad/s", "gyro_bias_sigma_rad_s", "axes"),
+    "gyro_nis_mean": Field("gyro NIS mean (expected 3)", "", "gyro_nis_mean"),
+    "gyro_rejected": Field("gyro measurements rejected by the gate", "", "gyro_rejected"),
+    "gyro_omega_noise_factor": Field(
+        "factor on the ω variance of L_n with the gyro", "", "gyro_omega_noise_factor"
+    ),
     "free_axis_rotation_deg": Field("free-axis rotation found", "°", "free_axis_rotation_deg"),
     "noise_sigma_meas_nT": Field("σ1 of K_n", "nT", "noise_sigma_meas_nT"),
     "nis_mean": Field("NIS mean (expected 3)", "", "nis_mean"),
@@ -378,6 +392,7 @@ class _Input:
     screen: SampleScreen
     orbit_check: OrbitCheck
     reasons: list[Reason]
+    gyro: Vectors | None = None  # /gyro, rad/s body axes
 
 
 def _read_checked(
@@ -397,7 +412,7 @@ def _read_checked(
     from replay.mcapfile.reader import read_flight
 
     flight = read_flight(
-        flight_path, topics=["/mag", "/orbit"], parse_spacecraft=spacecraft_from_toml
+        flight_path, topics=["/mag", "/gyro", "/orbit"], parse_spacecraft=spacecraft_from_toml
     )
     if flight.spacecraft is None or flight.mag is None or flight.orbit is None:
         raise ValueError(
@@ -427,7 +442,8 @@ def _read_checked(
     for note in [*notes, *(f"{r.level}: {r.text}" for r in reasons)]:
         if note:
             console.warn(note)
-    return _Input(flight.spacecraft, orbit, t_mag, b_mag, screen, orbit_check, reasons)
+    gyro = flight.gyro if flight.gyro is not None and len(flight.gyro) else None
+    return _Input(flight.spacecraft, orbit, t_mag, b_mag, screen, orbit_check, reasons, gyro)
 
 
 def run_estimate(
@@ -464,7 +480,11 @@ def run_estimate(
     # the input is checked: the work (and numba) begins; the estimate calls the model kernels
     console.announce_compilation(kernels=models.ENTRY_KERNELS)
     with bar:
-        rec = reconstruct(given.spacecraft, given.orbit, given.t_mag, given.b_mag, options, stage)
+        gyro = given.gyro
+        rec = reconstruct(
+            given.spacecraft, given.orbit, given.t_mag, given.b_mag, options, stage,
+            t_gyro=None if gyro is None else gyro.t, gyro_body=None if gyro is None else gyro.xyz,
+        )  # fmt: skip
         rec.summary.update(given.screen.summary())
         rec.summary.update(given.orbit_check.summary())
         checks.fold_verdict(rec.summary, given.reasons)
@@ -533,6 +553,11 @@ _EPS = typer.Option(
 _FREE = typer.Option(
     FREE_AXIS_FACTOR, "--free-axis-factor", help="× more ε variance on the free axis of (4), (5)."
 )
+_IGNORE_GYRO = typer.Option(
+    False,
+    "--ignore-gyro",
+    help="Ignore the flight's /gyro (by default the EKF takes it as measurements of ω).",
+)
 _ALLOW_FIELD = typer.Option(
     False,
     checks.ALLOW_FIELD,
@@ -562,6 +587,7 @@ def estimate(
     allow_implausible_orbit: bool = _ALLOW_ORBIT,
     noise: str = _NOISE,
     allow_unreliable: bool = _ALLOW_UNRELIABLE,
+    ignore_gyro: bool = _IGNORE_GYRO,
 ) -> None:
     """Reconstruct the attitude motion (pseudo-measurements (6), least squares (7), Kalman
     filter (12) and smoother (13)) and the microacceleration (1); write the /estimate/* topics."""
@@ -593,6 +619,7 @@ def estimate(
             eps_factor=eps_factor,
             free_axis_factor=free_axis_factor,
             noise_policy=cast("NoisePolicy", noise),
+            use_gyro=not ignore_gyro,
         )
         rec = run_estimate(
             flight,
