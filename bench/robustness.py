@@ -75,16 +75,6 @@ def seeds_for(mode: str, n: int, seeds_from: int) -> list[int]:
     return [seeds_from + 1000 * MODES.index(mode) + i for i in range(n)]
 
 
-def apparent_rotation(flight) -> np.ndarray:
-    """R with g_apparent = g_true · R: the body attitude a magnetometer-only estimate sees
-    when it assumes the nominal mounting S (true mounting S·exp([e]×)): R = S exp([e]×) Sᵀ
-    (B_sensor = (S exp([e]×))ᵀ gᵀ H is read as Sᵀ g_appᵀ H)."""
-    from estimator.astro.frames import quat_to_matrix, rotvec_to_matrix
-
-    s = quat_to_matrix(np.asarray(flight.mounting_nominal, dtype=float))
-    return s @ rotvec_to_matrix(np.asarray(flight.mounting_error_rotvec, dtype=float)) @ s.T
-
-
 def score(estimate_path: Path, truth_path: Path, apparent: np.ndarray) -> dict[str, float]:
     """The per-flight figures of the module docstring: ``replay.scoring.score`` of the smoothed
     estimate against truth.csv (and, turned by its estimated mounting, against the apparent
@@ -151,7 +141,7 @@ def run_flight(
     from replay.commands.convert import run_convert
     from replay.commands.estimate import run_estimate
     from replay.commands.simulate import random_files
-    from simulator.population import draw_flight
+    from simulator.population import apparent_rotation, draw_flight
 
     base = {"mode": mode, "seed": seed, "status": "error", "error": ""}
     d = Path(workdir) / f"{mode}-{seed}"

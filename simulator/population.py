@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from estimator.astro.frames import nominal_matrix
+from estimator.astro.frames import nominal_matrix, quat_to_matrix, rotvec_to_matrix
 from estimator.astro.timescale import format_iso
 from estimator.environment.atmosphere import AtmosphereIndices
 from estimator.spacecraft import FlightMode, Point
@@ -241,6 +241,14 @@ class DrawnFlight:
     def mounting_error_deg(self) -> float:
         """Angle between the true and the nominal mounting, degrees."""
         return math.degrees(float(np.linalg.norm(self.mounting_error_rotvec)))
+
+
+def apparent_rotation(flight: DrawnFlight) -> np.ndarray:
+    """R (3, 3) with g_apparent = g_true · R: the body attitude a magnetometer-only estimate sees
+    when it assumes the nominal mounting S (true mounting S·exp([e]×)): R = S exp([e]×) Sᵀ
+    (B_sensor = (S exp([e]×))ᵀ gᵀ H is read as Sᵀ g_appᵀ H; docs/simulator.md)."""
+    s = quat_to_matrix(np.asarray(flight.mounting_nominal, dtype=float))
+    return s @ rotvec_to_matrix(np.asarray(flight.mounting_error_rotvec, dtype=float)) @ s.T
 
 
 def _log_uniform(rng: np.random.Generator, lo: float, hi: float) -> float:

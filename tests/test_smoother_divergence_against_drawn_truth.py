@@ -8,13 +8,12 @@ the estimate stays as close to the truth as the filter's."""
 import numpy as np
 import pytest
 
-from bench.robustness import apparent_rotation
 from estimator.astro import frames
 from estimator.astro.timescale import seconds_since
 from estimator.estimation import kalman, pipeline
 from estimator.estimation.pipeline import Options
 from replay.commands.simulate import orbit_file
-from simulator.population import draw_flight, scenario_of
+from simulator.population import apparent_rotation, draw_flight, scenario_of
 from simulator.simulate import greenwich_attitude, run
 
 pytestmark = pytest.mark.slow

@@ -54,6 +54,7 @@ import importlib
 import itertools
 import os
 import sys
+import weakref
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from enum import StrEnum
@@ -814,6 +815,16 @@ def _params(model: MotionModel, params: npt.ArrayLike) -> np.ndarray:
     return p
 
 
+#: The stored aerodynamic momentum S of :func:`stored_aero`, made once per (environment,
+#: nominal attitude): the filter calls :func:`flow` once per grid step, and S is a cumulative
+#: integral over the whole grid. Keyed on the Environment itself (a frozen dataclass compared
+#: by identity), weakly, so an entry lives as long as its environment and a new environment
+#: never meets another's entry; inside, keyed on the bytes of the nominal attitude a_nom.
+_STORED_AERO: weakref.WeakKeyDictionary[Environment, dict[bytes, np.ndarray]] = (
+    weakref.WeakKeyDictionary()
+)
+
+
 def stored_aero(model: MotionModel, env: Environment) -> np.ndarray:
     """S (M, 3, 3) per node: the momentum (/I1, inertial axes as q0) the wheels have taken up
     from the aerodynamic moment by node j is S[j] p (docs/models.md, *Aerodynamic moment*).
@@ -823,23 +834,34 @@ def stored_aero(model: MotionModel, env: Environment) -> np.ndarray:
     the nominal attitude g = Oᵀ a_nom of the orbital models. In orbital orientation the
     gyroscopic torque of that momentum cancels the moment's component across the orbit normal
     (the body turns at ω0); without it the filter would count it twice. Zero (1, 3, 3) for the
-    other models (solar: the body hardly turns, ω × h ≈ 0; generic: no nominal attitude)."""
+    other models (solar: the body hardly turns, ω × h ≈ 0; generic: no nominal attitude).
+
+    Made once per environment and nominal attitude (:data:`_STORED_AERO`); the environment's
+    arrays are taken as fixed once it is built (it is frozen; its arrays are not written)."""
     if not (model.aero and model.kind.orbital):
         return np.zeros((1, 3, 3))
-    cache = env.__dict__.setdefault("_stored_aero", {})
+    per_env = _STORED_AERO.get(env)
+    if per_env is None:
+        per_env = _STORED_AERO[env] = {}
     key = model.nominal.tobytes()
-    if key not in cache:
-        tau = np.arange(env.n_nodes) * env.dt
-        rz = frames.rotation_z(OMEGA_EARTH * tau)  # as _rz: inertial (Greenwich at t0) → Greenwich
-        v = np.asarray(env.v, dtype=float)
-        kappa = np.asarray(env.rho, dtype=float) * np.linalg.norm(v, axis=1)
-        sv = frames.skew(v)
-        g_nom = np.transpose(env.orbital, (0, 2, 1)) @ model.nominal
-        rate = kappa[:, None, None] * np.transpose(rz, (0, 2, 1)) @ sv @ g_nom
-        out = np.zeros_like(rate)
-        out[1:] = np.cumsum(0.5 * env.dt * (rate[1:] + rate[:-1]), axis=0)
-        cache[key] = np.ascontiguousarray(out)
-    return cache[key]
+    store = per_env.get(key)
+    if store is None:
+        store = per_env[key] = _make_stored_aero(model.nominal, env)
+    return store
+
+
+def _make_stored_aero(a_nom: np.ndarray, env: Environment) -> np.ndarray:
+    """S of :func:`stored_aero` along the nominal attitude ``a_nom`` (body → orbital)."""
+    tau = np.arange(env.n_nodes) * env.dt
+    rz = frames.rotation_z(OMEGA_EARTH * tau)  # as _rz: inertial (Greenwich at t0) → Greenwich
+    v = np.asarray(env.v, dtype=float)
+    kappa = np.asarray(env.rho, dtype=float) * np.linalg.norm(v, axis=1)
+    sv = frames.skew(v)
+    g_nom = np.transpose(env.orbital, (0, 2, 1)) @ a_nom
+    rate = kappa[:, None, None] * np.transpose(rz, (0, 2, 1)) @ sv @ g_nom
+    out = np.zeros_like(rate)
+    out[1:] = np.cumsum(0.5 * env.dt * (rate[1:] + rate[:-1]), axis=0)
+    return np.ascontiguousarray(out)
 
 
 def _control_args(model: MotionModel, env: Environment) -> tuple:
