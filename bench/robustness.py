@@ -27,7 +27,8 @@ truth g_true·S exp([e]×) Sᵀ, the body attitude that a magnetometer with the 
 the part of the mounting it cannot resolve.
 ``--perfect-mounting`` (a diagnostic) pins the magnetometer's true mounting to the nominal
 one: with a magnetometer alone the body attitude is off by the mounting error unless the
-estimator estimates it (docs/robustness.md).
+estimator estimates it (docs/robustness.md). ``--ignore-gyro`` estimates without the gyros
+that half the drawn controlled flights carry (the ``gyro`` column says which).
 
 Writes out/robustness/flights.csv (one row per flight and method) and
 out/robustness/summary.md, and prints the summary with the robustness targets.
@@ -67,6 +68,7 @@ FIELDS = [
     "omega_rms", "within_3sigma", "nees_mean",
     "nis_mean", "sigma_nt", "points", "noise_nt", "sampling_s", "field_error_rms_nt",
     "mounting_error_deg", "xi_nominal", "loose_axis", "wheel_momentum_nms", "rotor_momentum_nms",
+    "gyro",
 ]  # fmt: skip
 
 
@@ -133,10 +135,16 @@ def _init_worker() -> None:
 
 
 def run_flight(
-    mode: str, seed: int, hours: float | None, methods, workdir: str, overrides: dict
+    mode: str,
+    seed: int,
+    hours: float | None,
+    methods,
+    workdir: str,
+    overrides: dict,
+    estimate_options: dict | None = None,
 ) -> list[dict]:
-    """Draw (with ``overrides``), simulate, convert and estimate one flight; one row per
-    method (errors as rows)."""
+    """Draw (with ``overrides``), simulate, convert and estimate one flight (``Options`` with
+    ``estimate_options`` besides the method); one row per method (errors as rows)."""
     from estimator.estimation.pipeline import Options
     from replay.commands.convert import run_convert
     from replay.commands.estimate import run_estimate
@@ -161,6 +169,7 @@ def run_flight(
             "loose_axis": flight.loose_axis,
             "wheel_momentum_nms": float(np.linalg.norm(flight.wheel_momentum)),
             "rotor_momentum_nms": float(np.linalg.norm(flight.rotor_momentum)),
+            "gyro": flight.gyro,
         }
         for name, text in random_files(flight).items():
             (d / name).write_text(text, encoding="utf-8")
@@ -178,7 +187,8 @@ def run_flight(
         t1 = time.perf_counter()
         try:
             out = d / f"estimate-{method}.mcap"
-            run_estimate(d / "flight.mcap", out, Options(method=method), force=True)
+            options = Options(method=method, **(estimate_options or {}))
+            run_estimate(d / "flight.mcap", out, options, force=True)
             row |= score(out, d / "truth.csv", apparent_rotation(flight)) | {"status": "ok"}
         except Exception as exc:
             row["error"] = _error(exc)
@@ -314,6 +324,11 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="diagnostic: the true magnetometer mounting = the nominal one (no mounting error)",
     )
+    p.add_argument(
+        "--ignore-gyro",
+        action="store_true",
+        help="estimate without the flights' gyros (replay estimate --ignore-gyro)",
+    )
     p.add_argument("--out", type=Path, default=OUT)
     args = p.parse_args(argv)
     modes = [m.strip() for m in args.modes.split(",") if m.strip()]
@@ -327,8 +342,9 @@ def main(argv: list[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     work = args.out / "work"
     overrides = {"mounting_error_rotvec": (0.0, 0.0, 0.0)} if args.perfect_mounting else {}
+    estimate_options = {"use_gyro": False} if args.ignore_gyro else {}
     jobs = [
-        (mode, seed, args.hours, methods or METHODS[mode], str(work), overrides)
+        (mode, seed, args.hours, methods or METHODS[mode], str(work), overrides, estimate_options)
         for mode in modes
         for seed in seeds_for(mode, args.n, args.seeds_from)
     ]

@@ -46,16 +46,24 @@ class GyroMeasurements:
         return int(np.count_nonzero(np.all(np.isfinite(self.omega), axis=1)))
 
 
-def white_noise_sigma(omega: npt.ArrayLike) -> np.ndarray:
-    """σ (3,) rad/s of the white noise of consecutive samples ``omega`` (M, 3): the median
-    absolute deviation of the second differences ω_{i+1} − 2ω_i + ω_{i−1} (variance 6σ², a
-    motion linear over three samples cancels), robust to gaps and outliers."""
+def white_noise_sigma(t: npt.ArrayLike, omega: npt.ArrayLike) -> np.ndarray:
+    """σ (3,) rad/s of the white noise of samples ``omega`` (M, 3) at increasing times ``t``
+    (M,) s: the median absolute deviation of each sample's departure from the quadratic through
+    its neighbours i − 1, i + 1, i + 2 (Lagrange weights l_j), divided by √(1 + Σ l_j²), the
+    noise's gain in that departure. A motion quadratic over four samples cancels at any
+    spacing (jitter included: plain second differences of a 10-min nutation sampled every
+    4 ± 1 s read 10⁻⁵ rad/s for a σ of 10⁻⁶); the median ignores gaps and outliers."""
+    t = np.asarray(t, dtype=float)
     w = np.asarray(omega, dtype=float)
-    if w.ndim != 2 or w.shape[1] != 3 or len(w) < 3:
-        raise ValueError(f"omega: expected (M ≥ 3, 3) rad/s samples, got shape {w.shape}")
-    d2 = w[2:] - 2.0 * w[1:-1] + w[:-2]
-    mad = np.median(np.abs(d2 - np.median(d2, axis=0)), axis=0)
-    return _MAD_TO_SD * mad / np.sqrt(6.0)
+    if w.ndim != 2 or w.shape != (len(t), 3) or len(w) < 4:
+        raise ValueError(f"omega: expected (M ≥ 4, 3) rad/s samples at M times, got {w.shape}")
+    t0, t1, t2, t3 = t[:-3], t[1:-2], t[2:-1], t[3:]  # t1 is predicted from t0, t2, t3
+    l0 = (t1 - t2) * (t1 - t3) / ((t0 - t2) * (t0 - t3))
+    l2 = (t1 - t0) * (t1 - t3) / ((t2 - t0) * (t2 - t3))
+    l3 = (t1 - t0) * (t1 - t2) / ((t3 - t0) * (t3 - t2))
+    r = w[1:-2] - (l0[:, None] * w[:-3] + l2[:, None] * w[2:-1] + l3[:, None] * w[3:])
+    z = r / np.sqrt(1.0 + l0**2 + l2**2 + l3**2)[:, None]
+    return _MAD_TO_SD * np.median(np.abs(z - np.median(z, axis=0)), axis=0)
 
 
 def on_grid(
@@ -81,7 +89,11 @@ def on_grid(
     t, w = t[order], w[order]
     if len(t) < MIN_SAMPLES:
         return None
-    sd = white_noise_sigma(w) if sigma is None else np.broadcast_to(np.asarray(sigma, float), 3)
+    if sigma is None:
+        unique = np.concatenate([[True], np.diff(t) > 0])  # repeated time stamps: keep the first
+        sd = white_noise_sigma(t[unique], w[unique])
+    else:
+        sd = np.broadcast_to(np.asarray(sigma, dtype=float), 3)
     if not np.all(sd > 0):
         return None
     k_n = len(t_grid)

@@ -10,7 +10,9 @@ tests and their thresholds (named constants below; "suspect" / "unreliable" leve
   would need to explain;
 * **mean NIS** of the forward filter against χ²(3) (mean 3): far above, the filter is
   inconsistent with its own noise; far below, its covariances are inflated;
-* **gyro** (when one is used): the mean NIS of its innovations against χ²(3), the same bands;
+* **gyro** (when one is used): the mean NIS of its innovations against χ²(3), the same upper
+  bands (no lower one: with a gyro the ω process noise is raised on purpose, so that ω follows
+  the gyro, and the gyro's NIS lies well below 3; docs/kalman.md, *The gyro*);
 * **outliers**: the share of grid nodes rejected by the NIS gate;
 * **filter vs smoother**: the share of nodes (after the first tenth, the start from the prior)
   where the forward filter's attitude lies outside 3σ of its own covariance from the smoothed
@@ -146,8 +148,8 @@ def judge(
                 f"gyro mean NIS {mean_gyro:.3g} (expected 3): the gyro's rates contradict the "
                 "magnetometer's motion (units? rad/s expected, or a gyro not in body axes)",
             )
-        elif not NIS_SUSPECT[0] <= mean_gyro <= NIS_SUSPECT[1]:
-            flag(1, f"gyro mean NIS {mean_gyro:.3g} outside {NIS_SUSPECT} (expected 3)")
+        elif mean_gyro > NIS_SUSPECT[1]:
+            flag(1, f"gyro mean NIS {mean_gyro:.3g} above {NIS_SUSPECT[1]} (expected ≤ 3)")
     if smoothed is not None and smoothed.smoother_stopped_at is not None:
         flag(
             2,
