@@ -73,8 +73,30 @@ def test_node_values_and_variance_against_monte_carlo():
 
 
 def test_too_few_samples_is_no_gyro():
+    grid = np.arange(0.0, 600.0, STEP_S)
     t = np.arange(0.0, 36.0, 4.0)
-    assert gyro.on_grid(np.arange(0.0, 600.0, STEP_S), t, np.zeros((len(t), 3)), STEP_S) is None
+    assert gyro.on_grid(grid, t, np.zeros((len(t), 3)), STEP_S) is None
+    twice = np.repeat([10.0, 20.0], 5)  # ten samples at two times: no white-noise estimate
+    assert gyro.on_grid(grid, twice, np.ones((10, 3)), STEP_S) is None
+
+
+def test_repeated_time_stamps_count_as_their_mean():
+    """A sample repeated at its time stamp (a logger's double write) neither shrinks nor
+    shifts the node values: its 5 copies count as one sample."""
+    rng = np.random.default_rng(3)
+    t = np.arange(0.0, 3600.0, 4.0)
+    w = _tumbling_rate(t) + rng.normal(0.0, 5e-6, (len(t), 3))
+    grid = np.arange(0.0, 3600.0 + 1e-9, STEP_S)
+    once = gyro.on_grid(grid, t, w, STEP_S)
+    doubled = np.sort(np.concatenate([np.arange(len(t)), np.repeat(np.arange(0, len(t), 7), 4)]))
+    again = gyro.on_grid(grid, t[doubled], w[doubled], STEP_S)
+    assert once is not None and again is not None
+    truth = _tumbling_rate(grid)
+    ok = np.all(np.isfinite(once.omega), axis=1)
+    for on in (once, again):
+        z = (on.omega[ok] - truth[ok]) / np.sqrt(on.variance[ok])
+        assert float(np.mean(z**2)) < 2.0
+    assert np.allclose(again.omega[ok], once.omega[ok]) and np.allclose(again.sigma, once.sigma)
 
 
 def _sensor_frame_error_deg(rec, truth, drawn) -> float:

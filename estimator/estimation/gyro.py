@@ -75,8 +75,9 @@ def on_grid(
 ) -> GyroMeasurements | None:
     """The gyro's ω at the nodes ``t_grid`` (K,) s (module docstring) from the samples at
     ``t_gyro`` (M,) s (same origin) of ``omega`` (M, 3) rad/s; ``sigma`` (3,) rad/s, default
-    :func:`white_noise_sigma`. None with fewer than MIN_SAMPLES finite samples in the grid's
-    span or a σ that is not positive (a quantized or constant output: no white-noise model)."""
+    :func:`white_noise_sigma`. Samples sharing a time stamp count as one, their mean. None with
+    fewer than MIN_SAMPLES distinct finite sample times in the grid's span or a σ that is not
+    positive (a quantized or constant output: no white-noise model)."""
     t_grid = np.asarray(t_grid, dtype=float)
     t = np.asarray(t_gyro, dtype=float)
     w = np.asarray(omega, dtype=float)
@@ -87,11 +88,15 @@ def on_grid(
     t, w = t[keep], w[keep]
     order = np.argsort(t, kind="stable")
     t, w = t[order], w[order]
+    samples = len(t)
+    # samples sharing a time stamp count as one, their mean: a logger's double write repeats
+    # one sample, and counting its copies as independent would shrink the variance
+    t, first, count = np.unique(t, return_index=True, return_counts=True)
+    w = np.add.reduceat(w, first, axis=0) / count[:, None] if len(t) else w
     if len(t) < MIN_SAMPLES:
         return None
     if sigma is None:
-        unique = np.concatenate([[True], np.diff(t) > 0])  # repeated time stamps: keep the first
-        sd = white_noise_sigma(t[unique], w[unique])
+        sd = white_noise_sigma(t, w)
     else:
         sd = np.broadcast_to(np.asarray(sigma, dtype=float), 3)
     if not np.all(sd > 0):
@@ -109,17 +114,17 @@ def on_grid(
         omega=out,
         variance=factor[:, None] * sd[None, :] ** 2,
         sigma=np.array(sd, dtype=float),
-        samples=len(t),
+        samples=samples,
     )
 
 
 def _node_value(dt: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, float]:
     """(value at dt = 0 (3,), its variance / σ²) of the polynomial fit of the module docstring
-    to samples ``w`` (m, 3) at offsets ``dt`` (m,) s from the node."""
+    to the samples ``w`` (m, 3) at distinct offsets ``dt`` (m,) s from the node."""
     m = len(dt)
     degree = 2 if m >= 5 else 1 if m >= 3 else 0
     scale = max(float(np.max(np.abs(dt))), 1.0)
     x = np.vander(dt / scale, degree + 1, increasing=True)
-    xtx_inv = np.linalg.pinv(x.T @ x)
+    xtx_inv = np.linalg.inv(x.T @ x)
     coef = xtx_inv @ (x.T @ w)
     return coef[0], float(xtx_inv[0, 0])

@@ -141,9 +141,10 @@ class KalmanResult:
     """Estimates on the grid ``t`` (seconds since ``env.t0``).
 
     ``params`` (K, n_params): p (m/kg) or ε (s⁻²); p then q (s⁻¹) for the gyrostat (2).
-    ``cov`` (K, n, n) is on the tangent state (δθ body, ω, params, Δ[, μ]) at each estimate,
-    n = 6 + n_params + 3 (12 or 15), + 3 when the magnetometer mounting μ (rad, body axes) is in
-    the state (``mounting``, (K, 3); None otherwise; docs/kalman.md, *The mounting in the state*).
+    ``cov`` (K, n, n) is on the tangent state (δθ body, ω, params, Δ[, b_g][, μ]) at each
+    estimate, n = 6 + n_params + 3 (12, 15 or 18), + 3 with a gyro's bias b_g, + 3 when the
+    magnetometer mounting μ (rad, body axes) is in the state (``mounting``, (K, 3); None
+    otherwise; docs/kalman.md, *The mounting in the state*).
     ``cov_pred`` holds P'_n of the forward pass (P'_0 = P0), needed by the smoother (13);
     it is None for smoothed results. ``innovations`` are d_n − G_n(x'_n) of the forward pass
     (nT, NaN where h is missing), ``nis`` their normalized squares, ``rejected`` the gated

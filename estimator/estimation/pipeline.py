@@ -682,7 +682,11 @@ def _estimate(
                 mounting_cov=mounting_cov, mounting_cross=mounting_cross,
             )  # fmt: skip
         smooth = kalman.smooth(model, env, filt, noise)
-        if smooth.gyro_bias is not None and filt.gyro_nis is not None:
+        if (
+            smooth.gyro_bias is not None
+            and filt.gyro_nis is not None
+            and filt.gyro_rejected is not None
+        ):
             gb_at = 9 + model.n_params
             summary["gyro_bias_rad_s"] = smooth.gyro_bias[0].tolist()
             summary["gyro_bias_std_rad_s"] = smooth.sigma[0, gb_at : gb_at + 3].tolist()
