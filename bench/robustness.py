@@ -17,8 +17,9 @@ estimate MCAP, the body attitude σ with the magnetometer mounting's uncertainty
 (``[magnetometer] mounting_sd_deg``, docs/estimate.md); the MCAP carries only the diagonal, so
 the correlations of the attitude covariance are left out; a constant mounting error per flight
 makes the per-flight NEES χ²(3)-like: at most 77 % of flights in [1, 9] with σ exactly right),
-the filter's mean NIS, the verdict of ``estimate_summary`` (``n/a`` when absent) and the wall
-time. A flight that fails (any exception) is a row with its error, counted in the summary.
+the filter's mean NIS, the verdict of ``estimate_summary`` (``n/a`` when absent), the
+quasi-static microacceleration's error (1) as a share of its RMS (mean over the points, against
+the truth's 200 s mean) and the wall time. A flight that fails (any exception) is a row with its error, counted in the summary.
 
 The *sensor frame* is also scored: the estimate turned by its own estimated mounting error
 (``mounting_rotvec_deg`` of the summary, none when it estimated none) against the *apparent*
@@ -68,7 +69,7 @@ FIELDS = [
     "omega_rms", "within_3sigma", "nees_mean",
     "nis_mean", "sigma_nt", "points", "noise_nt", "sampling_s", "field_error_rms_nt",
     "mounting_error_deg", "xi_nominal", "loose_axis", "wheel_momentum_nms", "rotor_momentum_nms",
-    "gyro",
+    "gyro", "microaccel_rel_err",
 ]  # fmt: skip
 
 
@@ -124,7 +125,19 @@ def score(estimate_path: Path, truth_path: Path, apparent: np.ndarray) -> dict[s
         "nis_mean": number("nis_mean"),
         "sigma_nt": number("sigma_nT"),
         "points": fig["points"],
+        "microaccel_rel_err": _microaccel_share(fig),
     }
+
+
+def _microaccel_share(fig: dict) -> float:
+    """Mean over the points of |b error| RMS / |b truth| RMS (the truth's 200 s mean): the
+    quasi-static microacceleration (1) in the units of the effect itself."""
+    shares = [
+        fig[key] / fig[key.replace("_error_rms_m_s2", "_truth_rms_m_s2")]
+        for key in fig
+        if key.startswith("microaccel_") and key.endswith("_error_rms_m_s2")
+    ]
+    return float(np.mean(shares)) if shares else math.nan
 
 
 def _init_worker() -> None:
@@ -224,6 +237,7 @@ def summarize(rows: list[dict]) -> list[dict]:
             att = np.array([r["attitude_rms_deg"] for r in ok])
             att_seen = np.array([r["attitude_rms_apparent_deg"] for r in ok])
             omega = np.array([r["omega_rms"] for r in ok])
+            micro = np.array([r.get("microaccel_rel_err", math.nan) for r in ok], dtype=float)
             nees = np.array([r["nees_mean"] for r in ok])
             nis = np.array([r["nis_mean"] for r in ok], dtype=float)
             verdicts: dict[str, int] = {}
@@ -247,6 +261,8 @@ def summarize(rows: list[dict]) -> list[dict]:
                 "omega_median": _pct(omega, 50),
                 "omega_p90": _pct(omega, 90),
                 "omega_max": float(omega.max()) if len(omega) else math.nan,
+                "micro_median": _pct(micro[np.isfinite(micro)], 50),
+                "micro_p90": _pct(micro[np.isfinite(micro)], 90),
                 "within_3sigma_median": _pct([r["within_3sigma"] for r in ok], 50),
                 "nis_median": float(np.nanmedian(nis)) if np.isfinite(nis).any() else math.nan,
                 "nees_median": _pct(nees, 50),
@@ -282,6 +298,7 @@ COLUMNS = [
     ("att_median_deg", "att. RMS median °"), ("att_p90_deg", "p90 °"), ("att_max_deg", "max °"),
     ("att_apparent_median_deg", "sensor frame: median °"), ("att_apparent_p90_deg", "p90 °"),
     ("omega_median", "|ω err| median s⁻¹"), ("omega_p90", "p90"), ("omega_max", "max"),
+    ("micro_median", "b error / b RMS median"), ("micro_p90", "p90"),
     ("within_3sigma_median", "within 3σ (median)"), ("nis_median", "NIS (median of means)"),
     ("nees_median", "NEES (median of means)"), ("nees_in_1_9", "NEES in [1, 9]"),
     ("over_1deg", "> 1°"), ("over_1deg_not_unreliable", "> 1° not unreliable"),

@@ -25,6 +25,10 @@ PRIOR_BIAS_SD = 1e-3
 #: Random walk of b_g, rad/s per √s (10⁻⁶ rad/s per √h): the drawn biases are constant; a
 #: real one drifts, and a day-long flight would otherwise hold it to 10⁻⁸ rad/s.
 BIAS_WALK = 1e-6 / 60.0
+#: Half-width (s) of the window of :func:`rate_slope`: ω̇ of (1) with a gyro is the slope of
+#: the smoothed ω over ±200 s. The quasi-static microacceleration is the 200 s mean, and ±100 s
+#: was worse on 2 of the 10 tuning flights it was tried on (docs/kalman.md, *The gyro*).
+SLOPE_HALF_WINDOW_S = 200.0
 #: Normal consistency constant of the median absolute deviation.
 _MAD_TO_SD = 1.482602218505602
 
@@ -128,3 +132,30 @@ def _node_value(dt: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, float]:
     xtx_inv = np.linalg.inv(x.T @ x)
     coef = xtx_inv @ (x.T @ w)
     return coef[0], float(xtx_inv[0, 0])
+
+
+def rate_slope(
+    t: npt.ArrayLike, omega: npt.ArrayLike, half_window_s: float = SLOPE_HALF_WINDOW_S
+) -> tuple[np.ndarray, np.ndarray]:
+    """(ω̇ (K, 3) rad/s², its variance factor (K,) s⁻²): the slope of the least-squares line
+    through ``omega`` (K, 3) at the times ``t`` (K,) s within ± ``half_window_s`` of each
+    time, and 1/Σ(t_j − t̄)² (× the variance of one ω value gives the slope's, for
+    independent errors). With a gyro the filter's ω follows the measured rates node by node,
+    and the model's ω̇ at that ω (the control law's damping of its noise, ε) no longer
+    describes the motion; the measured rates' own slope does (docs/kalman.md, *The gyro*)."""
+    t = np.asarray(t, dtype=float)
+    w = np.asarray(omega, dtype=float)
+    if w.shape != (len(t), 3):
+        raise ValueError(f"omega: expected shape ({len(t)}, 3), got {w.shape}")
+    lo = np.searchsorted(t, t - half_window_s, side="left")
+    hi = np.searchsorted(t, t + half_window_s, side="right")
+    slope = np.zeros_like(w)
+    factor = np.full(len(t), np.inf)
+    for n in range(len(t)):
+        dt = t[lo[n] : hi[n]] - t[n]
+        dev = dt - dt.mean()
+        sxx = float(dev @ dev)
+        if sxx > 0:
+            slope[n] = dev @ w[lo[n] : hi[n]] / sxx
+            factor[n] = 1.0 / sxx
+    return slope, factor

@@ -292,13 +292,18 @@ def _series_from_lsq(res: lsq.LsqResult) -> tuple[StateSeries, np.ndarray]:
     return series, cov
 
 
-def _microaccel_and_std(model, env, nodes, g, omega, params, cov, d, c):
-    """Formula (1) at point d along the grid, its std from cov (K,n,n) on (δθ, ω, params, …)."""
+def _microaccel_and_std(model, env, nodes, g, omega, params, cov, d, c, omega_dot=None):
+    """Formula (1) at point d along the grid, its std from cov (K,n,n) on (δθ, ω, params, …).
+    ``omega_dot``: (ω̇ (K,3), its variance per axis (K,)) measured instead of the model's (the
+    gyro's :func:`gyro.rate_slope`), its variance added as that of d × δω̇."""
     r_g, v_g, rho = env.r[nodes], env.v[nodes], env.rho[nodes]
     n_par = params.shape[1]
 
     def b_of(gg, ww, pp):
-        wd = models.angular_acceleration(model, env, nodes, gg, ww, pp)
+        if omega_dot is not None:
+            wd = omega_dot[0]
+        else:
+            wd = models.angular_acceleration(model, env, nodes, gg, ww, pp)
         rb = np.einsum("kji,kj->ki", gg, r_g)
         vb = np.einsum("kji,kj->ki", gg, v_g)
         return microacceleration(d, ww, wd, rb, vb, rho, c)
@@ -317,6 +322,9 @@ def _microaccel_and_std(model, env, nodes, g, omega, params, cov, d, c):
 
         jac[:, :, i] = (perturbed(1.0) - perturbed(-1.0)) / (2 * steps[i])
     var = np.einsum("kai,kij,kaj->ka", jac, cov[:, :n_tan, :n_tan], jac)
+    if omega_dot is not None:  # cov(d × δω̇) = σ² (|d|² I − d dᵀ) for δω̇ ~ N(0, σ² I)
+        d = np.asarray(d, dtype=float)
+        var = var + omega_dot[1][:, None] * (d @ d - d**2)[None, :]
     return base, np.sqrt(np.clip(var, 0.0, None))
 
 
@@ -933,14 +941,22 @@ def _derived(
     delta_prime = np.angle(np.exp(1j * (delta + argument_of_latitude(r_g, v_g))))
     gamma_g, delta_g, beta_g = angles_from_matrix(g)
     angles = np.column_stack([gamma, delta, beta, delta_prime, gamma_g, delta_g, beta_g])
-    omega_dot = models.angular_acceleration(model, env, nodes, g, smoothed.omega, est.params)
+    measured = None
+    if est.kalman_smoothed is not None and est.kalman_smoothed.gyro_bias is not None:
+        # with a gyro: ω̇ is the slope of the smoothed ω (gyro.rate_slope), not the model's
+        slope, factor = gyro.rate_slope(t_grid, smoothed.omega)
+        var_omega = np.mean(smoothed.std[:, 3:6] ** 2, axis=1)
+        measured = (slope, factor * var_omega)
+        omega_dot = slope
+    else:
+        omega_dot = models.angular_acceleration(model, env, nodes, g, smoothed.omega, est.params)
     r_b = np.einsum("kij,kj->ki", gt, r_g)
     v_b = np.einsum("kij,kj->ki", gt, v_g)
     c = float(spacecraft.ballistic_coefficient)
     micro, micro_std = {}, {}
     for point in spacecraft.points:
         micro[point.name], micro_std[point.name] = _microaccel_and_std(
-            model, env, nodes, g, smoothed.omega, est.params, est.cov, point.d, c
+            model, env, nodes, g, smoothed.omega, est.params, est.cov, point.d, c, measured
         )
     return Reconstruction(
         t=pm.t,
