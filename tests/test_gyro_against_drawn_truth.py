@@ -160,3 +160,18 @@ def test_gyro_in_degrees_per_second_is_unreliable(gyro_flight):
     assert rec.summary["verdict"] == "unreliable"
     reasons = rec.summary["verdict_reasons"]
     assert any("gyro mean NIS" in r and "rad/s expected" in r for r in reasons)
+
+
+def test_rate_slope_against_the_derivative():
+    """The slope over ±200 s of a quadratic ω is its derivative at the window's centre (exact
+    for the inner nodes, whose windows are symmetric), and its variance factor is 1/Σ(t − t̄)²
+    of the window."""
+    t = np.arange(0.0, 3600.0 + 1e-9, STEP_S)
+    a, b = np.array([1e-3, -2e-3, 5e-4]), np.array([3e-7, 1e-7, -2e-7])
+    w = 1e-3 + np.outer(t, a) * 1e-3 + np.outer(t**2, b) * 1e-3
+    slope, factor = gyro.rate_slope(t, w)
+    inner = (t >= 200.0) & (t <= t[-1] - 200.0)
+    exact = (a + 2 * np.outer(t, b)) * 1e-3
+    assert np.allclose(slope[inner], exact[inner], rtol=1e-9, atol=1e-18)
+    offsets = np.arange(-180.0, 181.0, STEP_S)
+    assert np.allclose(factor[inner], 1.0 / np.sum(offsets**2))
