@@ -383,21 +383,35 @@ def _innovation_inverse(bpb: np.ndarray, meas: np.ndarray) -> tuple[np.ndarray, 
     return inv, math.log(abs(det))
 
 
-def _joseph(
+def _gate(nis: float, run: int, noise: NoiseSettings) -> tuple[bool, int]:
+    """(reject, consecutive rejections after this one): a NIS beyond ``noise.nis_gate`` is
+    rejected unless the ``noise.max_rejected_run`` measurements before it all were."""
+    if nis > noise.nis_gate and run < noise.max_rejected_run:
+        return True, run + 1
+    return False, 0
+
+
+def _update(
     p: np.ndarray,
+    g: np.ndarray,
+    x: np.ndarray,
     b: np.ndarray,
     pbt: np.ndarray,
     s_inv: np.ndarray,
     nu: np.ndarray,
     meas: np.ndarray,
     eye: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray]:
-    """The update of (12) in Joseph form: C = P' Bᵀ S⁻¹, δx̂ = C ν,
-    P = (I − C B) P' (I − C B)ᵀ + C K Cᵀ. p (n, n), b (3, n), pbt = P' Bᵀ (n, 3), s_inv
-    (3, 3), nu (3,), meas = K_n (3, 3), eye (n, n); returns (δx̂ (n,), P (n, n))."""
+    rj: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The update of (12) in Joseph form, C = P' Bᵀ S⁻¹, δx̂ = C ν,
+    P = (I − C B) P' (I − C B)ᵀ + C K Cᵀ, then the attitude reset ĝ exp(δθ̂) (:func:`_reset`,
+    ``rj`` refilled). p (n, n) = P', b (3, n), pbt = P' Bᵀ (n, 3), s_inv (3, 3), nu (3,),
+    meas = K_n (3, 3), eye (n, n); x̂ = (ω, params, Δ, …) without δθ. Returns (P, ĝ, x̂)."""
     gain = pbt @ s_inv
     ikh = eye - gain @ b
-    return gain @ nu, ikh @ p @ ikh.T + gain @ meas @ gain.T
+    dx = gain @ nu
+    p = ikh @ p @ ikh.T + gain @ meas @ gain.T
+    return _reset(p, dx[_TH], rj), g @ _rotation(dx[_TH]), x + dx[3:]
 
 
 def _reset(p: np.ndarray, dtheta: np.ndarray, rj: np.ndarray) -> np.ndarray:
@@ -546,29 +560,17 @@ def ekf(
             s_inv, logdet[n] = _innovation_inverse(b @ pbt, R)
             innov[n] = nu
             nis[n] = float(nu @ s_inv @ nu)
-            if nis[n] > noise.nis_gate and run < noise.max_rejected_run:
-                rejected[n] = True
-                run += 1
-            else:
-                run = 0
-                dx, P = _joseph(P, b, pbt, s_inv, nu, R, eye)
-                g = g @ _rotation(dx[_TH])
-                x += dx[3:]
-                P = _reset(P, dx[_TH], rj)
+            rejected[n], run = _gate(nis[n], run, noise)
+            if not rejected[n]:
+                P, g, x = _update(P, g, x, b, pbt, s_inv, nu, R, eye, rj)
         if has_w[n]:
             assert gyro is not None and gb is not None
             nu, pbt, s_inv, r_w, gyro_nis[n] = _gyro_update(
                 P, x, gyro.omega[n], gyro.variance[n], b_w, gb
             )
-            if gyro_nis[n] > noise.nis_gate and run_w < noise.max_rejected_run:
-                gyro_rejected[n] = True
-                run_w += 1
-            else:
-                run_w = 0
-                dx, P = _joseph(P, b_w, pbt, s_inv, nu, r_w, eye)
-                g = g @ _rotation(dx[_TH])
-                x += dx[3:]
-                P = _reset(P, dx[_TH], rj)
+            gyro_rejected[n], run_w = _gate(gyro_nis[n], run_w, noise)
+            if not gyro_rejected[n]:
+                P, g, x = _update(P, g, x, b_w, pbt, s_inv, nu, r_w, eye, rj)
         out_g[n] = g
         out_x[n] = x
         out_p[n] = P
