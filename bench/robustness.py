@@ -19,7 +19,8 @@ the correlations of the attitude covariance are left out; a constant mounting er
 makes the per-flight NEES χ²(3)-like: at most 77 % of flights in [1, 9] with σ exactly right),
 the filter's mean NIS, the verdict of ``estimate_summary`` (``n/a`` when absent), the
 quasi-static microacceleration's error (1) as a share of its RMS (mean over the points, against
-the truth's 200 s mean) and the wall time. A flight that fails (any exception) is a row with its error, counted in the summary.
+the truth's 200 s mean) and the wall time. A flight that fails (any exception) is a row with
+its error, counted in the summary.
 
 The *sensor frame* is also scored: the estimate turned by its own estimated mounting error
 (``mounting_rotvec_deg`` of the summary, none when it estimated none) against the *apparent*
