@@ -175,3 +175,21 @@ def test_rate_slope_against_the_derivative():
     assert np.allclose(slope[inner], exact[inner], rtol=1e-9, atol=1e-18)
     offsets = np.arange(-180.0, 181.0, STEP_S)
     assert np.allclose(factor[inner], 1.0 / np.sum(offsets**2))
+
+
+@pytest.mark.slow
+def test_gyro_with_swapped_axes_is_suspect(gyro_flight):
+    """In a held attitude the bias state absorbs a gyro read with x and y swapped (the
+    attitude falls back to the magnetometer's, 0.19°), and the verdict says so."""
+    _, spacecraft, orbit, truth = gyro_flight
+    rec = reconstruct(
+        spacecraft, orbit, truth.mag_t, truth.mag, Options(), t_gyro=truth.gyro_t,
+        gyro_body=truth.gyro[:, [1, 0, 2]],
+    )  # fmt: skip
+    assert rec.summary["verdict"] != "good"
+    assert any("gyro bias estimated" in r for r in rec.summary["verdict_reasons"])
+    honest = reconstruct(
+        spacecraft, orbit, truth.mag_t, truth.mag, Options(), t_gyro=truth.gyro_t,
+        gyro_body=truth.gyro,
+    )  # fmt: skip
+    assert not any("gyro" in r for r in honest.summary["verdict_reasons"])

@@ -13,6 +13,8 @@ tests and their thresholds (named constants below; "suspect" / "unreliable" leve
 * **gyro** (when one is used): the mean NIS of its innovations against χ²(3), the same upper
   bands (no lower one: with a gyro the ω process noise is raised on purpose, so that ω follows
   the gyro, and the gyro's NIS lies well below 3; docs/kalman.md, *The gyro*);
+  and its estimated bias (suspect beyond GYRO_BIAS_SUSPECT: a gyro with swapped axes or signs
+  in a held attitude looks like a bias of the orbital rate's size);
 * **outliers**: the share of grid nodes rejected by the NIS gate;
 * **filter vs smoother**: the share of nodes (after the first tenth, the start from the prior)
   where the forward filter's attitude lies outside 3σ of its own covariance from the smoothed
@@ -52,6 +54,11 @@ RESIDUAL_ANGLE_DEG = (0.7, 2.0)
 #: mean NIS (χ²(3) mean 3): suspect outside [0.1, 9], unreliable above 30.
 NIS_SUSPECT = (0.1, 9.0)
 NIS_UNRELIABLE = 30.0
+#: largest |b_g| component of a gyro's estimated bias, rad/s (0.03 °/s, ~100 °/h): suspect
+#: above. The bias state absorbs whatever constant the rates do not share with the motion: in
+#: a held attitude a gyro read with swapped axes or a wrong sign shows up as a bias of the
+#: order of the orbital rate, 10⁻³ rad/s (drawn orbital flight 2034, x and y swapped: 1.2·10⁻³).
+GYRO_BIAS_SUSPECT = 5e-4
 #: share of nodes rejected by the NIS gate: suspect / unreliable.
 OUTLIER_SHARE = (0.05, 0.2)
 #: share of nodes with the filtered attitude outside 3σ_filter of the smoothed: suspect /
@@ -150,6 +157,16 @@ def judge(
             )
         elif mean_gyro > NIS_SUSPECT[1]:
             flag(1, f"gyro mean NIS {mean_gyro:.3g} above {NIS_SUSPECT[1]} (expected ≤ 3)")
+    if smoothed is not None and smoothed.gyro_bias is not None:
+        bias_max = float(np.max(np.abs(smoothed.gyro_bias)))
+        figures["gyro_bias_max_rad_s"] = bias_max
+        if not bias_max <= GYRO_BIAS_SUSPECT:
+            flag(
+                1,
+                f"gyro bias estimated up to {bias_max:.3g} rad/s (limit {GYRO_BIAS_SUSPECT:g}): "
+                "are the gyro's axes, signs and units the body's (rad/s)? A constant the rates "
+                "do not share with the motion is taken for bias, and the gyro adds little",
+            )
     if smoothed is not None and smoothed.smoother_stopped_at is not None:
         flag(
             2,

@@ -189,6 +189,9 @@ SUMMARY_FIELDS: dict[str, Field] = {
     "gyro_bias_std_rad_s": Field("its σ, body axes", "rad/s", "gyro_bias_sigma_rad_s", "axes"),
     "gyro_nis_mean": Field("gyro NIS mean (expected 3)", "", "gyro_nis_mean"),
     "gyro_rejected": Field("gyro measurements rejected by the gate", "", "gyro_rejected"),
+    "gyro_bias_max_rad_s": Field(
+        "gyro bias, largest component (verdict)", "rad/s", "gyro_bias_max_rad_s"
+    ),
     "gyro_omega_noise_factor": Field(
         "factor on the ω variance of L_n with the gyro", "", "gyro_omega_noise_factor"
     ),
