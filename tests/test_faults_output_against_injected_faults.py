@@ -239,7 +239,7 @@ def test_a_read_only_directory_is_a_clear_error_for_every_command(flight, tmp_pa
 
 
 #: one of two racing writers: its temporary is written, it waits until the other's exists too
-#: (so both are past every existence check), then publishes
+#: (so both are past every existence check) or the other has already published, then publishes
 RACER = """
 import sys, time
 from pathlib import Path
@@ -248,7 +248,9 @@ out, text, kind = Path(sys.argv[1]), sys.argv[2], sys.argv[3]
 
 def wait_for_the_other():
     deadline = time.monotonic() + 30
-    while len(list(out.parent.glob(f".{out.name}.*"))) < 2 and time.monotonic() < deadline:
+    while time.monotonic() < deadline and not out.exists():
+        if len(list(out.parent.glob(f".{out.name}.*"))) >= 2:
+            break
         time.sleep(0.01)
 
 try:
