@@ -157,10 +157,12 @@ def estimate(
     step_s: float = 60.0,
     output: PathLike | None = None,
     force: bool = False,
+    use_gyro: bool = True,
 ) -> Estimate:
     """Reconstruct the attitude motion of a flight ((6), (7), (12), (13); docs/method.md) and
     the microacceleration (1). ``output``: also keep the estimate MCAP there (else it lives in
-    a temporary file only while being read back)."""
+    a temporary file only while being read back). ``use_gyro``: the EKF takes the flight's
+    /gyro, if any, as measurements of ω (``replay estimate --ignore-gyro`` is False)."""
     from estimator.astro.timescale import parse_iso
     from estimator.estimation.pipeline import Options
     from replay.commands.estimate import run_estimate
@@ -172,6 +174,7 @@ def estimate(
         start=None if start is None else cast("np.datetime64", parse_iso(str(start))),
         end=None if end is None else cast("np.datetime64", parse_iso(str(end))),
         step_s=step_s,
+        use_gyro=use_gyro,
     )
     if output is not None:
         rec = run_estimate(source, _as_path(output, "output"), options, force=force)

@@ -75,3 +75,15 @@ def test_estimate_from_str_path_and_score_equal_cli(orbital_estimate, tmp_path):
     assert path.stat().st_size > 0
     with pytest.raises(TypeError, match=r"expected a str or pathlib\.Path"):
         replay.load_flight(3)
+
+
+def test_estimate_without_the_gyro_equals_ignore_gyro(orbital_estimate, tmp_path):
+    _, flight, with_gyro = orbital_estimate
+    out = tmp_path / "mag-only.mcap"
+    result = CliRunner().invoke(app, ["estimate", str(flight), "-o", str(out), "--ignore-gyro"])
+    assert result.exit_code == 0, result.output
+    api = replay.estimate(str(flight), use_gyro=False)
+    q_api = api.attitude.select(["qw", "qx", "qy", "qz"]).to_pandas().to_numpy()
+    cli = replay.load_estimate(out).attitude.select(["qw", "qx", "qy", "qz"])
+    np.testing.assert_array_equal(q_api, cli.to_pandas().to_numpy())
+    assert replay.compare(api, with_gyro).figures["attitude_difference_max_deg"] > 1e-4
