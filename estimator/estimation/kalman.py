@@ -27,8 +27,7 @@ import numpy.typing as npt
 from estimator.astro.frames import matrix_to_rotvec, rotvec_to_matrix
 from estimator.dynamics.models import MotionModel, flow
 from estimator.environment.grid import Environment
-from estimator.estimation import gyro as gyro_prior
-from estimator.estimation.gyro import GyroMeasurements
+from estimator.estimation.gyro import BIAS_WALK, PRIOR_BIAS_SD, GyroMeasurements
 
 #: Tangent-state dimension of the three-parameter models; the gyrostat (2) has 15.
 N_STATE = 12
@@ -509,8 +508,8 @@ def ekf(
         if gyro.omega.shape != (len(t_grid), 3) or gyro.variance.shape != (len(t_grid), 3):
             raise ValueError(f"gyro: expected ω and variance of shape ({len(t_grid)}, 3)")
         if gyro_bias_cov is None:
-            gyro_bias_cov = gyro_prior.PRIOR_BIAS_SD**2 * np.eye(3)
-        walk = gyro_prior.BIAS_WALK**2
+            gyro_bias_cov = PRIOR_BIAS_SD**2 * np.eye(3)
+        walk = BIAS_WALK**2
     step = float(np.median(np.diff(t_grid))) if len(t_grid) > 1 else 0.0
     n_st, P0, L, mu, gb_t = _augmented(
         model, noise, P0, mounting_cov, mounting_cross, gyro_bias_cov if gyro else None,

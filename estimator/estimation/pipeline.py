@@ -944,7 +944,8 @@ def _derived(
     measured = None
     if est.kalman_smoothed is not None and est.kalman_smoothed.gyro_bias is not None:
         # with a gyro: ω̇ is the slope of the smoothed ω (gyro.rate_slope), not the model's
-        slope, factor = gyro.rate_slope(t_grid, smoothed.omega)
+        half = max(gyro.SLOPE_HALF_WINDOW_S, 1.01 * options.step_s)  # the neighbours at least
+        slope, factor = gyro.rate_slope(t_grid, smoothed.omega, half)
         var_omega = np.mean(smoothed.std[:, 3:6] ** 2, axis=1)
         measured = (slope, factor * var_omega)
         omega_dot = slope
