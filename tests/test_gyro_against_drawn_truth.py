@@ -193,3 +193,36 @@ def test_gyro_with_swapped_axes_is_suspect(gyro_flight):
         gyro_body=truth.gyro,
     )  # fmt: skip
     assert not any("gyro" in r for r in honest.summary["verdict_reasons"])
+
+
+def _omega_error_rms(rec, truth) -> float:
+    """RMS |ω − ω_true| (rad/s) of the smoothed estimate against the truth at the ticks,
+    margins trimmed."""
+    ticks = np.round(seconds_since(rec.t, truth.t0) / truth.history.tick_s).astype(int)
+    idx = np.clip(ticks, 0, len(truth.history.omega) - 1)
+    s = seconds_since(rec.t, rec.t[0])
+    keep = (s >= MARGIN_S) & (s <= s[-1] - MARGIN_S)
+    err = rec.smoothed.omega[keep] - truth.history.omega[idx][keep]
+    return float(np.sqrt(np.mean(np.sum(err**2, axis=1))))
+
+
+@pytest.mark.slow
+def test_gyro_on_an_uncontrolled_flight_keeps_euler_s_equations():
+    """Drawn uncontrolled flight 1003 with a gyro forced on (the population flies none), 2 h:
+    the filter of (3) keeps its tuned ω noise (no control law couples ω̇ to the attitude), and
+    the gyro sharpens both the attitude and ω."""
+    drawn = draw_flight(1003, "uncontrolled", 2.0, gyro=True)
+    scenario = scenario_of(drawn)
+    _, _, orbit = orbit_file(scenario, drawn.hours * 3600.0)
+    truth = run(scenario, orbit, drawn.hours * 3600.0, drawn.seed)
+    spacecraft = scenario.spacecraft()
+    without = reconstruct(spacecraft, orbit, truth.mag_t, truth.mag, Options())
+    with_gyro = reconstruct(
+        spacecraft, orbit, truth.mag_t, truth.mag, Options(), t_gyro=truth.gyro_t,
+        gyro_body=truth.gyro,
+    )  # fmt: skip
+    assert with_gyro.summary["gyro_omega_noise_factor"] == 1.0
+    assert _omega_error_rms(with_gyro, truth) < 0.5 * _omega_error_rms(without, truth)
+    assert _sensor_frame_error_deg(with_gyro, truth, drawn) < _sensor_frame_error_deg(
+        without, truth, drawn
+    )

@@ -89,6 +89,12 @@ GYROSTAT_SIGNIFICANCE = 3.0
 #: 0.260°, 0.256° at 10³, 10^3.5, 10⁴, 10⁵ (0.390° without the gyro), body p90 2.26–2.39°
 #: (2.36° without).
 GYRO_OMEGA_NOISE_FACTOR = 10.0**3.5
+#: Euler's equations (2), (3) have no control law to couple ω̇ to the attitude: with a gyro
+#: their filter keeps the tuned ω noise and the model's ω̇ in (1). Drawn uncontrolled flights
+#: with a gyro forced on, 3 h (tuning 1000–1007 / hold-out 11000–11007): body p90 0.081° /
+#: 0.111° at × 1, 0.124° / 0.163° at × 10^3.5, 0.343° / 0.384° without the gyro; |ω err| p90
+#: 1.8e-6 / 1.0e-6 s⁻¹ at × 1, 7.7e-6 / 3.2e-6 at × 10^3.5.
+GYRO_FOLLOWS_DYNAMICS = (ModelKind.UNCONTROLLED, ModelKind.GYROSTAT)
 
 #: The magnetometer mounting (docs/estimate.md, *The magnetometer mounting*): on uncontrolled
 #: flight the least squares always fits μ with its prior N(0, σ_m² I), σ_m =
@@ -595,7 +601,8 @@ def _estimate(
 ) -> _Estimate:
     """Step 4: least squares, or the filter and smoother with the noise policy's K_n, L_n
     (chosen on the magnetometer alone; with ``gyro_grid`` the final filter takes the gyro too,
-    its ω process noise × GYRO_OMEGA_NOISE_FACTOR)."""
+    its ω process noise × GYRO_OMEGA_NOISE_FACTOR unless the model is one of
+    GYRO_FOLLOWS_DYNAMICS)."""
     summary = dict(init.summary)
     if options.method == "lsq":
         res = init.lsq
@@ -679,7 +686,8 @@ def _estimate(
             extra = np.zeros((n_st - len(mounting_cross), 3))
             mounting_cross = np.vstack([mounting_cross[:-3], extra, mounting_cross[-3:]])
         if gyro_grid is not None:
-            noise = replace(noise, q_omega=noise.q_omega * GYRO_OMEGA_NOISE_FACTOR)
+            if model.kind not in GYRO_FOLLOWS_DYNAMICS:
+                noise = replace(noise, q_omega=noise.q_omega * GYRO_OMEGA_NOISE_FACTOR)
             filt = kalman.ekf(
                 model, env, t_grid, h, p.g0, p.omega0, p.params0, p.bias0, p.p0, noise,
                 mounting_cov=mounting_cov, mounting_cross=mounting_cross, gyro=gyro_grid,
@@ -701,7 +709,9 @@ def _estimate(
             gyro_nis = filt.gyro_nis[np.isfinite(filt.gyro_nis)]
             summary["gyro_nis_mean"] = float(np.mean(gyro_nis)) if gyro_nis.size else np.nan
             summary["gyro_rejected"] = int(np.count_nonzero(filt.gyro_rejected))
-            summary["gyro_omega_noise_factor"] = GYRO_OMEGA_NOISE_FACTOR
+            summary["gyro_omega_noise_factor"] = (
+                1.0 if model.kind in GYRO_FOLLOWS_DYNAMICS else GYRO_OMEGA_NOISE_FACTOR
+            )
         if smooth.mounting is not None:
             mounting = smooth.mounting[0]
             mu_std = np.sqrt(np.clip(np.diag(smooth.cov[0])[-3:], 0.0, None))
@@ -942,8 +952,9 @@ def _derived(
     gamma_g, delta_g, beta_g = angles_from_matrix(g)
     angles = np.column_stack([gamma, delta, beta, delta_prime, gamma_g, delta_g, beta_g])
     measured = None
-    if est.kalman_smoothed is not None and est.kalman_smoothed.gyro_bias is not None:
-        # with a gyro: ω̇ is the slope of the smoothed ω (gyro.rate_slope), not the model's
+    driven = est.kalman_smoothed is not None and est.kalman_smoothed.gyro_bias is not None
+    if driven and model.kind not in GYRO_FOLLOWS_DYNAMICS:
+        # ω follows the gyro: ω̇ is the slope of the smoothed ω (gyro.rate_slope), not the model's
         half = max(gyro.SLOPE_HALF_WINDOW_S, 1.01 * options.step_s)  # the neighbours at least
         slope, factor = gyro.rate_slope(t_grid, smoothed.omega, half)
         var_omega = np.mean(smoothed.std[:, 3:6] ** 2, axis=1)
