@@ -32,6 +32,7 @@ import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 from scipy.integrate import solve_ivp
 
+from bench.record import record
 from estimator.astro.constants import OMEGA_EARTH
 from estimator.astro.frames import (
     angles_from_matrix,
@@ -200,7 +201,7 @@ def _flows(model, env, t, g, prior) -> None:
 
 def _compiled_vs_reference(kind, model, cases) -> None:
     """Compiled and reference EKF + smoother in this run: times, ratio, attitude difference."""
-    for label, (env, t, h, g, prior, repeat), limit in cases:
+    for key, label, (env, t, h, g, prior, repeat), limit in cases:
         args = (model, env, t, h, *prior, _noise(kind))
         t_c, c_c, (_, s_c) = _best_cpu(repeat, ekf_smoother, *args)
         t_r, c_r, (_, s_r) = _best_cpu(max(1, repeat // 2), _reference, *args)
@@ -213,6 +214,15 @@ def _compiled_vs_reference(kind, model, cases) -> None:
             f"{t_flow * 1e3:.1f} ({c_flow * 1e3:.1f}) ms, {c_flow / c_c:.0%} of the compiled CPU "
             f"time; smoothed attitude matrices differ by {diff:.1e} at most",
             flush=True,
+        )
+        record(
+            f"estimator.ekf_{key}.{kind}",
+            f"EKF + smoother, {label}, {kind} model, in-process",
+            f"{t_c * 1e3:.1f} ms wall ({c_c * 1e3:.1f} ms CPU)",
+            baseline=f"the Python step loop (`reference=True`), {t_r * 1e3:.0f} ms wall",
+            ratio=f"×{t_r / t_c:.1f}",
+            target=f"≤ {limit}",
+            met=t_c <= float(limit.split()[0]) / 1e3,
         )
 
 
@@ -228,8 +238,8 @@ def _bench(kind: str) -> None:
         kind,
         model,
         [
-            ("3 h @ 60 s", (env3, t3, h3, g3, prior3, 5), "10 ms"),
-            ("24 h @ 10 s", (env24, t24, h24, g24, prior24, 2), "250 ms"),
+            ("3h_60s", "3 h at 60 s", (env3, t3, h3, g3, prior3, 5), "10 ms"),
+            ("24h_10s", "24 h at 10 s", (env24, t24, h24, g24, prior24, 2), "250 ms"),
         ],
     )
     t_f3, f3 = _best(5, ekf, *args3)
@@ -266,6 +276,14 @@ def _bench(kind: str) -> None:
         f"  ours / baseline: EKF {t_f3 / t_base:.2e} (×{t_base / t_f3:.0f} faster), "
         f"EKF + smoother {t_fs3 / t_base:.2e} (×{t_base / t_fs3:.0f} faster)",
         flush=True,
+    )
+    record(
+        "estimator.filterpy_3h",
+        "EKF (filter only), 3 h at 60 s, uncontrolled model",
+        f"{t_f3 * 1e3:.1f} ms",
+        baseline=f"filterpy `ExtendedKalmanFilter` + `solve_ivp` + finite differences, "
+        f"{t_base:.1f} s",
+        ratio=f"×{t_base / t_f3:,.0f}",
     )
 
 

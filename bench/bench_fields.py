@@ -13,6 +13,7 @@ import time
 import numpy as np
 import ppigrf
 
+from bench.record import record
 from estimator.astro.timescale import parse_iso
 from estimator.environment.geomag import igrf_greenwich
 
@@ -46,6 +47,13 @@ def main() -> None:
     print(
         f"IGRF-14, {N} points: ours {ours * 1e3:.1f} ms, ppigrf.igrf_gc {base * 1e3:.1f} ms, "
         f"ratio ×{base / ours:.1f}"
+    )
+    record(
+        "fields.igrf",
+        f"IGRF-14 field, {N:,} points",
+        f"{ours * 1e3:.0f} ms",
+        baseline=f"ppigrf `igrf_gc`, {base * 1e3:.0f} ms",
+        ratio=f"×{base / ours:.1f}",
     )
 
 

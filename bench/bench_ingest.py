@@ -22,6 +22,7 @@ from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from mcap.reader import make_reader
 from mcap_protobuf.writer import Writer as ProtobufWriter
 
+from bench.record import record
 from replay.commands.convert import run_convert
 from replay.formats.csvwrite import write_csv
 from replay.mcapfile.codec import message_class
@@ -160,6 +161,24 @@ def main() -> dict[str, float]:
     )
     ok = rates["convert_samples_per_s"] >= TARGET and rates["read_samples_per_s"] >= TARGET
     print(f"  target met: {'yes' if ok else 'NO'}")
+    record(
+        "ingest.convert_1m",
+        f"`replay convert`, {SAMPLES:,} mag samples, CSV → MCAP end to end",
+        f"{rates['convert_samples_per_s'] / 1e3:,.0f}k samples/s",
+        target=f"≥ {TARGET / 1e3:,.0f}k/s",
+        met=rates["convert_samples_per_s"] >= TARGET,
+    )
+    record(
+        "ingest.mcap_write_read",
+        f"MCAP write / read of {SAMPLES:,} `/mag` samples (CRC and sha256 verified on read)",
+        f"{rates['write_samples_per_s'] / 1e6:.2f}M / {rates['read_samples_per_s'] / 1e6:.2f}M "
+        "samples/s",
+        baseline=f"per-message mcap-protobuf-support writer "
+        f"{rates['naive_write_samples_per_s'] / 1e3:,.0f}k/s, mcap pure-Python reader "
+        f"{rates['naive_read_samples_per_s'] / 1e3:,.0f}k/s",
+        ratio=f"×{rates['write_samples_per_s'] / rates['naive_write_samples_per_s']:.0f} / "
+        f"×{rates['read_samples_per_s'] / rates['naive_read_samples_per_s']:.0f}",
+    )
     return rates
 
 

@@ -25,6 +25,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import least_squares
 
+from bench.record import record
 from estimator.astro.constants import OMEGA_EARTH
 from estimator.astro.frames import (
     angles_from_matrix,
@@ -133,6 +134,17 @@ def main() -> None:
         f"{iteration * res.iterations:.0f} s: ours / baseline ≤ "
         f"{t_gn / (iteration * res.iterations):.2e} (×{iteration * res.iterations / t_gn:.0f})",
         flush=True,
+    )
+    record(
+        "lsq.gauss_newton_3h",
+        f"least squares (7), {HOURS:.0f} h at {STEP:.0f} s, {res.iterations} Gauss-Newton "
+        "iterations",
+        f"{t_gn * 1e3:.0f} ms",
+        baseline=f"scipy least_squares + solve_ivp + finite differences, {iteration:.1f} s per "
+        "iteration",
+        ratio=f"×{iteration * res.iterations / t_gn:,.0f}",
+        target="≤ 2 s",
+        met=t_gn <= 2.0,
     )
 
 

@@ -10,12 +10,17 @@ are. Sections:
 * ``robustness``, ``robustness-holdout``: imported from a ``python -m bench.robustness`` run
   (its ``summary.md``: ``--robustness out/robustness --section robustness-holdout``); the run's
   own command line is in the section.
+* ``benchmarks``: the rows ``make bench`` recorded (:mod:`bench.record`,
+  ``out/bench/records.json``), each with its baseline measured in the same run and its commit;
+  the README's speed table (between its ``<!-- benchmarks -->`` markers) is the rows of
+  :data:`README_BENCHMARKS` from the same records.
 
 ::
 
     python -m bench.results                                    # the samples section (≈ 1 min)
     python -m bench.results --robustness out/robustness        # + a bench.robustness run
     python -m bench.results --robustness out/robustness --section robustness-holdout
+    python -m bench.results --no-samples --benchmarks          # after `make bench`
 """
 
 from __future__ import annotations
@@ -29,8 +34,11 @@ import sys
 import tempfile
 import textwrap
 import tomllib
+from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
+
+from bench import record
 
 if TYPE_CHECKING:
     from estimator.dynamics.models import MotionModel
@@ -50,6 +58,19 @@ the date it was measured at; a section is replaced when it is measured again. Wh
 benchmarks measure and how to run them: [robustness.md](robustness.md), [cli.md](cli.md).
 """
 METHODS = {"ekf": "EKF + smoother", "lsq": "least squares", "ukf": "UKF"}
+README = ROOT / "README.md"
+#: The rows of the README's speed table (keys of :func:`bench.record.record`), in order.
+README_BENCHMARKS = (
+    "estimator.ekf_24h_10s.solar",
+    "estimator.ekf_3h_60s.solar",
+    "estimator.filterpy_3h",
+    "startup.estimate_warm",
+    "rrd.segment_24h_cli",
+    "ingest.convert_1m",
+    "large.estimate_1e7",
+    "batch.rerun",
+    "batch.year_16_workers",
+)
 
 
 def _git(*args: str) -> str:
@@ -64,16 +85,9 @@ def provenance() -> str:
     commit = _git("rev-parse", "--short=10", "HEAD")
     committed = _git("show", "-s", "--format=%cs", "HEAD")
     dirty = _git("status", "--porcelain", "--untracked-files=no", "--", ".", ":!docs")
-    cpu = "unknown CPU"
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as f:
-            cpu = next(x.split(":", 1)[1].strip() for x in f if x.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
     now = dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
     note = " with uncommitted changes" if dirty else ""
-    machine = f"{cpu}, {os.cpu_count()} cores"
-    return f"Measured at commit `{commit}` ({committed}){note} on {now}; {machine}."
+    return f"Measured at commit `{commit}` ({committed}){note} on {now}; {record.machine()}."
 
 
 def _mode_type(sample: Path) -> str:
@@ -160,6 +174,61 @@ def import_robustness(run_dir: Path) -> str:
     return summary.read_text(encoding="utf-8").strip()
 
 
+def _cell(text: str) -> str:
+    return text.replace("|", "\\|") if text else "—"
+
+
+def benchmark_table(rows: dict[str, dict[str, Any]], keys: Sequence[str] | None = None) -> str:
+    """A markdown table of recorded benchmark rows (all, sorted by key, or ``keys`` in order,
+    those not recorded left out): what, figure, target, baseline, ratio, commit and date."""
+    chosen = sorted(rows) if keys is None else [k for k in keys if k in rows]
+    lines = [
+        "| what | measured | target | baseline (same run) | ratio | commit, UTC date, load |",
+        "|---|---|---|---|---|---|",
+    ]
+    for key in chosen:
+        r = rows[key]
+        target = r.get("target") or ""
+        if target and r.get("met") is not None:
+            target += " ✓" if r["met"] else " ✗"
+        lines.append(
+            f"| {_cell(r['what'])} | {_cell(r['measured'])} | {_cell(target)} "
+            f"| {_cell(r.get('baseline', ''))} | {_cell(r.get('ratio', ''))} "
+            f"| `{r['commit']}`, {r['measured_utc'][:10]}, {r['load_average']} |"
+        )
+    return "\n".join(lines)
+
+
+def benchmarks_section(rows: dict[str, dict[str, Any]]) -> str:
+    """The benchmarks section: every recorded row, and the machines they were measured on."""
+    machines = sorted({r["machine"] for r in rows.values()})
+    note = textwrap.fill(
+        "Rows recorded by `make bench` (`python -m bench`; each module also runs alone, e.g. "
+        "`python -m bench.bench_estimator`) and rendered by `python -m bench.results "
+        "--no-samples --benchmarks`. A baseline is another implementation, or the code before "
+        "a change, measured in the same run; a target is the project's. Machines: "
+        + "; ".join(machines)
+        + ".",
+        width=96,
+    )
+    return benchmark_table(rows) + "\n\n" + note
+
+
+def update_readme(text: str, rows: dict[str, dict[str, Any]]) -> str:
+    """``text`` (the README) with the table between its benchmarks markers replaced."""
+    pattern = re.compile(r"(<!-- benchmarks -->\n).*?(\n<!-- end: benchmarks -->)", re.S)
+    if not pattern.search(text):
+        raise SystemExit(f"error: {README}: no <!-- benchmarks --> … <!-- end: benchmarks -->")
+    return pattern.sub(lambda m: m[1] + benchmark_table(rows, README_BENCHMARKS) + m[2], text)
+
+
+def _write(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text.rstrip() + "\n", encoding="utf-8")
+    os.replace(tmp, path)
+    print(f"wrote {path}")
+
+
 def _block(name: str, body: str) -> str:
     return f"<!-- section: {name} -->\n## {SECTIONS[name]}\n\n{body.strip()}\n<!-- end: {name} -->"
 
@@ -185,6 +254,14 @@ def main(argv: list[str] | None = None) -> int:
         help="the section a --robustness run fills (default: robustness)",
     )
     p.add_argument("--no-samples", action="store_true", help="keep the samples section")
+    p.add_argument(
+        "--benchmarks",
+        nargs="?",
+        type=Path,
+        const=record.RECORDS,
+        help="render the benchmarks section and the README's table from these records "
+        "(default out/bench/records.json)",
+    )
     p.add_argument("--output", type=Path, default=RESULTS, help="default docs/results.md")
     args = p.parse_args(argv)
     page = args.output.read_text(encoding="utf-8") if args.output.is_file() else TITLE
@@ -194,10 +271,13 @@ def main(argv: list[str] | None = None) -> int:
         page = update(page, args.section, f"{stamp}\n\n{body}")
     if not args.no_samples:
         page = update(page, "samples", f"{stamp}\n\n{measure_samples()}")
-    tmp = args.output.with_name(f".{args.output.name}.tmp")
-    tmp.write_text(page.rstrip() + "\n", encoding="utf-8")
-    os.replace(tmp, args.output)
-    print(f"wrote {args.output}")
+    if args.benchmarks is not None:
+        rows = record.load(args.benchmarks)
+        if not rows:
+            raise SystemExit(f"error: {args.benchmarks}: no benchmark records (run `make bench`)")
+        page = update(page, "benchmarks", benchmarks_section(rows))
+        _write(README, update_readme(README.read_text(encoding="utf-8"), rows))
+    _write(args.output, page)
     return 0
 
 
