@@ -1,23 +1,26 @@
-"""Benchmark: ``replay batch`` on a 7-day simulated flight with gaps (docs/batch.md).
+"""Benchmark: ``replay batch`` on a simulated 30-day flight, gaps, a TLE a day (docs/batch.md).
 
 Archive: the foton-orbital scenario (simulator.scenarios; a magnetometer sample every 1–12 s,
-5 s mean) simulated for 168 h with seed 3 and magnetometer outages: six gaps of 15–90 min at
-drawn places, and a 45 min run between two of them (shorter than --min-length: skipped),
-converted to one flight MCAP. It is cut into 3 h segments with 20 min overlap and estimated on a
-LocalCluster of 1, 2 (and all, when more than 2) worker processes. (``replay simulate random
---hours 168 --gaps 6`` draws flights the estimator does not always handle — the point here is
-the batch machinery on a flight it does.)
+5 s mean) with its orbit propagated numerically (EGM2008 16×16 + NRLMSIS drag) as the truth and
+written as a TLE history, one set a day fitted to that truth over the day before its epoch
+(``scenarios.with_tle_history``, simulator.tle_history); simulated for ``--days`` (30) with
+seed 3 and magnetometer outages of 15–90 min about one a day at drawn places, and a 45 min run
+between two of them (shorter than --min-length: skipped), converted to one flight MCAP (the
+TLE file as --orbit: each instant uses the nearest epoch). It is cut into 3 h segments with
+20 min overlap and estimated on a LocalCluster of the machine's cores (``--workers``).
 
-Reported per worker count: wall time and speed-up against 1 worker (target ≥ 0.8 × workers),
-the per-segment scheduler overhead (the idle time between one task's end and the next one's
-start on the same worker, and wall × workers − Σ task time, per segment), the first task of a
-worker (imports, numba cache) against the others, and the peak resident memory per worker.
-Accuracy (the 2-worker run) against the simulator's truth.csv: the stitched timeline's
-attitude error against the segments' own errors, and at every seam the jump, the σ of the
-difference and each side's error. Last, the cost of one 3 h segment of 1 Hz data (the same
-scenario at 1 s sampling, 24 h), the input of the year-scale arithmetic in docs/batch.md.
+Reported: the TLE history's position error against the orbit truth; wall time, the segments'
+CPU (median, p90, sum), the first task of a worker (imports, numba cache) against the others,
+the scheduler overhead (the idle time between one task's end and the next one's start on the
+same worker, and (wall × workers − Σ task time) per segment), the driver's stages, the peak
+resident memory per worker; accuracy against the simulator's truth.csv: the stitched timeline
+and the segments on their own spans, per day of the flight, and the seams (jump against σ).
+Last, the cost of one 3 h segment of 1 Hz data (the same scenario at 1 s sampling, 24 h),
+the input of the year-scale arithmetic in docs/batch.md.
 
-Run: ``make bench-batch`` or ``.venv/bin/python -m bench.bench_batch`` (a few minutes).
+Run: ``make bench-batch`` or ``.venv/bin/python -m bench.bench_batch`` (≈ 15–25 min on 2
+cores, the 30-day simulation once: it is kept under out/bench_batch/); ``--days 2`` for a
+short run, ``--no-1hz`` without the 1 Hz part.
 
 ``--rerun``: only the rerun of a finished archive (docs/batch.md, "Reruns"; target ≤ 0.1 × the
 first run): ``replay batch`` of the same scenario for 24 h, whole processes, the first run on
@@ -30,6 +33,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import itertools
+import multiprocessing
 import os
 import shutil
 import statistics
@@ -37,23 +41,25 @@ import subprocess
 import sys
 import time
 from collections import defaultdict
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
 
-from estimator.astro.timescale import format_iso, from_unix_ns
+from estimator.astro.timescale import add_seconds, format_iso, from_unix_ns
+from estimator.environment.orbit import TleOrbit, parse_tle_text
 from replay.batch.run import run_batch
 from replay.batch.tasks import EstimateSettings
 from replay.commands.convert import run_convert
-from replay.commands.simulate import simulation_files, write_directory
+from replay.commands.simulate import orbit_file, simulation_files, write_directory
 from replay.scoring import read_estimate, read_reference, score
 from simulator import scenarios
 
 WORK = Path(__file__).resolve().parent.parent / "out" / "bench_batch"
-SCENARIO, SEED, HOURS, GAPS = "foton-orbital", 3, 168.0, 6
+SCENARIO, SEED, DAYS = "foton-orbital", 3, 30
 SEGMENT_S, OVERLAP_S = 3 * 3600.0, 1200.0
-SPEEDUP_TARGET = 0.8
 RERUN_TARGET = 0.1
+YEAR_WORKERS, YEAR_TARGET_MIN = 16, 10.0
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -70,18 +76,56 @@ def _outages(hours: float, gaps: int) -> tuple[tuple[float, float], ...]:
     return tuple(out)
 
 
-def _archive(name: str, hours: float, gaps: int, **magnetometer) -> tuple[Path, Path]:
+def _tle_error(scenario: scenarios.Scenario, hours: float) -> str:
+    """The TLE history's position error against the orbit truth, every 60 s over the flight."""
+    _, text, truth = orbit_file(scenario, hours * 3600.0)
+    t0 = scenarios.start_time(scenario)
+    t = add_seconds(t0, np.arange(0.0, hours * 3600.0 + 1.0, 60.0))
+    history = TleOrbit(parse_tle_text(text))
+    error = np.linalg.norm(history.state(t)[0] - truth.state(t)[0], axis=1)
+    single = np.linalg.norm(
+        TleOrbit(parse_tle_text(text)[:1]).state(t)[0] - truth.state(t)[0], axis=1
+    )
+    return (
+        f"TLE history: {len(history.epochs)} sets; position error against the orbit truth "
+        f"RMS {np.sqrt(np.mean(error**2)) / 1e3:.2f} km, max {error.max() / 1e3:.2f} km "
+        f"(the first set alone: max {single.max() / 1e3:.0f} km)"
+    )
+
+
+def _simulate(name: str, hours: float, gaps: int, history: bool, magnetometer: dict) -> str:
+    """Simulate and convert the archive ``name`` (in a child process: its memory is not the
+    batch driver's); the TLE history's error against the orbit truth goes to ``NAME.txt``."""
+    sim, mcap, note = WORK / name, WORK / f"{name}.mcap", WORK / f"{name}.txt"
+    base = scenarios.get(SCENARIO)
+    mag = dataclasses.replace(base.magnetometer, outages=_outages(hours, gaps), **magnetometer)
+    scenario = dataclasses.replace(base, magnetometer=mag)
+    if history:
+        scenario = scenarios.with_tle_history(scenario)
+    t0 = time.perf_counter()
+    write_directory(sim, simulation_files(scenario, SEED, hours), force=True)
+    simulated = time.perf_counter() - t0
+    run_convert(sim / "mag.csv", sim / "orbit.tle", sim / "spacecraft.toml", mcap, force=True)
+    note.write_text((_tle_error(scenario, hours) if history else "single TLE") + "\n")
+    from replay.batch.tasks import _peak_rss_mb
+
+    return (
+        f"simulated {name} in {simulated:.0f} s, converted in "
+        f"{time.perf_counter() - t0 - simulated:.0f} s (peak {_peak_rss_mb():.0f} MB)"
+    )
+
+
+def _archive(
+    name: str, hours: float, gaps: int, history: bool, **magnetometer
+) -> tuple[Path, Path]:
     """(flight MCAP, truth.csv) of the scenario, simulated once and kept under out/."""
-    sim, mcap = WORK / name, WORK / f"{name}.mcap"
-    if not mcap.is_file():
-        base = scenarios.get(SCENARIO)
-        mag = dataclasses.replace(base.magnetometer, outages=_outages(hours, gaps), **magnetometer)
-        scenario = dataclasses.replace(base, magnetometer=mag)
-        t0 = time.perf_counter()
-        write_directory(sim, simulation_files(scenario, SEED, hours), force=True)
-        run_convert(sim / "mag.csv", sim / "orbit.tle", sim / "spacecraft.toml", mcap, force=True)
-        print(f"simulated and converted {name}: {time.perf_counter() - t0:.0f} s")
-    return mcap, sim / "truth.csv"
+    if not (WORK / f"{name}.mcap").is_file():
+        spawn = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(1, mp_context=spawn) as pool:
+            print(pool.submit(_simulate, name, hours, gaps, history, magnetometer).result())
+    note = WORK / f"{name}.txt"
+    print(f"{name}: {note.read_text().strip()}" if note.is_file() else name)
+    return WORK / f"{name}.mcap", WORK / name / "truth.csv"
 
 
 def _run(mcap: Path, workers: int, tag: str):
@@ -103,7 +147,7 @@ def _timing(result, workers: int) -> dict[str, float]:
         idle += [(b["started_at"] - a["finished_at"]) * 1e-9 for a, b in itertools.pairwise(rows)]
         peak.append(max(r["peak_rss_mb"] for r in rows))
     busy = sum(r["run_time_s"] for r in done)
-    cpu = [r["cpu_s"] for r in done]
+    cpu = np.array([r["cpu_s"] for r in done])
     return {
         "segments": len(done),
         "failed": sum(r["status"] == "failed" for r in result.rows),
@@ -111,62 +155,99 @@ def _timing(result, workers: int) -> dict[str, float]:
         "wall_s": result.wall_s,
         "busy_s": busy,
         "cpu_s": float(np.median(cpu)),
+        "cpu_p90_s": float(np.percentile(cpu, 90)),
+        "cpu_sum_s": float(cpu.sum()),
         "idle_ms": 1e3 * float(np.median(idle)) if idle else float("nan"),
         "overhead_s": (result.wall_s * workers - busy) / max(len(done), 1),
         "first_s": float(np.median(first)),
         "rest_s": float(np.median(rest)) if rest else float("nan"),
         "peak_mb": max(peak),
+        "peaks_mb": sorted(peak),
         "workers_seen": len(by_worker),
         **{f"{k}_s": v for k, v in result.stages_s.items()},
     }
 
 
+def _error_at(out: Path, row: dict, t: np.ndarray, truth) -> float:
+    """The attitude error (deg) of one segment's estimate at its grid point at or after t."""
+    est = read_estimate(out / row["output"])
+    k = int(np.searchsorted(est.t, t[0]))
+    one = dataclasses.replace(
+        est, t=est.t[k : k + 1], q=est.q[k : k + 1], omega=None, sig_theta=None, microaccel={}
+    )
+    return float(score(one, truth, trim_s=0.0).figures["attitude_error_max_deg"])
+
+
 def _accuracy(out: Path, result, truth_csv: Path) -> None:
     truth = read_reference(truth_csv)
-    whole = score(read_estimate(out / "timeline.mcap"), truth, trim_s=0.0).figures
-    own = [
-        score(read_estimate(out / r["output"]), truth, trim_s=0.0).figures
-        for r in result.rows
-        if r["status"] == "done"
-    ]
+    whole = score(read_estimate(out / "timeline.mcap"), truth, trim_s=0.0)
+    fig = whole.figures
+    done = [r for r in result.rows if r["status"] == "done"]
+    own = [score(read_estimate(out / r["output"]), truth, trim_s=0.0).figures for r in done]
     rms = np.array([f["attitude_error_rms_deg"] for f in own])
     print(
-        f"attitude error vs truth: timeline RMS {whole['attitude_error_rms_deg']:.3f}°, "
-        f"p90 {whole['attitude_error_p90_deg']:.3f}°, max {whole['attitude_error_max_deg']:.3f}°;"
+        f"attitude error vs truth: timeline RMS {fig['attitude_error_rms_deg']:.3f}°, "
+        f"p90 {fig['attitude_error_p90_deg']:.3f}°, max {fig['attitude_error_max_deg']:.3f}°;"
         f" segments on their whole spans: RMS median {np.median(rms):.3f}°, "
         f"max {rms.max():.3f}°, pooled {np.sqrt(np.mean(rms**2)):.3f}°"
     )
+    t = whole.series.column("time").to_numpy()
+    err = whole.series.column("attitude_error").to_numpy(zero_copy_only=False)
+    t0 = truth.t[0]
+    day = ((t - t0) // np.timedelta64(86400, "s")).astype(int)
+    seg_day = np.array([int((r["start"] - t0.astype("int64")) // 86_400_000_000_000) for r in done])
+    print(
+        f"{'day':>3} {'RMS°':>6} {'p90°':>6} {'max°':>6} {'seg RMS median°':>15} "
+        f"{'seg RMS max°':>12}"
+    )
+    for d in np.unique(day):
+        e = err[day == d]
+        s = rms[seg_day == d] if np.any(seg_day == d) else np.array([np.nan])
+        print(
+            f"{d + 1:3d} {np.sqrt(np.mean(e**2)):6.3f} {np.percentile(e, 90):6.3f} "
+            f"{e.max():6.3f} {np.median(s):15.3f} {np.max(s):12.3f}"
+        )
     seams = [s for s in result.seams if s["jump_deg"] is not None]
     if not seams:
         return
-    segments = {r["segment"]: r for r in result.rows}
-    print(f"{'seam':>22} {'jump°':>7} {'σ°':>6} {'j/σ':>5} {'err before°':>11} {'err after°':>10}")
-    ratios = []
-    for s in seams:
-        t = from_unix_ns(np.array([s["time"]]))
-        errs = []
-        for key in ("segment_before", "segment_after"):
-            est = read_estimate(out / segments[s[key]]["output"])
-            k = int(np.searchsorted(est.t, t[0]))
-            one = dataclasses.replace(
-                est,
-                t=est.t[k : k + 1],
-                q=est.q[k : k + 1],
-                omega=None,
-                sig_theta=None,
-                microaccel={},
-            )
-            errs.append(score(one, truth, trim_s=0.0).figures["attitude_error_max_deg"])
-        ratios.append(s["jump_deg"] / s["sigma_deg"])
-        print(
-            f"{format_iso(t[0], 's'):>22} {s['jump_deg']:7.3f} {s['sigma_deg']:6.3f} "
-            f"{ratios[-1]:5.2f} {errs[0]:11.3f} {errs[1]:10.3f}"
-        )
-    ratios = np.array(ratios)
+    ratios = np.array([s["jump_deg"] / s["sigma_deg"] for s in seams])
+    jumps = np.array([s["jump_deg"] for s in seams])
     print(
         f"seams: {len(ratios)}, jump ≤ σ at {np.sum(ratios <= 1)}, ≤ 2σ at {np.sum(ratios <= 2)}, "
-        f"median jump/σ {np.median(ratios):.2f}"
+        f"median jump/σ {np.median(ratios):.2f}; jumps median {np.median(jumps):.3f}°, "
+        f"max {jumps.max():.3f}°"
     )
+    segments = {r["segment"]: r for r in result.rows}
+    print(
+        f"{'largest jumps':>22} {'jump°':>7} {'σ°':>6} {'j/σ':>5} {'err before°':>11} "
+        f"{'err after°':>10}"
+    )
+    for k in np.argsort(jumps)[::-1][:5]:
+        s = seams[k]
+        when = from_unix_ns(np.array([s["time"]]))
+        before = _error_at(out, segments[s["segment_before"]], when, truth)
+        after = _error_at(out, segments[s["segment_after"]], when, truth)
+        print(
+            f"{format_iso(when[0], 's'):>22} {s['jump_deg']:7.3f} {s['sigma_deg']:6.3f} "
+            f"{ratios[k]:5.2f} {before:11.3f} {after:10.3f}"
+        )
+
+
+def _year(t: dict[str, float], days: float, workers: int) -> None:
+    """The year on YEAR_WORKERS workers from this run's figures (docs/batch.md)."""
+    n = 365.25 * 86400.0 / SEGMENT_S
+    scale = 365.25 / days
+    fixed = t["cluster_s"] + t["first_s"] + scale * (t["plan_s"] + t["stitch_s"])
+    for label, per in (("CPU", t["cpu_s"]), ("wall", t["rest_s"])):
+        per_seg = per + t["idle_ms"] / 1e3
+        total = n * per_seg / YEAR_WORKERS + fixed
+        print(
+            f"a year at this sampling on {YEAR_WORKERS} workers ({label} per segment): "
+            f"{n:,.0f} × ({per:.2f} + {t['idle_ms'] / 1e3:.3f}) s / {YEAR_WORKERS} + cluster "
+            f"{t['cluster_s']:.1f} s + first task {t['first_s']:.1f} s + {scale:.2f} × (plan "
+            f"{t['plan_s']:.1f} s + stitch {t['stitch_s']:.1f} s) = {total / 60:.1f} min "
+            f"(target ≤ {YEAR_TARGET_MIN:g} min)"
+        )
 
 
 def _commit() -> str:
@@ -201,7 +282,7 @@ def _cli_batch(mcap: Path, out: Path) -> float:
 def rerun() -> None:
     """The rerun of a finished 24 h archive against its first run (module docstring)."""
     WORK.mkdir(parents=True, exist_ok=True)
-    mcap, _ = _archive("foton-24h", 24.0, 0)
+    mcap, _ = _archive("foton-24h", 24.0, 0, history=False)
     out = WORK / "rerun"
     shutil.rmtree(out, ignore_errors=True)
     print(f"commit {_commit()}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}")
@@ -215,47 +296,47 @@ def rerun() -> None:
     )
 
 
-def main() -> None:
+def main(days: float, workers: int, one_hz: bool) -> None:
     WORK.mkdir(parents=True, exist_ok=True)
-    mcap, truth = _archive("foton-7d", HOURS, GAPS)
-    cores = os.cpu_count() or 1
-    counts = sorted({1, 2, cores})
-    print(f"{cores} cores, load average {os.getloadavg()[0]:.1f} at the start")
-    timings, outputs = {}, {}
-    for n in counts:
-        out, result = _run(mcap, n, "7d")
-        timings[n], outputs[n] = _timing(result, n), (out, result)
-    base = timings[1]["wall_s"]
+    hours = 24.0 * days
+    name = f"foton-{days:g}d-tle"
+    mcap, truth = _archive(name, hours, max(round(days) - 1, 0), history=True)
     print(
-        f"{'workers':>7} {'segs':>4} {'fail':>4} {'wall s':>7} {'speed-up':>8} {'target':>6} "
-        f"{'Σ task s':>8} {'first s':>7} {'other s':>7} {'cpu s':>5} {'idle ms':>7} "
-        f"{'ovh s/seg':>9} {'peak MB':>7}"
+        f"commit {_commit()}, {os.cpu_count()} cores, {workers} workers, load average "
+        f"{os.getloadavg()[0]:.1f} at the start"
     )
-    for n, t in timings.items():
-        print(
-            f"{n:7d} {t['segments']:4d} {t['failed']:4d} {t['wall_s']:7.1f} "
-            f"{base / t['wall_s']:8.2f} {SPEEDUP_TARGET * n:6.1f} {t['busy_s']:8.1f} "
-            f"{t['first_s']:7.2f} {t['rest_s']:7.2f} {t['cpu_s']:5.2f} {t['idle_ms']:7.1f} "
-            f"{t['overhead_s']:9.2f} {t['peak_mb']:7.0f}"
-        )
-    print(f"skipped runs (shorter than 1 h between gaps): {timings[1]['skipped']}")
-    for n, t in timings.items():
-        print(
-            f"{n} worker(s): plan (scan /mag) {t['plan_s']:.1f} s, cluster start "
-            f"{t['cluster_s']:.1f} s, tasks {t['tasks_s']:.1f} s, stitch {t['stitch_s']:.1f} s"
-        )
-    out, result = outputs[2 if 2 in outputs else counts[-1]]
+    out, result = _run(mcap, workers, name)
+    t = _timing(result, workers)
+    print(
+        f"{name}: {t['segments']} segments done, {t['failed']} failed, {t['skipped']} skipped; "
+        f"wall {t['wall_s']:.1f} s; Σ task {t['busy_s']:.1f} s; segment CPU median "
+        f"{t['cpu_s']:.2f} s, p90 {t['cpu_p90_s']:.2f} s, sum {t['cpu_sum_s']:.0f} s; task wall "
+        f"median {t['rest_s']:.2f} s (first of a worker {t['first_s']:.2f} s); idle between "
+        f"tasks {t['idle_ms']:.1f} ms; overhead {t['overhead_s']:.2f} s/segment"
+    )
+    print(
+        f"stages: plan (scan /mag) {t['plan_s']:.1f} s, cluster start {t['cluster_s']:.1f} s, "
+        f"tasks {t['tasks_s']:.1f} s, stitch {t['stitch_s']:.1f} s; peak resident memory per "
+        f"worker {', '.join(f'{p:.0f}' for p in t['peaks_mb'])} MB"
+    )
+    for r in [r for r in result.rows if r["status"] == "failed"][:5]:
+        print(f"failed segment {r['segment']}: {r['error'][:200]}")
     _accuracy(out, result, truth)
-
-    hz, _ = _archive("foton-1hz-24h", 24.0, 0, gap_min=0.9, gap_mean=1.0, gap_max=1.1)
-    _, result = _run(hz, 2, "1hz")
-    t = _timing(result, 2)
-    print(
-        f"1 Hz, 24 h, 2 workers: {t['segments']} segments, wall {t['wall_s']:.1f} s, "
-        f"task median {t['rest_s']:.2f} s (first {t['first_s']:.2f} s, CPU {t['cpu_s']:.2f} s), "
-        f"overhead {t['overhead_s']:.2f} s/segment, peak {t['peak_mb']:.0f} MB per worker; "
-        f"plan {t['plan_s']:.1f} s, stitch {t['stitch_s']:.1f} s"
-    )
+    _year(t, days, workers)
+    if one_hz:
+        hz, _ = _archive(
+            "foton-1hz-24h", 24.0, 0, history=False, gap_min=0.9, gap_mean=1.0, gap_max=1.1
+        )
+        _, result = _run(hz, workers, "1hz")
+        t = _timing(result, workers)
+        print(
+            f"1 Hz, 24 h, {workers} workers: {t['segments']} segments, wall {t['wall_s']:.1f} s, "
+            f"task median {t['rest_s']:.2f} s (first {t['first_s']:.2f} s), CPU median "
+            f"{t['cpu_s']:.2f} s, overhead {t['overhead_s']:.2f} s/segment, peak "
+            f"{t['peak_mb']:.0f} MB per worker; plan {t['plan_s']:.1f} s, stitch "
+            f"{t['stitch_s']:.1f} s"
+        )
+        _year(t, 1.0, workers)
     from replay.batch.tasks import _peak_rss_mb
 
     print(f"driver (this process) peak {_peak_rss_mb():.0f} MB")
@@ -266,4 +347,10 @@ if __name__ == "__main__":
     sys.path.insert(0, str(ROOT))
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--rerun", action="store_true", help="only the rerun of a 24 h archive")
-    rerun() if parser.parse_args().rerun else main()
+    parser.add_argument("--days", type=float, default=DAYS, help="flight length (default 30)")
+    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1, help="LocalCluster")
+    parser.add_argument("--no-1hz", action="store_true", help="without the 1 Hz segment cost")
+    args = parser.parse_args()
+    if args.days <= 0 or args.workers < 1:
+        parser.error(f"--days {args.days:g} --workers {args.workers}: expected > 0 and ≥ 1")
+    rerun() if args.rerun else main(args.days, args.workers, not args.no_1hz)

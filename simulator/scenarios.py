@@ -29,7 +29,7 @@ from sgp4.exporter import export_tle
 from estimator.astro.frames import quat_to_matrix
 from estimator.astro.timescale import add_seconds, julian_date, parse_iso
 from estimator.environment.atmosphere import AtmosphereIndices
-from estimator.environment.orbit import propagate, section7_orbit
+from estimator.environment.orbit import EphemerisOrbit, TleOrbit, propagate, section7_orbit
 from estimator.spacecraft import (
     MOUNTING_SD_DEFAULT_DEG,
     FlightMode,
@@ -39,6 +39,7 @@ from estimator.spacecraft import (
     inertia_ratios,
 )
 from simulator.simulate import Controller, FieldError, RigidBody, Wheels
+from simulator.tle_history import tle_history
 
 
 @dataclass(frozen=True)
@@ -65,6 +66,22 @@ class Section7OrbitSpec:
     drag) and written as an ephemeris table every ``step_s``."""
 
     step_s: float = 10.0
+
+
+@dataclass(frozen=True)
+class TleHistoryOrbitSpec:
+    """The orbit of ``tle`` propagated numerically as the truth, observed as a TLE history.
+
+    The truth: the SGP4 state of ``tle`` at the scenario start, integrated with EGM2008 16×16
+    and drag at the scenario's ballistic coefficient and indices (``orbit.propagate``) and
+    sampled every ``step_s``. The orbit file: one TLE every ``every_s`` from the start,
+    each fitted to the truth over the ``span_s`` before its epoch (:mod:`simulator.tle_history`).
+    """
+
+    tle: TleOrbitSpec
+    every_s: float = 86400.0
+    span_s: float = 86400.0
+    step_s: float = 30.0
 
 
 @dataclass(frozen=True)
@@ -114,7 +131,7 @@ class Scenario:
     name: str
     description: str
     start: str
-    orbit: TleOrbitSpec | Section7OrbitSpec
+    orbit: TleOrbitSpec | Section7OrbitSpec | TleHistoryOrbitSpec
     body: RigidBody
     controller: Controller
     wheels: Wheels | None
@@ -296,8 +313,11 @@ def start_time(scenario: Scenario) -> np.datetime64:
 
 def tle_lines(scenario: Scenario) -> tuple[str, str]:
     """The TLE of a ``TleOrbitSpec`` scenario, epoch at the start: SGP4 (WGS-72) mean elements
-    with the spec's perigee/apogee heights (above the WGS-72 equatorial radius), angles, B*."""
+    with the spec's perigee/apogee heights (above the WGS-72 equatorial radius), angles, B*
+    (of a ``TleHistoryOrbitSpec``: its ``tle``, the truth's initial state)."""
     spec = scenario.orbit
+    if isinstance(spec, TleHistoryOrbitSpec):
+        spec = spec.tle
     if not isinstance(spec, TleOrbitSpec):
         raise ValueError(f"scenario {scenario.name!r} has no TLE orbit")
     jd, fr = julian_date(start_time(scenario))
@@ -334,3 +354,44 @@ def section7_ephemeris(
     eph = propagate(t0, r0, v0, t, scenario.body.ballistic_coefficient, scenario.atmosphere)
     r, v = eph.state(t)
     return t, r, v
+
+
+def tle_history_orbit(
+    scenario: Scenario, duration_s: float
+) -> tuple[list[tuple[str, str]], EphemerisOrbit]:
+    """(TLE history, truth) of a ``TleHistoryOrbitSpec`` scenario over [start, start +
+    duration]: the truth propagated over [start − span, start + duration + every] so that
+    every set's fit span and the last set's epoch are covered (the class docstring)."""
+    spec = scenario.orbit
+    if not isinstance(spec, TleHistoryOrbitSpec):
+        raise ValueError(f"scenario {scenario.name!r} has no TLE history orbit")
+    t0 = start_time(scenario)
+    r0, v0 = TleOrbit([tle_lines(scenario)]).state(t0)
+    last = np.ceil(duration_s / spec.every_s - 1e-9) * spec.every_s
+    seconds = np.arange(-spec.span_s, last + spec.step_s / 2, spec.step_s)
+    truth = propagate(
+        t0,
+        r0,
+        v0,
+        add_seconds(t0, seconds),
+        scenario.body.ballistic_coefficient,
+        scenario.atmosphere,
+    )
+    tles = tle_history(
+        truth,
+        t0,
+        add_seconds(t0, duration_s),
+        every_s=spec.every_s,
+        span_s=spec.span_s,
+        satnum=spec.tle.satnum,
+        bstar=spec.tle.bstar,
+    )
+    return tles, truth
+
+
+def with_tle_history(scenario: Scenario, every_s: float = 86400.0) -> Scenario:
+    """``scenario`` (with a ``TleOrbitSpec`` orbit) with its orbit propagated numerically and
+    written as a TLE history of one set every ``every_s`` (``TleHistoryOrbitSpec``)."""
+    if not isinstance(scenario.orbit, TleOrbitSpec):
+        raise ValueError(f"scenario {scenario.name!r} has no TLE orbit")
+    return dataclasses.replace(scenario, orbit=TleHistoryOrbitSpec(scenario.orbit, every_s))

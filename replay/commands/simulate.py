@@ -26,7 +26,7 @@ from estimator.spacecraft import FlightMode
 from replay import __version__, console
 from replay.atomic import OutputError, atomic_directory, check_output
 from replay.console import UserError
-from simulator import scenarios
+from simulator import scenarios, tle_history
 from simulator.population import (
     MODES,
     DrawnFlight,
@@ -34,7 +34,7 @@ from simulator.population import (
     scenario_of,
     with_calibration_errors,
 )
-from simulator.scenarios import Scenario, TleOrbitSpec
+from simulator.scenarios import Scenario, TleHistoryOrbitSpec, TleOrbitSpec
 from simulator.simulate import Truth, run
 
 RANDOM = "random"
@@ -61,7 +61,12 @@ def _csv(header: list[str], rows: list[str]) -> str:
 
 
 def orbit_file(scenario: Scenario, duration_s: float) -> tuple[str, str, OrbitSource]:
-    """(file name, text, orbit) — the orbit used for the truth is parsed from that text."""
+    """(file name, text, orbit) — the orbit used for the truth is parsed from that text, but
+    for a TLE history: the text holds the fitted sets, the truth is the propagated orbit."""
+    if isinstance(scenario.orbit, TleHistoryOrbitSpec):
+        tles, truth_orbit = scenarios.tle_history_orbit(scenario, duration_s)
+        text = tle_history.tle_text(f"{scenario.name.upper()} (simulated)", tles)
+        return "orbit.tle", text, truth_orbit
     if isinstance(scenario.orbit, TleOrbitSpec):
         line1, line2 = scenarios.tle_lines(scenario)
         text = f"{scenario.name.upper()} (simulated)\n{line1}\n{line2}\n"
