@@ -129,9 +129,12 @@ def _archive(
 
 
 def _run(mcap: Path, workers: int, tag: str):
+    """(OUTDIR, result, the driver's CPU seconds) of one batch on a LocalCluster."""
     out = WORK / f"{tag}-w{workers}"
     shutil.rmtree(out, ignore_errors=True)
-    return out, run_batch([mcap], out, EstimateSettings(), SEGMENT_S, OVERLAP_S, workers=workers)
+    cpu = time.process_time()
+    result = run_batch([mcap], out, EstimateSettings(), SEGMENT_S, OVERLAP_S, workers=workers)
+    return out, result, time.process_time() - cpu
 
 
 def _timing(result, workers: int) -> dict[str, float]:
@@ -233,20 +236,20 @@ def _accuracy(out: Path, result, truth_csv: Path) -> None:
         )
 
 
-def _year(t: dict[str, float], days: float, workers: int) -> None:
-    """The year on YEAR_WORKERS workers from this run's figures (docs/batch.md)."""
+def _year(t: dict[str, float], days: float) -> None:
+    """A year of segments on YEAR_WORKERS workers from this run's figures (docs/batch.md): the
+    tasks spread over the workers, the cluster start and a first task once, the planning
+    scaled by days and the stitching (serial, in the driver) by segments."""
     n = 365.25 * 86400.0 / SEGMENT_S
-    scale = 365.25 / days
-    fixed = t["cluster_s"] + t["first_s"] + scale * (t["plan_s"] + t["stitch_s"])
+    plan, stitch = t["plan_s"] * 365.25 / days, t["stitch_s"] * n / t["segments"]
     for label, per in (("CPU", t["cpu_s"]), ("wall", t["rest_s"])):
-        per_seg = per + t["idle_ms"] / 1e3
-        total = n * per_seg / YEAR_WORKERS + fixed
+        tasks = n * (per + t["idle_ms"] / 1e3) / YEAR_WORKERS
+        total = tasks + t["cluster_s"] + t["first_s"] + plan + stitch
         print(
-            f"a year at this sampling on {YEAR_WORKERS} workers ({label} per segment): "
-            f"{n:,.0f} × ({per:.2f} + {t['idle_ms'] / 1e3:.3f}) s / {YEAR_WORKERS} + cluster "
-            f"{t['cluster_s']:.1f} s + first task {t['first_s']:.1f} s + {scale:.2f} × (plan "
-            f"{t['plan_s']:.1f} s + stitch {t['stitch_s']:.1f} s) = {total / 60:.1f} min "
-            f"(target ≤ {YEAR_TARGET_MIN:g} min)"
+            f"  a year on {YEAR_WORKERS} workers, {label} per segment: tasks {n:,.0f} × "
+            f"({per:.2f} + {t['idle_ms'] / 1e3:.3f}) s / {YEAR_WORKERS} = {tasks:.0f} s + cluster "
+            f"{t['cluster_s']:.1f} s + first task {t['first_s']:.1f} s + plan {plan:.0f} s + "
+            f"stitch {stitch:.0f} s = {total / 60:.1f} min (target ≤ {YEAR_TARGET_MIN:g} min)"
         )
 
 
@@ -305,7 +308,7 @@ def main(days: float, workers: int, one_hz: bool) -> None:
         f"commit {_commit()}, {os.cpu_count()} cores, {workers} workers, load average "
         f"{os.getloadavg()[0]:.1f} at the start"
     )
-    out, result = _run(mcap, workers, name)
+    out, result, driver_cpu = _run(mcap, workers, name)
     t = _timing(result, workers)
     print(
         f"{name}: {t['segments']} segments done, {t['failed']} failed, {t['skipped']} skipped; "
@@ -317,26 +320,27 @@ def main(days: float, workers: int, one_hz: bool) -> None:
     print(
         f"stages: plan (scan /mag) {t['plan_s']:.1f} s, cluster start {t['cluster_s']:.1f} s, "
         f"tasks {t['tasks_s']:.1f} s, stitch {t['stitch_s']:.1f} s; peak resident memory per "
-        f"worker {', '.join(f'{p:.0f}' for p in t['peaks_mb'])} MB"
+        f"worker {', '.join(f'{p:.0f}' for p in t['peaks_mb'])} MB; driver CPU "
+        f"{driver_cpu:.1f} s"
     )
     for r in [r for r in result.rows if r["status"] == "failed"][:5]:
         print(f"failed segment {r['segment']}: {r['error'][:200]}")
     _accuracy(out, result, truth)
-    _year(t, days, workers)
+    _year(t, days)
     if one_hz:
         hz, _ = _archive(
             "foton-1hz-24h", 24.0, 0, history=False, gap_min=0.9, gap_mean=1.0, gap_max=1.1
         )
-        _, result = _run(hz, workers, "1hz")
+        _, result, driver_cpu = _run(hz, workers, "1hz")
         t = _timing(result, workers)
         print(
             f"1 Hz, 24 h, {workers} workers: {t['segments']} segments, wall {t['wall_s']:.1f} s, "
             f"task median {t['rest_s']:.2f} s (first {t['first_s']:.2f} s), CPU median "
             f"{t['cpu_s']:.2f} s, overhead {t['overhead_s']:.2f} s/segment, peak "
             f"{t['peak_mb']:.0f} MB per worker; plan {t['plan_s']:.1f} s, stitch "
-            f"{t['stitch_s']:.1f} s"
+            f"{t['stitch_s']:.1f} s, driver CPU {driver_cpu:.1f} s"
         )
-        _year(t, 1.0, workers)
+        _year(t, 1.0)
     from replay.batch.tasks import _peak_rss_mb
 
     print(f"driver (this process) peak {_peak_rss_mb():.0f} MB")

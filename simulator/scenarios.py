@@ -29,7 +29,7 @@ from sgp4.exporter import export_tle
 from estimator.astro.frames import quat_to_matrix
 from estimator.astro.timescale import add_seconds, julian_date, parse_iso
 from estimator.environment.atmosphere import AtmosphereIndices
-from estimator.environment.orbit import EphemerisOrbit, TleOrbit, propagate, section7_orbit
+from estimator.environment.orbit import TleOrbit, propagate, section7_orbit
 from estimator.spacecraft import (
     MOUNTING_SD_DEFAULT_DEG,
     FlightMode,
@@ -39,7 +39,7 @@ from estimator.spacecraft import (
     inertia_ratios,
 )
 from simulator.simulate import Controller, FieldError, RigidBody, Wheels
-from simulator.tle_history import tle_history
+from simulator.tle_history import ChunkedOrbit, tle_history
 
 
 @dataclass(frozen=True)
@@ -358,10 +358,11 @@ def section7_ephemeris(
 
 def tle_history_orbit(
     scenario: Scenario, duration_s: float
-) -> tuple[list[tuple[str, str]], EphemerisOrbit]:
+) -> tuple[list[tuple[str, str]], ChunkedOrbit]:
     """(TLE history, truth) of a ``TleHistoryOrbitSpec`` scenario over [start, start +
     duration]: the truth propagated over [start − span, start + duration + every] so that
-    every set's fit span and the last set's epoch are covered (the class docstring)."""
+    every set's fit span and the last set's epoch are covered (the class docstring), as an
+    ``EphemerisOrbit`` evaluated in chunks."""
     spec = scenario.orbit
     if not isinstance(spec, TleHistoryOrbitSpec):
         raise ValueError(f"scenario {scenario.name!r} has no TLE history orbit")
@@ -386,7 +387,7 @@ def tle_history_orbit(
         satnum=spec.tle.satnum,
         bstar=spec.tle.bstar,
     )
-    return tles, truth
+    return tles, ChunkedOrbit(truth)
 
 
 def with_tle_history(scenario: Scenario, every_s: float = 86400.0) -> Scenario:

@@ -8,7 +8,9 @@ orbit truth (a numerical propagation, :func:`estimator.environment.orbit.propaga
 * :func:`fit_tle` — SGP4 (WGS-72) mean elements and B* by least squares on the TEME positions of
   the truth every ``step_s`` over [epoch − ``span_s``, epoch], started from the set that
   reproduces the truth's state at the epoch (``orbit.tle_from_state``);
-* :func:`tle_history` — one fitted set every ``every_s`` from a start to an end (both covered).
+* :func:`tle_history` — one fitted set every ``every_s`` from a start to an end (both covered);
+* :class:`ChunkedOrbit` — an orbit source evaluated a chunk of instants at a time (the
+  simulator asks for the state on its whole half-step grid: 5 million instants a month).
 
 Residuals are the position differences SGP4 − truth in TEME (km), unweighted; the seven
 parameters are the non-singular elements (n, e cos ω, e sin ω, i, Ω, ω + M) and B*.
@@ -25,6 +27,25 @@ from sgp4.exporter import export_tle
 from estimator.astro.frames import greenwich_to_teme
 from estimator.astro.timescale import NS, add_seconds, julian_date
 from estimator.environment.orbit import OrbitSource, tle_from_state
+
+
+class ChunkedOrbit:
+    """``orbit.state(t)`` in chunks of ``chunk`` instants, concatenated: the same states with
+    the interpolation's temporaries (≈ 1 kB per instant for ``EphemerisOrbit``) bounded."""
+
+    def __init__(self, orbit: OrbitSource, chunk: int = 100_000) -> None:
+        self._orbit, self._chunk = orbit, chunk
+
+    def state(self, t: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """Greenwich r (m) and Earth-relative v (m/s) at ``t`` (scalar or (N,))."""
+        times = np.asarray(t, dtype=NS)
+        if times.ndim == 0 or len(times) <= self._chunk:
+            return self._orbit.state(times)
+        parts = [
+            self._orbit.state(times[k : k + self._chunk]) for k in range(0, len(times), self._chunk)
+        ]
+        return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+
 
 #: days of the sgp4init epoch argument: Julian date − 2433281.5 (1949-12-31 00:00 UT)
 _SGP4_EPOCH_JD = 2433281.5

@@ -20,7 +20,7 @@ from replay.cli import app
 from replay.commands.simulate import orbit_file
 from replay.mcapfile.reader import read_flight
 from simulator import scenarios
-from simulator.tle_history import fit_tle, tle_history, tle_text
+from simulator.tle_history import ChunkedOrbit, fit_tle, tle_history, tle_text
 
 iers.conf.auto_download = False
 DAY = 86400.0
@@ -93,6 +93,17 @@ def test_history_fits_each_set_over_the_span_before_its_epoch(history):
         r_itrs = teme.transform_to(ITRS(obstime=Time(t, scale="utc"))).cartesian.xyz
         residual = np.linalg.norm(r_itrs.to_value(u.m).T - r_truth, axis=1)
         assert np.sqrt(np.mean(residual**2)) < 1e3  # m; measured 0.1–0.3 km
+
+
+def test_chunked_orbit_against_one_call(history):
+    """The chunks give the unchunked call's states (the same arithmetic per row)."""
+    scenario, _, _, truth = history
+    t = add_seconds(scenarios.start_time(scenario), np.linspace(0.0, DAY / 2, 101))
+    r, v = truth.state(t)
+    r7, v7 = ChunkedOrbit(truth, chunk=7).state(t)
+    np.testing.assert_allclose(r7, r, rtol=1e-12, atol=0.0)
+    np.testing.assert_allclose(v7, v, rtol=1e-12, atol=0.0)
+    assert r7.shape == (101, 3) and ChunkedOrbit(truth).state(t[3])[0].shape == (3,)
 
 
 def _set(epoch: np.datetime64, mean_anomaly_deg: float) -> tuple[str, str]:
