@@ -83,13 +83,15 @@ def _tle_error(scenario: scenarios.Scenario, hours: float) -> str:
     t = add_seconds(t0, np.arange(0.0, hours * 3600.0 + 1.0, 60.0))
     history = TleOrbit(parse_tle_text(text))
     error = np.linalg.norm(history.state(t)[0] - truth.state(t)[0], axis=1)
-    single = np.linalg.norm(
-        TleOrbit(parse_tle_text(text)[:1]).state(t)[0] - truth.state(t)[0], axis=1
-    )
+    try:
+        first = TleOrbit(parse_tle_text(text)[:1]).state(t)[0]
+        single = f"max {np.linalg.norm(first - truth.state(t)[0], axis=1).max() / 1e3:.0f} km"
+    except ValueError as exc:  # SGP4 gives up on one set over a month
+        single = str(exc)
     return (
         f"TLE history: {len(history.epochs)} sets; position error against the orbit truth "
         f"RMS {np.sqrt(np.mean(error**2)) / 1e3:.2f} km, max {error.max() / 1e3:.2f} km "
-        f"(the first set alone: max {single.max() / 1e3:.0f} km)"
+        f"(the first set alone: {single})"
     )
 
 
@@ -106,12 +108,13 @@ def _simulate(name: str, hours: float, gaps: int, history: bool, magnetometer: d
     write_directory(sim, simulation_files(scenario, SEED, hours), force=True)
     simulated = time.perf_counter() - t0
     run_convert(sim / "mag.csv", sim / "orbit.tle", sim / "spacecraft.toml", mcap, force=True)
+    converted = time.perf_counter() - t0 - simulated
     note.write_text((_tle_error(scenario, hours) if history else "single TLE") + "\n")
     from replay.batch.tasks import _peak_rss_mb
 
     return (
-        f"simulated {name} in {simulated:.0f} s, converted in "
-        f"{time.perf_counter() - t0 - simulated:.0f} s (peak {_peak_rss_mb():.0f} MB)"
+        f"simulated {name} in {simulated:.0f} s, converted in {converted:.0f} s (peak "
+        f"{_peak_rss_mb():.0f} MB)"
     )
 
 
