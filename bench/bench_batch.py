@@ -3,7 +3,8 @@
 Archive: the foton-orbital scenario (simulator.scenarios; a magnetometer sample every 1–12 s,
 5 s mean) with its orbit propagated numerically (EGM2008 16×16 + NRLMSIS drag) as the truth and
 written as a TLE history, one set a day fitted to that truth over the day before its epoch
-(``scenarios.with_tle_history``, simulator.tle_history); simulated for ``--days`` (30) with
+(``scenarios.with_tle_history``, simulator.tle_history), and its wheels unloaded magnetically
+(``Wheels.unloading_s`` = 5,400 s: a month needs it); simulated for ``--days`` (30) with
 seed 3 and magnetometer outages of 15–90 min about one a day at drawn places, and a 45 min run
 between two of them (shorter than --min-length: skipped), converted to one flight MCAP (the
 TLE file as --orbit: each instant uses the nearest epoch). It is cut into 3 h segments with
@@ -60,6 +61,9 @@ SCENARIO, SEED, DAYS = "foton-orbital", 3, 30
 SEGMENT_S, OVERLAP_S = 3 * 3600.0, 1200.0
 RERUN_TARGET = 0.1
 YEAR_WORKERS, YEAR_TARGET_MIN = 16, 10.0
+#: time constant of the wheels' magnetic unloading, s (without it the wheel momentum grows
+#: with the secular aerodynamic torque until control is lost after a week: docs/batch.md)
+UNLOADING_S = 5400.0
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -101,7 +105,8 @@ def _simulate(name: str, hours: float, gaps: int, history: bool, magnetometer: d
     sim, mcap, note = WORK / name, WORK / f"{name}.mcap", WORK / f"{name}.txt"
     base = scenarios.get(SCENARIO)
     mag = dataclasses.replace(base.magnetometer, outages=_outages(hours, gaps), **magnetometer)
-    scenario = dataclasses.replace(base, magnetometer=mag)
+    wheels = dataclasses.replace(base.wheels, unloading_s=UNLOADING_S)
+    scenario = dataclasses.replace(base, magnetometer=mag, wheels=wheels)
     if history:
         scenario = scenarios.with_tle_history(scenario)
     t0 = time.perf_counter()

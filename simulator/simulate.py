@@ -76,12 +76,18 @@ class RigidBody:
 
 @dataclass(frozen=True)
 class Wheels:
-    """Reaction wheels: spin axes (n,3) in the body frame, torque limit per wheel (N·m)."""
+    """Reaction wheels: spin axes (n,3) in the body frame, torque limit per wheel (N·m), and
+    optionally their magnetic momentum unloading."""
 
     axes: np.ndarray
     torque_limit: float
     initial_momentum: np.ndarray | None = None
     """(n,) N·m·s; zeros when None."""
+    unloading_s: float | None = None
+    """Time constant of the magnetic unloading, s (None: none, the wheel momentum grows with
+    the secular part of the disturbance torques); the cross-product law of :func:`_unloading`."""
+    dipole_max: float = 400.0
+    """Largest unloading dipole, A·m² (the dipole is scaled down to it)."""
 
     def momentum0(self) -> np.ndarray:
         """Initial wheel momenta (n,)."""
@@ -241,9 +247,10 @@ def _torques(q, r_g, v_g, rho, theta, inertia, cp, mc, gg, aero):
 
 
 @numba.njit(cache=True)
-def _rhs(q, w, hw, tau, r_g, v_g, rho, theta, inertia, h_rot, axes, cp, mc, gg, aero):
-    """(q̇, ω̇): Euler's equations of a gyrostat, I ω̇ = T − ω × (Iω + h) − Σ τ_i a_i."""
-    torque = _torques(q, r_g, v_g, rho, theta, inertia, cp, mc, gg, aero)
+def _rhs(q, w, hw, tau, tau_m, r_g, v_g, rho, theta, inertia, h_rot, axes, cp, mc, gg, aero):
+    """(q̇, ω̇): Euler's equations of a gyrostat, I ω̇ = T + T_m − ω × (Iω + h) − Σ τ_i a_i
+    (T_m the unloading torque, body, held over the control period)."""
+    torque = _torques(q, r_g, v_g, rho, theta, inertia, cp, mc, gg, aero) + tau_m
     h = h_rot.copy()
     for i in range(axes.shape[0]):
         for j in range(3):
@@ -298,9 +305,31 @@ def _control(mode, q, w, theta, inertia, xi, target, target_rate, sun, pinv, tau
 
 
 @numba.njit(cache=True)
+def _unloading(q, hw, axes, theta, b_g, gain, dipole_max):
+    """Magnetic unloading torque (body, N·m): the cross-product law m = b × τ* / |b|² with
+    τ* = −k Σ h_i a_i (k = 1/``unloading_s``; b the field in body axes, T), |m| ≤ dipole_max,
+    and T_m = m × b, the part of τ* normal to b (the cross-product law)."""
+    out = np.zeros(3)
+    if gain <= 0.0:
+        return out
+    b = _to_body(_qmat(q), theta, b_g)
+    b2 = b[0] ** 2 + b[1] ** 2 + b[2] ** 2
+    want = np.zeros(3)
+    for i in range(axes.shape[0]):
+        for j in range(3):
+            want[j] -= gain * hw[i] * axes[i, j]
+    m = _cross(b, want) / b2
+    size = math.sqrt(m[0] ** 2 + m[1] ** 2 + m[2] ** 2)
+    if size > dipole_max:
+        m *= dipole_max / size
+    return _cross(m, b)
+
+
+@numba.njit(cache=True)
 def _integrate(
     q0, w0, hw0, n_ticks, steps, h, mode, xi, targets, target_rates, suns,
-    r, v, rho, theta, inertia, h_rot, axes, pinv, tau_max, cp, mc, gg, aero,
+    r, v, rho, theta, inertia, h_rot, axes, pinv, tau_max, cp, mc, gg, aero, b_ticks, gain,
+    dipole_max,
 ):  # fmt: skip
     nw = axes.shape[0]
     qs = np.empty((n_ticks + 1, 4))
@@ -315,31 +344,32 @@ def _integrate(
             mode, q, w, theta[base], inertia, xi, targets[k], target_rates[k], suns[k], pinv,
             tau_max,
         )  # fmt: skip
+        tau_m = _unloading(q, hw, axes, theta[base], b_ticks[k], gain, dipole_max)
         qs[k], ws[k], hs[k], taus[k] = q, w, hw, tau
         wds[k] = _rhs(
-            q, w, hw, tau, r[base], v[base], rho[base], theta[base], inertia, h_rot, axes, cp,
-            mc, gg, aero,
+            q, w, hw, tau, tau_m, r[base], v[base], rho[base], theta[base], inertia, h_rot,
+            axes, cp, mc, gg, aero,
         )[1]  # fmt: skip
         if k == n_ticks:
             break
         for j in range(steps):
             i0 = base + 2 * j
             a_q, a_w = _rhs(
-                q, w, hw, tau, r[i0], v[i0], rho[i0], theta[i0], inertia, h_rot, axes, cp,
+                q, w, hw, tau, tau_m, r[i0], v[i0], rho[i0], theta[i0], inertia, h_rot, axes, cp,
                 mc, gg, aero,
             )  # fmt: skip
             hw1 = hw + 0.5 * h * tau
             b_q, b_w = _rhs(
-                q + 0.5 * h * a_q, w + 0.5 * h * a_w, hw1, tau, r[i0 + 1], v[i0 + 1],
+                q + 0.5 * h * a_q, w + 0.5 * h * a_w, hw1, tau, tau_m, r[i0 + 1], v[i0 + 1],
                 rho[i0 + 1], theta[i0 + 1], inertia, h_rot, axes, cp, mc, gg, aero,
             )  # fmt: skip
             c_q, c_w = _rhs(
-                q + 0.5 * h * b_q, w + 0.5 * h * b_w, hw1, tau, r[i0 + 1], v[i0 + 1],
+                q + 0.5 * h * b_q, w + 0.5 * h * b_w, hw1, tau, tau_m, r[i0 + 1], v[i0 + 1],
                 rho[i0 + 1], theta[i0 + 1], inertia, h_rot, axes, cp, mc, gg, aero,
             )  # fmt: skip
             hw2 = hw + h * tau
             d_q, d_w = _rhs(
-                q + h * c_q, w + h * c_w, hw2, tau, r[i0 + 2], v[i0 + 2], rho[i0 + 2],
+                q + h * c_q, w + h * c_w, hw2, tau, tau_m, r[i0 + 2], v[i0 + 2], rho[i0 + 2],
                 theta[i0 + 2], inertia, h_rot, axes, cp, mc, gg, aero,
             )  # fmt: skip
             q = q + h / 6.0 * (a_q + 2.0 * b_q + 2.0 * c_q + d_q)
@@ -436,6 +466,16 @@ def control_targets(
     return targets, rates, suns
 
 
+def _field_at_ticks(env: FlightEnvironment, ticks: np.ndarray, step_s: float = 10.0) -> np.ndarray:
+    """IGRF-14 (T, Greenwich) at the control ticks: evaluated every ``step_s`` and linearly
+    interpolated (the field changes by < 0.1 % in 10 s along a low orbit)."""
+    seconds = ticks * env.step_s
+    coarse = np.minimum(np.arange(0.0, seconds[-1] + step_s, step_s), seconds[-1])
+    index = np.rint(coarse / env.step_s).astype(int)
+    b = igrf_greenwich(add_seconds(env.t0, coarse), env.r[index]) * 1e-9
+    return np.stack([np.interp(seconds, coarse, b[:, j]) for j in range(3)], axis=-1)
+
+
 def integrate_attitude(
     env: FlightEnvironment,
     q0_inertial: npt.ArrayLike,
@@ -474,6 +514,10 @@ def integrate_attitude(
         axes = axes / np.linalg.norm(axes, axis=1, keepdims=True)
         hw0 = wheels.momentum0()
         limit = float(wheels.torque_limit)
+    gain = 0.0 if wheels is None or wheels.unloading_s is None else 1.0 / wheels.unloading_s
+    b_ticks = np.zeros((n_ticks + 1, 3))
+    if gain > 0.0:
+        b_ticks = _field_at_ticks(env, ticks)
     pinv = np.linalg.pinv(axes.T) if len(axes) else np.zeros((0, 3))
     q0 = np.asarray(q0_inertial, dtype=float)
     qs, ws, wds, hs, taus = _integrate(
@@ -501,6 +545,9 @@ def integrate_attitude(
         body.mass * body.ballistic_coefficient,
         gravity_gradient,
         aerodynamics,
+        b_ticks,
+        gain,
+        0.0 if wheels is None else float(wheels.dipole_max),
     )
     theta = env.theta[ticks]
     return AttitudeHistory(
