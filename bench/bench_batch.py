@@ -19,7 +19,7 @@ and the segments on their own spans, per day of the flight, and the seams (jump 
 Last, the cost of one 3 h segment of 1 Hz data (the same scenario at 1 s sampling, 24 h),
 the input of the year-scale arithmetic in docs/batch.md.
 
-Run: ``make bench-batch`` or ``.venv/bin/python -m bench.bench_batch`` (≈ 15–25 min on 2
+Run: ``make bench-batch`` or ``.venv/bin/python -m bench.bench_batch`` (≈ 11 min on 2 shared
 cores, the 30-day simulation once: it is kept under out/bench_batch/); ``--days 2`` for a
 short run, ``--no-1hz`` without the 1 Hz part.
 
