@@ -307,7 +307,9 @@ def rerun() -> None:
     )
 
 
-def main(days: float, workers: int, one_hz: bool) -> None:
+def main(days: float = DAYS, workers: int | None = None, one_hz: bool = True) -> None:
+    """The month's batch (module docstring); ``workers`` None: one per core."""
+    workers = workers or os.cpu_count() or 1
     WORK.mkdir(parents=True, exist_ok=True)
     hours = 24.0 * days
     name = f"foton-{days:g}d-tle"
