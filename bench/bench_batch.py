@@ -47,6 +47,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.record import record
 from estimator.astro.timescale import add_seconds, format_iso, from_unix_ns
 from estimator.environment.orbit import TleOrbit, parse_tle_text
 from replay.batch.run import run_batch
@@ -189,7 +190,8 @@ def _error_at(out: Path, row: dict, t: np.ndarray, truth) -> float:
     return float(score(one, truth, trim_s=0.0).figures["attitude_error_max_deg"])
 
 
-def _accuracy(out: Path, result, truth_csv: Path) -> None:
+def _accuracy(out: Path, result, truth_csv: Path) -> float:
+    """Prints the month's accuracy; returns the timeline's attitude error RMS (deg)."""
     truth = read_reference(truth_csv)
     whole = score(read_estimate(out / "timeline.mcap"), truth, trim_s=0.0)
     fig = whole.figures
@@ -220,7 +222,7 @@ def _accuracy(out: Path, result, truth_csv: Path) -> None:
         )
     seams = [s for s in result.seams if s["jump_deg"] is not None]
     if not seams:
-        return
+        return float(fig["attitude_error_rms_deg"])
     ratios = np.array([s["jump_deg"] / s["sigma_deg"] for s in seams])
     jumps = np.array([s["jump_deg"] for s in seams])
     print(
@@ -242,14 +244,16 @@ def _accuracy(out: Path, result, truth_csv: Path) -> None:
             f"{format_iso(when[0], 's'):>22} {s['jump_deg']:7.3f} {s['sigma_deg']:6.3f} "
             f"{ratios[k]:5.2f} {before:11.3f} {after:10.3f}"
         )
+    return float(fig["attitude_error_rms_deg"])
 
 
-def _year(t: dict[str, float], days: float) -> None:
+def _year(t: dict[str, float], days: float) -> dict[str, float]:
     """A year of segments on YEAR_WORKERS workers from this run's figures (docs/batch.md): the
     tasks spread over the workers, the cluster start and a first task once, the planning
     scaled by days and the stitching (serial, in the driver) by segments."""
     n = 365.25 * 86400.0 / SEGMENT_S
     plan, stitch = t["plan_s"] * 365.25 / days, t["stitch_s"] * n / t["segments"]
+    minutes = {}
     for label, per in (("CPU", t["cpu_s"]), ("wall", t["rest_s"])):
         tasks = n * (per + t["idle_ms"] / 1e3) / YEAR_WORKERS
         total = tasks + t["cluster_s"] + t["first_s"] + plan + stitch
@@ -259,6 +263,8 @@ def _year(t: dict[str, float], days: float) -> None:
             f"{t['cluster_s']:.1f} s + first task {t['first_s']:.1f} s + plan {plan:.0f} s + "
             f"stitch {stitch:.0f} s = {total / 60:.1f} min (target ≤ {YEAR_TARGET_MIN:g} min)"
         )
+        minutes[label] = total / 60.0
+    return minutes
 
 
 def _commit() -> str:
@@ -305,6 +311,15 @@ def rerun() -> None:
         f"{', '.join(f'{a:.2f}' for a in again)}): {rerun_s / first:.3f} × the first run "
         f"(target ≤ {RERUN_TARGET:g})"
     )
+    record(
+        "batch.rerun",
+        "`replay batch` rerun of a finished 24 h archive, whole process",
+        f"{rerun_s:.2f} s",
+        baseline=f"its first run, {first:.1f} s",
+        ratio=f"×{rerun_s / first:.3f}",
+        target=f"≤ {RERUN_TARGET:g} × the first run",
+        met=rerun_s / first <= RERUN_TARGET,
+    )
 
 
 def main(days: float = DAYS, workers: int | None = None, one_hz: bool = True) -> None:
@@ -335,8 +350,24 @@ def main(days: float = DAYS, workers: int | None = None, one_hz: bool = True) ->
     )
     for r in [r for r in result.rows if r["status"] == "failed"][:5]:
         print(f"failed segment {r['segment']}: {r['error'][:200]}")
-    _accuracy(out, result, truth)
-    _year(t, days)
+    rms_deg = _accuracy(out, result, truth)
+    year = _year(t, days)
+    record(
+        "batch.month",
+        f"`replay batch`, simulated {days:g}-day flight with gaps and a TLE a day, "
+        f"{workers} workers",
+        f"{t['wall_s']:.0f} s wall, {t['segments']} segments, {t['cpu_s']:.2f} CPU s each, "
+        f"{max(t['peaks_mb']):.0f} MB per worker; attitude RMS {rms_deg:.3f}°",
+        baseline=f"1 worker would need Σ task {t['busy_s']:.0f} s",
+        ratio=f"×{t['busy_s'] / t['wall_s']:.2f}",
+    )
+    record(
+        "batch.year_16_workers",
+        f"a year of 3 h segments on {YEAR_WORKERS} workers (extrapolated, docs/batch.md)",
+        f"{year['CPU']:.1f} min (from CPU per segment), {year['wall']:.1f} min (loaded wall)",
+        target=f"≤ {YEAR_TARGET_MIN:g} min",
+        met=year["CPU"] <= YEAR_TARGET_MIN,
+    )
     if one_hz:
         hz, _ = _archive(
             "foton-1hz-24h", 24.0, 0, history=False, gap_min=0.9, gap_mean=1.0, gap_max=1.1
