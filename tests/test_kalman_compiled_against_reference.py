@@ -122,13 +122,13 @@ def test_a_hand_off_to_the_python_loop_mid_way(case, monkeypatch):
     def ekf_half(ctl, envs, nodes, *args):
         return forward(ctl, envs, nodes[:half], *args)
 
-    def smooth_half(ctl, envs, nodes, h2, f_g, f_x, f_p, f_pp, lq, npar, lit, mc, mr, n_from,
-                    out_g, out_x, out_q, stopped):  # fmt: skip
+    def smooth_half(ctl, envs, nodes, h2, f_g, f_x, f_p, f_pp, lq, x_at, omega_at, params_at,
+                    npar, lit, mc, mr, n_from, out_g, out_x, out_q, stopped):  # fmt: skip
         m = half  # the kernel does the nodes n_from .. half, the Python loop half − 1 .. 0
         s = slice(m, None)
         backward(
-            ctl, envs, nodes[s], h2, f_g[s], f_x[s], f_p[s], f_pp[s], lq, npar, lit, mc, mr,
-            n_from - m, out_g[s], out_x[s], out_q[s], stopped,
+            ctl, envs, nodes[s], h2, f_g[s], f_x[s], f_p[s], f_pp[s], lq, x_at, omega_at,
+            params_at, npar, lit, mc, mr, n_from - m, out_g[s], out_x[s], out_q[s], stopped,
         )  # fmt: skip
         return m - 1 if stopped[0] < 0 else -1
 

@@ -24,6 +24,7 @@ from estimator.estimation.kalman import (
     measurement_jacobian,
     tangent_size,
 )
+from estimator.estimation.layout import StateLayout
 from estimator.estimation.ukf import ukf_smoother
 from simulator.analytic import circular_environment
 
@@ -126,7 +127,7 @@ def test_fifteen_state_layout_and_jacobians_match_finite_differences(gyrostat_ru
     np.testing.assert_allclose(a * scale, fd * scale, atol=1e-6)
     # measurement: B = [[ĥ]×, 0 (ω, p, q), I3]
     field = case.env.field[10]
-    h_model, b = measurement_jacobian(g0, field, 15)
+    h_model, b = measurement_jacobian(g0, field, StateLayout(6))
     np.testing.assert_allclose(h_model, g0.T @ field)
     for i in range(15):
         d = np.zeros(15)

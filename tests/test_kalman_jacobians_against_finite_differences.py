@@ -12,6 +12,7 @@ from estimator.estimation.kalman import (
     measurement_jacobian,
     mounted_measurement_jacobian,
 )
+from estimator.estimation.layout import StateLayout
 
 RNG = np.random.default_rng(7)
 G = rotvec_to_matrix(RNG.normal(size=3))
@@ -85,7 +86,7 @@ def test_mounted_measurement_jacobian_matches_central_differences():
         h_body = (G @ rotvec_to_matrix(dx[0:3])).T @ H
         return rotvec_to_matrix(mu + dx[12:15]).T @ h_body + dx[9:12]
 
-    h_model, b = mounted_measurement_jacobian(G, H, mu, n)
+    h_model, b = mounted_measurement_jacobian(G, H, mu, StateLayout(3, has_mounting=True))
     np.testing.assert_allclose(h_model, mounted(np.zeros(n)), rtol=1e-12)
     fd = np.empty((3, n))
     for i, eps in enumerate([1e-6] * 3 + [1.0] * 9 + [1e-6] * 3):

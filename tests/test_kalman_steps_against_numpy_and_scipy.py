@@ -26,6 +26,7 @@ from estimator.estimation.kalman import (
     measurement_jacobian,
     mounted_measurement_jacobian,
 )
+from estimator.estimation.layout import StateLayout
 from tests.synthetic_kalman import synthetic_case
 
 RNG = np.random.default_rng(11)
@@ -66,7 +67,7 @@ def _innovation_covariance(n_state: int) -> tuple[np.ndarray, np.ndarray]:
     corr = np.corrcoef(c @ c.T + n_state * np.eye(n_state))
     p = corr * np.outer(sig, sig)
     h = RNG.normal(size=3) * 3e4
-    _, b = measurement_jacobian(np.eye(3), h, n_state)
+    _, b = measurement_jacobian(np.eye(3), h, StateLayout(n_state - 9))
     return b @ p @ b.T, RNG.uniform(20.0, 300.0) ** 2 * np.eye(3)
 
 
@@ -97,21 +98,23 @@ def test_innovation_inverse_of_a_diverged_filter_is_that_of_lu():
 
 def test_refilled_buffers_equal_fresh_matrices():
     n = 18
+    mounted = StateLayout(6, has_mounting=True)
     g = Rotation.from_rotvec(RNG.normal(size=3)).as_matrix()
     h = RNG.normal(size=3) * 3e4
-    b = mounted_measurement_jacobian(g, h, np.array([1e-3, -2e-3, 5e-4]), n)[1].copy()
+    b = mounted_measurement_jacobian(g, h, np.array([1e-3, -2e-3, 5e-4]), mounted)[1].copy()
     for _ in range(3):  # refills change only the blocks that depend on the state
         mu = RNG.normal(size=3) * 1e-2
         g = Rotation.from_rotvec(RNG.normal(size=3)).as_matrix()
-        fresh = mounted_measurement_jacobian(g, h, mu, n)
-        again = mounted_measurement_jacobian(g, h, mu, n, out=b)
+        fresh = mounted_measurement_jacobian(g, h, mu, mounted)
+        again = mounted_measurement_jacobian(g, h, mu, mounted, out=b)
         np.testing.assert_array_equal(again[0], fresh[0])
         np.testing.assert_array_equal(b, fresh[1])
-    b = measurement_jacobian(g, h, 15)[1].copy()
+    b = measurement_jacobian(g, h, StateLayout(6))[1].copy()
     for _ in range(3):
         g = Rotation.from_rotvec(RNG.normal(size=3)).as_matrix()
         np.testing.assert_array_equal(
-            measurement_jacobian(g, h, 15, b)[1], measurement_jacobian(g, h, 15)[1]
+            measurement_jacobian(g, h, StateLayout(6), b)[1],
+            measurement_jacobian(g, h, StateLayout(6))[1],
         )
     a = np.eye(n)
     r = np.eye(n)
@@ -119,7 +122,9 @@ def test_refilled_buffers_equal_fresh_matrices():
         phi = RNG.normal(size=(15, 15))
         dtheta = RNG.normal(size=3) * 1e-3
         np.testing.assert_array_equal(_block_jacobian(phi, n, a), _block_jacobian(phi, n))
-        np.testing.assert_array_equal(_reset_jacobian(dtheta, n, r), _reset_jacobian(dtheta, n))
+        np.testing.assert_array_equal(
+            _reset_jacobian(dtheta, mounted, r), _reset_jacobian(dtheta, mounted)
+        )
 
 
 def _plain_ekf(case, h):

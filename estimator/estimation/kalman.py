@@ -30,10 +30,12 @@ from estimator.dynamics.models import MotionModel, flow
 from estimator.environment.grid import Environment
 from estimator.estimation import kalman_kernels
 from estimator.estimation.gyro import BIAS_WALK, PRIOR_BIAS_SD, GyroMeasurements
+from estimator.estimation.layout import StateLayout
 
 #: Tangent-state dimension of the three-parameter models; the gyrostat (2) has 15.
 N_STATE = 12
-_TH, _OM = slice(0, 3), slice(3, 6)
+#: The layout of the three-parameter models' tangent state (the helpers' default).
+_LAYOUT3 = StateLayout(3)
 _I3 = np.eye(3)
 _I3.flags.writeable = False
 
@@ -179,6 +181,7 @@ class KalmanResult:
     gyro_nis: np.ndarray | None = None
     gyro_rejected: np.ndarray | None = None
     gyro_bias_walk: float = 0.0
+    layout: StateLayout = _LAYOUT3
 
     @property
     def sigma(self) -> np.ndarray:
@@ -189,10 +192,11 @@ class KalmanResult:
     def attitude_sigma_sensor(self) -> np.ndarray:
         """(K, 3) σ of the sensor-frame attitude δθ + δμ (rad, first order in μ) when the
         mounting μ is in the state, else of δθ: what the data determine."""
-        c = self.cov[:, :3, :3]
-        if self.mounting is not None:
-            cross = self.cov[:, :3, -3:]
-            c = c + self.cov[:, -3:, -3:] + cross + np.swapaxes(cross, 1, 2)
+        th, mu = self.layout.attitude, self.layout.mounting
+        c = self.cov[:, th, th]
+        if mu is not None:
+            cross = self.cov[:, th, mu]
+            c = c + self.cov[:, mu, mu] + cross + np.swapaxes(cross, 1, 2)
         return np.sqrt(np.clip(np.diagonal(c, axis1=1, axis2=2), 0.0, None))
 
     @property
@@ -226,24 +230,26 @@ def field_at_grid(env: Environment, t_grid: np.ndarray) -> np.ndarray:
 
 def tangent_size(model: MotionModel) -> int:
     """Dimension of the filter's tangent state (δθ, ω, params, Δ): 6 + n_params + 3."""
-    return 9 + model.n_params
+    return layout_of(model).size
 
 
-def param_slices(n_params: int, first: int) -> tuple[slice, slice]:
-    """Slices of the parameters and of Δ in a vector whose parameters start at ``first``:
-    3 in x = (ω, params, Δ), 6 in the tangent state (δθ, ω, params, Δ)."""
-    return slice(first, first + n_params), slice(first + n_params, first + n_params + 3)
+def layout_of(model: MotionModel) -> StateLayout:
+    """The tangent state (δθ, ω, params, Δ) of ``model``, without b_g and μ."""
+    return StateLayout(model.n_params)
 
 
 def measurement_jacobian(
-    g: np.ndarray, field: np.ndarray, n_state: int = N_STATE, out: np.ndarray | None = None
+    g: np.ndarray,
+    field: np.ndarray,
+    layout: StateLayout = _LAYOUT3,
+    out: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """ĥ = gᵀH and B = ∂G/∂δx (3, n_state) = [[ĥ]×, 0, 0, I3] for the right perturbation of g
-    (the zero block spans ω and the parameters). ``out``: a B of an earlier call to refill
+    """ĥ = gᵀH and B = ∂G/∂δx (3, layout.size) = [[ĥ]×, 0, 0, I3] for the right perturbation
+    of g (the zero block spans ω and the parameters). ``out``: a B of an earlier call to refill
     (only its attitude block changes)."""
     h_model = g.T @ field
-    b = _measurement_template(n_state, mounted=False) if out is None else out
-    b[:, _TH] = _skew(h_model)
+    b = _measurement_template(layout) if out is None else out
+    b[:, layout.attitude] = _skew(h_model)
     return h_model, b
 
 
@@ -251,29 +257,29 @@ def mounted_measurement_jacobian(
     g: np.ndarray,
     field: np.ndarray,
     mounting: np.ndarray,
-    n_state: int,
+    layout: StateLayout,
     out: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """With the mounting μ (rad, body axes) last in the state: G = R(μ)ᵀ gᵀH + Δ, R = exp([μ]×)
-    (h = R(μ)ᵀ × the body field: the sensor turned by μ from its nominal mounting), and
-    B (3, n_state) = [[h̃]× Rᵀ, 0, 0, I3, [h̃]× Rᵀ J_l(μ)] with h̃ = R(μ)ᵀ gᵀH, δθ a right
-    perturbation of g and μ additive (J_l the left Jacobian of SO(3)); returns (h̃, B).
-    ``out``: a B of an earlier call to refill (only its attitude and μ blocks change)."""
+    """With the mounting μ (rad, body axes) in the state (``layout.mounting``):
+    G = R(μ)ᵀ gᵀH + Δ, R = exp([μ]×) (h = R(μ)ᵀ × the body field: the sensor turned by μ from
+    its nominal mounting), and B (3, layout.size) = [[h̃]× Rᵀ, 0, 0, I3, [h̃]× Rᵀ J_l(μ)] with
+    h̃ = R(μ)ᵀ gᵀH, δθ a right perturbation of g and μ additive (J_l the left Jacobian of
+    SO(3)); returns (h̃, B). ``out``: a B of an earlier call to refill (only its attitude and μ
+    blocks change)."""
+    th, mu = layout.attitude, layout.mounting
+    assert mu is not None, "the layout has no mounting block"
     r = _rotation(mounting)
     h_tilde = r.T @ (g.T @ field)
-    b = _measurement_template(n_state, mounted=True) if out is None else out
-    b[:, _TH] = _skew(h_tilde) @ r.T
-    b[:, n_state - 3 :] = b[:, _TH] @ _left_jacobian(mounting)
+    b = _measurement_template(layout) if out is None else out
+    b[:, th] = _skew(h_tilde) @ r.T
+    b[:, mu] = b[:, th] @ _left_jacobian(mounting)
     return h_tilde, b
 
 
-def _measurement_template(n_state: int, mounted: bool, bias_at: int | None = None) -> np.ndarray:
-    """B (3, n_state) with its constant blocks: I3 on Δ, 0 else; Δ starts at ``bias_at``
-    (default: last, or before μ when ``mounted``)."""
-    b = np.zeros((3, n_state))
-    if bias_at is None:
-        bias_at = n_state - (6 if mounted else 3)
-    b[:, bias_at : bias_at + 3] = _I3
+def _measurement_template(layout: StateLayout) -> np.ndarray:
+    """B (3, layout.size) with its constant blocks: I3 on Δ, 0 else."""
+    b = np.zeros((3, layout.size))
+    b[:, layout.bias] = _I3
     return b
 
 
@@ -329,12 +335,13 @@ def _left_jacobian(phi: np.ndarray) -> np.ndarray:
 
 
 def _reset_jacobian(
-    dtheta: np.ndarray, n_state: int = N_STATE, out: np.ndarray | None = None
+    dtheta: np.ndarray, layout: StateLayout = _LAYOUT3, out: np.ndarray | None = None
 ) -> np.ndarray:
     """Jacobian of the attitude-error reset ĝ ← ĝ exp(δθ̂): I − ½[δθ̂]× on the attitude block.
     ``out``: one of an earlier call to refill (only its attitude block changes)."""
-    r = np.eye(n_state) if out is None else out
-    r[_TH, _TH] = _I3 - 0.5 * _skew(dtheta)
+    r = np.eye(layout.size) if out is None else out
+    th = layout.attitude
+    r[th, th] = _I3 - 0.5 * _skew(dtheta)
     return r
 
 
@@ -403,22 +410,25 @@ def _update(
     meas: np.ndarray,
     eye: np.ndarray,
     rj: np.ndarray,
+    layout: StateLayout,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The update of (12) in Joseph form, C = P' Bᵀ S⁻¹, δx̂ = C ν,
     P = (I − C B) P' (I − C B)ᵀ + C K Cᵀ, then the attitude reset ĝ exp(δθ̂) (:func:`_reset`,
     ``rj`` refilled). p (n, n) = P', b (3, n), pbt = P' Bᵀ (n, 3), s_inv (3, 3), nu (3,),
-    meas = K_n (3, 3), eye (n, n); x̂ = (ω, params, Δ, …) without δθ. Returns (P, ĝ, x̂)."""
+    meas = K_n (3, 3), eye (n, n); x̂ = (ω, params, Δ, …) without δθ, both as ``layout``.
+    Returns (P, ĝ, x̂)."""
     gain = pbt @ s_inv
     ikh = eye - gain @ b
     dx = gain @ nu
     p = ikh @ p @ ikh.T + gain @ meas @ gain.T
-    return _reset(p, dx[_TH], rj), g @ _rotation(dx[_TH]), x + dx[3:]
+    dtheta = dx[layout.attitude]
+    return _reset(p, dtheta, rj, layout), g @ _rotation(dtheta), x + dx[layout.beyond_attitude]
 
 
-def _reset(p: np.ndarray, dtheta: np.ndarray, rj: np.ndarray) -> np.ndarray:
+def _reset(p: np.ndarray, dtheta: np.ndarray, rj: np.ndarray, layout: StateLayout) -> np.ndarray:
     """P carried to the reset attitude ĝ exp(δθ̂): R P Rᵀ, R = :func:`_reset_jacobian`
     (written into ``rj``, (n, n)), symmetrized."""
-    rj = _reset_jacobian(dtheta, len(rj), rj)
+    rj = _reset_jacobian(dtheta, layout, rj)
     return _symmetrize(rj @ p @ rj.T)
 
 
@@ -506,7 +516,6 @@ def ekf(
     """
     t_grid, h = _check_inputs(model, t_grid, h, g0, omega0, params0, bias0, P0)
     field = field_at_grid(env, t_grid)
-    npar = model.n_params
     walk = 0.0
     if gyro is not None:
         if gyro.omega.shape != (len(t_grid), 3) or gyro.variance.shape != (len(t_grid), 3):
@@ -515,17 +524,17 @@ def ekf(
             gyro_bias_cov = PRIOR_BIAS_SD**2 * np.eye(3)
         walk = BIAS_WALK**2
     step = float(np.median(np.diff(t_grid))) if len(t_grid) > 1 else 0.0
-    n_st, P0, L, mu, gb_t = _augmented(
+    layout, P0, L = _augmented(
         model, noise, P0, mounting_cov, mounting_cross, gyro_bias_cov if gyro else None,
         walk * step,
     )  # fmt: skip
-    pa, bi = param_slices(npar, 3)  # in x = (ω, params, Δ[, b_g][, μ])
-    gb = None if gb_t is None else slice(gb_t.start - 3, gb_t.stop - 3)  # b_g in x
+    xl = layout.point  # x = (ω, params, Δ[, b_g][, μ])
+    n_st = layout.size
     eye = np.eye(n_st)
     R = noise.measurement_noise()
     k_n = len(t_grid)
     out_g = np.empty((k_n, 3, 3))
-    out_x = np.empty((k_n, n_st - 3))  # ω, params, Δ
+    out_x = np.empty((k_n, xl.size))
     out_p = np.empty((k_n, n_st, n_st))
     out_pp = np.empty((k_n, n_st, n_st))
     nis = np.full(k_n, np.nan)
@@ -536,15 +545,16 @@ def ekf(
     gyro_rejected = np.zeros(k_n, dtype=bool)
 
     g = np.array(g0, dtype=float)
-    x = np.concatenate([omega0, params0, bias0, np.zeros(n_st - 9 - npar)]).astype(float)
+    x = np.zeros(xl.size)
+    x[xl.omega], x[xl.params], x[xl.bias] = omega0, params0, bias0
     P = _symmetrize(np.array(P0, dtype=float))
     has_h = np.all(np.isfinite(h), axis=1)
     has_w = np.zeros(k_n, dtype=bool) if gyro is None else np.all(np.isfinite(gyro.omega), axis=1)
     a, rj = eye.copy(), eye.copy()  # A_n and the reset Jacobian, refilled at every step
-    b = _measurement_template(n_st, mu, bias_at=6 + npar)
+    b = _measurement_template(layout)
     b_w = np.zeros((3, n_st))
-    if gb_t is not None:
-        b_w[:, _OM], b_w[:, gb_t] = _I3, _I3
+    if layout.gyro_bias is not None:
+        b_w[:, layout.omega], b_w[:, layout.gyro_bias] = _I3, _I3
 
     def steps(
         n_from: int, g: np.ndarray, x: np.ndarray, P: np.ndarray, run: int, run_w: int
@@ -553,32 +563,36 @@ def ekf(
         step n_from and the consecutive rejections (magnetometer, gyro) before it."""
         for n in range(n_from, k_n):
             if n > 0:
-                g, omega, phi = flow(model, env, t_grid[n - 1], t_grid[n], g, x[0:3], x[pa])
+                g, omega, phi = flow(
+                    model, env, t_grid[n - 1], t_grid[n], g, x[xl.omega], x[xl.params]
+                )
                 assert phi is not None  # flow's jacobian=True
-                x[0:3] = omega
+                x[xl.omega] = omega
                 P = _predict(P, _block_jacobian(phi, n_st, a), L)
             out_pp[n] = P
             if has_h[n]:
-                if mu:
-                    h_model, _ = mounted_measurement_jacobian(g, field[n], x[-3:], n_st, b)
+                if xl.mounting is not None:
+                    h_model, _ = mounted_measurement_jacobian(
+                        g, field[n], x[xl.mounting], layout, b
+                    )
                 else:
-                    h_model, _ = measurement_jacobian(g, field[n], n_st, b)
-                nu = h[n] - h_model - x[bi]
+                    h_model, _ = measurement_jacobian(g, field[n], layout, b)
+                nu = h[n] - h_model - x[xl.bias]
                 pbt = P @ b.T
                 s_inv, logdet[n] = _innovation_inverse(b @ pbt, R)
                 innov[n] = nu
                 nis[n] = float(nu @ s_inv @ nu)
                 rejected[n], run = _gate(nis[n], run, noise)
                 if not rejected[n]:
-                    P, g, x = _update(P, g, x, b, pbt, s_inv, nu, R, eye, rj)
+                    P, g, x = _update(P, g, x, b, pbt, s_inv, nu, R, eye, rj, layout)
             if has_w[n]:
-                assert gyro is not None and gb is not None
+                assert gyro is not None
                 nu, pbt, s_inv, r_w, gyro_nis[n] = _gyro_update(
-                    P, x, gyro.omega[n], gyro.variance[n], b_w, gb
+                    P, x, gyro.omega[n], gyro.variance[n], b_w, layout
                 )
                 gyro_rejected[n], run_w = _gate(gyro_nis[n], run_w, noise)
                 if not gyro_rejected[n]:
-                    P, g, x = _update(P, g, x, b_w, pbt, s_inv, nu, r_w, eye, rj)
+                    P, g, x = _update(P, g, x, b_w, pbt, s_inv, nu, r_w, eye, rj, layout)
             out_g[n] = g
             out_x[n] = x
             out_p[n] = P
@@ -592,35 +606,36 @@ def ekf(
         w_var = np.zeros((k_n, 3)) if gyro is None else _arg(gyro.variance)
         n_from = kalman_kernels.ekf_steps(
             *_kernel_model(model, env), nodes, float(2.0 * env.dt), _arg(field), _arg(h),
-            has_h, w_meas, w_var, has_w, _arg(g), _arg(x), _arg(P), _arg(L), _arg(R), npar,
-            mu, -1 if gb is None else gb.start, float(noise.nis_gate), int(noise.max_rejected_run),
-            0, runs, out_g, out_x, out_p, out_pp, nis, logdet, rejected, innov, gyro_nis,
+            has_h, w_meas, w_var, has_w, _arg(g), _arg(x), _arg(P), _arg(L), _arg(R),
+            *_kernel_layout(layout), float(noise.nis_gate), int(noise.max_rejected_run), 0,
+            runs, out_g, out_x, out_p, out_pp, nis, logdet, rejected, innov, gyro_nis,
             gyro_rejected,
         )  # fmt: skip
         if n_from < k_n:  # a step the kernel leaves to the reference
             if n_from > 0:
                 g, x, P = out_g[n_from - 1].copy(), out_x[n_from - 1].copy(), out_p[n_from - 1]
             steps(n_from, g, x, P.copy(), int(runs[0]), int(runs[1]))
-    mounting = out_x[:, -3:] if mu else None
+    mounting = None if xl.mounting is None else out_x[:, xl.mounting]
     return KalmanResult(
         t=t_grid,
         g=out_g,
-        omega=out_x[:, 0:3],
-        params=out_x[:, pa],
-        bias=out_x[:, bi],
+        omega=out_x[:, xl.omega],
+        params=out_x[:, xl.params],
+        bias=out_x[:, xl.bias],
         cov=out_p,
         nis=nis,
         rejected=rejected,
         innovations=innov,
         logdet_s=logdet,
-        residuals=_residuals(env, t_grid, h, out_g, out_x[:, bi], mounting),
+        residuals=_residuals(env, t_grid, h, out_g, out_x[:, xl.bias], mounting),
         measurements=h,
         cov_pred=out_pp,
         mounting=mounting,
-        gyro_bias=None if gb is None else out_x[:, gb],
+        gyro_bias=None if xl.gyro_bias is None else out_x[:, xl.gyro_bias],
         gyro_nis=None if gyro is None else gyro_nis,
         gyro_rejected=None if gyro is None else gyro_rejected,
         gyro_bias_walk=walk,
+        layout=layout,
     )
 
 
@@ -628,6 +643,28 @@ def _arg(a: np.ndarray) -> np.ndarray:
     """``a`` as the compiled steps take an array (float64, C order, writable: their one
     specialization), copied only where it is not."""
     return np.require(a, dtype=np.float64, requirements=["C", "W", "A"])
+
+
+def _kernel_dynamics(layout: StateLayout) -> tuple[int, int, int, int]:
+    """The layout's dynamic blocks as the compiled steps take them: x's first index in the
+    tangent state (x: the state less δθ, which comes first), then in x the first index of ω,
+    of the parameters, and their number."""
+    xl = layout.point
+    if layout.attitude.start != 0:
+        raise ValueError("the compiled steps need δθ first in the tangent state")
+    return layout.beyond_attitude.start, xl.omega.start, xl.params.start, layout.n_params
+
+
+def _kernel_layout(layout: StateLayout) -> tuple[int, ...]:
+    """:func:`_kernel_dynamics`, then the first index in x of Δ, b_g and μ (−1 when not in
+    the state)."""
+    xl = layout.point
+    return (
+        *_kernel_dynamics(layout),
+        xl.bias.start,
+        -1 if xl.gyro_bias is None else xl.gyro_bias.start,
+        -1 if xl.mounting is None else xl.mounting.start,
+    )
 
 
 def _kernel_model(model: MotionModel, env: Environment) -> tuple[tuple, tuple]:
@@ -644,49 +681,59 @@ def _augmented(
     mounting_cross: np.ndarray | None = None,
     gyro_bias_cov: np.ndarray | None = None,
     gyro_bias_step: float = 0.0,
-) -> tuple[int, np.ndarray, np.ndarray, bool, slice | None]:
-    """(n, P0, L_n, μ in the state, the slice of b_g in the tangent state or None): the
-    tangent state with the gyro bias b_g appended when ``gyro_bias_cov`` is given (a random
-    walk of variance ``gyro_bias_step`` per step), then the mounting μ (a constant: no process
-    noise) when ``mounting_cov`` is given, correlated with the state by ``mounting_cross``."""
-    n_st = tangent_size(model)
+) -> tuple[StateLayout, np.ndarray, np.ndarray]:
+    """(the layout, P0, L_n): the tangent state with the gyro bias b_g appended when
+    ``gyro_bias_cov`` is given (a random walk of variance ``gyro_bias_step`` per step), then
+    the mounting μ (a constant: no process noise) when ``mounting_cov`` is given, correlated
+    with the state by ``mounting_cross``."""
+    layout = layout_of(model).with_blocks(
+        gyro_bias=gyro_bias_cov is not None, mounting=mounting_cov is not None
+    )
+    base = layout.base
+    n_st = base.stop
     L = noise.process_noise(model.n_params)
-    extra = [c for c in (gyro_bias_cov, mounting_cov) if c is not None]
     for name, c in (("gyro_bias_cov", gyro_bias_cov), ("mounting_cov", mounting_cov)):
         if c is None:
             continue
         m = np.asarray(c, dtype=float)
         if m.shape != (3, 3) or not np.all(np.isfinite(m)) or np.any(np.linalg.eigvalsh(m) < 0):
             raise ValueError(f"{name}: expected a (3, 3) covariance, got {m!r}")
-    n = n_st + 3 * len(extra)
+    n = layout.size
     p = np.zeros((n, n))
-    p[:n_st, :n_st] = p0
+    p[base, base] = p0
     la = np.zeros_like(p)
-    la[:n_st, :n_st] = L
-    gyro = None
-    if gyro_bias_cov is not None:
-        gyro = slice(n_st, n_st + 3)
+    la[base, base] = L
+    gyro = layout.gyro_bias
+    if gyro is not None:
         p[gyro, gyro] = gyro_bias_cov
         la[gyro, gyro] = gyro_bias_step * _I3
-    if mounting_cov is not None:
-        p[n - 3 :, n - 3 :] = mounting_cov
+    mu = layout.mounting
+    if mu is not None:
+        p[mu, mu] = mounting_cov
         if mounting_cross is not None:
-            x = np.asarray(mounting_cross, dtype=float)
-            if x.shape != (n_st, 3):
-                raise ValueError(f"mounting_cross: expected shape ({n_st}, 3), got {x.shape}")
-            p[:n_st, n - 3 :] = x
-            p[n - 3 :, :n_st] = x.T
-    return n, p, la, mounting_cov is not None, gyro
+            cross = np.asarray(mounting_cross, dtype=float)
+            if cross.shape != (n_st, 3):
+                raise ValueError(f"mounting_cross: expected shape ({n_st}, 3), got {cross.shape}")
+            p[base, mu] = cross
+            p[mu, base] = cross.T
+    return layout, p, la
 
 
 def _gyro_update(
-    p: np.ndarray, x: np.ndarray, w: np.ndarray, var: np.ndarray, b: np.ndarray, gb: slice
+    p: np.ndarray,
+    x: np.ndarray,
+    w: np.ndarray,
+    var: np.ndarray,
+    b: np.ndarray,
+    layout: StateLayout,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
     """The gyro's innovation ν = ω_meas − ω − b_g (3,) with B (3, n) = [0, I3 on ω, …, I3 on
-    b_g, …] (``b``, prefilled; ``gb`` the slice of b_g in x = the tangent state less δθ):
+    b_g, …] (``b``, prefilled; P on the tangent state ``layout``, x on ``layout.point``):
     (ν, P Bᵀ, S⁻¹, R, NIS) for the Joseph update."""
-    nu = w - x[0:3] - x[gb]
-    pbt = p[:, 3:6] + p[:, gb.start + 3 : gb.stop + 3]
+    xl = layout.point
+    assert layout.gyro_bias is not None and xl.gyro_bias is not None
+    nu = w - x[xl.omega] - x[xl.gyro_bias]
+    pbt = p[:, layout.omega] + p[:, layout.gyro_bias]
     r = np.diag(var)
     s_inv, _ = _innovation_inverse(b @ pbt, r)
     return nu, pbt, s_inv, r, float(nu @ s_inv @ nu)
@@ -749,25 +796,28 @@ def smooth(
         )
     mounted = filtered.mounting is not None
     with_gyro = filtered.gyro_bias is not None
-    n_st = tangent_size(model)
+    n_base = tangent_size(model)
     step = float(np.median(np.diff(filtered.t))) if len(filtered.t) > 1 else 0.0
-    n_st, _, L, _, gb_t = _augmented(
-        model, noise, np.zeros((n_st, n_st)), np.zeros((3, 3)) if mounted else None,
+    layout, _, L = _augmented(
+        model, noise, np.zeros((n_base, n_base)), np.zeros((3, 3)) if mounted else None,
         gyro_bias_cov=np.zeros((3, 3)) if with_gyro else None,
         gyro_bias_step=filtered.gyro_bias_walk * step,
     )  # fmt: skip
-    pa, bi = param_slices(npar, 3)  # in x = (ω, params, Δ[, b_g][, μ])
-    gb = None if gb_t is None else slice(gb_t.start - 3, gb_t.stop - 3)
+    xl = layout.point  # x = (ω, params, Δ[, b_g][, μ])
+    th = layout.attitude
+    n_st = layout.size
     eye = np.eye(n_st)
     t = filtered.t
     k_n = len(t)
     out_g = filtered.g.copy()
-    parts = [filtered.omega, filtered.params, filtered.bias]
-    if filtered.gyro_bias is not None:
-        parts.append(filtered.gyro_bias)
-    if filtered.mounting is not None:
-        parts.append(filtered.mounting)
-    out_x = np.concatenate(parts, axis=1)
+    out_x = np.empty((k_n, xl.size))
+    out_x[:, xl.omega], out_x[:, xl.params] = filtered.omega, filtered.params
+    out_x[:, xl.bias] = filtered.bias
+    if xl.gyro_bias is not None and filtered.gyro_bias is not None:
+        out_x[:, xl.gyro_bias] = filtered.gyro_bias
+    if xl.mounting is not None and filtered.mounting is not None:
+        out_x[:, xl.mounting] = filtered.mounting
+    filtered_x = out_x.copy()
     out_q = filtered.cov.copy()
     delta = np.empty(n_st)
     a_inv, rj = eye.copy(), eye.copy()  # refilled at every step
@@ -779,8 +829,9 @@ def smooth(
         assert filtered.cov_pred is not None
         for n in range(n_from, -1, -1):
             g_b, omega_b, phi_b = flow(
-                model, env, t[n + 1], t[n], out_g[n + 1], out_x[n + 1, 0:3], out_x[n + 1, pa]
-            )
+                model, env, t[n + 1], t[n], out_g[n + 1], out_x[n + 1, xl.omega],
+                out_x[n + 1, xl.params],
+            )  # fmt: skip
             assert phi_b is not None  # flow's jacobian=True
             a_inv = _block_jacobian(phi_b, n_st, a_inv)
             p_n = filtered.cov[n]
@@ -789,19 +840,19 @@ def smooth(
             else:
                 m = p_n + a_inv @ L @ a_inv.T
             d = _solve_spd(m, p_n).T  # P_n M⁻¹ (M, P_n symmetric)
-            delta[_TH] = _rotation_log(filtered.g[n].T @ g_b)
-            delta[_OM] = omega_b - filtered.omega[n]
-            delta[6:] = out_x[n + 1, 3:] - out_x[n, 3:]
+            delta[th] = _rotation_log(filtered.g[n].T @ g_b)
+            delta[layout.omega] = omega_b - filtered.omega[n]
+            delta[layout.constants] = out_x[n + 1, xl.constants] - out_x[n, xl.constants]
             corr = d @ delta
-            if not (np.all(np.isfinite(corr)) and _norm3(corr[_TH]) <= SMOOTHER_MAX_CORRECTION):
+            if not (np.all(np.isfinite(corr)) and _norm3(corr[th]) <= SMOOTHER_MAX_CORRECTION):
                 return n  # the backward pass diverged: nodes 0..n keep the filter's estimate
             q_n = _smoothed_covariance(p_n, d, a_inv, out_q[n + 1] + L, eye)
-            q_n = _reset(q_n, corr[_TH], rj)
+            q_n = _reset(q_n, corr[th], rj, layout)
             ratio = SMOOTHER_MAX_VARIANCE_RATIO
-            if not np.trace(q_n[_TH, _TH]) <= ratio * np.trace(p_n[_TH, _TH]):
+            if not np.trace(q_n[th, th]) <= ratio * np.trace(p_n[th, th]):
                 return n  # the smoothed σ outgrows the filter's: the pass diverges from here
-            out_g[n] = filtered.g[n] @ _rotation(corr[_TH])
-            out_x[n] += corr[3:]
+            out_g[n] = filtered.g[n] @ _rotation(corr[th])
+            out_x[n] += corr[layout.beyond_attitude]
             out_q[n] = q_n
         return None
 
@@ -812,8 +863,8 @@ def smooth(
         status = np.zeros(1, dtype=np.int64)
         n_from = kalman_kernels.smooth_steps(
             *_kernel_model(model, env), nodes, float(2.0 * env.dt), _arg(filtered.g),
-            np.concatenate(parts, axis=1), _arg(filtered.cov),
-            _arg(filtered.cov_pred), _arg(L), npar, bool(literal),
+            filtered_x, _arg(filtered.cov),
+            _arg(filtered.cov_pred), _arg(L), *_kernel_dynamics(layout), bool(literal),
             float(SMOOTHER_MAX_CORRECTION), float(SMOOTHER_MAX_VARIANCE_RATIO), k_n - 2, out_g,
             out_x, out_q, status,
         )  # fmt: skip
@@ -821,26 +872,27 @@ def smooth(
         if n_from >= 0:  # a node the kernel leaves to the reference
             stopped = steps(n_from)
     h = filtered.measurements
-    mounting = out_x[:, -3:] if mounted else None
+    mounting = None if xl.mounting is None else out_x[:, xl.mounting]
     return KalmanResult(
         t=t.copy(),
         g=out_g,
-        omega=out_x[:, 0:3],
-        params=out_x[:, pa],
-        bias=out_x[:, bi],
+        omega=out_x[:, xl.omega],
+        params=out_x[:, xl.params],
+        bias=out_x[:, xl.bias],
         cov=out_q,
         nis=filtered.nis.copy(),
         rejected=filtered.rejected.copy(),
         innovations=filtered.innovations.copy(),
         logdet_s=None if filtered.logdet_s is None else filtered.logdet_s.copy(),
-        residuals=_residuals(env, t, h, out_g, out_x[:, bi], mounting),
+        residuals=_residuals(env, t, h, out_g, out_x[:, xl.bias], mounting),
         measurements=h,
         mounting=mounting,
         smoother_stopped_at=stopped,
-        gyro_bias=None if gb is None else out_x[:, gb],
+        gyro_bias=None if xl.gyro_bias is None else out_x[:, xl.gyro_bias],
         gyro_nis=None if filtered.gyro_nis is None else filtered.gyro_nis.copy(),
         gyro_rejected=None if filtered.gyro_rejected is None else filtered.gyro_rejected.copy(),
         gyro_bias_walk=filtered.gyro_bias_walk,
+        layout=layout,
     )
 
 

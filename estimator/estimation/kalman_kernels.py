@@ -300,8 +300,10 @@ def _update(
     nu: np.ndarray,
     rm: np.ndarray,
     wk: tuple[np.ndarray, ...],
+    x_at: int,
 ) -> None:
-    """The Joseph update and reset of kalman._update, in place on p (n, n), g, x (n − 3)."""
+    """The Joseph update and reset of kalman._update, in place on p (n, n), g, x (n − x_at:
+    the tangent state from ``x_at`` on, after δθ)."""
     gain, ikh, t1, t2, dx, rot, g1, ikht = wk
     n = p.shape[0]
     for i in range(n):
@@ -331,8 +333,8 @@ def _update(
     _rotation(dx, rot)
     _mm(g, rot, g1)
     _copy(g1, g)
-    for i in range(n - 3):
-        x[i] += dx[3 + i]
+    for i in range(n - x_at):
+        x[i] += dx[x_at + i]
 
 
 @_helper
@@ -361,9 +363,13 @@ def _make_ekf(stamp: int) -> Any:
         p0: np.ndarray,
         lq: np.ndarray,
         rm: np.ndarray,
+        x_at: int,
+        omega_at: int,
+        params_at: int,
         npar: int,
-        mounted: bool,
-        gb: int,
+        bias_at: int,
+        gyro_bias_at: int,
+        mounting_at: int,
         gate: float,
         max_run: int,
         n_from: int,
@@ -381,13 +387,15 @@ def _make_ekf(stamp: int) -> Any:
     ) -> int:
         """The steps n_from.. of kalman.ekf from the state (g0, x0, p0) before step n_from and
         the consecutive rejections ``runs``; returns the step where the Python loop must take
-        over (len(nodes) when all ran), ``runs`` updated."""
+        over (len(nodes) when all ran), ``runs`` updated. The ``*_at`` are the blocks' first
+        indices in x (kalman._kernel_layout; −1: not in the state), x the tangent state from
+        ``x_at`` on (δθ before it)."""
         if stamp < 0:  # never: puts the models' digest into numba's cache key
             return -1
         k_n = nodes.shape[0]
         n = p0.shape[0]
-        m = 6 + npar
-        bi = 3 + npar  # Δ in x
+        m = x_at + params_at + npar  # (δθ, ω, params): Φ's block
+        mounted = mounting_at >= 0
         g, x, p = g0.copy(), x0.copy(), p0.copy()
         prm = np.empty(npar)
         rzs = np.empty((2, 3, 3))
@@ -406,10 +414,10 @@ def _make_ekf(stamp: int) -> Any:
         tmp = np.empty((n, n))
         b, bw = np.zeros((3, n)), np.zeros((3, n))
         for a in range(3):
-            b[a, 6 + npar + a] = 1.0
-            if gb >= 0:
-                bw[a, 3 + a] = 1.0
-                bw[a, gb + 3 + a] = 1.0
+            b[a, x_at + bias_at + a] = 1.0
+            if gyro_bias_at >= 0:
+                bw[a, x_at + omega_at + a] = 1.0
+                bw[a, x_at + gyro_bias_at + a] = 1.0
         pbt, s, s_inv, r_w = np.empty((n, 3)), np.empty((3, 3)), np.empty((3, 3)), np.zeros((3, 3))
         hb, ht, nu = np.empty(3), np.empty(3), np.empty(3)
         r, bth, jl, k1, k2 = (
@@ -435,7 +443,7 @@ def _make_ekf(stamp: int) -> Any:
             runs[0], runs[1] = run, run_w  # the counts before this step, should it stop here
             if step > 0:
                 for a in range(npar):
-                    prm[a] = x[3 + a]
+                    prm[a] = x[params_at + a]
                 count = (nodes[step] - nodes[step - 1]) // 2
                 c = _flow(
                     ctl,
@@ -445,7 +453,7 @@ def _make_ekf(stamp: int) -> Any:
                     h2,
                     count,
                     g,
-                    x[0:3],
+                    x[omega_at : omega_at + 3],
                     prm,
                     rzs,
                     wk3,
@@ -456,7 +464,7 @@ def _make_ekf(stamp: int) -> Any:
                 )
                 _copy(gs[c], g)
                 for a in range(3):
-                    x[a] = ws[c, a]
+                    x[omega_at + a] = ws[c, a]
                 _block_sandwich(mats[1], p, out_pp[step], tmp, phit)
                 for i in range(n):
                     for j in range(n):
@@ -471,18 +479,18 @@ def _make_ekf(stamp: int) -> Any:
                         + g[2, i] * field[step, 2]
                     )
                 if mounted:
-                    _rotation(x[n - 6 :], r)
+                    _rotation(x[mounting_at : mounting_at + 3], r)
                     for i in range(3):
                         ht[i] = r[0, i] * hb[0] + r[1, i] * hb[1] + r[2, i] * hb[2]
                     k1[0, 0], k1[0, 1], k1[0, 2] = 0.0, -ht[2], ht[1]
                     k1[1, 0], k1[1, 1], k1[1, 2] = ht[2], 0.0, -ht[0]
                     k1[2, 0], k1[2, 1], k1[2, 2] = -ht[1], ht[0], 0.0
                     _mmt(k1, r, bth)
-                    _left_jacobian(x[n - 6 :], k1, k2, jl)
+                    _left_jacobian(x[mounting_at : mounting_at + 3], k1, k2, jl)
                     for i in range(3):
                         for j in range(3):
                             b[i, j] = bth[i, j]
-                            b[i, n - 3 + j] = (
+                            b[i, x_at + mounting_at + j] = (
                                 bth[i, 0] * jl[0, j] + bth[i, 1] * jl[1, j] + bth[i, 2] * jl[2, j]
                             )
                 else:
@@ -492,7 +500,7 @@ def _make_ekf(stamp: int) -> Any:
                     b[1, 0], b[1, 1], b[1, 2] = ht[2], 0.0, -ht[0]
                     b[2, 0], b[2, 1], b[2, 2] = -ht[1], ht[0], 0.0
                 for i in range(3):
-                    nu[i] = meas[step, i] - ht[i] - x[bi + i]
+                    nu[i] = meas[step, i] - ht[i] - x[bias_at + i]
                 _mmt(p, b, pbt)
                 _mm(b, pbt, s)
                 for i in range(3):
@@ -507,14 +515,14 @@ def _make_ekf(stamp: int) -> Any:
                 nis[step] = _quadratic(nu, s_inv)
                 rejected[step], run = _gate(nis[step], run, gate, max_run)
                 if not rejected[step]:
-                    _update(p, g, x, b, pbt, s_inv, nu, rm, wk)
+                    _update(p, g, x, b, pbt, s_inv, nu, rm, wk, x_at)
             if has_w[step]:
                 for i in range(3):
-                    nu[i] = w_meas[step, i] - x[i] - x[gb + i]
+                    nu[i] = w_meas[step, i] - x[omega_at + i] - x[gyro_bias_at + i]
                     r_w[i, i] = w_var[step, i]
                 for i in range(n):
                     for j in range(3):
-                        pbt[i, j] = p[i, 3 + j] + p[i, gb + 3 + j]
+                        pbt[i, j] = p[i, x_at + omega_at + j] + p[i, x_at + gyro_bias_at + j]
                 _mm(bw, pbt, s)
                 for i in range(3):
                     for j in range(3):
@@ -525,9 +533,9 @@ def _make_ekf(stamp: int) -> Any:
                 gyro_nis[step] = _quadratic(nu, s_inv)
                 gyro_rejected[step], run_w = _gate(gyro_nis[step], run_w, gate, max_run)
                 if not gyro_rejected[step]:
-                    _update(p, g, x, bw, pbt, s_inv, nu, r_w, wk)
+                    _update(p, g, x, bw, pbt, s_inv, nu, r_w, wk, x_at)
             _copy(g, out_g[step])
-            for i in range(n - 3):
+            for i in range(n - x_at):
                 out_x[step, i] = x[i]
             _copy(p, out_p[step])
         runs[0], runs[1] = run, run_w
@@ -608,6 +616,9 @@ def _make_smooth(stamp: int) -> Any:
         f_p: np.ndarray,
         f_pp: np.ndarray,
         lq: np.ndarray,
+        x_at: int,
+        omega_at: int,
+        params_at: int,
         npar: int,
         literal: bool,
         max_corr: float,
@@ -620,11 +631,12 @@ def _make_smooth(stamp: int) -> Any:
     ) -> int:
         """The nodes n_from, n_from − 1, .. 0 of kalman.smooth; returns the node where the
         Python loop must take over (−1 when all ran), stopped[0] the node where the backward
-        pass diverged (−1 if it did not)."""
+        pass diverged (−1 if it did not). ``x_at``, ``omega_at``, ``params_at``, ``npar``: as
+        in the filter's steps."""
         if stamp < 0:  # never: puts the models' digest into numba's cache key
             return -1
         n = f_p.shape[1]
-        m = 6 + npar
+        m = x_at + params_at + npar  # (δθ, ω, params): Φ's block
         prm = np.empty(npar)
         rzs = np.empty((2, 3, 3))
         _rz(-0.5 * h2, rzs[0])
@@ -648,7 +660,7 @@ def _make_smooth(stamp: int) -> Any:
         stopped[0] = -1
         for node in range(n_from, -1, -1):
             for a in range(npar):
-                prm[a] = out_x[node + 1, 3 + a]
+                prm[a] = out_x[node + 1, params_at + a]
             count = (nodes[node + 1] - nodes[node]) // 2
             c = _flow(
                 ctl,
@@ -658,7 +670,7 @@ def _make_smooth(stamp: int) -> Any:
                 -h2,
                 count,
                 out_g[node + 1],
-                out_x[node + 1, 0:3],
+                out_x[node + 1, omega_at : omega_at + 3],
                 prm,
                 rzs,
                 wk3,
@@ -699,9 +711,9 @@ def _make_smooth(stamp: int) -> Any:
             delta[1] = (e[0, 2] - e[2, 0]) * scale
             delta[2] = (e[1, 0] - e[0, 1]) * scale
             for a in range(3):
-                delta[3 + a] = ws[c, a] - f_x[node, a]
-            for a in range(6, n):
-                delta[a] = out_x[node + 1, a - 3] - out_x[node, a - 3]
+                delta[x_at + omega_at + a] = ws[c, a] - f_x[node, omega_at + a]
+            for a in range(params_at, n - x_at):  # the constants: params, Δ[, b_g][, μ]
+                delta[x_at + a] = out_x[node + 1, a] - out_x[node, a]
             finite = True
             for i in range(n):
                 s = 0.0
@@ -746,8 +758,8 @@ def _make_smooth(stamp: int) -> Any:
             _rotation(corr, rot)
             _mm(f_g[node], rot, g1)
             _copy(g1, out_g[node])
-            for i in range(n - 3):
-                out_x[node, i] += corr[3 + i]
+            for i in range(n - x_at):
+                out_x[node, i] += corr[x_at + i]
             _copy(q, out_q[node])
         return -1
 

@@ -29,9 +29,9 @@ from estimator.estimation.kalman import (
     _reset_jacobian,
     _residuals,
     field_at_grid,
-    param_slices,
-    tangent_size,
+    layout_of,
 )
+from estimator.estimation.layout import StateLayout
 
 
 class _TangentModel:
@@ -46,7 +46,7 @@ class _TangentModel:
         scale: np.ndarray,
     ) -> None:
         self.model, self.env, self.t, self.field, self.scale = model, env, t_grid, field, scale
-        self.pa, self.bi = param_slices(model.n_params, 6)  # in the tangent state
+        self.layout = layout_of(model)  # of the tangent state
         self.refs = np.empty((len(t_grid), 3, 3))  # R_n: attitude of the δθ = 0 state
         self.targets = np.empty_like(self.refs)  # frame of the sigma points propagated to n
         self.node = 0  # node of the measurement being processed by hx
@@ -58,18 +58,22 @@ class _TangentModel:
         """F_{n+1} of (11): the scaled state at node n about R_n → at n + 1 about targets[n+1]."""
         n = int(n)
         x = self.unscale(z)
-        g = self.refs[n] @ rotvec_to_matrix(x[0:3])
+        lay = self.layout
+        g = self.refs[n] @ rotvec_to_matrix(x[lay.attitude])
         g1, w1, _ = flow(
-            self.model, self.env, self.t[n], self.t[n + 1], g, x[3:6], x[self.pa], jacobian=False
-        )
-        out = np.concatenate([matrix_to_rotvec(self.targets[n + 1].T @ g1), w1, x[6:]])
+            self.model, self.env, self.t[n], self.t[n + 1], g, x[lay.omega], x[lay.params],
+            jacobian=False,
+        )  # fmt: skip
+        out = x.copy()
+        out[lay.attitude] = matrix_to_rotvec(self.targets[n + 1].T @ g1)
+        out[lay.omega] = w1
         return out / self.scale
 
     def hx(self, z: np.ndarray) -> np.ndarray:
         """G_n(x) = gᵀH(t_n) + Δ at the current node, g = targets[n] exp(δθ)."""
         x = self.unscale(z)
-        g = self.targets[self.node] @ rotvec_to_matrix(x[0:3])
-        return g.T @ self.field[self.node] + x[self.bi]
+        g = self.targets[self.node] @ rotvec_to_matrix(x[self.layout.attitude])
+        return g.T @ self.field[self.node] + x[self.layout.bias]
 
 
 def ukf_smoother(
@@ -103,13 +107,16 @@ def ukf_smoother(
         raise ValueError("P0 must have a positive diagonal")
     inv_s = 1.0 / scale
     k_n = len(t_grid)
-    n_st = tangent_size(model)
     tm = _TangentModel(model, env, t_grid, field, scale)
+    lay = tm.layout
+    n_st = lay.size
     points = MerweScaledSigmaPoints(n_st, alpha=alpha, beta=beta, kappa=kappa)
     ukf = UnscentedKalmanFilter(n_st, 3, 1.0, tm.hx, tm.fx, points)
     ukf.Q = noise.process_noise(model.n_params) * np.outer(inv_s, inv_s)
     ukf.R = noise.measurement_noise()
-    ukf.x = np.concatenate([np.zeros(3), omega0, params0, bias0]) * inv_s
+    x0 = np.zeros(n_st)
+    x0[lay.omega], x0[lay.params], x0[lay.bias] = omega0, params0, bias0
+    ukf.x = x0 * inv_s
     ukf.P = p0 * np.outer(inv_s, inv_s)
 
     xs = np.empty((k_n, n_st))
@@ -123,8 +130,9 @@ def ukf_smoother(
         if n > 0:
             x = ukf.x * scale
             tm.targets[n], _, _ = flow(
-                model, env, t_grid[n - 1], t_grid[n], tm.refs[n - 1], x[3:6], x[tm.pa], False
-            )
+                model, env, t_grid[n - 1], t_grid[n], tm.refs[n - 1], x[lay.omega],
+                x[lay.params], False,
+            )  # fmt: skip
             ukf.predict(dt=n - 1)
         else:
             ukf.sigmas_f = points.sigma_points(ukf.x, ukf.P)  # predict() does this for n > 0
@@ -141,19 +149,18 @@ def ukf_smoother(
             else:
                 run = 0
         x = ukf.x * scale
-        tm.refs[n] = tm.targets[n] @ rotvec_to_matrix(x[0:3])
-        reset = _reset_jacobian(x[0:3], n_st) * np.outer(inv_s, scale)  # in scaled coordinates
-        ukf.x[0:3] = 0.0
+        tm.refs[n] = tm.targets[n] @ rotvec_to_matrix(x[lay.attitude])
+        reset = _reset_jacobian(x[lay.attitude], lay) * np.outer(inv_s, scale)  # scaled coordinates
+        ukf.x[lay.attitude] = 0.0
         ukf.P = reset @ ukf.P @ reset.T
         ukf.P = 0.5 * (ukf.P + ukf.P.T)
         xs[n], ps[n] = ukf.x, ukf.P
 
-    npar = model.n_params
-    filtered = _result(env, t_grid, h, tm.refs, xs, ps, scale, npar, nis, rejected, innov)
+    filtered = _result(env, t_grid, h, tm.refs, xs, ps, scale, lay, nis, rejected, innov)
     tm.targets = tm.refs
     sx, sp, _ = ukf.rts_smoother(xs, ps, dts=np.arange(k_n))
     sp = 0.5 * (sp + np.swapaxes(sp, 1, 2))
-    smoothed = _result(env, t_grid, h, tm.refs, sx, sp, scale, npar, nis, rejected, innov)
+    smoothed = _result(env, t_grid, h, tm.refs, sx, sp, scale, lay, nis, rejected, innov)
     return filtered, smoothed
 
 
@@ -165,29 +172,29 @@ def _result(
     xs: np.ndarray,
     ps: np.ndarray,
     scale: np.ndarray,
-    npar: int,
+    layout: StateLayout,
     nis: np.ndarray,
     rejected: np.ndarray,
     innov: np.ndarray,
 ) -> KalmanResult:
     """KalmanResult from filterpy's scaled tangent states about the references ``refs``."""
     x = xs * scale
-    n_st = x.shape[1]
-    pa, bi = param_slices(npar, 6)
-    g = refs @ rotvec_to_matrix(x[:, 0:3])
-    reset = np.stack([_reset_jacobian(d, n_st) for d in x[:, 0:3]])
+    th = layout.attitude
+    g = refs @ rotvec_to_matrix(x[:, th])
+    reset = np.stack([_reset_jacobian(d, layout) for d in x[:, th]])
     cov = ps * np.outer(scale, scale)
     cov = reset @ cov @ np.swapaxes(reset, 1, 2)
     return KalmanResult(
         t=t.copy(),
         g=g,
-        omega=x[:, 3:6].copy(),
-        params=x[:, pa].copy(),
-        bias=x[:, bi].copy(),
+        omega=x[:, layout.omega].copy(),
+        params=x[:, layout.params].copy(),
+        bias=x[:, layout.bias].copy(),
         cov=0.5 * (cov + np.swapaxes(cov, 1, 2)),
         nis=nis.copy(),
         rejected=rejected.copy(),
         innovations=innov.copy(),
-        residuals=_residuals(env, t, h, g, x[:, bi]),
+        residuals=_residuals(env, t, h, g, x[:, layout.bias]),
         measurements=h,
+        layout=layout,
     )
