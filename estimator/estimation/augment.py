@@ -15,6 +15,7 @@ from estimator.dynamics.models import ModelKind
 from estimator.environment.grid import Environment
 from estimator.estimation import kalman
 from estimator.estimation.choices import Options
+from estimator.estimation.layout import StateLayout
 from estimator.estimation.tuning import PRIOR_EPS_SD, Prior
 from estimator.spacecraft import Spacecraft
 
@@ -27,13 +28,6 @@ def with_wheels(
     axis (the momentum whose gyroscopic acceleration at the orbital rate is the ε prior); in
     solar orientation growing at the rate the wheels store (``stored_momentum_rate`` at the
     prior attitude, the model's ``wheel_rate``)."""
-    n = kalman.tangent_size(model)
-    p0 = np.zeros((n + 3, n + 3))
-    p0[:9, :9] = prior.p0[:9, :9]
-    p0[9:12, 9:12] = np.eye(3) * (PRIOR_EPS_SD / env.omega0) ** 2
-    p0[12:, 12:] = prior.p0[9:, 9:]
-    p0[12:, :9] = prior.p0[9:, :9]
-    p0[:9, 12:] = prior.p0[:9, 9:]
     params0 = np.concatenate([prior.params0, np.zeros(3)])
     rate = np.zeros(3)
     if model.kind == ModelKind.SOLAR:
@@ -41,7 +35,29 @@ def with_wheels(
     wheeled = replace(
         model, wheels=True, wheel_rate=(float(rate[0]), float(rate[1]), float(rate[2]))
     )
+    new = kalman.layout_of(wheeled)
+    p0 = _with_parameter_block(
+        prior.p0, kalman.layout_of(model), new, new.momentum, (PRIOR_EPS_SD / env.omega0) ** 2
+    )
     return wheeled, replace(prior, params0=params0, p0=p0)
+
+
+def _with_parameter_block(
+    p0: np.ndarray, old: StateLayout, new: StateLayout, block: slice, variance: float
+) -> np.ndarray:
+    """The prior covariance ``p0`` on ``old`` carried to ``new``, which has three parameters
+    more (``block``, after the old ones): ``variance`` × I on them, uncorrelated."""
+    if p0.shape != (old.size, old.size):
+        raise ValueError(
+            f"prior covariance: expected shape ({old.size}, {old.size}), got {p0.shape}"
+        )
+    before = np.arange(old.dynamics.stop)  # δθ, ω, the old parameters: the same places
+    rows_old = np.r_[before, np.arange(old.bias.start, old.size)]
+    rows_new = np.r_[before, np.arange(new.bias.start, new.size)]
+    p = np.zeros((new.size, new.size))
+    p[np.ix_(rows_new, rows_new)] = p0[np.ix_(rows_old, rows_old)]
+    p[block, block] = np.eye(3) * variance
+    return p
 
 
 #: σ of the centre-of-pressure offset per body axis (m) and the radius of gyration (m) that set
@@ -86,16 +102,13 @@ def with_aero(
     (docs/estimate.md, *The aerodynamic moment in the controlled models*): p after q0,
     prior 0 ± :func:`aero_prior_sd` per axis."""
     assert model.wheels  # p follows ε and q0
-    n = kalman.tangent_size(model)  # (δθ, ω, ε, q0, Δ)
-    k = 6 + model.n_params  # where p goes in
-    p0 = np.zeros((n + 3, n + 3))
-    p0[:k, :k] = prior.p0[:k, :k]
-    p0[k : k + 3, k : k + 3] = np.eye(3) * aero_prior_sd(spacecraft, model) ** 2
-    p0[k + 3 :, k + 3 :] = prior.p0[k:, k:]
-    p0[k + 3 :, :k] = prior.p0[k:, :k]
-    p0[:k, k + 3 :] = prior.p0[:k, k:]
+    aero = replace(model, aero=True)
+    new = kalman.layout_of(aero)
+    p0 = _with_parameter_block(
+        prior.p0, kalman.layout_of(model), new, new.aero, aero_prior_sd(spacecraft, model) ** 2
+    )
     params0 = np.concatenate([prior.params0, np.zeros(3)])
-    return replace(model, aero=True), replace(prior, params0=params0, p0=p0)
+    return aero, replace(prior, params0=params0, p0=p0)
 
 
 def stored_momentum_rate(model: models.MotionModel, env: Environment, g0: np.ndarray) -> np.ndarray:

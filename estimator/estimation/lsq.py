@@ -43,6 +43,7 @@ from estimator.astro.frames import (
     skew,
 )
 from estimator.dynamics import models
+from estimator.estimation.layout import StateLayout
 
 if TYPE_CHECKING:
     from estimator.environment.grid import Environment
@@ -116,6 +117,11 @@ class LsqResult:
     def dim(self) -> int:
         """dim z."""
         return self.cov.shape[0]
+
+    @property
+    def layout(self) -> StateLayout:
+        """The layout of (z, Δ) = (δθ_0, ω_0, params, Δ) in ``cov_bias`` (and of z in ``cov``)."""
+        return StateLayout(len(self.params))
 
 
 def trajectory(
@@ -210,7 +216,12 @@ def _apply(
     g0: np.ndarray, omega0: np.ndarray, params: np.ndarray, dz: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The state moved by the correction dz = (δθ, δω, δparams): g0 exp([δθ]×), ω0 + δω, …"""
-    return g0 @ rotvec_to_matrix(dz[:3]), omega0 + dz[3:6], params + dz[6:]
+    z = StateLayout(params.size)
+    return (
+        g0 @ rotvec_to_matrix(dz[z.attitude]),
+        omega0 + dz[z.omega],
+        params + dz[z.params],
+    )
 
 
 def gauss_newton(
@@ -249,7 +260,7 @@ def gauss_newton(
         raise ValueError("the mounting is fitted only with the parameters (fit_params=True)")
     if mounting_sd is not None and (mu is None or not mounting_sd > 0):
         raise ValueError(f"mounting_sd {mounting_sd!r}: expected > 0 rad, with a start mounting")
-    n_dim = 6 + params.size
+    n_dim = StateLayout(params.size).dynamics.stop  # dim z
     n_free = 6 + (params.size if fit_params else 0) + (0 if mu is None else 3)
     n_dof = max(3 * (len(t_grid) - 1) - n_free, 1)
     damping = 1e-3
@@ -369,7 +380,8 @@ def _marginal_over_mounting(res: LsqResult, mu: np.ndarray, n_dim: int) -> LsqRe
     m = slice(n_dim, n_dim + 3)
     d_angles = _angle_jacobian(res.g0)
     cov = cov_bias[:n_dim, :n_dim]
-    std = np.sqrt(np.maximum(np.diag(d_angles @ cov[:3, :3] @ d_angles.T), 0.0))
+    th = res.layout.attitude
+    std = np.sqrt(np.maximum(np.diag(d_angles @ cov[th, th] @ d_angles.T), 0.0))
     return replace(
         res,
         cov=cov,
@@ -422,7 +434,8 @@ def _result(
     cov = cov_bias[:dim, :dim]
     angles0 = np.array(angles_from_matrix(g0))
     d_angles = _angle_jacobian(g0)
-    angles0_std = np.sqrt(np.maximum(np.diag(d_angles @ cov[:3, :3] @ d_angles.T), 0.0))
+    th = StateLayout(params.size).attitude
+    angles0_std = np.sqrt(np.maximum(np.diag(d_angles @ cov[th, th] @ d_angles.T), 0.0))
     return LsqResult(
         t=t_grid,
         g0=g0,

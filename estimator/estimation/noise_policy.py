@@ -67,8 +67,9 @@ def uncontrolled_noise(
     full = models.angular_acceleration(
         models.model_for(spacecraft, "gyrostat"), env, nodes, res.g, res.omega, res.params
     )
+    params_p = res.params[res.layout.in_params(res.layout.k)]  # p of (2) without its q
     reduced = models.angular_acceleration(
-        models.model_for(spacecraft, "uncontrolled"), env, nodes, res.g, res.omega, res.params[:3]
+        models.model_for(spacecraft, "uncontrolled"), env, nodes, res.g, res.omega, params_p
     )
     missing = float(np.max(np.linalg.norm(full - reduced, axis=1)))
     return replace(base, q_omega=max(base.q_omega, (missing * step_s) ** 2))

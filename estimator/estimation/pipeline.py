@@ -70,6 +70,7 @@ from estimator.estimation.choices import (
     NOISE_POLICIES,
     Options,
 )
+from estimator.estimation.layout import StateLayout
 from estimator.estimation.model_choice import free_axis
 from estimator.estimation.pseudo import PseudoMeasurements, pseudo_measurements
 from estimator.estimation.reconstruction import Reconstruction, StateSeries
@@ -162,19 +163,25 @@ def _series_from_kalman(res: kalman.KalmanResult, gyrostat: bool) -> StateSeries
     the mounting μ in the state, the sensor-frame attitude σ is that of δθ + δμ (first order
     in μ)."""
     sigma = res.sigma
-    npar = res.params.shape[1]
+    lay = res.layout
     sensor = None if res.mounting is None else res.attitude_sigma_sensor
     return StateSeries(
         g=res.g,
         q=matrix_to_quat(res.g),
         omega=res.omega,
-        k=res.params[:, :3],
+        k=res.params[:, lay.in_params(lay.k)],
         bias=res.bias,
-        std=np.concatenate([sigma[:, :9], sigma[:, 6 + npar : 9 + npar]], axis=1),
-        gyrostat=res.params[:, 3:6] if gyrostat else None,
-        gyrostat_std=sigma[:, 9:12] if gyrostat else None,
+        std=_series_std(sigma, lay),
+        gyrostat=res.params[:, lay.in_params(lay.momentum)] if gyrostat else None,
+        gyrostat_std=sigma[:, lay.momentum] if gyrostat else None,
         attitude_std_sensor=sensor,
     )
+
+
+def _series_std(sigma: np.ndarray, layout: StateLayout) -> np.ndarray:
+    """The columns of ``StateSeries.std`` (δθ, ω, k, Δ) from σ (K, n) on ``layout``."""
+    blocks = (layout.attitude, layout.omega, layout.k, layout.bias)
+    return np.concatenate([sigma[:, b] for b in blocks], axis=1)
 
 
 def _lsq_covariances(res: lsq.LsqResult, given_mounting: bool = False) -> np.ndarray:
@@ -195,24 +202,24 @@ def _lsq_covariances(res: lsq.LsqResult, given_mounting: bool = False) -> np.nda
 
 def _series_from_lsq(res: lsq.LsqResult) -> tuple[StateSeries, np.ndarray]:
     cov = _lsq_covariances(res)
-    d = res.dim
+    lay = res.layout
     std_all = np.sqrt(np.clip(np.diagonal(cov, axis1=1, axis2=2), 0.0, None))
-    std = np.concatenate([std_all[:, :9], std_all[:, d : d + 3]], axis=1)
+    std = _series_std(std_all, lay)
     sensor = None
     if res.mounting is not None:
         given = np.diagonal(_lsq_covariances(res, given_mounting=True), axis1=1, axis2=2)
-        sensor = np.sqrt(np.clip(given[:, :3], 0.0, None))
+        sensor = np.sqrt(np.clip(given[:, lay.attitude], 0.0, None))
     k = len(res.t)
-    gyro = len(res.params) == 6
+    gyro = lay.n_params == 6
     series = StateSeries(
         g=res.g,
         q=matrix_to_quat(res.g),
         omega=res.omega,
-        k=np.tile(res.params[:3], (k, 1)),
+        k=np.tile(res.params[lay.in_params(lay.k)], (k, 1)),
         bias=np.tile(res.bias, (k, 1)),
         std=std,
-        gyrostat=np.tile(res.params[3:6], (k, 1)) if gyro else None,
-        gyrostat_std=std_all[:, 9:12] if gyro else None,
+        gyrostat=np.tile(res.params[lay.in_params(lay.momentum)], (k, 1)) if gyro else None,
+        gyrostat_std=std_all[:, lay.momentum] if gyro else None,
         attitude_std_sensor=sensor,
     )
     return series, cov
@@ -226,15 +233,15 @@ def _microaccel_and_std(
     omega: np.ndarray,
     params: np.ndarray,
     cov: np.ndarray,
+    layout: StateLayout,
     d: npt.ArrayLike,
     c: float,
     omega_dot: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Formula (1) at point d along the grid, its std from cov (K,n,n) on (δθ, ω, params, …).
+    """Formula (1) at point d along the grid, its std from cov (K,n,n) on ``layout``.
     ``omega_dot``: (ω̇ (K,3), its variance per axis (K,)) measured instead of the model's (the
     gyro's :func:`gyro.rate_slope`), its variance added as that of d × δω̇."""
     r_G, v_G, rho = env.r[nodes], env.v[nodes], env.rho[nodes]
-    n_par = params.shape[1]
 
     def b_of(gg: np.ndarray, ww: np.ndarray, pp: np.ndarray) -> np.ndarray:
         if omega_dot is not None:
@@ -246,8 +253,9 @@ def _microaccel_and_std(
         return microacceleration(d, ww, wd, r_B, v_B, rho, c)
 
     base = b_of(g, omega, params)
-    n_tan = 6 + n_par
-    std_diag = np.sqrt(np.clip(np.diagonal(cov, axis1=1, axis2=2)[:, :n_tan], 0.0, None))
+    dyn = layout.dynamics  # (δθ, ω, params): what (1) depends on
+    n_tan = dyn.stop
+    std_diag = np.sqrt(np.clip(np.diagonal(cov, axis1=1, axis2=2)[:, dyn], 0.0, None))
     steps = np.maximum(1e-3 * np.median(std_diag, axis=0), 1e-15)
     jac = np.empty((len(nodes), 3, n_tan))
     for i in range(n_tan):
@@ -255,10 +263,14 @@ def _microaccel_and_std(
         def perturbed(sign: float, i: int = i) -> np.ndarray:
             dx = np.zeros(n_tan)
             dx[i] = sign * steps[i]
-            return b_of(g @ rotvec_to_matrix(dx[:3]), omega + dx[3:6], params + dx[6:])
+            return b_of(
+                g @ rotvec_to_matrix(dx[layout.attitude]),
+                omega + dx[layout.omega],
+                params + dx[layout.params],
+            )
 
         jac[:, :, i] = (perturbed(1.0) - perturbed(-1.0)) / (2 * steps[i])
-    var = np.einsum("kai,kij,kaj->ka", jac, cov[:, :n_tan, :n_tan], jac)
+    var = np.einsum("kai,kij,kaj->ka", jac, cov[:, dyn, dyn], jac)
     if omega_dot is not None:  # cov(d × δω̇) = σ² (|d|² I − d dᵀ) for δω̇ ~ N(0, σ² I)
         d = np.asarray(d, dtype=float)
         var = var + omega_dot[1][:, None] * (d @ d - d**2)[None, :]
@@ -360,9 +372,10 @@ def _mounting_covariance(
 def _add_attitude_covariance(series: StateSeries, cov: np.ndarray) -> StateSeries:
     """``series`` with ``cov`` (3,3) added to its attitude covariance (σ_θ from the diagonal);
     the σ before the addition kept as ``attitude_std_sensor``."""
-    sensor = series.std[:, :3] if series.attitude_std_sensor is None else series.attitude_std_sensor
+    th = series.layout.attitude
+    sensor = series.std[:, th] if series.attitude_std_sensor is None else series.attitude_std_sensor
     std = series.std.copy()
-    std[:, :3] = np.sqrt(std[:, :3] ** 2 + np.diag(cov))
+    std[:, th] = np.sqrt(std[:, th] ** 2 + np.diag(cov))
     return replace(series, std=std, attitude_std_sensor=sensor)
 
 
@@ -381,7 +394,8 @@ def _with_mounting(est: _Estimate, fit: lsq.LsqResult | None, mounting_sd: float
     if not np.any(extra):
         return replace(est, summary=summary)
     cov = est.cov.copy()
-    cov[:, :3, :3] += extra
+    th = est.layout.attitude
+    cov[:, th, th] += extra
     return replace(
         est,
         filtered=_add_attitude_covariance(est.filtered, extra),
@@ -471,9 +485,7 @@ def _initial_state(
                     else ModelKind.UNCONTROLLED
                 )
                 model = models.model_for(spacecraft, kind)
-        d = res.dim
-        n_keep = 6 + model.n_params  # (δθ, ω, p[, q]) or (δθ, ω, ε)
-        keep = np.r_[0:n_keep, d : d + 3]  # … and Δ
+        keep = _prior_rows(res, model)
         prior = Prior(
             g0=res.g0,
             omega0=res.omega0,
@@ -489,11 +501,13 @@ def _initial_state(
     g0, psi = free_axis_search(ref, env, t_grid, pm.h, g_nom, omega0)
     summary["free_axis_rotation_deg"] = float(np.degrees(psi))
     axis = free_axis(ref)
-    p0 = np.zeros((12, 12))
-    p0[:3, :3] = PRIOR_TILT_SD**2 * np.eye(3) + PRIOR_FREE_AXIS_SD**2 * np.outer(axis, axis)
-    p0[3:6, 3:6] = np.eye(3) * PRIOR_OMEGA_SD**2
-    p0[6:9, 6:9] = np.eye(3) * PRIOR_EPS_SD**2
-    p0[9:, 9:] = np.eye(3) * PRIOR_BIAS_SD**2
+    lay = kalman.layout_of(model)  # (δθ, ω, ε, Δ)
+    p0 = np.zeros((lay.size, lay.size))
+    th = lay.attitude
+    p0[th, th] = PRIOR_TILT_SD**2 * np.eye(3) + PRIOR_FREE_AXIS_SD**2 * np.outer(axis, axis)
+    p0[lay.omega, lay.omega] = np.eye(3) * PRIOR_OMEGA_SD**2
+    p0[lay.params, lay.params] = np.eye(3) * PRIOR_EPS_SD**2
+    p0[lay.bias, lay.bias] = np.eye(3) * PRIOR_BIAS_SD**2
     prior = Prior(g0=g0, omega0=omega0, params0=np.zeros(3), bias0=np.zeros(3), p0=p0)
     choose = options.model == "auto" and options.noise_policy == "tuned" and options.noise is None
     return _Init(model, prior, None, None, summary, choose, int(np.max(pm.fit.harmonics)))
@@ -515,6 +529,21 @@ class _Estimate:
     summary: dict[str, object]
     mounting: np.ndarray | None = None  # μ estimated by the filter (rad, body axes)
 
+    @property
+    def layout(self) -> StateLayout:
+        """The layout of ``cov``: the smoother's state, else the least squares' (z, Δ)."""
+        if self.kalman_smoothed is not None:
+            return self.kalman_smoothed.layout
+        assert self.lsq is not None  # an estimate is the filter's or the least squares'
+        return self.lsq.layout
+
+
+def _prior_rows(fit: lsq.LsqResult, model: models.MotionModel) -> np.ndarray:
+    """The rows of the fit's (z, Δ) that the filter's prior on ``model`` takes: (δθ, ω, the
+    model's parameters: p[, q] or ε) and Δ."""
+    bias = fit.layout.bias
+    return np.r_[0 : kalman.layout_of(model).dynamics.stop, bias.start : bias.stop]
+
 
 def _mounting_prior(
     init: _Init, mounting_sd: float, options: Options
@@ -530,8 +559,7 @@ def _mounting_prior(
     if fit is not None and fit.mounting is not None and fit.mounting_cov is not None:
         cross = None
         if fit.mounting_cross is not None:
-            d = fit.dim
-            keep = np.r_[0 : 6 + init.model.n_params, d : d + 3]  # as the prior's P0
+            keep = _prior_rows(fit, init.model)  # as the prior's P0
             cross = fit.inflation * fit.mounting_cross[keep]
         return fit.inflation * fit.mounting_cov, cross
     if fit is not None or not options.estimate_mounting or not mounting_sd > 0:
@@ -669,11 +697,14 @@ def _filter_and_smooth(
     (filtered, smoothed, the noise they ran with, μ estimated or None)."""
     p = prior
     mounting_cov, mounting_cross = _mounting_prior(init, spacecraft.mounting_sd, options)
-    n_st = kalman.tangent_size(model)
-    if mounting_cross is not None and len(mounting_cross) < n_st:
+    lay = kalman.layout_of(model)
+    if mounting_cross is not None and len(mounting_cross) < lay.size:
         # the parameters the least squares had not (q0, p): uncorrelated with μ, before Δ
-        extra = np.zeros((n_st - len(mounting_cross), 3))
-        mounting_cross = np.vstack([mounting_cross[:-3], extra, mounting_cross[-3:]])
+        n_fit = len(mounting_cross) - 3  # the prior's (δθ, ω, params), then its Δ
+        cross = np.zeros((lay.size, 3))
+        cross[:n_fit] = mounting_cross[:n_fit]
+        cross[lay.bias] = mounting_cross[n_fit:]
+        mounting_cross = cross
     if gyro_grid is not None and model.kind not in GYRO_FOLLOWS_DYNAMICS:
         noise = replace(noise, q_omega=noise.q_omega * GYRO_OMEGA_NOISE_FACTOR)
     tuned_filt = filt if gyro_grid is None else None  # the tuning's run: no μ, no gyro
@@ -683,7 +714,8 @@ def _filter_and_smooth(
             mounting_cov=mounting_cov, mounting_cross=mounting_cross, gyro=gyro_grid,
         )  # fmt: skip
     if mounting_cov is not None and init.lsq is None:  # the trial on controlled flight
-        ratio = np.sqrt(np.diag(filt.cov[-1])[-3:]) / spacecraft.mounting_sd
+        mu = filt.layout.mounting
+        ratio = np.sqrt(np.diag(filt.cov[-1])[mu]) / spacecraft.mounting_sd
         _mounting_decision(summary, ratio)
         if summary["mounting_treatment"] != "estimated":  # consider: the run with μ = 0
             filt = tuned_filt
@@ -708,9 +740,8 @@ def _gyro_summary(
     factor on the ω process noise."""
     if smooth.gyro_bias is None or filt.gyro_nis is None or filt.gyro_rejected is None:
         return
-    gb_at = 9 + model.n_params
     summary["gyro_bias_rad_s"] = smooth.gyro_bias[0].tolist()
-    summary["gyro_bias_std_rad_s"] = smooth.sigma[0, gb_at : gb_at + 3].tolist()
+    summary["gyro_bias_std_rad_s"] = smooth.sigma[0, smooth.layout.gyro_bias].tolist()
     gyro_nis = filt.gyro_nis[np.isfinite(filt.gyro_nis)]
     summary["gyro_nis_mean"] = float(np.mean(gyro_nis)) if gyro_nis.size else np.nan
     summary["gyro_rejected"] = int(np.count_nonzero(filt.gyro_rejected))
@@ -729,7 +760,7 @@ def _filter_mounting(
         return None
     summary["mounting_fitted"] = True
     mounting = smooth.mounting[0]
-    mu_std = np.sqrt(np.clip(np.diag(smooth.cov[0])[-3:], 0.0, None))
+    mu_std = np.sqrt(np.clip(np.diag(smooth.cov[0])[smooth.layout.mounting], 0.0, None))
     total = mounting
     if fit is not None and fit.mounting is not None:
         total = matrix_to_rotvec(rotvec_to_matrix(mounting) @ rotvec_to_matrix(fit.mounting))
@@ -768,12 +799,13 @@ def _filter_summary(
     summary.update(_kalman_summary(filt, noise, model))
     if model.kind.controlled:
         summary["xi_per_axis"] = model.gains.tolist()
+    lay = smooth.layout
     if model.wheels:
-        summary["wheel_momentum_q"] = smooth.params[-1, 3:6].tolist()
-        summary["wheel_momentum_q_std"] = smooth.sigma[-1, 9:12].tolist()
+        summary["wheel_momentum_q"] = smooth.params[-1, lay.in_params(lay.momentum)].tolist()
+        summary["wheel_momentum_q_std"] = smooth.sigma[-1, lay.momentum].tolist()
     if model.aero:
-        summary["aero_p"] = smooth.params[-1, 6:9].tolist()
-        summary["aero_p_std"] = smooth.sigma[-1, 12:15].tolist()
+        summary["aero_p"] = smooth.params[-1, lay.in_params(lay.aero)].tolist()
+        summary["aero_p_std"] = smooth.sigma[-1, lay.aero].tolist()
     if fit is not None:
         summary.update(_lsq_summary(fit))
 
@@ -808,7 +840,7 @@ def _derived(
         # ω follows the gyro: ω̇ is the slope of the smoothed ω (gyro.rate_slope), not the model's
         half = max(gyro.SLOPE_HALF_WINDOW_S, 1.01 * options.step_s)  # the neighbours at least
         slope, factor = gyro.rate_slope(t_grid, smoothed.omega, half)
-        var_omega = np.mean(smoothed.std[:, 3:6] ** 2, axis=1)
+        var_omega = np.mean(smoothed.std[:, smoothed.layout.omega] ** 2, axis=1)
         measured = (slope, factor * var_omega)
         omega_dot = slope
     else:
@@ -819,7 +851,17 @@ def _derived(
     micro, micro_std = {}, {}
     for point in spacecraft.points:
         micro[point.name], micro_std[point.name] = _microaccel_and_std(
-            model, env, nodes, g, smoothed.omega, est.params, est.cov, point.d, c, measured
+            model,
+            env,
+            nodes,
+            g,
+            smoothed.omega,
+            est.params,
+            est.cov,
+            est.layout,
+            point.d,
+            c,
+            measured,
         )
     return Reconstruction(
         t=pm.t,
@@ -854,7 +896,9 @@ def _summary(rec: Reconstruction, est: _Estimate, options: Options) -> EstimateS
     res = rec.residuals
     sigma = float(np.sqrt(np.sum(res**2) / max(res.size - dim, 1)))
     given = rec.smoothed.attitude_std_sensor
-    sensor = np.degrees(rec.smoothed.std[:, :3] if given is None else given)
+    sensor = np.degrees(
+        rec.smoothed.std[:, rec.smoothed.layout.attitude] if given is None else given
+    )
     figures: dict[str, object] = {
         "method": options.method,
         "model": est.model.kind.value,
@@ -911,18 +955,19 @@ def gyrostat_significance(res: lsq.LsqResult) -> np.ndarray:
     """|q_i| / σ_i of a least-squares fit of (2) (σ from the inflated covariance)."""
     if res.dim != 12:
         raise ValueError(f"expected a fit of the gyrostat model (2), dim z = 12, got {res.dim}")
-    std_q = np.sqrt(res.inflation * np.diag(res.cov)[9:12])
-    return np.abs(res.params[3:6]) / std_q
+    lay = res.layout
+    std_q = np.sqrt(res.inflation * np.diag(res.cov)[lay.momentum])
+    return np.abs(res.params[lay.in_params(lay.momentum)]) / std_q
 
 
 def _std_ranges(state: StateSeries) -> dict[str, object]:
     """The smallest and largest σ of one axis over the grid, by summary field name."""
-    std = state.std
+    std, lay = state.std, state.layout
     ranges = {
-        "attitude_sigma_body": (std[:, 0:3] * np.degrees(1.0), "_deg"),
-        "omega_sigma": (std[:, 3:6], "_rad_s"),
-        "params_sigma": (std[:, 6:9], ""),
-        "bias_sigma": (std[:, 9:12], "_nT"),
+        "attitude_sigma_body": (std[:, lay.attitude] * np.degrees(1.0), "_deg"),
+        "omega_sigma": (std[:, lay.omega], "_rad_s"),
+        "params_sigma": (std[:, lay.k], ""),
+        "bias_sigma": (std[:, lay.bias], "_nT"),
     }
     if state.gyrostat_std is not None:
         ranges["gyrostat_q_sigma"] = (state.gyrostat_std, "_1_s")
@@ -961,6 +1006,7 @@ def _kalman_summary(
 def _lsq_summary(res: lsq.LsqResult) -> dict[str, object]:
     """The least-squares figures (the solution itself, or the filter's starting point)."""
     std = np.sqrt(np.diag(res.cov))
+    lay = res.layout
     return {
         "lsq_dim_z": res.dim,
         "lsq_iterations": res.iterations,
@@ -970,9 +1016,9 @@ def _lsq_summary(res: lsq.LsqResult) -> dict[str, object]:
         "lsq_angles0_deg": np.degrees(res.angles0).tolist(),
         "lsq_angles0_std_deg": np.degrees(res.angles0_std).tolist(),
         "lsq_omega0": res.omega0.tolist(),
-        "lsq_omega0_std": std[3:6].tolist(),
+        "lsq_omega0_std": std[lay.omega].tolist(),
         "lsq_params": res.params.tolist(),
-        "lsq_params_std": std[6:].tolist(),
+        "lsq_params_std": std[lay.params].tolist(),
         "lsq_bias_nT": res.bias.tolist(),
-        "lsq_bias_std_nT": np.sqrt(np.diag(res.cov_bias))[res.dim :].tolist(),
+        "lsq_bias_std_nT": np.sqrt(np.diag(res.cov_bias))[lay.bias].tolist(),
     }

@@ -6,12 +6,14 @@ which both use these types.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
 from estimator.dynamics import models
 from estimator.environment.grid import Environment
 from estimator.estimation import lsq
+from estimator.estimation.layout import StateLayout
 from estimator.estimation.pseudo import PseudoMeasurements
 from estimator.estimation.summary import EstimateSummary
 
@@ -23,7 +25,10 @@ class StateSeries:
     also its q (``gyrostat``, (K,3) s⁻¹) and their standard deviations (``gyrostat_std``),
     None for the other models. δθ is the body attitude, its σ with the magnetometer mounting's
     uncertainty; ``attitude_std_sensor`` (K,3) rad: the attitude σ given the mounting (what
-    the data determine: the sensor-frame attitude), None when equal to ``std[:, :3]``."""
+    the data determine: the sensor-frame attitude), None when equal to the attitude
+    columns of ``std``. ``layout``: the columns of ``std``."""
+
+    layout: ClassVar[StateLayout] = StateLayout(3)
 
     g: np.ndarray
     q: np.ndarray

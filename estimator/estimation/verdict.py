@@ -220,7 +220,7 @@ def judge(
             )
     k = len(rec.t)
     inner = slice(k // 10, k - k // 10) if k >= 10 else slice(0, k)
-    body = rec.smoothed.std[inner, 0:3]
+    body = rec.smoothed.std[inner, rec.smoothed.layout.attitude]
     given = rec.smoothed.attitude_std_sensor
     sd = body if given is None else given[inner]
     sd_max = float(np.degrees(np.max(sd)))
