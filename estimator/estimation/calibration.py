@@ -231,11 +231,13 @@ def _split_halves(fit: Callable[..., Calibration], n: int, *arrays: np.ndarray |
     the samples (``arrays`` cut alike; None stays None); 1 when a half is too short."""
     half = n // 2
     try:
-        a = fit(*(None if x is None else x[:half] for x in arrays))
-        b = fit(*(None if x is None else x[half:] for x in arrays))
+        first_half = fit(*(None if x is None else x[:half] for x in arrays))
+        second_half = fit(*(None if x is None else x[half:] for x in arrays))
     except (ValueError, np.linalg.LinAlgError):
         return 1.0
-    return consistency_factor(a.vector, a.covariance, b.vector, b.covariance)
+    return consistency_factor(
+        first_half.vector, first_half.covariance, second_half.vector, second_half.covariance
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -296,7 +298,8 @@ def magnitude_residuals(
     blocks = []
     if fit_d:
         jd = [
-            -(u[:, a] * v[:, bb] + (u[:, bb] * v[:, a] if a != bb else 0.0)) for a, bb in _D_INDEX
+            -(u[:, row] * v[:, col] + (u[:, col] * v[:, row] if row != col else 0.0))
+            for row, col in _D_INDEX
         ]
         blocks.append(np.column_stack(jd) / norm[:, None])
     blocks.append(jb)
@@ -376,7 +379,7 @@ def twostep(
     i_scale = np.array([max(float(np.sqrt(np.mean(x * x))), 1e-12) for x in i_raw.T])
     h, h_norm, i = h_raw / scale, h_norm_raw / scale, i_raw / i_scale
     d0, b0, c0 = _linear_first_step(h, h_norm, i, fit_d)
-    p = np.concatenate([[d0[a, bb] for a, bb in _D_INDEX] if fit_d else [], b0, c0.ravel()])
+    p = np.concatenate([[d0[row, col] for row, col in _D_INDEX] if fit_d else [], b0, c0.ravel()])
     units = np.concatenate([np.ones(6 if fit_d else 0), np.full(3, scale)])
     units = np.concatenate([units, np.repeat(scale / i_scale, 3)])
     prior_sd = np.concatenate(
@@ -441,9 +444,9 @@ def polar(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def _from_matrix(x: np.ndarray) -> np.ndarray:
     """[A (9, rows), b, C] → the parameter vector [D terms, b, c_k, φ]."""
-    p, u = polar(x[:9].reshape(3, 3))
-    d = p - np.eye(3)
-    return np.concatenate([[d[a, b] for a, b in _D_INDEX], x[9:], matrix_to_rotvec(u)])
+    stretch, rot = polar(x[:9].reshape(3, 3))
+    d = stretch - np.eye(3)
+    return np.concatenate([[d[row, col] for row, col in _D_INDEX], x[9:], matrix_to_rotvec(rot)])
 
 
 def fit_with_attitude(

@@ -192,12 +192,17 @@ class KalmanResult:
     def attitude_sigma_sensor(self) -> np.ndarray:
         """(K, 3) σ of the sensor-frame attitude δθ + δμ (rad, first order in μ) when the
         mounting μ is in the state, else of δθ: what the data determine."""
-        th, mu = self.layout.attitude, self.layout.mounting
-        c = self.cov[:, th, th]
-        if mu is not None:
-            cross = self.cov[:, th, mu]
-            c = c + self.cov[:, mu, mu] + cross + np.swapaxes(cross, 1, 2)
-        return np.sqrt(np.clip(np.diagonal(c, axis1=1, axis2=2), 0.0, None))
+        th, mounting_block = self.layout.attitude, self.layout.mounting
+        cov_sensor = self.cov[:, th, th]
+        if mounting_block is not None:
+            cross = self.cov[:, th, mounting_block]
+            cov_sensor = (
+                cov_sensor
+                + self.cov[:, mounting_block, mounting_block]
+                + cross
+                + np.swapaxes(cross, 1, 2)
+            )
+        return np.sqrt(np.clip(np.diagonal(cov_sensor, axis1=1, axis2=2), 0.0, None))
 
     @property
     def n_rejected(self) -> int:
@@ -213,9 +218,9 @@ class KalmanResult:
         if not scale > 0:
             return -np.inf
         ok = np.isfinite(self.nis) & np.isfinite(self.logdet_s)
-        m = int(np.count_nonzero(ok))
+        n_meas = int(np.count_nonzero(ok))
         terms = self.logdet_s[ok] + 3.0 * np.log(scale) + self.nis[ok] / scale
-        return float(-0.5 * (np.sum(terms) + 3 * m * np.log(2 * np.pi)))
+        return float(-0.5 * (np.sum(terms) + 3 * n_meas * np.log(2 * np.pi)))
 
     def best_scale(self) -> float:
         """The ``scale`` that maximizes :meth:`loglik`: Σ NIS / (3 × measurements)."""
@@ -266,13 +271,13 @@ def mounted_measurement_jacobian(
     h̃ = R(μ)ᵀ gᵀH, δθ a right perturbation of g and μ additive (J_l the left Jacobian of
     SO(3)); returns (h̃, B). ``out``: a B of an earlier call to refill (only its attitude and μ
     blocks change)."""
-    th, mu = layout.attitude, layout.mounting
-    assert mu is not None, "the layout has no mounting block"
-    r = _rotation(mounting)
-    h_tilde = r.T @ (g.T @ field)
+    th, mounting_block = layout.attitude, layout.mounting
+    assert mounting_block is not None, "the layout has no mounting block"
+    rot = _rotation(mounting)
+    h_tilde = rot.T @ (g.T @ field)
     b = _measurement_template(layout) if out is None else out
-    b[:, th] = _skew(h_tilde) @ r.T
-    b[:, mu] = b[:, th] @ _left_jacobian(mounting)
+    b[:, th] = _skew(h_tilde) @ rot.T
+    b[:, mounting_block] = b[:, th] @ _left_jacobian(mounting)
     return h_tilde, b
 
 
@@ -296,15 +301,15 @@ def _rotation(phi: np.ndarray) -> np.ndarray:
     angle2 = x * x + y * y + z * z
     angle = math.sqrt(angle2)
     if angle < 1e-8:
-        a, b = 1.0 - angle2 / 6, 0.5 - angle2 / 24
+        c_sin, c_cos = 1.0 - angle2 / 6, 0.5 - angle2 / 24
     else:
-        a, b = math.sin(angle) / angle, (1.0 - math.cos(angle)) / angle2
-    bxy, bxz, byz = b * x * y, b * x * z, b * y * z
+        c_sin, c_cos = math.sin(angle) / angle, (1.0 - math.cos(angle)) / angle2
+    cxy, cxz, cyz = c_cos * x * y, c_cos * x * z, c_cos * y * z
     return np.array(
         [
-            [1.0 - b * (y * y + z * z), bxy - a * z, bxz + a * y],
-            [bxy + a * z, 1.0 - b * (x * x + z * z), byz - a * x],
-            [bxz - a * y, byz + a * x, 1.0 - b * (x * x + y * y)],
+            [1.0 - c_cos * (y * y + z * z), cxy - c_sin * z, cxz + c_sin * y],
+            [cxy + c_sin * z, 1.0 - c_cos * (x * x + z * z), cyz - c_sin * x],
+            [cxz - c_sin * y, cyz + c_sin * x, 1.0 - c_cos * (x * x + y * y)],
         ]
     )
 
@@ -328,10 +333,14 @@ def _rotation_log(m: np.ndarray) -> np.ndarray:
 def _left_jacobian(phi: np.ndarray) -> np.ndarray:
     """J_l(φ) of SO(3): exp([φ + δ]×) = exp([J_l(φ) δ]×) exp([φ]×) to first order in δ."""
     angle = float(np.linalg.norm(phi))
-    k = _skew(phi)
+    phi_x = _skew(phi)
     if angle < 1e-6:
-        return _I3 + 0.5 * k + k @ k / 6.0
-    return _I3 + (1.0 - np.cos(angle)) / angle**2 * k + (angle - np.sin(angle)) / angle**3 * (k @ k)
+        return _I3 + 0.5 * phi_x + phi_x @ phi_x / 6.0
+    return (
+        _I3
+        + (1.0 - np.cos(angle)) / angle**2 * phi_x
+        + (angle - np.sin(angle)) / angle**3 * (phi_x @ phi_x)
+    )
 
 
 def _reset_jacobian(
@@ -339,10 +348,10 @@ def _reset_jacobian(
 ) -> np.ndarray:
     """Jacobian of the attitude-error reset ĝ ← ĝ exp(δθ̂): I − ½[δθ̂]× on the attitude block.
     ``out``: one of an earlier call to refill (only its attitude block changes)."""
-    r = np.eye(layout.size) if out is None else out
+    reset = np.eye(layout.size) if out is None else out
     th = layout.attitude
-    r[th, th] = _I3 - 0.5 * _skew(dtheta)
-    return r
+    reset[th, th] = _I3 - 0.5 * _skew(dtheta)
+    return reset
 
 
 def _block_jacobian(
@@ -351,20 +360,20 @@ def _block_jacobian(
     """A = diag(Φ, I): Φ from ``flow`` on (δθ, ω, params), the biases (and the mounting)
     carried unchanged; n_state defaults to Φ's size + 3. ``out``: an A of an earlier call with
     a Φ of the same size to refill."""
-    m = phi.shape[0]
-    a = np.eye(m + 3 if n_state is None else n_state) if out is None else out
-    a[:m, :m] = phi
-    return a
+    n_dyn = phi.shape[0]
+    jac = np.eye(n_dyn + 3 if n_state is None else n_state) if out is None else out
+    jac[:n_dyn, :n_dyn] = phi
+    return jac
 
 
 def _symmetrize(p: np.ndarray) -> np.ndarray:
     return 0.5 * (p + p.T)
 
 
-def _solve_spd(m: np.ndarray, b: np.ndarray) -> np.ndarray:
+def _solve_spd(m: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     """M⁻¹ B for a symmetric M whose diagonal spans many decades (Jacobi-scaled solve)."""
     sc = 1.0 / np.sqrt(np.diag(m))
-    return sc[:, None] * np.linalg.solve(_symmetrize(m * np.outer(sc, sc)), sc[:, None] * b)
+    return sc[:, None] * np.linalg.solve(_symmetrize(m * np.outer(sc, sc)), sc[:, None] * rhs)
 
 
 def _predict(p: np.ndarray, a: np.ndarray, process: np.ndarray) -> np.ndarray:
@@ -376,14 +385,18 @@ def _innovation_inverse(bpb: np.ndarray, meas: np.ndarray) -> tuple[np.ndarray, 
     """(S⁻¹, ln |det S|) of S = B P' Bᵀ + K_n (3, 3), symmetrized: by its cofactors (S is
     symmetric positive definite), by LU where its determinant is not a finite nonzero float
     (a diverged filter: LinAlgError if S is singular)."""
-    s = (bpb + meas).tolist()
-    a, d, f = s[0][0], s[1][1], s[2][2]
-    b, c, e = 0.5 * (s[0][1] + s[1][0]), 0.5 * (s[0][2] + s[2][0]), 0.5 * (s[1][2] + s[2][1])
-    c00, c01, c02 = d * f - e * e, c * e - b * f, b * e - c * d
-    c11, c12, c22 = a * f - c * c, b * c - a * e, a * d - b * b
-    det = a * c00 + b * c01 + c * c02
+    s_rows = (bpb + meas).tolist()
+    s00, s11, s22 = s_rows[0][0], s_rows[1][1], s_rows[2][2]
+    s01, s02, s12 = (
+        0.5 * (s_rows[0][1] + s_rows[1][0]),
+        0.5 * (s_rows[0][2] + s_rows[2][0]),
+        0.5 * (s_rows[1][2] + s_rows[2][1]),
+    )
+    c00, c01, c02 = s11 * s22 - s12 * s12, s02 * s12 - s01 * s22, s01 * s12 - s02 * s11
+    c11, c12, c22 = s00 * s22 - s02 * s02, s01 * s02 - s00 * s12, s00 * s11 - s01 * s01
+    det = s00 * c00 + s01 * c01 + s02 * c02
     if det == 0.0 or not math.isfinite(det):
-        sym = np.array([[a, b, c], [b, d, e], [c, e, f]])
+        sym = np.array([[s00, s01, s02], [s01, s11, s12], [s02, s12, s22]])
         with np.errstate(all="ignore"):  # a diverged filter: inf, counted by the verdict
             return np.linalg.inv(sym), float(np.linalg.slogdet(sym)[1])
     inv = np.array([[c00, c01, c02], [c01, c11, c12], [c02, c12, c22]])
@@ -699,30 +712,30 @@ def _augmented(
         if m.shape != (3, 3) or not np.all(np.isfinite(m)) or np.any(np.linalg.eigvalsh(m) < 0):
             raise ValueError(f"{name}: expected a (3, 3) covariance, got {m!r}")
     n = layout.size
-    p = np.zeros((n, n))
-    p[base, base] = p0
-    la = np.zeros_like(p)
-    la[base, base] = L
+    p_aug = np.zeros((n, n))
+    p_aug[base, base] = p0
+    l_aug = np.zeros_like(p_aug)
+    l_aug[base, base] = L
     gyro = layout.gyro_bias
     if gyro is not None:
-        p[gyro, gyro] = gyro_bias_cov
-        la[gyro, gyro] = gyro_bias_step * _I3
-    mu = layout.mounting
-    if mu is not None:
-        p[mu, mu] = mounting_cov
+        p_aug[gyro, gyro] = gyro_bias_cov
+        l_aug[gyro, gyro] = gyro_bias_step * _I3
+    mounting_block = layout.mounting
+    if mounting_block is not None:
+        p_aug[mounting_block, mounting_block] = mounting_cov
         if mounting_cross is not None:
             cross = np.asarray(mounting_cross, dtype=float)
             if cross.shape != (n_st, 3):
                 raise ValueError(f"mounting_cross: expected shape ({n_st}, 3), got {cross.shape}")
-            p[base, mu] = cross
-            p[mu, base] = cross.T
-    return layout, p, la
+            p_aug[base, mounting_block] = cross
+            p_aug[mounting_block, base] = cross.T
+    return layout, p_aug, l_aug
 
 
 def _gyro_update(
     p: np.ndarray,
     x: np.ndarray,
-    w: np.ndarray,
+    omega_meas: np.ndarray,
     var: np.ndarray,
     b: np.ndarray,
     layout: StateLayout,
@@ -732,11 +745,11 @@ def _gyro_update(
     (ν, P Bᵀ, S⁻¹, R, NIS) for the Joseph update."""
     xl = layout.point
     assert layout.gyro_bias is not None and xl.gyro_bias is not None
-    nu = w - x[xl.omega] - x[xl.gyro_bias]
+    nu = omega_meas - x[xl.omega] - x[xl.gyro_bias]
     pbt = p[:, layout.omega] + p[:, layout.gyro_bias]
-    r = np.diag(var)
-    s_inv, _ = _innovation_inverse(b @ pbt, r)
-    return nu, pbt, s_inv, r, float(nu @ s_inv @ nu)
+    r_gyro = np.diag(var)
+    s_inv, _ = _innovation_inverse(b @ pbt, r_gyro)
+    return nu, pbt, s_inv, r_gyro, float(nu @ s_inv @ nu)
 
 
 #: Largest attitude correction of one smoother step, rad: a rotation vector longer than π

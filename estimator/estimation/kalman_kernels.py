@@ -131,50 +131,50 @@ def _rotation(phi: np.ndarray, out: np.ndarray) -> None:
     angle2 = x * x + y * y + z * z
     angle = math.sqrt(angle2)
     if angle < 1e-8:
-        a, b = 1.0 - angle2 / 6, 0.5 - angle2 / 24
+        c_sin, c_cos = 1.0 - angle2 / 6, 0.5 - angle2 / 24
     else:
-        a, b = math.sin(angle) / angle, (1.0 - math.cos(angle)) / angle2
-    bxy, bxz, byz = b * x * y, b * x * z, b * y * z
-    out[0, 0] = 1.0 - b * (y * y + z * z)
-    out[0, 1] = bxy - a * z
-    out[0, 2] = bxz + a * y
-    out[1, 0] = bxy + a * z
-    out[1, 1] = 1.0 - b * (x * x + z * z)
-    out[1, 2] = byz - a * x
-    out[2, 0] = bxz - a * y
-    out[2, 1] = byz + a * x
-    out[2, 2] = 1.0 - b * (x * x + y * y)
+        c_sin, c_cos = math.sin(angle) / angle, (1.0 - math.cos(angle)) / angle2
+    cxy, cxz, cyz = c_cos * x * y, c_cos * x * z, c_cos * y * z
+    out[0, 0] = 1.0 - c_cos * (y * y + z * z)
+    out[0, 1] = cxy - c_sin * z
+    out[0, 2] = cxz + c_sin * y
+    out[1, 0] = cxy + c_sin * z
+    out[1, 1] = 1.0 - c_cos * (x * x + z * z)
+    out[1, 2] = cyz - c_sin * x
+    out[2, 0] = cxz - c_sin * y
+    out[2, 1] = cyz + c_sin * x
+    out[2, 2] = 1.0 - c_cos * (x * x + y * y)
 
 
 @_helper
-def _left_jacobian(phi: np.ndarray, k: np.ndarray, k2: np.ndarray, out: np.ndarray) -> None:
+def _left_jacobian(phi: np.ndarray, phi_x: np.ndarray, phi_x2: np.ndarray, out: np.ndarray) -> None:
     """out = J_l(φ) of SO(3): kalman._left_jacobian; k, k2 work (3, 3)."""
     angle = math.sqrt(phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2])
-    k[0, 0], k[0, 1], k[0, 2] = 0.0, -phi[2], phi[1]
-    k[1, 0], k[1, 1], k[1, 2] = phi[2], 0.0, -phi[0]
-    k[2, 0], k[2, 1], k[2, 2] = -phi[1], phi[0], 0.0
-    _mm(k, k, k2)
+    phi_x[0, 0], phi_x[0, 1], phi_x[0, 2] = 0.0, -phi[2], phi[1]
+    phi_x[1, 0], phi_x[1, 1], phi_x[1, 2] = phi[2], 0.0, -phi[0]
+    phi_x[2, 0], phi_x[2, 1], phi_x[2, 2] = -phi[1], phi[0], 0.0
+    _mm(phi_x, phi_x, phi_x2)
     if angle < 1e-6:
         for i in range(3):
             for j in range(3):
-                out[i, j] = (1.0 if i == j else 0.0) + 0.5 * k[i, j] + k2[i, j] / 6.0
+                out[i, j] = (1.0 if i == j else 0.0) + 0.5 * phi_x[i, j] + phi_x2[i, j] / 6.0
         return
     ca = (1.0 - np.cos(angle)) / angle**2
     cb = (angle - np.sin(angle)) / angle**3
     for i in range(3):
         for j in range(3):
-            out[i, j] = (1.0 if i == j else 0.0) + ca * k[i, j] + cb * k2[i, j]
+            out[i, j] = (1.0 if i == j else 0.0) + ca * phi_x[i, j] + cb * phi_x2[i, j]
 
 
 @_helper
 def _inverse3(s: np.ndarray, out: np.ndarray) -> tuple[float, bool]:
     """(S⁻¹ into out, ln |det S|, ok) of S (3, 3) symmetrized, by its cofactors as
     kalman._innovation_inverse; ok False where det S is not a finite nonzero float."""
-    a, d, f = s[0, 0], s[1, 1], s[2, 2]
-    b, c, e = 0.5 * (s[0, 1] + s[1, 0]), 0.5 * (s[0, 2] + s[2, 0]), 0.5 * (s[1, 2] + s[2, 1])
-    c00, c01, c02 = d * f - e * e, c * e - b * f, b * e - c * d
-    c11, c12, c22 = a * f - c * c, b * c - a * e, a * d - b * b
-    det = a * c00 + b * c01 + c * c02
+    s00, s11, s22 = s[0, 0], s[1, 1], s[2, 2]
+    s01, s02, s12 = 0.5 * (s[0, 1] + s[1, 0]), 0.5 * (s[0, 2] + s[2, 0]), 0.5 * (s[1, 2] + s[2, 1])
+    c00, c01, c02 = s11 * s22 - s12 * s12, s02 * s12 - s01 * s22, s01 * s12 - s02 * s11
+    c11, c12, c22 = s00 * s22 - s02 * s02, s01 * s02 - s00 * s12, s00 * s11 - s01 * s01
+    det = s00 * c00 + s01 * c01 + s02 * c02
     if det == 0.0 or not math.isfinite(det):
         return 0.0, False
     out[0, 0], out[0, 1], out[0, 2] = c00 / det, c01 / det, c02 / det
@@ -216,8 +216,8 @@ def _flow(
     kv, v3, m33, s3, s33 = wk3
     dk, m3n, fp = wk4
     _copy(g0, gs[0])
-    for a in range(3):
-        ws[0, a] = w0[a]
+    for ax in range(3):
+        ws[0, ax] = w0[ax]
     _eye(mats[1])
     cur = 0
     j = j0
@@ -252,9 +252,9 @@ def _block_sandwich(
         else:
             for j in range(n):
                 tmp[i, j] = p[i, j]
-    for a in range(m):
-        for b in range(m):
-            phit[a, b] = phi[b, a]
+    for i in range(m):
+        for j in range(m):
+            phit[i, j] = phi[j, i]
     for i in range(n):  # out = tmp Aᵀ
         for j in range(m):
             out[i, j] = 0.0
@@ -413,14 +413,14 @@ def _make_ekf(stamp: int) -> Any:
         gs, ws = np.empty((2, 3, 3)), np.empty((2, 3))
         tmp = np.empty((n, n))
         b, bw = np.zeros((3, n)), np.zeros((3, n))
-        for a in range(3):
-            b[a, x_at + bias_at + a] = 1.0
+        for ax in range(3):
+            b[ax, x_at + bias_at + ax] = 1.0
             if gyro_bias_at >= 0:
-                bw[a, x_at + omega_at + a] = 1.0
-                bw[a, x_at + gyro_bias_at + a] = 1.0
+                bw[ax, x_at + omega_at + ax] = 1.0
+                bw[ax, x_at + gyro_bias_at + ax] = 1.0
         pbt, s, s_inv, r_w = np.empty((n, 3)), np.empty((3, 3)), np.empty((3, 3)), np.zeros((3, 3))
         hb, ht, nu = np.empty(3), np.empty(3), np.empty(3)
-        r, bth, jl, k1, k2 = (
+        rot_mu, bth, jl, k1, k2 = (
             np.empty((3, 3)),
             np.empty((3, 3)),
             np.empty((3, 3)),
@@ -442,8 +442,8 @@ def _make_ekf(stamp: int) -> Any:
         for step in range(n_from, k_n):
             runs[0], runs[1] = run, run_w  # the counts before this step, should it stop here
             if step > 0:
-                for a in range(npar):
-                    prm[a] = x[params_at + a]
+                for ip in range(npar):
+                    prm[ip] = x[params_at + ip]
                 count = (nodes[step] - nodes[step - 1]) // 2
                 c = _flow(
                     ctl,
@@ -463,8 +463,8 @@ def _make_ekf(stamp: int) -> Any:
                     ws,
                 )
                 _copy(gs[c], g)
-                for a in range(3):
-                    x[omega_at + a] = ws[c, a]
+                for ax in range(3):
+                    x[omega_at + ax] = ws[c, ax]
                 _block_sandwich(mats[1], p, out_pp[step], tmp, phit)
                 for i in range(n):
                     for j in range(n):
@@ -479,13 +479,13 @@ def _make_ekf(stamp: int) -> Any:
                         + g[2, i] * field[step, 2]
                     )
                 if mounted:
-                    _rotation(x[mounting_at : mounting_at + 3], r)
+                    _rotation(x[mounting_at : mounting_at + 3], rot_mu)
                     for i in range(3):
-                        ht[i] = r[0, i] * hb[0] + r[1, i] * hb[1] + r[2, i] * hb[2]
+                        ht[i] = rot_mu[0, i] * hb[0] + rot_mu[1, i] * hb[1] + rot_mu[2, i] * hb[2]
                     k1[0, 0], k1[0, 1], k1[0, 2] = 0.0, -ht[2], ht[1]
                     k1[1, 0], k1[1, 1], k1[1, 2] = ht[2], 0.0, -ht[0]
                     k1[2, 0], k1[2, 1], k1[2, 2] = -ht[1], ht[0], 0.0
-                    _mmt(k1, r, bth)
+                    _mmt(k1, rot_mu, bth)
                     _left_jacobian(x[mounting_at : mounting_at + 3], k1, k2, jl)
                     for i in range(3):
                         for j in range(3):
@@ -653,14 +653,20 @@ def _make_smooth(stamp: int) -> Any:
         gs, ws = np.empty((2, 3, 3)), np.empty((2, 3))
         mm, dt_, d, lu = np.empty((n, n)), np.empty((n, n)), np.empty((n, n)), np.empty((n, n))
         tmp, q, jm = np.empty((n, n)), np.empty((n, n)), np.empty((n, n))
-        jmt, lut, phit = np.empty((n, n)), np.empty((n, n)), np.empty((m, m))
+        jmt, i_d, i_dt, phit = (
+            np.empty((n, n)),
+            np.empty((n, n)),
+            np.empty((n, n)),
+            np.empty((m, m)),
+        )
+        q_next, jqj = np.empty((n, n)), np.empty((n, n))
         piv = np.empty(n, dtype=np.int64)
         e, rot, g1 = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3))
         delta, corr = np.empty(n), np.empty(n)
         stopped[0] = -1
         for node in range(n_from, -1, -1):
-            for a in range(npar):
-                prm[a] = out_x[node + 1, params_at + a]
+            for ip in range(npar):
+                prm[ip] = out_x[node + 1, params_at + ip]
             count = (nodes[node + 1] - nodes[node]) // 2
             c = _flow(
                 ctl,
@@ -710,17 +716,17 @@ def _make_smooth(stamp: int) -> Any:
             delta[0] = (e[2, 1] - e[1, 2]) * scale
             delta[1] = (e[0, 2] - e[2, 0]) * scale
             delta[2] = (e[1, 0] - e[0, 1]) * scale
-            for a in range(3):
-                delta[x_at + omega_at + a] = ws[c, a] - f_x[node, omega_at + a]
-            for a in range(params_at, n - x_at):  # the constants: params, Δ[, b_g][, μ]
-                delta[x_at + a] = out_x[node + 1, a] - out_x[node, a]
+            for ax in range(3):
+                delta[x_at + omega_at + ax] = ws[c, ax] - f_x[node, omega_at + ax]
+            for i in range(params_at, n - x_at):  # the constants: params, Δ[, b_g][, μ]
+                delta[x_at + i] = out_x[node + 1, i] - out_x[node, i]
             finite = True
             for i in range(n):
-                s = 0.0
+                acc = 0.0
                 for j in range(n):
-                    s += d[i, j] * delta[j]
-                corr[i] = s
-                finite = finite and math.isfinite(s)
+                    acc += d[i, j] * delta[j]
+                corr[i] = acc
+                finite = finite and math.isfinite(acc)
             norm = math.sqrt(corr[0] ** 2 + corr[1] ** 2 + corr[2] ** 2)
             if not (finite and norm <= max_corr):
                 stopped[0] = node
@@ -739,18 +745,18 @@ def _make_smooth(stamp: int) -> Any:
                     jmt[i, j] = jm[j, i]
             for i in range(n):  # I − D and its transpose I − Dᵀ, then (I − D) P (I − D)ᵀ
                 for j in range(n):
-                    lu[i, j] = (1.0 if i == j else 0.0) - d[i, j]
-                    lut[i, j] = (1.0 if i == j else 0.0) - dt_[i, j]
-            _mm(lu, p_n, tmp)
-            _mm(tmp, lut, q)
+                    i_d[i, j] = (1.0 if i == j else 0.0) - d[i, j]
+                    i_dt[i, j] = (1.0 if i == j else 0.0) - dt_[i, j]
+            _mm(i_d, p_n, tmp)
+            _mm(tmp, i_dt, q)
             for i in range(n):  # + J (Q_{n+1} + L) Jᵀ
                 for j in range(n):
-                    mm[i, j] = out_q[node + 1, i, j] + lq[i, j]
-            _mm(jm, mm, tmp)
-            _mm(tmp, jmt, mm)
+                    q_next[i, j] = out_q[node + 1, i, j] + lq[i, j]
+            _mm(jm, q_next, tmp)
+            _mm(tmp, jmt, jqj)
             for i in range(n):
                 for j in range(n):
-                    q[i, j] += mm[i, j]
+                    q[i, j] += jqj[i, j]
             _reset(q, corr, tmp)
             if not (q[0, 0] + q[1, 1] + q[2, 2]) <= max_ratio * (p_n[0, 0] + p_n[1, 1] + p_n[2, 2]):
                 stopped[0] = node

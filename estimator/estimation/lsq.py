@@ -199,11 +199,11 @@ def _linearize_mounted(
     g0: np.ndarray,
     omega0: np.ndarray,
     params: np.ndarray,
-    mu: np.ndarray,
+    mounting_rotvec: np.ndarray,
 ) -> Linearization:
     """As :func:`_linearize` with the measurements turned by the mounting μ, h' = exp([μ]×) h;
     the design gets ∂ĥ-equivalent columns [h']× for μ (left perturbation of exp([μ]×))."""
-    hb = np.asarray(h) @ rotvec_to_matrix(mu).T
+    hb = np.asarray(h) @ rotvec_to_matrix(mounting_rotvec).T
     lin = _linearize(model, env, t_grid, hb, g0, omega0, params)
     return lin._replace(design=np.concatenate([lin.design, skew(hb)], axis=-1))
 
@@ -255,35 +255,38 @@ def gauss_newton(
     t_grid = np.asarray(t_grid, dtype=float)
     h = np.asarray(h, dtype=float)
     g0, omega0, params = np.asarray(g0, float), np.asarray(omega0, float), np.asarray(params, float)
-    mu = None if mounting is None else np.asarray(mounting, dtype=float)
-    if mu is not None and not fit_params:
+    mounting_rotvec = None if mounting is None else np.asarray(mounting, dtype=float)
+    if mounting_rotvec is not None and not fit_params:
         raise ValueError("the mounting is fitted only with the parameters (fit_params=True)")
-    if mounting_sd is not None and (mu is None or not mounting_sd > 0):
+    if mounting_sd is not None and (mounting_rotvec is None or not mounting_sd > 0):
         raise ValueError(f"mounting_sd {mounting_sd!r}: expected > 0 rad, with a start mounting")
     n_dim = StateLayout(params.size).dynamics.stop  # dim z
-    n_free = 6 + (params.size if fit_params else 0) + (0 if mu is None else 3)
+    n_free = 6 + (params.size if fit_params else 0) + (0 if mounting_rotvec is None else 3)
     n_dof = max(3 * (len(t_grid) - 1) - n_free, 1)
     damping = 1e-3
     converged = False
 
     def linearize(
-        g0: np.ndarray, omega0: np.ndarray, params: np.ndarray, mu: np.ndarray | None
+        g0: np.ndarray, omega0: np.ndarray, params: np.ndarray, mounting_rotvec: np.ndarray | None
     ) -> Linearization:
-        if mu is None:
+        if mounting_rotvec is None:
             return _linearize(model, env, t_grid, h, g0, omega0, params)
-        return _linearize_mounted(model, env, t_grid, h, g0, omega0, params, mu)
+        return _linearize_mounted(model, env, t_grid, h, g0, omega0, params, mounting_rotvec)
 
     def apply(
         g0: np.ndarray,
         omega0: np.ndarray,
         params: np.ndarray,
-        mu: np.ndarray | None,
+        mounting_rotvec: np.ndarray | None,
         dz: np.ndarray,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
         z = _apply(g0, omega0, params, dz[:n_dim])
-        if mu is None:
+        if mounting_rotvec is None:
             return (*z, None)
-        return (*z, matrix_to_rotvec(rotvec_to_matrix(dz[n_dim:]) @ rotvec_to_matrix(mu)))
+        return (
+            *z,
+            matrix_to_rotvec(rotvec_to_matrix(dz[n_dim:]) @ rotvec_to_matrix(mounting_rotvec)),
+        )
 
     def weight(state: Linearization) -> float:
         """w of the mounting prior at this iterate (0 without a prior)."""
@@ -291,10 +294,10 @@ def gauss_newton(
             return 0.0
         return mounting_weight(state.residuals, _phi(state.residuals), n_dof, mounting_sd)
 
-    def prior_cost(w: float, mu: np.ndarray | None) -> float:
-        return 0.0 if mu is None else w * float(mu @ mu)
+    def prior_cost(w: float, mounting_rotvec: np.ndarray | None) -> float:
+        return 0.0 if mounting_rotvec is None else w * float(mounting_rotvec @ mounting_rotvec)
 
-    state = linearize(g0, omega0, params, mu)
+    state = linearize(g0, omega0, params, mounting_rotvec)
     phi = _phi(state.residuals)
     iterations = 0
     for iterations in range(1, max_iter + 1):
@@ -304,17 +307,18 @@ def gauss_newton(
         w = weight(state)
         normal = ac.T @ ac
         grad = ac.T @ rc
-        if mu is not None:  # the prior's rows: w (μ + δμ) ≈ 0 (δμ left-composed: ∂|μ|²/∂δμ = 2μ)
+        if mounting_rotvec is not None:
+            # the prior's rows: w (μ + δμ) ≈ 0 (δμ left-composed: ∂|μ|²/∂δμ = 2μ)
             normal[n_dim:, n_dim:] += w * np.eye(3)
-            grad[n_dim:] -= w * mu
-        cost = phi + prior_cost(w, mu)
+            grad[n_dim:] -= w * mounting_rotvec
+        cost = phi + prior_cost(w, mounting_rotvec)
         scale = np.sqrt(np.maximum(np.diag(normal), 1e-300))
         ns = normal / np.outer(scale, scale)
         gs = grad / scale
         while True:
             dz = np.zeros(a.shape[-1])
             dz[:n_free] = np.linalg.solve(ns + damping * np.eye(n_free), gs) / scale
-            trial_z = apply(g0, omega0, params, mu, dz)
+            trial_z = apply(g0, omega0, params, mounting_rotvec, dz)
             trial = linearize(*trial_z)
             trial_phi = _phi(trial.residuals)
             trial_cost = trial_phi + prior_cost(w, trial_z[3])
@@ -328,7 +332,7 @@ def gauss_newton(
             converged = True
             break
         decrease = (cost - trial_cost) / max(cost, 1e-300)
-        (g0, omega0, params, mu), state, phi = trial_z, trial, trial_phi
+        (g0, omega0, params, mounting_rotvec), state, phi = trial_z, trial, trial_phi
         std = np.sqrt(phi / n_dof * np.diag(spd_inverse(ns))) / scale
         if callback is not None:
             callback(iterations, phi)
@@ -336,12 +340,12 @@ def gauss_newton(
             converged = True
             break
     prior = np.zeros(n_free)
-    if mu is not None:
+    if mounting_rotvec is not None:
         prior[n_dim:] = weight(state)
     res = _result(t_grid, h, g0, omega0, params, state, phi, iterations, converged, n_free, prior)
-    if mu is None:
+    if mounting_rotvec is None:
         return res
-    return _marginal_over_mounting(res, mu, n_dim)
+    return _marginal_over_mounting(res, mounting_rotvec, n_dim)
 
 
 #: Smallest eigenvalue kept in :func:`spd_inverse`, relative to the largest (of the
@@ -373,7 +377,7 @@ def mounting_weight(residuals: np.ndarray, phi: float, n_dof: int, mounting_sd: 
     return correlation_inflation(r) * sigma2 / mounting_sd**2
 
 
-def _marginal_over_mounting(res: LsqResult, mu: np.ndarray, n_dim: int) -> LsqResult:
+def _marginal_over_mounting(res: LsqResult, mounting_rotvec: np.ndarray, n_dim: int) -> LsqResult:
     """The result of a fit with μ: (z, Δ) covariances without the μ rows (their marginal)."""
     keep = np.r_[0:n_dim, n_dim + 3 : n_dim + 6]
     cov_bias = res.cov_bias[np.ix_(keep, keep)]
@@ -387,7 +391,7 @@ def _marginal_over_mounting(res: LsqResult, mu: np.ndarray, n_dim: int) -> LsqRe
         cov=cov,
         cov_bias=cov_bias,
         angles0_std=std,
-        mounting=mu,
+        mounting=mounting_rotvec,
         mounting_cov=res.cov_bias[m, m],
         mounting_cross=res.cov_bias[keep, m],
     )
@@ -514,9 +518,9 @@ def coarse_search(
         e2 = np.cross(u, e1)
         step = h_dot_spread * np.linalg.norm(h_dot0)
         scored = []
-        for a in (-1.0, 0.0, 1.0):
-            for b in (-1.0, 0.0, 1.0):
-                h_dot = h_dot0 + step * (a * e1 + b * e2)
+        for coef_1 in (-1.0, 0.0, 1.0):
+            for coef_2 in (-1.0, 0.0, 1.0):
+                h_dot = h_dot0 + step * (coef_1 * e1 + coef_2 * e2)
                 scored += coarse_search(
                     model, env, t_grid, h, h_dot, window_s, n_psi, n_along, omega_max, keep
                 )
@@ -538,8 +542,8 @@ def coarse_search(
     scored = []
     for psi in np.linspace(0.0, 2 * np.pi, n_psi, endpoint=False):
         g0 = rotvec_to_matrix(psi * field_unit) @ base
-        b = h_dot0 - g0.T @ (field_dot + OMEGA_EARTH * np.cross(_EZ, field))
-        omega_perp = np.cross(b, h0) / (h0 @ h0)
+        h_cross_omega = h_dot0 - g0.T @ (field_dot + OMEGA_EARTH * np.cross(_EZ, field))
+        omega_perp = np.cross(h_cross_omega, h0) / (h0 @ h0)
         for along in np.linspace(-omega_max, omega_max, n_along):
             omega0 = omega_perp + along * h_unit
             phi = misfit(model, env, window, hw, g0, omega0, params, eliminate_bias=False)
@@ -639,11 +643,14 @@ def _continuation(
     mounted = mounting_sd > 0
     starts = [(g, w, np.zeros(3)) for g, w in candidates]
 
-    def fit(sub: slice | np.ndarray, g: np.ndarray, w: np.ndarray, mu: np.ndarray) -> LsqResult:
-        with_mu = mounted and fit_params
+    def fit(
+        sub: slice | np.ndarray, g: np.ndarray, w: np.ndarray, mounting_rotvec: np.ndarray
+    ) -> LsqResult:
+        with_mounting = mounted and fit_params
         return gauss_newton(
             model, env, t_grid[sub], h[sub], g, w, params, fit_params,
-            mounting=mu if with_mu else None, mounting_sd=mounting_sd if with_mu else None,
+            mounting=mounting_rotvec if with_mounting else None,
+            mounting_sd=mounting_sd if with_mounting else None,
         )  # fmt: skip
 
     growth, done_window, done_sigma = 2.0, 0.0, np.inf
@@ -653,10 +660,10 @@ def _continuation(
         if final:
             fit_params = True
         refined = []
-        for cg, cw, cmu in starts:
-            res = fit(sub, cg, cw, cmu)
-            mu = cmu if res.mounting is None else res.mounting
-            refined.append((res.sigma, res.g0, res.omega0, mu, res.params, res))
+        for cg, cw, c_mounting in starts:
+            res = fit(sub, cg, cw, c_mounting)
+            mounting_rotvec = c_mounting if res.mounting is None else res.mounting
+            refined.append((res.sigma, res.g0, res.omega0, mounting_rotvec, res.params, res))
         refined.sort(key=lambda c: c[0])
         if refined[0][0] > SIGMA_JUMP * done_sigma and growth > MIN_GROWTH:
             # the start, carried far beyond the fitted window, fell into another minimum

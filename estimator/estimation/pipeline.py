@@ -152,9 +152,9 @@ def free_axis_search(
         return lsq.misfit(model, env, t_grid[sub], h[sub], g0, omega0, params, False)
 
     coarse = np.radians(np.arange(0.0, 360.0, 10.0))
-    best = coarse[int(np.argmin([cost(p) for p in coarse]))]
+    best = coarse[int(np.argmin([cost(psi) for psi in coarse]))]
     fine = best + np.radians(np.arange(-10.0, 10.5, 1.0))
-    best = float(fine[int(np.argmin([cost(p) for p in fine]))])
+    best = float(fine[int(np.argmin([cost(psi) for psi in fine]))])
     return g_nominal @ rotvec_to_matrix(best * axis), best
 
 
@@ -181,7 +181,7 @@ def _series_from_kalman(res: kalman.KalmanResult, gyrostat: bool) -> StateSeries
 def _series_std(sigma: np.ndarray, layout: StateLayout) -> np.ndarray:
     """The columns of ``StateSeries.std`` (δθ, ω, k, Δ) from σ (K, n) on ``layout``."""
     blocks = (layout.attitude, layout.omega, layout.k, layout.bias)
-    return np.concatenate([sigma[:, b] for b in blocks], axis=1)
+    return np.concatenate([sigma[:, block] for block in blocks], axis=1)
 
 
 def _lsq_covariances(res: lsq.LsqResult, given_mounting: bool = False) -> np.ndarray:
@@ -650,8 +650,7 @@ def _least_squares_estimate(
     res = init.lsq
     if res is None:
         model = init.model
-        p = init.prior
-        res = lsq.solve(model, env, t_grid, h, g0=p.g0, omega0=p.omega0)
+        res = lsq.solve(model, env, t_grid, h, g0=init.prior.g0, omega0=init.prior.omega0)
     else:
         assert init.fit_model is not None  # _initial_state sets both or neither
         model = init.fit_model
@@ -695,7 +694,6 @@ def _filter_and_smooth(
     GYRO_OMEGA_NOISE_FACTOR unless the model is one of GYRO_FOLLOWS_DYNAMICS). ``filt``: the
     tuning's forward pass at ``noise``, reused when neither μ nor the gyro is added. Returns
     (filtered, smoothed, the noise they ran with, μ estimated or None)."""
-    p = prior
     mounting_cov, mounting_cross = _mounting_prior(init, spacecraft.mounting_sd, options)
     lay = kalman.layout_of(model)
     if mounting_cross is not None and len(mounting_cross) < lay.size:
@@ -710,19 +708,20 @@ def _filter_and_smooth(
     tuned_filt = filt if gyro_grid is None else None  # the tuning's run: no μ, no gyro
     if filt is None or mounting_cov is not None or gyro_grid is not None:
         filt = kalman.ekf(
-            model, env, t_grid, h, p.g0, p.omega0, p.params0, p.bias0, p.p0, noise,
-            mounting_cov=mounting_cov, mounting_cross=mounting_cross, gyro=gyro_grid,
+            model, env, t_grid, h, prior.g0, prior.omega0, prior.params0, prior.bias0,
+            prior.p0, noise, mounting_cov=mounting_cov, mounting_cross=mounting_cross,
+            gyro=gyro_grid,
         )  # fmt: skip
     if mounting_cov is not None and init.lsq is None:  # the trial on controlled flight
-        mu = filt.layout.mounting
-        ratio = np.sqrt(np.diag(filt.cov[-1])[mu]) / spacecraft.mounting_sd
+        mounting_block = filt.layout.mounting
+        ratio = np.sqrt(np.diag(filt.cov[-1])[mounting_block]) / spacecraft.mounting_sd
         _mounting_decision(summary, ratio)
         if summary["mounting_treatment"] != "estimated":  # consider: the run with μ = 0
             filt = tuned_filt
             if filt is None:
                 filt = kalman.ekf(
-                    model, env, t_grid, h, p.g0, p.omega0, p.params0, p.bias0, p.p0, noise,
-                    gyro=gyro_grid,
+                    model, env, t_grid, h, prior.g0, prior.omega0, prior.params0,
+                    prior.bias0, prior.p0, noise, gyro=gyro_grid,
                 )  # fmt: skip
     smooth = kalman.smooth(model, env, filt, noise)
     _gyro_summary(summary, filt, smooth, model)
@@ -781,8 +780,9 @@ def _unscented(
     (:mod:`estimator.estimation.ukf`)."""
     from estimator.estimation import ukf  # filterpy and scipy.stats load only for the UKF
 
-    p = prior
-    return ukf.ukf_smoother(model, env, t_grid, h, p.g0, p.omega0, p.params0, p.bias0, p.p0, noise)
+    return ukf.ukf_smoother(
+        model, env, t_grid, h, prior.g0, prior.omega0, prior.params0, prior.bias0, prior.p0, noise
+    )
 
 
 def _filter_summary(

@@ -234,7 +234,7 @@ def contiguous_segments(
     breaks = np.nonzero(seconds_since(t[1:], t[:-1]) > max_gap_s)[0]
     starts = np.concatenate([[0], breaks + 1])
     ends = np.concatenate([breaks, [t.size - 1]])
-    return [(t[a], t[b]) for a, b in zip(starts, ends, strict=True)]
+    return [(t[i0], t[i1]) for i0, i1 in zip(starts, ends, strict=True)]
 
 
 def _check_gaps(
@@ -247,11 +247,11 @@ def _check_gaps(
     gaps = seconds_since(edges[1:], edges[:-1])
     k = int(np.argmax(gaps))
     if gaps[k] > max_gap_s:
-        a, b = format_iso(edges[k : k + 2], "s")
+        from_utc, to_utc = format_iso(edges[k : k + 2], "s")
         where = "before the first sample" if k == 0 else "after the last sample"
         where = where if k in (0, len(gaps) - 1) else "inside the interval"
         raise DataGapError(
-            f"magnetometer data gap of {gaps[k] / 60:.1f} min from {a} to {b} {where} "
+            f"magnetometer data gap of {gaps[k] / 60:.1f} min from {from_utc} to {to_utc} {where} "
             f"of the interval {format_iso(start, 's')} – {format_iso(end, 's')} "
             f"(longer than {max_gap_s:.0f} s): "
             "the Fourier series (6) would ring across it; choose --start/--end within one "
@@ -340,12 +340,12 @@ class _Bins:
         out = np.empty((self.first.size, width))
         rows = max(1, _BLOCK_CELLS // max(1, width))  # samples per block, ``width`` columns
         step = max(1, rows // max(1, int(np.max(self.count))))
-        for b in range(0, self.first.size, step):
-            first = self.first[b : b + step]
-            end = self.first[b + step] if b + step < self.first.size else self.tau.size
+        for k0 in range(0, self.first.size, step):
+            first = self.first[k0 : k0 + step]
+            end = self.first[k0 + step] if k0 + step < self.first.size else self.tau.size
             values = columns(slice(first[0], end))
             sums = np.add.reduceat(values, first - first[0], axis=0)
-            out[b : b + step] = sums / self.count[b : b + step, None]
+            out[k0 : k0 + step] = sums / self.count[k0 : k0 + step, None]
         return out
 
 
@@ -408,15 +408,15 @@ class _Reflectors:
             t[i, i] = tau
         return t
 
-    def apply_transpose(self, b: np.ndarray) -> None:
+    def apply_transpose(self, rhs: np.ndarray) -> None:
         """b[start:] ← Qᵀ b[start:] = b − V Tᵀ (Vᵀ b), in place."""
-        rows = b[self.start :]
+        rows = rhs[self.start :]
         rows -= self.v @ (self.t.T @ (self.v.T @ rows))
 
 
-def _solve_upper(r: np.ndarray, b: np.ndarray) -> np.ndarray:
+def _solve_upper(r: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     """x with R x = b, R upper triangular (its LU has L = I: the solve is back substitution)."""
-    return np.linalg.solve(r, b)
+    return np.linalg.solve(r, rhs)
 
 
 class _Design:
@@ -460,17 +460,17 @@ class _Design:
             self.keep, self.blocks = keep.copy(), []
             self.r, self.z = np.zeros((0, 0)), self.y[keep]
         self.grow(cap)
-        done, p = self.r.shape[0], N_TREND + 2 * cap
-        if p > done:
-            w = p - done
+        done, n_cols = self.r.shape[0], N_TREND + 2 * cap
+        if n_cols > done:
+            w = n_cols - done
             new = np.empty((self.z.shape[0], w + 3), order="F")  # LAPACK's layout: qr copies it
-            new[:, :w] = self.a[:, done:p] if keep.all() else self.a[keep, done:p]
+            new[:, :w] = self.a[:, done:n_cols] if keep.all() else self.a[keep, done:n_cols]
             for block in self.blocks:  # apply the earlier reflectors, then factor
                 block.apply_transpose(new[:, :w])
             new[done:, w:] = self.z[done:]
             h, tau = np.linalg.qr(new[done:], mode="raw")
             factor = h.T  # numpy returns geqrf's array transposed: R above the diagonal
-            r = np.zeros((p, p))
+            r = np.zeros((n_cols, n_cols))
             r[:done, :done], r[:done, done:] = self.r, new[:done, :w]
             r[done:, done:] = np.triu(factor[:w, :w])
             self.r = r
@@ -504,11 +504,11 @@ def _nested(
     re-triangularizing it with z[:p] appended gives the factor R_d of the model and c = Q_dᵀy,
     and RSS with the first m columns = RSS(all) + Σ_{j ≥ m} c_j² as in one QR of that model."""
     n = z.shape[0]
-    p = N_TREND + 2 * cap
+    n_cols = N_TREND + 2 * cap
     cols = _Design.columns(degree, cap)
-    rest = np.sum(z[p:] ** 2, axis=0)  # residual of the first p columns
+    rest = np.sum(z[n_cols:] ** 2, axis=0)  # residual of the first p columns
     # numpy stubs type every mode as QRResult; mode="r" returns the R array alone
-    rd: np.ndarray = np.linalg.qr(np.hstack([r[:p, cols], z[:p]]), mode="r")  # type: ignore[assignment]
+    rd: np.ndarray = np.linalg.qr(np.hstack([r[:n_cols, cols], z[:n_cols]]), mode="r")  # type: ignore[assignment]
     n_cols = cols.size
     c = rd[:n_cols, n_cols:]
     rss_full = rest + np.sum(rd[n_cols:, n_cols:] ** 2, axis=0)
@@ -597,11 +597,11 @@ def _fit_ic(
                 system = (rd[:mi, :mi], c[:mi, i])
                 best[i] = (ic[k, i], degree, k, system, np.sqrt(rss[k, i] / max(n - mi, 1)))
     # every component has a finite criterion at some degree
-    assert all(np.isfinite(b[0]) for b in best)
-    degrees = np.array([b[1] for b in best])
-    harmonics = np.array([b[2] for b in best])
-    coefficients = tuple(_solve_upper(*b[3]) for b in best)
-    return degrees, harmonics, coefficients, np.array([b[4] for b in best]), cap
+    assert all(np.isfinite(fit[0]) for fit in best)
+    degrees = np.array([fit[1] for fit in best])
+    harmonics = np.array([fit[2] for fit in best])
+    coefficients = tuple(_solve_upper(*fit[3]) for fit in best)
+    return degrees, harmonics, coefficients, np.array([fit[4] for fit in best]), cap
 
 
 def interval(
