@@ -41,25 +41,24 @@ def rotation_z(angle: npt.ArrayLike) -> np.ndarray:
 
 
 def teme_to_greenwich(
-    t: npt.ArrayLike, r_teme: np.ndarray, v_teme: np.ndarray
+    t: npt.ArrayLike, r_I: np.ndarray, v_I: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """TEME position/velocity to the Greenwich frame; velocity relative to the rotating Earth."""
+    """TEME position/velocity (r_I, v_I) to the Greenwich frame (r_G, v_G); v_G relative to
+    the rotating Earth."""
     rot = rotation_z(gmst(t))
-    r = np.einsum("...ij,...j->...i", rot, r_teme)
-    v = np.einsum("...ij,...j->...i", rot, v_teme) - np.cross(OMEGA_EARTH * _EZ, r)
-    return r, v
+    r_G = np.einsum("...ij,...j->...i", rot, r_I)
+    v_G = np.einsum("...ij,...j->...i", rot, v_I) - np.cross(OMEGA_EARTH * _EZ, r_G)
+    return r_G, v_G
 
 
 def greenwich_to_teme(
-    t: npt.ArrayLike, r: np.ndarray, v: np.ndarray
+    t: npt.ArrayLike, r_G: np.ndarray, v_G: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Inverse of :func:`teme_to_greenwich`."""
+    """Inverse of :func:`teme_to_greenwich`: (r_I, v_I) in TEME."""
     rot = rotation_z(gmst(t))
-    v_I = v + np.cross(OMEGA_EARTH * _EZ, r)
-    return (
-        np.einsum("...ji,...j->...i", rot, r),
-        np.einsum("...ji,...j->...i", rot, v_I),
-    )
+    r_I = np.einsum("...ji,...j->...i", rot, r_G)
+    v_I = np.einsum("...ji,...j->...i", rot, v_G + np.cross(OMEGA_EARTH * _EZ, r_G))
+    return r_I, v_I
 
 
 def inertial_velocity(r: np.ndarray, v: np.ndarray) -> np.ndarray:

@@ -19,13 +19,13 @@ def _xyz(r_G: npt.ArrayLike) -> np.ndarray:
     return r
 
 
-def geodetic(r_g: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(latitude rad, longitude rad, height m) on the WGS-84 ellipsoid, r_g (..., 3) m.
+def geodetic(r_G: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(latitude rad, longitude rad, height m) on the WGS-84 ellipsoid, r_G (..., 3) m.
 
     Bowring's iteration on the parametric latitude (three passes: < 0.1 mm from the ground to
     beyond geostationary height); the height formula is regular at the poles.
     """
-    r = _xyz(r_g)
+    r = _xyz(r_G)
     x, y, z = r[..., 0], r[..., 1], r[..., 2]
     p = np.hypot(x, y)
     lon = np.arctan2(y, x)
@@ -39,9 +39,9 @@ def geodetic(r_g: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return lat, lon, height
 
 
-def geocentric(r_g: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(radius m, colatitude rad in [0, π], longitude rad in (−π, π]) of r_g (..., 3) m."""
-    r = _xyz(r_g)
+def geocentric(r_G: npt.ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(radius m, colatitude rad in [0, π], longitude rad in (−π, π]) of r_G (..., 3) m."""
+    r = _xyz(r_G)
     radius = np.linalg.norm(r, axis=-1)
     colat = np.arctan2(np.hypot(r[..., 0], r[..., 1]), r[..., 2])
     return radius, colat, np.arctan2(r[..., 1], r[..., 0])

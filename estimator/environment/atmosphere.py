@@ -27,11 +27,11 @@ class AtmosphereIndices:
     ap: float = 12.0
 
 
-def density(t: npt.ArrayLike, r_g: npt.ArrayLike, indices: AtmosphereIndices) -> np.ndarray:
+def density(t: npt.ArrayLike, r_G: npt.ArrayLike, indices: AtmosphereIndices) -> np.ndarray:
     """Total mass density ρa (N,) kg/m³ at instants ``t`` (scalar or (N,) datetime64) and
-    Greenwich positions ``r_g`` (N, 3) m; ``indices`` F10.7 (previous day), F81, daily Ap.
+    Greenwich positions ``r_G`` (N, 3) m; ``indices`` F10.7 (previous day), F81, daily Ap.
     """
-    r = np.asarray(r_g, dtype=float).reshape(-1, 3)
+    r = np.asarray(r_G, dtype=float).reshape(-1, 3)
     n = len(r)
     times = np.asarray(t, dtype="datetime64[ns]")
     if times.ndim == 0:

@@ -44,14 +44,14 @@ def _coefficients() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return epochs, g, h
 
 
-def igrf_greenwich(t: npt.ArrayLike, r_g: np.ndarray) -> np.ndarray:
-    """IGRF-14 field (nT) at positions r_g (N,3) m, Greenwich components, shape (N,3).
+def igrf_greenwich(t: npt.ArrayLike, r_G: np.ndarray) -> np.ndarray:
+    """IGRF-14 field (nT) at positions r_G (N,3) m, Greenwich components, shape (N,3).
 
     t: ``datetime64[ns]`` UTC, one instant per point (N,) or a single instant for all points;
     valid 1900–2030 (ValueError outside). Geocentric spherical synthesis, then
     (B_r, B_θ south, B_φ east) → Cartesian Greenwich.
     """
-    radius, colat, lon = geocentric(r_g)
+    radius, colat, lon = geocentric(r_G)
     year = np.broadcast_to(decimal_year(np.asarray(t, dtype=NS)), radius.shape)
     epochs, g_all, h_all = _coefficients()
     if np.any(year < epochs[0]) or np.any(year > epochs[-1]):

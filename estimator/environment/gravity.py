@@ -162,15 +162,15 @@ def _points(r_G: npt.ArrayLike) -> tuple[np.ndarray, bool]:
 
 
 def acceleration(
-    r_g: npt.ArrayLike, degree: int = MAX_DEGREE, order: int | None = None
+    r_G: npt.ArrayLike, degree: int = MAX_DEGREE, order: int | None = None
 ) -> np.ndarray:
-    """Gravitational acceleration ∇U (m/s²) at Greenwich positions ``r_g`` (N, 3) m.
+    """Gravitational acceleration ∇U (m/s²) at Greenwich positions ``r_G`` (N, 3) m.
 
     Includes the central term; ``degree``/``order`` truncate the model (``order`` defaults to
     ``degree``; ``order=0``: zonal terms only).
     A single (3,) position gives a (3,) result.
     """
-    r, single = _points(r_g)
+    r, single = _points(r_G)
     gm, radius, _, _ = model()
     order = degree if order is None else order
     c, s = _unnormalized(degree, order)
@@ -178,9 +178,9 @@ def acceleration(
     return a[0] if single else a
 
 
-def potential(r_g: npt.ArrayLike, degree: int = MAX_DEGREE, order: int | None = None) -> np.ndarray:
+def potential(r_G: npt.ArrayLike, degree: int = MAX_DEGREE, order: int | None = None) -> np.ndarray:
     """Geopotential U (m²/s², positive, U = GM/r for a point mass) at Greenwich positions."""
-    r, single = _points(r_g)
+    r, single = _points(r_G)
     gm, radius, _, _ = model()
     order = degree if order is None else order
     c, s = _unnormalized(degree, order)

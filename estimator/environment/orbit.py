@@ -405,21 +405,21 @@ def _nonsingular(r: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 def tle_from_state(
     epoch: npt.ArrayLike,
-    r_g: npt.ArrayLike,
-    v_g: npt.ArrayLike,
+    r_G: npt.ArrayLike,
+    v_G: npt.ArrayLike,
     satnum: int = 99999,
     bstar: float = 0.0,
     iterations: int = 8,
 ) -> tuple[str, str]:
-    """A TLE whose SGP4 state at ``epoch`` reproduces the Greenwich state (r_g, v_g).
+    """A TLE whose SGP4 state at ``epoch`` reproduces the Greenwich state (r_G, v_G).
 
     SGP4 mean elements are adjusted by fixed-point iteration on non-singular elements until the
     SGP4 osculating state at epoch matches; the TLE's rounding leaves ~10 m at epoch. Away from
     epoch SGP4's theory (not our numerical model) takes over: km-level after an orbit.
     """
     epoch = np.asarray(epoch, dtype=NS)
-    r_t, v_t = greenwich_to_teme(epoch, np.asarray(r_g, float), np.asarray(v_g, float))
-    target = _nonsingular(r_t, v_t)
+    r_I, v_I = greenwich_to_teme(epoch, np.asarray(r_G, float), np.asarray(v_G, float))
+    target = _nonsingular(r_I, v_I)
     jd, fr = julian_date(epoch)
     days = float(jd - 2433281.5) + float(fr)
     elements = target.copy()

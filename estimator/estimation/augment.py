@@ -98,7 +98,7 @@ def aero_walk(
 def with_aero(
     model: models.MotionModel, prior: Prior, spacecraft: Spacecraft
 ) -> tuple[models.MotionModel, Prior]:
-    """The wheeled model with the aerodynamic moment κ (v_b × p) of (2), (3) in its state too
+    """The wheeled model with the aerodynamic moment κ (v_B × p) of (2), (3) in its state too
     (docs/estimate.md, *The aerodynamic moment in the controlled models*): p after q0,
     prior 0 ± :func:`aero_prior_sd` per axis."""
     assert model.wheels  # p follows ε and q0

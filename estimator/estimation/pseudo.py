@@ -663,7 +663,7 @@ def interval(
 
 def pseudo_measurements(
     t: npt.ArrayLike,
-    h_body: npt.ArrayLike,
+    h_B: npt.ArrayLike,
     start: np.datetime64 | str | None = None,
     end: np.datetime64 | str | None = None,
     step_s: float = 60.0,
@@ -674,13 +674,13 @@ def pseudo_measurements(
 ) -> PseudoMeasurements:
     """Pseudo-measurements (6) from magnetometer samples already rotated to the body frame.
 
-    t (M,) ``datetime64[ns]``, h_body (M,3) nT, on the interval of :func:`interval` (its
+    t (M,) ``datetime64[ns]``, h_B (M,3) nT, on the interval of :func:`interval` (its
     errors: ``DataGapError``, ``GridSizeError``, ``ValueError``); ``ValueError`` for bad input.
     """
     t = np.asarray(t, dtype=NS)
-    h = np.asarray(h_body, dtype=float)
+    h = np.asarray(h_B, dtype=float)
     if t.ndim != 1 or h.shape != (t.size, 3):
-        raise ValueError(f"expected t (M,) and h_body (M,3), got {t.shape} and {h.shape}")
+        raise ValueError(f"expected t (M,) and h_B (M,3), got {t.shape} and {h.shape}")
     bad = ~np.all(np.isfinite(h), axis=1) | np.isnat(t)
     if bad.any():
         raise ValueError(f"magnetometer sample {int(np.argmax(bad))} is not finite")
