@@ -56,7 +56,7 @@ MODELS = {
 def _case(kind: str, hours: float, step: float, seed: int = 0):
     """Environment, grid, truth attitude and pseudo-measurements, prior (g0, ω0, k0, Δ0, P0)."""
     model, params = MODELS[kind]
-    env = circular_environment(T0, hours * 3600.0, step / 6, rho=5e-12, sun_greenwich=(0, 1, 0))
+    env = circular_environment(T0, hours * 3600.0, step / 6, rho=5e-12, sun_G=(0, 1, 0))
     t = np.arange(round(hours * 3600 / step) + 1) * step
     rng = np.random.default_rng(seed)
     g = np.empty((len(t), 3, 3))

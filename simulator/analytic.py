@@ -22,7 +22,7 @@ def circular_environment(
     inclination_rad: float = np.radians(51.6),
     raan_rad: float = 0.0,
     rho: float = 5e-12,
-    sun_greenwich: npt.ArrayLike = (1.0, 0.0, 0.0),
+    sun_G: npt.ArrayLike = (1.0, 0.0, 0.0),
     dipole_nT: float = 30000.0,
 ) -> Environment:
     """A synthetic analytic Environment for tests and demos (no external models).
@@ -41,16 +41,16 @@ def circular_environment(
     co, so = np.cos(raan_rad), np.sin(raan_rad)
     node = np.array([co, so, 0.0])
     perp = np.array([-so * ci, co * ci, si])
-    r_i = a * (np.cos(u)[:, None] * node + np.sin(u)[:, None] * perp)
-    v_i = a * w0 * (-np.sin(u)[:, None] * node + np.cos(u)[:, None] * perp)
+    r_I = a * (np.cos(u)[:, None] * node + np.sin(u)[:, None] * perp)
+    v_I = a * w0 * (-np.sin(u)[:, None] * node + np.cos(u)[:, None] * perp)
     rot = frames.rotation_z(OMEGA_EARTH * tau)
-    r = np.einsum("kij,kj->ki", rot, r_i)
-    v = np.einsum("kij,kj->ki", rot, v_i) - np.cross(OMEGA_EARTH * np.array([0, 0, 1.0]), r)
+    r = np.einsum("kij,kj->ki", rot, r_I)
+    v = np.einsum("kij,kj->ki", rot, v_I) - np.cross(OMEGA_EARTH * np.array([0, 0, 1.0]), r)
     rn = np.linalg.norm(r, axis=1, keepdims=True)
     rhat = r / rn
     m = np.array([0.0, 0.0, -1.0])
     field = dipole_nT * (6371.2e3 / rn) ** 3 * (3 * (rhat @ m)[:, None] * rhat - m)
-    s = np.asarray(sun_greenwich, dtype=float)
+    s = np.asarray(sun_G, dtype=float)
     return Environment(
         # numpy stubs lack the datetime64(datetime64, unit) overload that numpy accepts
         t0=np.datetime64(t0, "ns"),  # type: ignore[call-overload]

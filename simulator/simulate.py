@@ -124,14 +124,14 @@ class FieldError:
         """RMS of |ΔH| over one orbit, nT: sqrt(½ Σ_k (|a_k|² + |b_k|²))."""
         return float(np.sqrt(0.5 * np.sum(np.asarray(self.coefficients, dtype=float) ** 2)))
 
-    def greenwich(self, r_g: np.ndarray, v_g: np.ndarray) -> np.ndarray:
-        """ΔH (N,3) nT in Greenwich components at positions r_g, Earth-relative velocities v_g."""
-        u = argument_of_latitude(r_g, v_g)
+    def greenwich(self, r_G: np.ndarray, v_G: np.ndarray) -> np.ndarray:
+        """ΔH (N,3) nT in Greenwich components at positions r_G, Earth-relative velocities v_G."""
+        u = argument_of_latitude(r_G, v_G)
         coef = np.asarray(self.coefficients, dtype=float)
         k = np.arange(1, len(coef) + 1)
         cos_ku, sin_ku = np.cos(np.outer(u, k)), np.sin(np.outer(u, k))
         d_orb = cos_ku @ coef[:, 0, :] + sin_ku @ coef[:, 1, :]
-        return np.einsum("nji,nj->ni", orbital_frame(r_g, v_g), d_orb)
+        return np.einsum("nji,nj->ni", orbital_frame(r_G, v_G), d_orb)
 
 
 @dataclass(frozen=True)
@@ -156,7 +156,7 @@ class AttitudeHistory:
     """The integrated motion at the controller ticks (every ``tick_s`` from t0)."""
 
     tick_s: float
-    q_inertial: np.ndarray
+    q_I: np.ndarray
     """(N,4) scalar-first quaternion body → TEME."""
     q: np.ndarray
     """(N,4) scalar-first quaternion body → Greenwich (matrix g), sign-continuous."""
@@ -192,15 +192,15 @@ def _qmat(q):
 
 
 @numba.njit(cache=True)
-def _to_body(c, theta, vec_g):
+def _to_body(c, theta, vec_G):
     """Body components of a Greenwich vector: Cᵀ Rz(θ)ᵀ x (C body → TEME)."""
     ct, st = math.cos(theta), math.sin(theta)
-    xi = ct * vec_g[0] - st * vec_g[1]
-    yi = st * vec_g[0] + ct * vec_g[1]
-    zi = vec_g[2]
+    x_I = ct * vec_G[0] - st * vec_G[1]
+    y_I = st * vec_G[0] + ct * vec_G[1]
+    z_I = vec_G[2]
     out = np.empty(3)
     for j in range(3):
-        out[j] = c[0, j] * xi + c[1, j] * yi + c[2, j] * zi
+        out[j] = c[0, j] * x_I + c[1, j] * y_I + c[2, j] * z_I
     return out
 
 
@@ -224,26 +224,26 @@ def _cross(a, b):
 
 
 @numba.njit(cache=True)
-def _torques(q, r_g, v_g, rho, theta, inertia, cp, mc, gg, aero):
+def _torques(q, r_G, v_G, rho, theta, inertia, cp, mc, gg, aero):
     """External torques (body, N·m): gravity gradient and aerodynamic."""
     c = _qmat(q)
     out = np.zeros(3)
     if gg:
-        rb = _to_body(c, theta, r_g)
-        rn = math.sqrt(rb[0] ** 2 + rb[1] ** 2 + rb[2] ** 2)
-        e = rb / rn
+        r_B = _to_body(c, theta, r_G)
+        rn = math.sqrt(r_B[0] ** 2 + r_B[1] ** 2 + r_B[2] ** 2)
+        e = r_B / rn
         out += 3.0 * MU_EARTH / rn**3 * _cross(e, inertia * e)
     if aero:
-        vb = _to_body(c, theta, v_g)
-        speed = math.sqrt(vb[0] ** 2 + vb[1] ** 2 + vb[2] ** 2)
-        out += _cross(cp, -mc * rho * speed * vb)
+        v_B = _to_body(c, theta, v_G)
+        speed = math.sqrt(v_B[0] ** 2 + v_B[1] ** 2 + v_B[2] ** 2)
+        out += _cross(cp, -mc * rho * speed * v_B)
     return out
 
 
 @numba.njit(cache=True)
-def _rhs(q, w, hw, tau, r_g, v_g, rho, theta, inertia, h_rot, axes, cp, mc, gg, aero):
+def _rhs(q, w, hw, tau, r_G, v_G, rho, theta, inertia, h_rot, axes, cp, mc, gg, aero):
     """(q̇, ω̇): Euler's equations of a gyrostat, I ω̇ = T − ω × (Iω + h) − Σ τ_i a_i."""
-    torque = _torques(q, r_g, v_g, rho, theta, inertia, cp, mc, gg, aero)
+    torque = _torques(q, r_G, v_G, rho, theta, inertia, cp, mc, gg, aero)
     h = h_rot.copy()
     for i in range(axes.shape[0]):
         for j in range(3):
@@ -353,10 +353,10 @@ def _integrate(
 
 
 def external_torques(
-    q_inertial: npt.ArrayLike,
+    q_I: npt.ArrayLike,
     theta: float,
-    r_g: npt.ArrayLike,
-    v_g: npt.ArrayLike,
+    r_G: npt.ArrayLike,
+    v_G: npt.ArrayLike,
     rho: float,
     body: RigidBody,
     gravity: bool = True,
@@ -364,9 +364,9 @@ def external_torques(
 ) -> np.ndarray:
     """Gravity-gradient + aerodynamic torque (body, N·m) at one state (diagnostics, tests)."""
     return _torques(
-        np.asarray(q_inertial, dtype=float),
-        np.asarray(r_g, dtype=float),
-        np.asarray(v_g, dtype=float),
+        np.asarray(q_I, dtype=float),
+        np.asarray(r_G, dtype=float),
+        np.asarray(v_G, dtype=float),
         float(rho),
         float(theta),
         np.asarray(body.inertia, dtype=float),
@@ -420,7 +420,7 @@ def control_targets(
     env: FlightEnvironment, controller: Controller, ticks: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per tick: the target attitude g (3,3), its inertial rate (Greenwich components) and the
-    Sun direction (Greenwich). Orbital: g_target = Oᵀ a_nominal, rate r × v_inertial / |r|²."""
+    Sun direction (Greenwich). Orbital: g_target = Oᵀ a_nominal, rate r × v_I / |r|²."""
     r, v = env.r[ticks], env.v[ticks]
     n = len(ticks)
     targets = np.zeros((n, 3, 3))
@@ -438,7 +438,7 @@ def control_targets(
 
 def integrate_attitude(
     env: FlightEnvironment,
-    q0_inertial: npt.ArrayLike,
+    q0_I: npt.ArrayLike,
     omega0: npt.ArrayLike,
     body: RigidBody,
     controller: Controller = Controller(),
@@ -475,7 +475,7 @@ def integrate_attitude(
         hw0 = wheels.momentum0()
         limit = float(wheels.torque_limit)
     pinv = np.linalg.pinv(axes.T) if len(axes) else np.zeros((0, 3))
-    q0 = np.asarray(q0_inertial, dtype=float)
+    q0 = np.asarray(q0_I, dtype=float)
     qs, ws, wds, hs, taus = _integrate(
         q0 / np.linalg.norm(q0),
         np.asarray(omega0, dtype=float),
@@ -505,7 +505,7 @@ def integrate_attitude(
     theta = env.theta[ticks]
     return AttitudeHistory(
         tick_s=tick,
-        q_inertial=qs,
+        q_I=qs,
         q=quat_multiply(_earth_rotation_quat(theta), qs),
         omega=ws,
         omega_dot=wds,
@@ -525,12 +525,12 @@ def _earth_rotation_quat(theta: npt.ArrayLike) -> np.ndarray:
 def interpolate_attitude(history: AttitudeHistory, seconds: npt.ArrayLike) -> np.ndarray:
     """Inertial quaternion (body → TEME) at ``seconds`` from t0: slerp between ticks."""
     s = np.asarray(seconds, dtype=float) / history.tick_s
-    last = len(history.q_inertial) - 1
+    last = len(history.q_I) - 1
     if np.any(s < 0) or np.any(s > last + 1e-9):
         raise ValueError("interpolate_attitude: instant outside the integrated span")
     k = np.minimum(np.floor(s).astype(int), last - 1)
     frac = (s - k)[:, None]
-    qa, qb = history.q_inertial[k], history.q_inertial[k + 1]
+    qa, qb = history.q_I[k], history.q_I[k + 1]
     step = quat_to_rotvec(quat_multiply(quat_conjugate(qa), qb))
     return quat_multiply(qa, rotvec_to_quat(frac * step))
 
@@ -575,7 +575,7 @@ def sample_times(
 
 
 def magnetometer(
-    h_greenwich: npt.ArrayLike,
+    h_G: npt.ArrayLike,
     g: np.ndarray,
     sensor_to_body: npt.ArrayLike,
     bias: npt.ArrayLike,
@@ -587,8 +587,8 @@ def magnetometer(
     """B_sensor = (I + D) Sᵀ gᵀ H + bias + Σ_k c_k i_k + N(0, σ²) per component (nT); S takes
     sensor → body, D the symmetric ``scale`` [D11 D22 D33 D12 D13 D23] (0 by default),
     ``coil_field`` (N, 3) the coils' Σ_k c_k i_k (0 by default)."""
-    h_body = np.einsum("nji,nj->ni", g, np.asarray(h_greenwich, dtype=float))
-    h_sensor = h_body @ np.asarray(sensor_to_body, dtype=float)
+    h_B = np.einsum("nji,nj->ni", g, np.asarray(h_G, dtype=float))
+    h_sensor = h_B @ np.asarray(sensor_to_body, dtype=float)
     if scale is not None and np.any(scale):
         d11, d22, d33, d12, d13, d23 = np.asarray(scale, dtype=float)
         d = np.array([[d11, d12, d13], [d12, d22, d23], [d13, d23, d33]])
@@ -599,13 +599,11 @@ def magnetometer(
     return h_sensor + np.asarray(bias, dtype=float) + noise
 
 
-def coil_currents(
-    h_body: np.ndarray, seconds: np.ndarray, coils: int, current_a: float
-) -> np.ndarray:
+def coil_currents(h_B: np.ndarray, seconds: np.ndarray, coils: int, current_a: float) -> np.ndarray:
     """Magnetorquer currents (N, coils) A at the magnetometer's samples, switched by a B-dot
     controller: coil k (along body axis k) carries −I sign(dB_k/dt) while |dB_k/dt| is above
     its median, else 0 (docs/simulator.md; their torque is not fed back: the wheels control)."""
-    rate = np.gradient(h_body[:, :coils], seconds, axis=0)
+    rate = np.gradient(h_B[:, :coils], seconds, axis=0)
     on = np.abs(rate) > np.median(np.abs(rate), axis=0)
     return np.where(on, -current_a * np.sign(rate), 0.0)
 
@@ -648,7 +646,7 @@ def truth_microacceleration(
     m/s², and its 200 s centred mean.
 
     From the simulator's own state and forces, not the estimator's formula (1):
-    b = [G(r_O + g d) − G(r_O)] − a_drag − (ω̇ × d + ω × (ω × d)), with G the point-mass
+    b = [G(r_cm + g d) − G(r_cm)] − a_drag − (ω̇ × d + ω × (ω × d)), with G the point-mass
     gravity (exact difference, not the linearized gradient), a_drag = −c ρa |v| v the drag
     acceleration of the centre of mass (the same force as the aerodynamic torque) and the last
     term the inertial acceleration of P relative to O of the integrated rigid body.
@@ -656,13 +654,13 @@ def truth_microacceleration(
     steps2 = round(history.tick_s / env.step_s)
     idx = np.arange(len(history.omega)) * steps2
     g = quat_to_matrix(history.q)
-    r_o = env.r[idx]
+    r_cm_G = env.r[idx]
     d = np.asarray(points_d, dtype=float).reshape(-1, 3)
-    d_g = np.einsum("nij,pj->npi", g, d)  # d in Greenwich components
-    tidal_g = point_mass_gravity(r_o[:, None, :] + d_g) - point_mass_gravity(r_o)[:, None, :]
-    tidal = np.einsum("nji,npj->npi", g, tidal_g)
-    v_b = np.einsum("nji,nj->ni", g, env.v[idx])
-    drag = -(c * env.rho[idx] * np.linalg.norm(v_b, axis=1))[:, None] * v_b
+    d_G = np.einsum("nij,pj->npi", g, d)  # d in Greenwich components
+    tidal_G = point_mass_gravity(r_cm_G[:, None, :] + d_G) - point_mass_gravity(r_cm_G)[:, None, :]
+    tidal = np.einsum("nji,npj->npi", g, tidal_G)
+    v_B = np.einsum("nji,nj->ni", g, env.v[idx])
+    drag = -(c * env.rho[idx] * np.linalg.norm(v_B, axis=1))[:, None] * v_B
     w, wd = history.omega[:, None, :], history.omega_dot[:, None, :]
     relative = np.cross(wd, d) + np.cross(w, np.cross(w, d))
     b = tidal - drag[:, None, :] - relative
@@ -832,15 +830,15 @@ def run(scenario: FlightSetup, orbit: OrbitSource, duration_s: float, seed: int)
         np.asarray(mag_spec.sensor_to_body, dtype=float),
         rotvec_to_quat(np.asarray(mag_spec.mounting_error, dtype=float)),
     )
-    h_greenwich = field_at(orbit, mag_t, scenario.field_error)
+    h_G = field_at(orbit, mag_t, scenario.field_error)
     g_mag = greenwich_attitude(history, t0, seconds)
     currents, coil_field = None, None
     if mag_spec.coils:
-        h_body = np.einsum("nji,nj->ni", g_mag, h_greenwich)
-        currents = coil_currents(h_body, seconds, len(mag_spec.coils), mag_spec.coil_current_a)
+        h_B = np.einsum("nji,nj->ni", g_mag, h_G)
+        currents = coil_currents(h_B, seconds, len(mag_spec.coils), mag_spec.coil_current_a)
         coil_field = currents @ np.asarray(mag_spec.coils, dtype=float)
     mag = magnetometer(
-        h_greenwich,
+        h_G,
         g_mag,
         quat_to_matrix(mount),
         mag_spec.bias,

@@ -22,7 +22,7 @@ SUN = np.array([0.3, 0.9, 0.3]) / np.linalg.norm([0.3, 0.9, 0.3])
 
 def controlled_case(kind: str, seed: int = 3):
     env = circular_environment(
-        T0, 3 * 3600.0, 30.0, rho=5e-12, sun_greenwich=SUN, inclination_rad=np.radians(99)
+        T0, 3 * 3600.0, 30.0, rho=5e-12, sun_G=SUN, inclination_rad=np.radians(99)
     )
     if kind == "solar":
         model = MotionModel("solar", lam=0.16, mu=-0.45, xi=0.01)

@@ -30,7 +30,7 @@ def _base() -> NoiseSettings:
 
 def _env():
     return circular_environment(
-        T0, 3 * 3600.0, 30.0, rho=5e-12, sun_greenwich=SUN, inclination_rad=np.radians(99)
+        T0, 3 * 3600.0, 30.0, rho=5e-12, sun_G=SUN, inclination_rad=np.radians(99)
     )
 
 

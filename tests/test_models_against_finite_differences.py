@@ -9,9 +9,7 @@ from estimator.astro.frames import matrix_to_rotvec, rotvec_to_matrix
 from estimator.dynamics.models import MotionModel, flow, phase_step, propagate
 from simulator.analytic import circular_environment
 
-ENV = circular_environment(
-    "2007-03-21T12:00:00", 2 * 3600, 30.0, rho=1e-11, sun_greenwich=(0.3, 0.9, 0.2)
-)
+ENV = circular_environment("2007-03-21T12:00:00", 2 * 3600, 30.0, rho=1e-11, sun_G=(0.3, 0.9, 0.2))
 G0 = rotvec_to_matrix(np.array([0.4, -1.1, 0.7]))
 W0 = np.array([1.0e-3, -2.0e-3, 1.5e-3])
 PARAMS = {

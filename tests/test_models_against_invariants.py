@@ -128,7 +128,7 @@ def test_orbital_control_is_literal_system_4_for_foton():
 
 def test_solar_control_is_literal_system_5():
     xi = 0.01
-    env = circular_environment(T0, 3600.0, 60.0, sun_greenwich=(0.2, -0.5, 0.8))
+    env = circular_environment(T0, 3600.0, 60.0, sun_G=(0.2, -0.5, 0.8))
     solar = MotionModel("solar", lam=0.16, mu=-0.45, xi=xi)
     free = MotionModel("generic", lam=0.16, mu=-0.45)
     nodes = np.array([1, 30])
@@ -183,7 +183,7 @@ def test_nominal_orbital_attitude_is_an_equilibrium_and_restoring(nominal):
 
 def test_solar_attitude_with_x2_on_the_sun_is_an_equilibrium_and_restoring():
     xi = 0.01
-    env = circular_environment(T0, 3600.0, 60.0, sun_greenwich=(0.2, -0.5, 0.8))
+    env = circular_environment(T0, 3600.0, 60.0, sun_G=(0.2, -0.5, 0.8))
     solar = MotionModel("solar", lam=0.16, mu=-0.45, xi=xi)
     free = MotionModel("generic", lam=0.16, mu=-0.45)
     s = env.sun[0]
@@ -260,7 +260,7 @@ def test_forward_then_backward_returns_to_the_start(kind):
 @pytest.mark.parametrize("kind", ["orbital", "solar"])
 def test_controlled_forward_then_backward_over_one_filter_step(kind):
     model = MotionModel(kind, lam=0.16, mu=-0.45, xi=0.01)
-    env = circular_environment(T0, 600.0, 0.5, sun_greenwich=(0.3, 0.9, 0.2))
+    env = circular_environment(T0, 600.0, 0.5, sun_G=(0.3, 0.9, 0.2))
     g0, w0 = _random_attitudes(1)[0], np.array([1e-4, -2e-4, 1.5e-4])
     g1, w1, p1 = flow(model, env, 120.0, 180.0, g0, w0, [1e-7, 0, -1e-7])
     gb, wb, pb = flow(model, env, 180.0, 120.0, g1, w1, [1e-7, 0, -1e-7])

@@ -23,7 +23,7 @@ LAM, MU = 0.8, -0.3
 
 @pytest.fixture(scope="module")
 def env():
-    return circular_environment(T0, 5400.0, 10.0, rho=4e-12, sun_greenwich=(0.3, -0.8, 0.5))
+    return circular_environment(T0, 5400.0, 10.0, rho=4e-12, sun_G=(0.3, -0.8, 0.5))
 
 
 def _states(env, n: int, seed: int):

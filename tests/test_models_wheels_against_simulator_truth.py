@@ -57,7 +57,7 @@ def test_weak_pitch_wheel_momentum_is_inertial_and_explains_the_truth():
     truth = run(scenario, orbit, drawn.hours * 3600.0, drawn.seed)
     hist = truth.history
     h_body = hist.wheel_momentum @ np.asarray(scenario.wheels.axes)
-    h_inertial = np.einsum("kij,kj->ki", quat_to_matrix(hist.q_inertial), h_body)
+    h_inertial = np.einsum("kij,kj->ki", quat_to_matrix(hist.q_I), h_body)
     size = np.linalg.norm(h_body, axis=1).mean()
     assert size > 2.0
     after = hist.tick_s * np.arange(len(h_body)) >= 600.0  # the acquisition transient over

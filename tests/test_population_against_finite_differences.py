@@ -43,7 +43,7 @@ def test_rotational_part_against_finite_differences_of_the_point(tumbling):
     sc, _, truth = tumbling
     h, env = truth.history, truth.env
     d = sc.points[0].d
-    c = quat_to_matrix(h.q_inertial)  # body → TEME
+    c = quat_to_matrix(h.q_I)  # body → TEME
     p = c @ d  # the point relative to O, inertial
     dt = h.tick_s
     accel = (p[2:] - 2 * p[1:-1] + p[:-2]) / dt**2  # ä of P relative to O, inertial

@@ -67,9 +67,9 @@ def test_sampling_statistics():
 def test_truth_quaternion_microacceleration_and_omega_dot():
     truth = run(SC, ORBIT, DURATION, seed=0)
     h = truth.history
-    # q is g = Rz(GMST) · C(q_inertial)
+    # q is g = Rz(GMST) · C(q_I)
     g = Rotation.from_quat(h.q[:, [1, 2, 3, 0]]).as_matrix()
-    c = Rotation.from_quat(h.q_inertial[:, [1, 2, 3, 0]]).as_matrix()
+    c = Rotation.from_quat(h.q_I[:, [1, 2, 3, 0]]).as_matrix()
     np.testing.assert_allclose(g, rotation_z(gmst(truth.tick_times)) @ c, atol=1e-12)
     # ω̇ (just after each tick) against the forward difference over the tick
     fd = np.diff(h.omega, axis=0) / h.tick_s

@@ -49,7 +49,7 @@ def synthetic_environment(seconds: float, tick: float = 1.0, steps: int = 2) -> 
 
 
 def inertial_momentum(hist, body, wheels=None):
-    c = Rotation.from_quat(hist.q_inertial[:, [1, 2, 3, 0]]).as_matrix()
+    c = Rotation.from_quat(hist.q_I[:, [1, 2, 3, 0]]).as_matrix()
     h_body = body.inertia * hist.omega + body.rotor_momentum
     if wheels is not None:
         h_body = h_body + hist.wheel_momentum @ wheels.axes

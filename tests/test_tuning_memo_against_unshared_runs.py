@@ -24,7 +24,7 @@ K = 6  # decimation of the tuning runs
 
 def _case():
     env = circular_environment(
-        T0, 3 * 3600.0, 30.0, rho=5e-12, sun_greenwich=SUN, inclination_rad=np.radians(99)
+        T0, 3 * 3600.0, 30.0, rho=5e-12, sun_G=SUN, inclination_rad=np.radians(99)
     )
     base = NoiseSettings.paper_solar()
     base = dataclasses.replace(base, q_params=tuple(np.asarray(base.q_params) * EPS_FACTOR))

@@ -36,7 +36,7 @@ def test_stored_momentum_rate_against_the_simulated_wheels(seed):
     hist = truth.history
     axes = np.asarray(scenario.wheels.axes, dtype=float)
     axes = axes / np.linalg.norm(axes, axis=1, keepdims=True)
-    h_teme = np.einsum("kij,kj->ki", quat_to_matrix(hist.q_inertial), hist.wheel_momentum @ axes)
+    h_teme = np.einsum("kij,kj->ki", quat_to_matrix(hist.q_I), hist.wheel_momentum @ axes)
     h0 = h_teme @ rotation_z(hist.theta[0]).T  # TEME → Greenwich at the start
     seconds = hist.tick_s * np.arange(len(h0))
     after = seconds >= TRANSIENT_S
