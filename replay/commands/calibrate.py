@@ -135,16 +135,16 @@ def run_calibrate(
         )
     coils, currents = flight_currents(flight, t)
     r, _ = orbit.state(t)
-    h_model_g = igrf_greenwich(t, r)
+    h_model_G = igrf_greenwich(t, r)
     try:
         if reference is not None and len(reference) > 1:
             g = quat_to_matrix(reference_at(reference.t, REFERENCE.values(reference, "q"), t))
             s = flight.spacecraft.sensor_to_body
-            h_model_s = np.einsum("ji,nj->ni", s, np.einsum("nji,nj->ni", g, h_model_g))
+            h_model_s = np.einsum("ji,nj->ni", s, np.einsum("nji,nj->ni", g, h_model_G))
             fit = cal.fit_with_attitude(h, h_model_s, currents)
             method = "reference attitude"
         else:
-            fit = cal.twostep(h, np.linalg.norm(h_model_g, axis=1), currents)
+            fit = cal.twostep(h, np.linalg.norm(h_model_G, axis=1), currents)
             method = "attitude-independent"
     except (ValueError, np.linalg.LinAlgError) as exc:
         raise UserError(f"{flight_path}: the calibration cannot be fitted ({exc})") from None

@@ -617,20 +617,20 @@ def _segment(path: Path, version: str, m: dict[str, str], rows: list[Row]) -> tu
     to_body = (direction == "A2B") == body_is_b
     q = q_file if to_body else q_file * np.array([1.0, -1.0, -1.0, -1.0])
     g_ref = quat_to_matrix(q)  # body → reference frame components
-    to_g = _frame_to_greenwich(path, where("REF_FRAME_A"), reference, t)
-    if to_g is not None:
-        q = matrix_to_quat(to_g @ g_ref)
+    ref_to_G = _frame_to_greenwich(path, where("REF_FRAME_A"), reference, t)
+    if ref_to_G is not None:
+        q = matrix_to_quat(ref_to_G @ g_ref)
     if n_values == 4:
         return t, q, None
     rate = np.radians(values[:, 4:7])
     if kind == "QUATERNION/RATE" and "EULER_ROT_SEQ" in m:
-        w_body = _rates_from_euler(path, m, where("EULER_ROT_SEQ"), q_file, rate, to_body)
+        omega_B = _rates_from_euler(path, m, where("EULER_ROT_SEQ"), q_file, rate, to_body)
     else:
         key = "ANGVEL_FRAME" if kind == "QUATERNION/ANGVEL" else "RATE_FRAME"
-        w_body = _body_rates(path, m, kind, rate, g_ref, body_is_b, where(key))
+        omega_B = _body_rates(path, m, kind, rate, g_ref, body_is_b, where(key))
     # relative to the reference frame → absolute: add that frame's rotation rate
-    frame_rate = OMEGA_EARTH if to_g is None else 0.0  # TEME is taken as inertial
-    return t, q, w_body + frame_rate * quat_to_matrix(q)[:, 2, :]
+    frame_rate = OMEGA_EARTH if ref_to_G is None else 0.0  # TEME is taken as inertial
+    return t, q, omega_B + frame_rate * quat_to_matrix(q)[:, 2, :]
 
 
 def _rates_from_euler(

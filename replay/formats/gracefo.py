@@ -13,7 +13,7 @@ GPS seconds past 2000-01-01 12:00:00 GPS, turned into UTC with the leap-second t
   but holds microseconds in RL04; the unit is taken from the header's
   ``start_time_epoch_secs``, which carries the first record's time.
 * **SCA1B** (``--attitude``): the quaternion (scalar first) of the star-camera attitude, SRF →
-  inertial (v_inertial = R(q) v_SRF); turned into body (SRF) → Greenwich with the IAU
+  inertial (v_I = R(q) v_SRF); turned into body (SRF) → Greenwich with the IAU
   2006/2000A celestial-to-terrestrial matrix (pyerfa ``c2t06a``, UT1 = UTC, no polar motion,
   as :func:`replay.formats.orbitfiles.celestial_to_greenwich`).
 * **GNV1B** (``--orbit``): precise-orbit positions (m) and Earth-relative velocities (m/s) in
@@ -273,25 +273,23 @@ def read_sca1b(path: str | Path) -> Sca1B:
     from the quaternion's central differences, ω = 2 vec(q̄ ⊗ q̇) of the inertial attitude)."""
     doc = read_level1b(path, "SCA1B")
     t = _utc(doc, _integers(doc, "gps_time") * _SEC)
-    q_inertial = np.column_stack(
+    q_I = np.column_stack(
         [_numbers(doc, c) for c in ("quatangle", "quaticoeff", "quatjcoeff", "quatkcoeff")]
     )
-    norm = np.linalg.norm(q_inertial, axis=1)
+    norm = np.linalg.norm(q_I, axis=1)
     if np.any(np.abs(norm - 1) > 1e-3):
         n = int(np.flatnonzero(np.abs(norm - 1) > 1e-3)[0])
         raise RawLogError(
             doc.path, f"quaternion norm {norm[n]:.6g} is not 1", doc.first_line + n, "quatangle"
         )
-    q_inertial = q_inertial / norm[:, None]
-    flip = np.einsum("ij,ij->i", q_inertial[1:], q_inertial[:-1]) < 0  # one hemisphere
-    q_inertial *= np.where(np.concatenate([[False], np.logical_xor.accumulate(flip)]), -1, 1)[
-        :, None
-    ]
-    g = gcrs_to_greenwich(t) @ quat_to_matrix(q_inertial)
+    q_I = q_I / norm[:, None]
+    flip = np.einsum("ij,ij->i", q_I[1:], q_I[:-1]) < 0  # one hemisphere
+    q_I *= np.where(np.concatenate([[False], np.logical_xor.accumulate(flip)]), -1, 1)[:, None]
+    g = gcrs_to_greenwich(t) @ quat_to_matrix(q_I)
     s = (t - t[0]) / np.timedelta64(1, "s")
     if len(t) > 1:
-        q_dot = np.gradient(q_inertial, s, axis=0)
-        omega = 2 * quat_multiply(quat_conjugate(q_inertial), q_dot)[:, 1:]
+        q_dot = np.gradient(q_I, s, axis=0)
+        omega = 2 * quat_multiply(quat_conjugate(q_I), q_dot)[:, 1:]
     else:
         omega = np.zeros((1, 3))
     return Sca1B(t, matrix_to_quat(g), omega)

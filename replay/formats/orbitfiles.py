@@ -370,9 +370,9 @@ def celestial_to_greenwich(
     if frame in ("EME2000", "J2000"):
         rb, _, _ = erfa.bp06(whole, tt_frac)  # rb: GCRS → mean J2000 (frame bias)
         m = m @ np.swapaxes(rb, -1, -2)
-    r_g = np.einsum("...ij,...j->...i", m, r)
-    v_g = np.einsum("...ij,...j->...i", m, v) - np.cross([0.0, 0.0, OMEGA_EARTH], r_g)
-    return r_g, v_g
+    r_G = np.einsum("...ij,...j->...i", m, r)
+    v_G = np.einsum("...ij,...j->...i", m, v) - np.cross([0.0, 0.0, OMEGA_EARTH], r_G)
+    return r_G, v_G
 
 
 def read_orbit(path: str | Path) -> OrbitInput:

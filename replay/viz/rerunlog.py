@@ -69,9 +69,9 @@ def _time(t: np.ndarray) -> list[rr.TimeColumn]:
     return [rr.TimeColumn(TIMELINE, timestamp=np.asarray(t, dtype="datetime64[ns]"))]
 
 
-def _to_inertial(gmst: np.ndarray, x_g: np.ndarray) -> np.ndarray:
+def _to_inertial(gmst: np.ndarray, x_G: np.ndarray) -> np.ndarray:
     """Greenwich components → inertial-of-date components: R_z(−GMST) x."""
-    return np.einsum("nij,nj->ni", rotation_z(-gmst), x_g)
+    return np.einsum("nij,nj->ni", rotation_z(-gmst), x_G)
 
 
 def _xyzw(q_wxyz: np.ndarray) -> np.ndarray:
@@ -165,16 +165,14 @@ def _log_world(rec: rr.RecordingStream, scene: ReplayScene) -> None:
     )
 
     # The segment's orbit and the spacecraft posed by the inertial attitude R_z(−GMST)·g.
-    r_i = _to_inertial(scene.gmst, scene.r) * KM
-    strips = [r_i[run] for run in runs(t)]  # one strip per stretch between data gaps
+    r_I = _to_inertial(scene.gmst, scene.r) * KM
+    strips = [r_I[run] for run in runs(t)]  # one strip per stretch between data gaps
     rec.log("world/orbit", rr.LineStrips3D(strips, colors=[200, 200, 200], radii=8.0), static=True)
-    attitude_i = rotation_z(-scene.gmst) @ quat_to_matrix(scene.q)
+    g_I = rotation_z(-scene.gmst) @ quat_to_matrix(scene.q)
     rec.send_columns(
         "world/spacecraft",
         indexes=_time(t),
-        columns=rr.Transform3D.columns(
-            translation=r_i, quaternion=_xyzw(matrix_to_quat(attitude_i))
-        ),
+        columns=rr.Transform3D.columns(translation=r_I, quaternion=_xyzw(matrix_to_quat(g_I))),
     )
     rec.log(
         "world/spacecraft/box",
@@ -197,26 +195,26 @@ def _log_world(rec: rr.RecordingStream, scene: ReplayScene) -> None:
 
     # Sun and velocity directions from the spacecraft, inertial axes.
     sun = _to_inertial(scene.gmst, scene.sun_g) * SUN_LENGTH_KM
-    v_i = _to_inertial(scene.gmst, inertial_velocity(scene.r, scene.v))
-    v_i = v_i / np.linalg.norm(v_i, axis=1, keepdims=True) * VELOCITY_LENGTH_KM
+    v_I = _to_inertial(scene.gmst, inertial_velocity(scene.r, scene.v))
+    v_I = v_I / np.linalg.norm(v_I, axis=1, keepdims=True) * VELOCITY_LENGTH_KM
     for path, vectors, color in (
         ("world/sun", sun, [255, 200, 0]),
-        ("world/velocity", v_i, [255, 255, 255]),
+        ("world/velocity", v_I, [255, 255, 255]),
     ):
         rec.log(path, rr.Arrows3D.from_fields(colors=[color]), static=True)
         rec.send_columns(
-            path, indexes=_time(t), columns=rr.Arrows3D.columns(vectors=vectors, origins=r_i)
+            path, indexes=_time(t), columns=rr.Arrows3D.columns(vectors=vectors, origins=r_I)
         )
 
     if scene.truth is not None:
         truth = scene.truth
         g_truth = quat_to_matrix(truth.q)
         r_truth = interpolate_grid(scene, truth.t)
-        q_truth_i = matrix_to_quat(rotation_z(-gmst(truth.t)) @ g_truth)
+        q_truth_I = matrix_to_quat(rotation_z(-gmst(truth.t)) @ g_truth)
         rec.send_columns(
             "world/truth",
             indexes=_time(truth.t),
-            columns=rr.Transform3D.columns(translation=r_truth * KM, quaternion=_xyzw(q_truth_i)),
+            columns=rr.Transform3D.columns(translation=r_truth * KM, quaternion=_xyzw(q_truth_I)),
         )
         rec.log(
             "world/truth/axes",
@@ -311,8 +309,8 @@ def body_labels(vectors: dict[str, np.ndarray]) -> tuple[list[str], np.ndarray, 
 def interpolate_grid(scene: ReplayScene, t: np.ndarray) -> np.ndarray:
     """Inertial position (m) at times t, linear in the inertial frame between grid points."""
     s, s_grid = seconds_since(t, scene.t[0]), seconds_since(scene.t, scene.t[0])
-    r_i = _to_inertial(scene.gmst, scene.r)
-    return np.stack([np.interp(s, s_grid, r_i[:, j]) for j in range(3)], axis=-1)
+    r_I = _to_inertial(scene.gmst, scene.r)
+    return np.stack([np.interp(s, s_grid, r_I[:, j]) for j in range(3)], axis=-1)
 
 
 def _log_plots(rec: rr.RecordingStream, scene: ReplayScene) -> None:
