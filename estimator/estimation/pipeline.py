@@ -189,14 +189,15 @@ def _lsq_covariances(res: lsq.LsqResult, given_mounting: bool = False) -> np.nda
     the joint covariance of (z*, Δ*) times the residual-correlation ``inflation`` — the
     marginal over a fitted mounting μ, or (``given_mounting``) the conditional given μ,
     K − K_zμ K_μμ⁻¹ K_μz."""
-    k, d = res.jacobians.shape[:2]
-    jac = np.zeros((k, d + 3, d + 3))
-    jac[:, :d, :d] = res.jacobians
-    jac[:, d:, d:] = np.eye(3)
+    lay = res.layout
+    z, bias = lay.dynamics, lay.bias  # z = (δθ, ω, params), then Δ
+    jac = np.zeros((len(res.jacobians), lay.size, lay.size))
+    jac[:, z, z] = res.jacobians
+    jac[:, bias, bias] = np.eye(3)
     joint = res.cov_bias
     if given_mounting and res.mounting_cov is not None and res.mounting_cross is not None:
-        x = res.mounting_cross
-        joint = joint - x @ np.linalg.solve(res.mounting_cov, x.T)
+        cross = res.mounting_cross
+        joint = joint - cross @ np.linalg.solve(res.mounting_cov, cross.T)
     return np.einsum("kij,jl,kml->kim", jac, res.inflation * joint, jac)
 
 
