@@ -841,20 +841,20 @@ def smooth(
         nonlocal a_inv
         assert filtered.cov_pred is not None
         for n in range(n_from, -1, -1):
-            g_b, omega_b, phi_b = flow(
+            g_back, omega_back, phi_back = flow(
                 model, env, t[n + 1], t[n], out_g[n + 1], out_x[n + 1, xl.omega],
                 out_x[n + 1, xl.params],
             )  # fmt: skip
-            assert phi_b is not None  # flow's jacobian=True
-            a_inv = _block_jacobian(phi_b, n_st, a_inv)
+            assert phi_back is not None  # flow's jacobian=True
+            a_inv = _block_jacobian(phi_back, n_st, a_inv)
             p_n = filtered.cov[n]
             if literal:
                 m = a_inv @ filtered.cov_pred[n + 1] @ a_inv.T
             else:
                 m = p_n + a_inv @ L @ a_inv.T
             d = _solve_spd(m, p_n).T  # P_n M⁻¹ (M, P_n symmetric)
-            delta[th] = _rotation_log(filtered.g[n].T @ g_b)
-            delta[layout.omega] = omega_b - filtered.omega[n]
+            delta[th] = _rotation_log(filtered.g[n].T @ g_back)
+            delta[layout.omega] = omega_back - filtered.omega[n]
             delta[layout.constants] = out_x[n + 1, xl.constants] - out_x[n, xl.constants]
             corr = d @ delta
             if not (np.all(np.isfinite(corr)) and _norm3(corr[th]) <= SMOOTHER_MAX_CORRECTION):
@@ -922,10 +922,10 @@ def _residuals(
     mounting: np.ndarray | None = None,
 ) -> np.ndarray:
     """h − G(x) = h − gᵀH − Δ at every node (nT); h − R(μ)ᵀgᵀH − Δ with the mounting μ."""
-    h_body = np.einsum("kji,kj->ki", g, field_at_grid(env, t))
+    h_B = np.einsum("kji,kj->ki", g, field_at_grid(env, t))
     if mounting is not None:
-        h_body = np.einsum("kji,kj->ki", rotvec_to_matrix(mounting), h_body)
-    return h - h_body - bias
+        h_B = np.einsum("kji,kj->ki", rotvec_to_matrix(mounting), h_B)
+    return h - h_B - bias
 
 
 def ekf_smoother(

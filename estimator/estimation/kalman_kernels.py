@@ -698,7 +698,7 @@ def _make_smooth(stamp: int) -> Any:
             for i in range(n):
                 for j in range(n):
                     d[i, j] = dt_[j, i]
-            for i in range(3):  # F⁻¹(x̃_{n+1}) ⊖ x̂_n: log(ĝ_nᵀ g_b)
+            for i in range(3):  # F⁻¹(x̃_{n+1}) ⊖ x̂_n: log(ĝ_nᵀ g_back)
                 for j in range(3):
                     e[i, j] = (
                         f_g[node, 0, i] * gs[c, 0, j]
