@@ -203,8 +203,8 @@ def _run_simulated(name: str, hours: float = 24.0, seed: int = 3) -> None:
     sc = dataclasses.replace(sc, magnetometer=dataclasses.replace(sc.magnetometer, bias=(0, 0, 0)))
     _, _, orbit = orbit_file(sc, hours * 3600.0)
     sim = run(sc, orbit, hours * 3600.0, seed)
-    h_body = sim.mag @ quat_to_matrix(np.asarray(sc.magnetometer.sensor_to_body, float)).T
-    seconds, pm = _best_of(1, pseudo.pseudo_measurements, sim.mag_t, h_body)
+    h_B = sim.mag @ quat_to_matrix(np.asarray(sc.magnetometer.sensor_to_body, float)).T
+    seconds, pm = _best_of(1, pseudo.pseudo_measurements, sim.mag_t, h_B)
     g = greenwich_attitude(sim.history, sim.t0, seconds_since(pm.t, sim.t0))
     truth = np.einsum("nji,nj->ni", g, field_at(orbit, pm.t))
     orders = f"{pm.fit.degrees.tolist()}; {pm.fit.harmonics.tolist()}"

@@ -131,7 +131,7 @@ def test_gyro_sharpens_the_orbital_estimate(gyro_flight):
     without = reconstruct(spacecraft, orbit, truth.mag_t, truth.mag, Options())
     with_gyro = reconstruct(
         spacecraft, orbit, truth.mag_t, truth.mag, Options(), t_gyro=truth.gyro_t,
-        gyro_body=truth.gyro,
+        gyro_B=truth.gyro,
     )  # fmt: skip
     assert without.summary.gyro is None
     assert with_gyro.summary.gyro == "used"
@@ -144,7 +144,7 @@ def test_gyro_sharpens_the_orbital_estimate(gyro_flight):
     assert with_gyro.summary.verdict.level != "unreliable"
     ignored = reconstruct(
         spacecraft, orbit, truth.mag_t, truth.mag, Options(use_gyro=False),
-        t_gyro=truth.gyro_t, gyro_body=truth.gyro,
+        t_gyro=truth.gyro_t, gyro_B=truth.gyro,
     )  # fmt: skip
     assert str(ignored.summary.gyro).startswith("not used")
     assert _sensor_frame_error_deg(ignored, truth, drawn) == pytest.approx(e_without)
@@ -155,7 +155,7 @@ def test_gyro_in_degrees_per_second_is_unreliable(gyro_flight):
     _, spacecraft, orbit, truth = gyro_flight
     rec = reconstruct(
         spacecraft, orbit, truth.mag_t, truth.mag, Options(), t_gyro=truth.gyro_t,
-        gyro_body=np.degrees(truth.gyro),
+        gyro_B=np.degrees(truth.gyro),
     )  # fmt: skip
     assert rec.summary.verdict.level == "unreliable"
     reasons = rec.summary.verdict.reasons
@@ -184,13 +184,13 @@ def test_gyro_with_swapped_axes_is_suspect(gyro_flight):
     _, spacecraft, orbit, truth = gyro_flight
     rec = reconstruct(
         spacecraft, orbit, truth.mag_t, truth.mag, Options(), t_gyro=truth.gyro_t,
-        gyro_body=truth.gyro[:, [1, 0, 2]],
+        gyro_B=truth.gyro[:, [1, 0, 2]],
     )  # fmt: skip
     assert rec.summary.verdict.level != "good"
     assert any(r.code == "gyro_bias_large" for r in rec.summary.verdict.reasons)
     honest = reconstruct(
         spacecraft, orbit, truth.mag_t, truth.mag, Options(), t_gyro=truth.gyro_t,
-        gyro_body=truth.gyro,
+        gyro_B=truth.gyro,
     )  # fmt: skip
     assert not any("gyro" in r.code for r in honest.summary.verdict.reasons)
 
@@ -220,7 +220,7 @@ def test_gyro_on_an_uncontrolled_flight_keeps_euler_s_equations():
     without = reconstruct(spacecraft, orbit, truth.mag_t, truth.mag, Options())
     with_gyro = reconstruct(
         spacecraft, orbit, truth.mag_t, truth.mag, Options(), t_gyro=truth.gyro_t,
-        gyro_body=truth.gyro,
+        gyro_B=truth.gyro,
     )  # fmt: skip
     assert with_gyro.summary.gyro_omega_noise_factor == 1.0
     w_with, w_without = _omega_error_rms(with_gyro, truth), _omega_error_rms(without, truth)

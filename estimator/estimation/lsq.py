@@ -80,7 +80,7 @@ class LsqResult:
     Along the grid: ``g`` (K,3,3), ``omega`` (K,3), ``model_field`` ĥ (K,3),
     ``residuals`` h − ĥ − Δ (K,3), ``jacobians`` ∂(δθ_n, ω_n, params)/∂z (K,D,D).
     ``mounting``: the rotation vector μ (rad) of the magnetometer mounting error when it was
-    estimated (h_body = exp([μ]×) h), with ``mounting_cov`` (3, 3) and ``mounting_cross`` the
+    estimated (h_B = exp([μ]×) h), with ``mounting_cov`` (3, 3) and ``mounting_cross`` the
     covariance of (z, Δ) with μ (D+3, 3); ``cov``/``cov_bias`` are then the marginals over μ,
     and ``model_field``/``residuals`` in the corrected frame. With a mounting prior
     N(0, σ_m² I) (``gauss_newton(..., mounting_sd=σ_m)``) μ is the MAP estimate and these

@@ -286,12 +286,12 @@ def reconstruct(
     options: Options | None = None,
     progress: Callable[[str], None] | None = None,
     t_gyro: npt.ArrayLike | None = None,
-    gyro_body: npt.ArrayLike | None = None,
+    gyro_B: npt.ArrayLike | None = None,
 ) -> Reconstruction:
     """Run the whole pipeline (module docstring). ``t_mag`` (M,) datetime64[ns], ``mag_sensor``
     (M,3) nT in the sensor frame; ``orbit`` any source with ``.state(t)``. ``progress`` is
     called with the name of each stage as it starts. ``t_gyro`` (G,) datetime64[ns] and
-    ``gyro_body`` (G,3) rad/s in body axes: a rate gyro, measurements of ω for the EKF
+    ``gyro_B`` (G,3) rad/s in body axes: a rate gyro, measurements of ω for the EKF
     (``Options.use_gyro``; docs/kalman.md, *The gyro*)."""
     options = _check_options(options or Options())
 
@@ -313,7 +313,7 @@ def reconstruct(
             options.method, "least squares (7)"
         )
     )
-    gyro_grid = _gyro(t_gyro, gyro_body, pm.t[0], t_grid, options, init.summary)
+    gyro_grid = _gyro(t_gyro, gyro_B, pm.t[0], t_grid, options, init.summary)
     est = _estimate(spacecraft, env, t_grid, pm.h, init, options, gyro_grid)
     est = _with_mounting(est, init.lsq, spacecraft.mounting_sd)
     stage("derived quantities (1)")
@@ -324,7 +324,7 @@ def reconstruct(
 
 def _gyro(
     t_gyro: npt.ArrayLike | None,
-    gyro_body: npt.ArrayLike | None,
+    gyro_B: npt.ArrayLike | None,
     t0: np.datetime64,
     t_grid: np.ndarray,
     options: Options,
@@ -332,7 +332,7 @@ def _gyro(
 ) -> gyro.GyroMeasurements | None:
     """The gyro on the grid for the EKF, or None (no gyro, ``use_gyro`` off, another method,
     too few samples); what was decided goes to ``summary["gyro"]``."""
-    if t_gyro is None or gyro_body is None:
+    if t_gyro is None or gyro_B is None:
         return None
     if not options.use_gyro:
         summary["gyro"] = "not used (use_gyro off)"
@@ -341,7 +341,7 @@ def _gyro(
         summary["gyro"] = f"not used by the {options.method} method (only the EKF uses it)"
         return None
     t_s = seconds_since(np.asarray(t_gyro, dtype=NS), t0)
-    on_grid = gyro.on_grid(t_grid, t_s, gyro_body, options.step_s)
+    on_grid = gyro.on_grid(t_grid, t_s, gyro_B, options.step_s)
     if on_grid is None:
         summary["gyro"] = (
             f"not used: fewer than {gyro.MIN_SAMPLES} samples in the interval, or no white noise"

@@ -319,7 +319,7 @@ def run_estimate(
         gyro = given.gyro
         rec = reconstruct(
             given.spacecraft, given.orbit, given.t_mag, given.b_mag, options, stage,
-            t_gyro=None if gyro is None else gyro.t, gyro_body=None if gyro is None else gyro.xyz,
+            t_gyro=None if gyro is None else gyro.t, gyro_B=None if gyro is None else gyro.xyz,
         )  # fmt: skip
         checked = {**given.screen.summary(), **given.orbit_check.summary()}
         if given.calibration is not None:

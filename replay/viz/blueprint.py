@@ -105,16 +105,16 @@ def _band(t: np.ndarray, x: np.ndarray, sigma: np.ndarray) -> Series:
 def earth_camera(scene: ReplayScene) -> rrb.EyeControls3D:
     """The Earth view's camera at the first grid point: ``CAMERA_HEIGHT_KM`` above the
     spacecraft and a little behind it along the track, looking at it (the Earth behind)."""
-    r_i = (rotation_z(-scene.gmst[0]) @ scene.r[0]) * 1e-3
-    up = r_i / np.linalg.norm(r_i)
+    r_I = (rotation_z(-scene.gmst[0]) @ scene.r[0]) * 1e-3
+    up = r_I / np.linalg.norm(r_I)
     track = rotation_z(-scene.gmst[0]) @ scene.v[0]
     track = track - (track @ up) * up
     track = track / (np.linalg.norm(track) or 1.0)
-    position = r_i + CAMERA_HEIGHT_KM * up - 0.5 * CAMERA_HEIGHT_KM * track
+    position = r_I + CAMERA_HEIGHT_KM * up - 0.5 * CAMERA_HEIGHT_KM * track
     return rrb.EyeControls3D(
         kind=rrb.Eye3DKind.Orbital,
         position=position.tolist(),
-        look_target=r_i.tolist(),
+        look_target=r_I.tolist(),
         eye_up=[0.0, 0.0, 1.0],
     )
 
