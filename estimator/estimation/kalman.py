@@ -716,10 +716,10 @@ def _augmented(
     p_aug[base, base] = p0
     l_aug = np.zeros_like(p_aug)
     l_aug[base, base] = L
-    gyro = layout.gyro_bias
-    if gyro is not None:
-        p_aug[gyro, gyro] = gyro_bias_cov
-        l_aug[gyro, gyro] = gyro_bias_step * _I3
+    gyro_block = layout.gyro_bias
+    if gyro_block is not None:
+        p_aug[gyro_block, gyro_block] = gyro_bias_cov
+        l_aug[gyro_block, gyro_block] = gyro_bias_step * _I3
     mounting_block = layout.mounting
     if mounting_block is not None:
         p_aug[mounting_block, mounting_block] = mounting_cov

@@ -210,17 +210,19 @@ def _series_from_lsq(res: lsq.LsqResult) -> tuple[StateSeries, np.ndarray]:
     if res.mounting is not None:
         given = np.diagonal(_lsq_covariances(res, given_mounting=True), axis1=1, axis2=2)
         sensor = np.sqrt(np.clip(given[:, lay.attitude], 0.0, None))
-    k = len(res.t)
-    gyro = lay.n_params == 6
+    n_nodes = len(res.t)
+    gyrostat = lay.n_params == 6
     series = StateSeries(
         g=res.g,
         q=matrix_to_quat(res.g),
         omega=res.omega,
-        k=np.tile(res.params[lay.in_params(lay.k)], (k, 1)),
-        bias=np.tile(res.bias, (k, 1)),
+        k=np.tile(res.params[lay.in_params(lay.k)], (n_nodes, 1)),
+        bias=np.tile(res.bias, (n_nodes, 1)),
         std=std,
-        gyrostat=np.tile(res.params[lay.in_params(lay.momentum)], (k, 1)) if gyro else None,
-        gyrostat_std=std_all[:, lay.momentum] if gyro else None,
+        gyrostat=np.tile(res.params[lay.in_params(lay.momentum)], (n_nodes, 1))
+        if gyrostat
+        else None,
+        gyrostat_std=std_all[:, lay.momentum] if gyrostat else None,
         attitude_std_sensor=sensor,
     )
     return series, cov
