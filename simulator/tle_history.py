@@ -89,8 +89,8 @@ def fit_tle(
     epoch = np.asarray(epoch, dtype=NS)
     seconds = np.arange(-span_s, 0.0 + 1e-9, step_s)
     t = add_seconds(epoch, seconds)
-    r_g, v_g = orbit.state(t)
-    r_teme, _ = greenwich_to_teme(t, r_g, v_g)
+    r_G, v_G = orbit.state(t)
+    r_teme, _ = greenwich_to_teme(t, r_G, v_G)
     target_km = r_teme * 1e-3
     jd, fr = julian_date(t)
     jd0, fr0 = julian_date(epoch)
