@@ -43,7 +43,14 @@ from estimator.astro.frames import (
 )
 from estimator.dynamics.models import MotionModel, angular_acceleration, flow, propagate
 from estimator.estimation import kalman_kernels
-from estimator.estimation.kalman import NoiseSettings, ekf, ekf_smoother, field_at_grid, smooth
+from estimator.estimation.kalman import (
+    NoiseSettings,
+    Prior,
+    ekf,
+    ekf_smoother,
+    field_at_grid,
+    smooth,
+)
 from simulator.analytic import circular_environment
 
 T0 = "2007-03-21T12:00:00"
@@ -71,7 +78,7 @@ def _case(kind: str, hours: float, step: float, seed: int = 0):
     k_var = (1e-4) ** 2 if kind == "uncontrolled" else (1e-7) ** 2  # p (m/kg)² or ε (s⁻⁴)
     p0 = np.diag([0.02**2] * 3 + [(1e-4) ** 2] * 3 + [k_var] * 3 + [300.0**2] * 3)
     w0 = np.array([1e-3, -2e-3, 1.5e-3]) + 5e-5
-    prior = (g[0] @ rotvec_to_matrix([0.01, -0.01, 0.01]), w0, params * 0.5, np.zeros(3), p0)
+    prior = Prior(g[0] @ rotvec_to_matrix([0.01, -0.01, 0.01]), w0, params * 0.5, np.zeros(3), p0)
     return model, env, t, h, g, prior
 
 
@@ -133,7 +140,7 @@ class _FirstDraftEKF(ExtendedKalmanFilter):
 
 
 def _baseline(model, env, t, h, prior, noise):
-    g0, w0, k0, d0, p0 = prior
+    g0, w0, k0, d0, p0 = prior.g0, prior.omega0, prior.params0, prior.bias0, prior.p0
     fd = _FirstDraftEKF(model, env)
     gamma, delta, beta = angles_from_matrix(g0)
     fd.x = np.concatenate([[gamma, delta, beta], w0, k0, d0])
@@ -187,22 +194,22 @@ def _commit() -> str:
     return out.stdout.strip()
 
 
-def _reference(model, env, t, h, g0, w0, k0, d0, p0, noise):
+def _reference(model, env, t, h, prior, noise):
     """EKF + smoother on the Python loop (the reference of the compiled steps)."""
-    filtered = ekf(model, env, t, h, g0, w0, k0, d0, p0, noise, reference=True)
+    filtered = ekf(model, env, t, h, prior, noise, reference=True)
     return filtered, smooth(model, env, filtered, noise, reference=True)
 
 
 def _flows(model, env, t, g, prior) -> None:
     """The step map with its Jacobian over the grid, forwards then backwards."""
-    g_end, w_end, _ = propagate(model, env, t, g[0], prior[1], prior[2])
-    propagate(model, env, t[::-1], g_end[-1], w_end[-1], prior[2])
+    g_end, w_end, _ = propagate(model, env, t, g[0], prior.omega0, prior.params0)
+    propagate(model, env, t[::-1], g_end[-1], w_end[-1], prior.params0)
 
 
 def _compiled_vs_reference(kind, model, cases) -> None:
     """Compiled and reference EKF + smoother in this run: times, ratio, attitude difference."""
     for key, label, (env, t, h, g, prior, repeat), limit in cases:
-        args = (model, env, t, h, *prior, _noise(kind))
+        args = (model, env, t, h, prior, _noise(kind))
         t_c, c_c, (_, s_c) = _best_cpu(repeat, ekf_smoother, *args)
         t_r, c_r, (_, s_r) = _best_cpu(max(1, repeat // 2), _reference, *args)
         t_flow, c_flow, _ = _best_cpu(repeat, _flows, model, env, t, g, prior)
@@ -230,9 +237,9 @@ def _bench(kind: str) -> None:
     noise = _noise(kind)
     model, env3, t3, h3, g3, prior3 = _case(kind, 3.0, 60.0)
     _, env24, t24, h24, g24, prior24 = _case(kind, 24.0, 10.0)
-    ekf_smoother(model, env3, t3[:3], h3[:3], *prior3, noise)  # numba caches, warm-up
-    args3 = (model, env3, t3, h3, *prior3, noise)
-    args24 = (model, env24, t24, h24, *prior24, noise)
+    ekf_smoother(model, env3, t3[:3], h3[:3], prior3, noise)  # numba caches, warm-up
+    args3 = (model, env3, t3, h3, prior3, noise)
+    args24 = (model, env24, t24, h24, prior24, noise)
     print(f"{kind} (model {model.kind}), compiled steps against the Python loop:")
     _compiled_vs_reference(
         kind,

@@ -50,7 +50,7 @@ def _signatures() -> dict[str, object]:
     h = np.einsum("ji,kj->ki", g0, kalman.field_at_grid(env, t))
     noise = kalman.NoiseSettings.paper_solar()
     p0 = np.diag([1e-4] * 3 + [1e-8] * 3 + [1e-14] * 3 + [1e4] * 3)
-    filtered = kalman.ekf(model, env, t, h, g0, w0, prm, np.zeros(3), p0, noise)
+    filtered = kalman.ekf(model, env, t, h, kalman.Prior(g0, w0, prm, np.zeros(3), p0), noise)
     kalman.smooth(model, env, filtered, noise)
     out: dict[str, object] = {}
     for kernel in (*models.ENTRY_KERNELS, *kalman_kernels.ENTRY_KERNELS):

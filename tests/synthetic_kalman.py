@@ -14,7 +14,7 @@ import numpy as np
 
 from estimator.astro.frames import matrix_to_rotvec, rotvec_to_matrix
 from estimator.dynamics.models import MotionModel, flow
-from estimator.estimation.kalman import KalmanResult, NoiseSettings, ekf_smoother
+from estimator.estimation.kalman import KalmanResult, NoiseSettings, Prior, ekf_smoother
 from simulator.analytic import circular_environment
 
 T0 = np.datetime64("2007-03-21T12:00:00", "ns")
@@ -79,7 +79,7 @@ def synthetic_case(
 
 
 def run(case: Case) -> tuple[KalmanResult, KalmanResult]:
-    return ekf_smoother(case.model, case.env, case.t, case.h, *case.prior, case.noise)
+    return ekf_smoother(case.model, case.env, case.t, case.h, Prior(*case.prior), case.noise)
 
 
 def attitude_error(res: KalmanResult, case: Case) -> np.ndarray:

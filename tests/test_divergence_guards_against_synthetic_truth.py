@@ -51,7 +51,9 @@ def test_a_diverging_backward_pass_stops_and_keeps_the_filter(monkeypatch):
     diverged), the pass stops at the first such node: the nodes up to it are the forward
     pass's, those after it smoothed, and the result says where."""
     case = synthetic_case(1, hours=1.0)
-    filtered = kalman.ekf(case.model, case.env, case.t, case.h, *case.prior, case.noise)
+    filtered = kalman.ekf(
+        case.model, case.env, case.t, case.h, kalman.Prior(*case.prior), case.noise
+    )
     full = kalman.smooth(case.model, case.env, filtered, case.noise)
     assert full.smoother_stopped_at is None
     corrections = np.linalg.norm(

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from synthetic_kalman import NOISE, synthetic_case
 
-from estimator.estimation.kalman import ekf, smooth
+from estimator.estimation.kalman import Prior, ekf, smooth
 from estimator.estimation.pseudo import (
     GridSizeError,
     check_grid_memory,
@@ -25,7 +25,7 @@ def _peak(hours: float) -> tuple[int, int]:
     """(grid points, tracemalloc's peak of the filter + smoother on them, bytes)."""
     case = synthetic_case(4, hours=hours)
     tracemalloc.start()
-    filtered = ekf(case.model, case.env, case.t, case.h, *case.prior, NOISE)
+    filtered = ekf(case.model, case.env, case.t, case.h, Prior(*case.prior), NOISE)
     smooth(case.model, case.env, filtered, NOISE)
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()

@@ -7,8 +7,8 @@ import pytest
 
 from estimator.dynamics.models import MotionModel
 from estimator.estimation import augment, kalman
-from estimator.estimation.kalman import NoiseSettings
-from estimator.estimation.tuning import Prior, scaled_noise
+from estimator.estimation.kalman import NoiseSettings, Prior
+from estimator.estimation.tuning import scaled_noise
 from estimator.spacecraft import Spacecraft
 
 

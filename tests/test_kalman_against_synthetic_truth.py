@@ -22,7 +22,7 @@ from synthetic_kalman import (
 
 from estimator.astro.frames import rotation_angle_between
 from estimator.dynamics.models import MotionModel
-from estimator.estimation.kalman import ekf_smoother, smooth
+from estimator.estimation.kalman import Prior, ekf_smoother, smooth
 
 
 def test_smoothed_attitude_error_far_below_the_noise_level(uncontrolled_runs):
@@ -94,17 +94,19 @@ def test_bad_inputs_are_refused_with_the_field_named(uncontrolled_runs):
     case = uncontrolled_runs[0][0]
     g0, w0, p0, d0, cov0 = case.prior
     with pytest.raises(ValueError, match=r"multiple of env\.dt"):
-        ekf_smoother(case.model, case.env, case.t + 1.0, case.h, *case.prior, case.noise)
+        ekf_smoother(case.model, case.env, case.t + 1.0, case.h, Prior(*case.prior), case.noise)
     with pytest.raises(ValueError, match="h: expected shape"):
-        ekf_smoother(case.model, case.env, case.t, case.h[:-1], *case.prior, case.noise)
+        ekf_smoother(case.model, case.env, case.t, case.h[:-1], Prior(*case.prior), case.noise)
     with pytest.raises(ValueError, match="P0: expected shape"):
-        ekf_smoother(case.model, case.env, case.t, case.h, g0, w0, p0, d0, cov0[:9, :9], NOISE)
+        ekf_smoother(
+            case.model, case.env, case.t, case.h, Prior(g0, w0, p0, d0, cov0[:9, :9]), NOISE
+        )
     gyrostat = MotionModel("gyrostat", lam=0.8, mu=-0.3)
     with pytest.raises(ValueError, match="6 parameters"):
-        ekf_smoother(gyrostat, case.env, case.t, case.h, *case.prior, case.noise)
+        ekf_smoother(gyrostat, case.env, case.t, case.h, Prior(*case.prior), case.noise)
     generic = MotionModel("generic", lam=0.8, mu=-0.3)
     with pytest.raises(ValueError, match=r"3 parameters, ε\), got \(6,\)"):
-        ekf_smoother(generic, case.env, case.t, case.h, g0, w0, np.zeros(6), d0, cov0, NOISE)
+        ekf_smoother(generic, case.env, case.t, case.h, Prior(g0, w0, np.zeros(6), d0, cov0), NOISE)
 
 
 def test_backward_jacobian_form_survives_a_poor_forward_linearization():

@@ -10,6 +10,7 @@ reference's own change under one-ulp changes of P0 and ω0."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +20,7 @@ from synthetic_kalman import NOISE, synthetic_case
 from estimator.dynamics.models import MotionModel
 from estimator.estimation import kalman, kalman_kernels
 from estimator.estimation.gyro import GyroMeasurements
-from estimator.estimation.kalman import KalmanResult, ekf, smooth
+from estimator.estimation.kalman import KalmanResult, Prior, ekf, smooth
 
 RTOL = 1e-10
 FIELDS = (
@@ -50,10 +51,12 @@ def assert_same(
         np.testing.assert_allclose(a, b, rtol=0, atol=atol, err_msg=name)
 
 
-def both(model, env, t, h, prior, noise, literal=False, **kw) -> None:
-    """Filter and smoother on both paths; the smoothers both from the reference filter."""
-    ref = ekf(model, env, t, h, *prior, noise, reference=True, **kw)
-    assert_same(ekf(model, env, t, h, *prior, noise, **kw), ref)
+def both(model, env, t, h, prior, noise, literal=False, gyro=None, **blocks) -> None:
+    """Filter and smoother on both paths; the smoothers both from the reference filter
+    (``blocks``: the prior's mounting and gyro-bias blocks)."""
+    prior = Prior(*prior, **blocks)
+    ref = ekf(model, env, t, h, prior, noise, gyro, reference=True)
+    assert_same(ekf(model, env, t, h, prior, noise, gyro), ref)
     assert_same(
         smooth(model, env, ref, noise, literal),
         smooth(model, env, ref, noise, literal, reference=True),
@@ -86,7 +89,7 @@ def test_outliers_and_a_run_of_them_are_gated_alike(case):
     h = case.h.copy()
     h[[10, 30, 31]] += 5e4
     h[60:65] += 8e4
-    ref = ekf(case.model, case.env, case.t, h, *case.prior, NOISE, reference=True)
+    ref = ekf(case.model, case.env, case.t, h, Prior(*case.prior), NOISE, reference=True)
     assert ref.n_rejected >= 5 and not ref.rejected[62]  # the gate and its release both ran
     both(case.model, case.env, case.t, h, case.prior, NOISE)
 
@@ -99,7 +102,9 @@ def test_gyro_with_outliers_and_gaps(case):
     omega[[7, 8, 50]] = np.nan
     omega[[20, 70]] += 1e-3  # outliers
     gyro = GyroMeasurements(omega, np.full((k, 3), sigma**2), np.full(3, sigma), k)
-    ref = ekf(case.model, case.env, case.t, case.h, *case.prior, NOISE, reference=True, gyro=gyro)
+    ref = ekf(
+        case.model, case.env, case.t, case.h, Prior(*case.prior), NOISE, reference=True, gyro=gyro
+    )
     assert ref.gyro_rejected is not None and ref.gyro_rejected[20] and ref.gyro_rejected[70]
     both(case.model, case.env, case.t, case.h, case.prior, NOISE, gyro=gyro)
 
@@ -142,8 +147,9 @@ def test_a_prior_that_is_not_finite_goes_to_the_python_loop(case):
     g0, w0, p0, d0, cov = case.prior
     cov = cov.copy()
     cov[0, 0] = np.nan
-    ref = ekf(case.model, case.env, case.t, case.h, g0, w0, p0, d0, cov, NOISE, reference=True)
-    got = ekf(case.model, case.env, case.t, case.h, g0, w0, p0, d0, cov, NOISE)
+    prior = Prior(g0, w0, p0, d0, cov)
+    ref = ekf(case.model, case.env, case.t, case.h, prior, NOISE, reference=True)
+    got = ekf(case.model, case.env, case.t, case.h, prior, NOISE)
     np.testing.assert_array_equal(np.isnan(got.cov), np.isnan(ref.cov))
     np.testing.assert_array_equal(np.isnan(got.g), np.isnan(ref.g))
 
@@ -183,9 +189,12 @@ def test_the_samples_filter_runs(sample, tmp_path, monkeypatch):
                 raise
             sensitive += 1
             spread = []
-            for i in (4, 8):  # ω0, P0 one ulp larger
+            prior = args[4]
+            for field in ("omega0", "p0"):  # ω0, P0 one ulp larger
                 moved = list(args)
-                moved[i] = np.asarray(moved[i]) * (1 + 2**-52)
+                moved[4] = replace(
+                    prior, **{field: np.asarray(getattr(prior, field)) * (1 + 2**-52)}
+                )
                 spread.append(ekf(*moved, **kw, reference=True))
             assert_same(out, ref, tuple(spread))
     assert sensitive <= 3, sensitive  # the strict bound holds for all runs but a few
@@ -198,7 +207,7 @@ def test_one_compiled_specialization_whatever_the_input_layout(case):
     h.flags.writeable = False
     g0, w0, p0, d0, cov = case.prior
     t = case.t.astype(int)  # whole seconds as integers
-    out = ekf(case.model, case.env, t, h, g0.T.copy().T, w0, p0, d0, cov, NOISE)
+    out = ekf(case.model, case.env, t, h, Prior(g0.T.copy().T, w0, p0, d0, cov), NOISE)
     smooth(case.model, case.env, out, NOISE)
     if not kalman_kernels.AHEAD_OF_TIME:
         for kernel in kalman_kernels.ENTRY_KERNELS:

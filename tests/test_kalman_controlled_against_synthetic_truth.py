@@ -14,7 +14,7 @@ from synthetic_kalman import T0, controlled_truth
 
 from estimator.astro.frames import matrix_to_rotvec, rotation_angle_between, rotvec_to_matrix
 from estimator.dynamics.models import MotionModel
-from estimator.estimation.kalman import NoiseSettings, ekf_smoother
+from estimator.estimation.kalman import NoiseSettings, Prior, ekf_smoother
 from simulator.analytic import circular_environment
 
 SUN = np.array([0.3, 0.9, 0.3]) / np.linalg.norm([0.3, 0.9, 0.3])
@@ -57,7 +57,7 @@ def controlled_case(kind: str, seed: int = 3):
 @pytest.mark.parametrize("kind", ["solar", "orbital"])
 def test_converges_from_30_degrees_about_the_free_axis(kind):
     model, env, t, h, g_true, prior, noise = controlled_case(kind)
-    filtered, smoothed = ekf_smoother(model, env, t, h, *prior, noise)
+    filtered, smoothed = ekf_smoother(model, env, t, h, Prior(*prior), noise)
     err = np.degrees(rotation_angle_between(smoothed.g, g_true))
     assert np.sqrt(np.mean(err[10:-10] ** 2)) < 0.3
     e = matrix_to_rotvec(np.einsum("kji,kjl->kil", smoothed.g, g_true))  # g_true = ĝ exp(e)
@@ -68,7 +68,7 @@ def test_converges_from_30_degrees_about_the_free_axis(kind):
 
     # a gate with no limit on consecutive rejections locks the filter out for good
     locked = dataclasses.replace(noise, max_rejected_run=len(t))
-    filtered_l, smoothed_l = ekf_smoother(model, env, t, h, *prior, locked)
+    filtered_l, smoothed_l = ekf_smoother(model, env, t, h, Prior(*prior), locked)
     assert filtered_l.n_rejected > len(t) // 2
     err_l = np.degrees(rotation_angle_between(smoothed_l.g, g_true))
     assert np.sqrt(np.mean(err_l[10:-10] ** 2)) > 1.0

@@ -19,6 +19,7 @@ from estimator.astro.frames import matrix_to_rotvec, rotation_angle_between, rot
 from estimator.dynamics.models import MotionModel, flow
 from estimator.estimation.kalman import (
     NoiseSettings,
+    Prior,
     _block_jacobian,
     ekf_smoother,
     measurement_jacobian,
@@ -92,7 +93,7 @@ def synthetic_case(
 def gyrostat_runs():
     """Two synthetic gyrostat cases (seeds 21, 22) with their (filtered, smoothed) runs."""
     cases = [synthetic_case(seed) for seed in (21, 22)]
-    return [(c, ekf_smoother(GYRO, c.env, c.t, c.h, *c.prior, NOISE)) for c in cases]
+    return [(c, ekf_smoother(GYRO, c.env, c.t, c.h, Prior(*c.prior), NOISE)) for c in cases]
 
 
 def tangent_error(res, case: Case) -> np.ndarray:
@@ -178,13 +179,15 @@ def test_with_q_known_to_be_zero_the_gyrostat_filter_is_the_filter_of_model_3(gy
     g0, w0, prm0, d0, p0 = case.prior
     uncontrolled = MotionModel("uncontrolled", lam=GYRO.lam, mu=GYRO.mu)
     keep = np.r_[0:9, 12:15]
-    f3, s3 = ekf_smoother(uncontrolled, case.env, case.t, case.h, g0, w0, prm0[:3], d0,
-                          p0[np.ix_(keep, keep)], NOISE)  # fmt: skip
+    f3, s3 = ekf_smoother(uncontrolled, case.env, case.t, case.h,
+                          Prior(g0, w0, prm0[:3], d0, p0[np.ix_(keep, keep)]), NOISE)  # fmt: skip
     p0_known = p0.copy()
     p0_known[9:12, 9:12] = np.eye(3) * 1e-30  # q = 0 known to 1e-15 s⁻¹
     exact = dataclasses.replace(NOISE, q_gyrostat=(0.0,) * 3)
     prm_zero_q = np.concatenate([prm0[:3], np.zeros(3)])
-    f6, s6 = ekf_smoother(GYRO, case.env, case.t, case.h, g0, w0, prm_zero_q, d0, p0_known, exact)
+    f6, s6 = ekf_smoother(
+        GYRO, case.env, case.t, case.h, Prior(g0, w0, prm_zero_q, d0, p0_known), exact
+    )
     for r3, r6 in ((f3, f6), (s3, s6)):
         assert rotation_angle_between(r3.g, r6.g).max() < 1e-9
         np.testing.assert_allclose(r6.omega, r3.omega, rtol=0, atol=1e-12)
@@ -195,8 +198,8 @@ def test_with_q_known_to_be_zero_the_gyrostat_filter_is_the_filter_of_model_3(gy
 def test_ukf_agrees_with_the_ekf_on_the_gyrostat():
     """From a tight prior (as tests/test_ukf_against_ekf.py) the smoothed states agree."""
     case = synthetic_case(23, hours=1.0, step=60.0, p0_scale=0.1)
-    _, ekf_s = ekf_smoother(GYRO, case.env, case.t, case.h, *case.prior, NOISE)
-    _, ukf_s = ukf_smoother(GYRO, case.env, case.t, case.h, *case.prior, NOISE)
+    _, ekf_s = ekf_smoother(GYRO, case.env, case.t, case.h, Prior(*case.prior), NOISE)
+    _, ukf_s = ukf_smoother(GYRO, case.env, case.t, case.h, Prior(*case.prior), NOISE)
     sig = ekf_s.sigma
     assert np.all(rotation_angle_between(ukf_s.g, ekf_s.g) < 0.2 * sig[:, 0:3].min(axis=1))
     assert np.all(np.abs(ukf_s.params - ekf_s.params) < 0.2 * sig[:, 6:12])

@@ -6,7 +6,7 @@ import numpy as np
 from synthetic_kalman import attitude_error, synthetic_case
 
 from estimator.astro.frames import rotvec_to_matrix
-from estimator.estimation.kalman import ekf, smooth
+from estimator.estimation.kalman import Prior, ekf, smooth
 
 MU_TRUE = np.radians([2.0, -1.5, 1.0])  # body axes
 PRIOR_SD = np.radians(3.0)
@@ -22,9 +22,8 @@ def _mounted_case():
 def test_mounting_in_the_state_is_recovered_within_its_sigma():
     case = _mounted_case()
     prior_cov = PRIOR_SD**2 * np.eye(3)
-    filt = ekf(
-        case.model, case.env, case.t, case.h, *case.prior, case.noise, mounting_cov=prior_cov
-    )
+    prior = Prior(*case.prior, mounting_cov=prior_cov)
+    filt = ekf(case.model, case.env, case.t, case.h, prior, case.noise)
     sm = smooth(case.model, case.env, filt, case.noise)
     assert sm.mounting is not None and sm.cov.shape[1:] == (15, 15)
     mu_sd = np.sqrt(np.diag(sm.cov[0])[-3:])
@@ -42,7 +41,7 @@ def test_without_the_mounting_in_the_state_the_error_is_the_mounting():
     sm = smooth(
         case.model,
         case.env,
-        ekf(case.model, case.env, case.t, case.h, *case.prior, case.noise),
+        ekf(case.model, case.env, case.t, case.h, Prior(*case.prior), case.noise),
         case.noise,
     )
     rms = np.degrees(np.sqrt(np.mean(np.sum(attitude_error(sm, case) ** 2, axis=1))))

@@ -15,6 +15,7 @@ from scipy.spatial.transform import Rotation
 from estimator.astro.frames import matrix_to_rotvec, skew
 from estimator.dynamics.models import flow
 from estimator.estimation.kalman import (
+    Prior,
     _block_jacobian,
     _innovation_inverse,
     _reset_jacobian,
@@ -178,7 +179,7 @@ def test_filter_matches_a_plain_loop_of_lu_solves():
     h = case.h.copy()
     h[20, 1] += 5000.0  # one outlier: gated
     h[35] = np.nan  # one missing node
-    res = ekf(case.model, case.env, case.t, h, *case.prior, case.noise)
+    res = ekf(case.model, case.env, case.t, h, Prior(*case.prior), case.noise)
     assert res.n_rejected == 1
     for n, (g, x, p, nis, logdet) in enumerate(_plain_ekf(case, h)):
         if n == 35:

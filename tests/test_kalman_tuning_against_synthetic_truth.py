@@ -40,7 +40,7 @@ def _case(model: MotionModel, env, g_nom, w_nom, seed: int = 4):
     h = h + rng.normal(0.0, SIGMA_TRUE, (len(t), 3))
     p0 = np.diag(np.r_[np.full(3, 0.02**2), np.full(3, 1e-4**2), np.full(3, 1e-6**2),
                        np.full(3, 500.0**2)])  # fmt: skip
-    prior = tuning.Prior(g0=g[0], omega0=w_nom, params0=np.zeros(3), bias0=np.zeros(3), p0=p0)
+    prior = kalman.Prior(g0=g[0], omega0=w_nom, params0=np.zeros(3), bias0=np.zeros(3), p0=p0)
     return t, h, prior
 
 
@@ -60,8 +60,7 @@ def test_tuning_finds_the_measurement_sigma_and_the_eps_factor():
     assert abs(np.log10(tuned.factor / EPS_TRUE_FACTOR)) < 1.0  # within a decade
     assert tuned.runs <= tuning.MAX_TUNING_RUNS
     # the likelihood at the tuned noise beats the preset's by a wide margin
-    paper = kalman.ekf(model, env, t, h, prior.g0, prior.omega0, prior.params0, prior.bias0,
-                       prior.p0, _base())  # fmt: skip
+    paper = kalman.ekf(model, env, t, h, prior, _base())
     assert tuned.filtered.loglik() > paper.loglik() + 50.0
 
 
@@ -70,8 +69,7 @@ def test_loglik_against_direct_evaluation():
     env = _env()
     t, h, prior = _case(model, env, _solar_nominal(), np.zeros(3))
     noise = tuning.scaled_noise(_base(), model.kind, 30.0, 0.5)
-    res = kalman.ekf(model, env, t, h, prior.g0, prior.omega0, prior.params0, prior.bias0,
-                     prior.p0, noise)  # fmt: skip
+    res = kalman.ekf(model, env, t, h, prior, noise)
     # S_n rebuilt from the stored innovation ν_n and NIS: ln det S_n is what the filter used;
     # check ℓ(scale) against the closed form and the best scale against a scan
     ok = np.isfinite(res.nis)

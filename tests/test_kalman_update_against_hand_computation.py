@@ -16,7 +16,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from estimator.dynamics.models import MotionModel
-from estimator.estimation.kalman import NoiseSettings, ekf
+from estimator.estimation.kalman import NoiseSettings, Prior, ekf
 from simulator.analytic import circular_environment
 
 T0 = np.datetime64("2007-03-21T12:00:00", "ns")
@@ -81,7 +81,7 @@ def test_update_and_attitude_reset_match_the_hand_computation():
     h[0] = g_true.T @ field + bias0
     t_grid = np.array([0.0, 20.0])
 
-    res = ekf(model, env, t_grid, h, g0, omega0, params0, bias0, p0, noise)
+    res = ekf(model, env, t_grid, h, Prior(g0, omega0, params0, bias0, p0), noise)
 
     x0 = np.r_[omega0, params0, bias0]
     r = noise.measurement_noise()

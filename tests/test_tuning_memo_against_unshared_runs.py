@@ -36,7 +36,7 @@ def _case():
     h = h + rng.normal(0.0, 150.0, h.shape)
     p0 = np.diag(np.r_[np.full(3, 0.02**2), np.full(3, 1e-4**2), np.full(3, 1e-6**2),
                        np.full(3, 500.0**2)])  # fmt: skip
-    prior = tuning.Prior(g0=g[0], omega0=np.zeros(3), params0=np.zeros(3), bias0=np.zeros(3), p0=p0)
+    prior = kalman.Prior(g0=g[0], omega0=np.zeros(3), params0=np.zeros(3), bias0=np.zeros(3), p0=p0)
     return env, t, h, prior, base
 
 

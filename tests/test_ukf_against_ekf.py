@@ -7,11 +7,12 @@ import pytest
 from synthetic_kalman import P0_DIAG, attitude_error, run, synthetic_case
 
 from estimator.astro.frames import rotation_angle_between
+from estimator.estimation.kalman import Prior
 from estimator.estimation.ukf import ukf_smoother
 
 
 def run_ukf(case):
-    return ukf_smoother(case.model, case.env, case.t, case.h, *case.prior, case.noise)
+    return ukf_smoother(case.model, case.env, case.t, case.h, Prior(*case.prior), case.noise)
 
 
 @pytest.fixture(scope="module")

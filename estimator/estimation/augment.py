@@ -15,8 +15,9 @@ from estimator.dynamics.models import ModelKind
 from estimator.environment.grid import Environment
 from estimator.estimation import kalman
 from estimator.estimation.choices import Options
+from estimator.estimation.kalman import Prior
 from estimator.estimation.layout import StateLayout
-from estimator.estimation.tuning import PRIOR_EPS_SD, Prior
+from estimator.estimation.tuning import PRIOR_EPS_SD
 from estimator.spacecraft import Spacecraft
 
 

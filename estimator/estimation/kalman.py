@@ -491,42 +491,56 @@ def _check_inputs(
     return t_grid, h
 
 
+@dataclass(frozen=True)
+class Prior:
+    """x̂0 = (g0, ω0, params0, Δ0) and P0 of the filter (12) at t_grid[0], before its measurement.
+
+    ``p0`` (n, n) is on the tangent state (δθ, ω, params, Δ), n = 6 + n_params + 3: 12, or 15
+    for the gyrostat (2) with params0 = (p, q). Beyond the paper, the prior of the blocks
+    :func:`ekf` appends: ``mounting_cov`` (3, 3, rad², body axes) the mounting μ's
+    N(0, mounting_cov), ``mounting_cross`` (n, 3) the state's covariance with μ (zero if None)
+    and ``gyro_bias_cov`` (3, 3) the gyro bias b_g's (default PRIOR_BIAS_SD² I).
+    """
+
+    g0: np.ndarray
+    omega0: np.ndarray
+    params0: np.ndarray
+    bias0: np.ndarray
+    p0: np.ndarray
+    mounting_cov: np.ndarray | None = None
+    mounting_cross: np.ndarray | None = None
+    gyro_bias_cov: np.ndarray | None = None
+
+
 def ekf(
     model: MotionModel,
     env: Environment,
     t_grid: np.ndarray,
     h: np.ndarray,
-    g0: np.ndarray,
-    omega0: np.ndarray,
-    params0: np.ndarray,
-    bias0: np.ndarray,
-    P0: np.ndarray,
+    prior: Prior,
     noise: NoiseSettings,
-    mounting_cov: np.ndarray | None = None,
-    mounting_cross: np.ndarray | None = None,
     gyro: GyroMeasurements | None = None,
-    gyro_bias_cov: np.ndarray | None = None,
     *,
     reference: bool = False,
 ) -> KalmanResult:
     """Multiplicative extended Kalman filter (12) with Joseph-form update and NIS gating.
 
-    (g0, omega0, params0, bias0) and P0 (n, n on the tangent state, n = 6 + n_params + 3: 12,
-    or 15 for the gyrostat (2) with params0 = (p, q)) are the prior at t_grid[0]
-    before its measurement; every row of ``h`` (K, 3, body-frame pseudo-measurements (6), nT)
-    is then processed (rows with NaN are skipped). A measurement whose NIS exceeds
+    ``prior`` (:class:`Prior`) is the state and P0 at t_grid[0] before its measurement; every
+    row of ``h`` (K, 3, body-frame pseudo-measurements (6), nT) is then processed (rows with
+    NaN are skipped). A measurement whose NIS exceeds
     ``noise.nis_gate`` is rejected, x̂_n = x'_n, P_n = P'_n, unless it would be the
     (``noise.max_rejected_run`` + 1)-th rejection in a row.
-    ``mounting_cov`` (3, 3, rad², body axes): also estimate the magnetometer mounting μ, a
-    constant with the prior N(0, mounting_cov), appended to the state (beyond the paper;
-    docs/kalman.md, *The mounting in the state*); ``h`` is then the field as the nominal
-    mounting turns it into body axes. ``mounting_cross`` (n, 3): the prior's covariance of
-    the state with μ (zero if None).
+    With ``prior.mounting_cov`` the magnetometer mounting μ, a constant, is estimated too,
+    appended to the state (beyond the paper; docs/kalman.md, *The mounting in the state*);
+    ``h`` is then the field as the nominal mounting turns it into body axes.
     ``gyro``: ω measured at the nodes (:func:`estimator.estimation.gyro.on_grid`, beyond the
     paper; docs/kalman.md, *The gyro*), processed after each magnetometer update with its own
     NIS gate; the gyro bias b_g, a random walk of BIAS_WALK² per second from the prior
-    N(0, ``gyro_bias_cov``) (default PRIOR_BIAS_SD² I), follows Δ in the state.
+    N(0, ``prior.gyro_bias_cov``), follows Δ in the state.
     """
+    g0, omega0, params0, bias0, P0 = prior.g0, prior.omega0, prior.params0, prior.bias0, prior.p0
+    mounting_cov, mounting_cross = prior.mounting_cov, prior.mounting_cross
+    gyro_bias_cov = prior.gyro_bias_cov
     t_grid, h = _check_inputs(model, t_grid, h, g0, omega0, params0, bias0, P0)
     field = field_at_grid(env, t_grid)
     walk = 0.0
@@ -933,13 +947,9 @@ def ekf_smoother(
     env: Environment,
     t_grid: np.ndarray,
     h: np.ndarray,
-    g0: np.ndarray,
-    omega0: np.ndarray,
-    params0: np.ndarray,
-    bias0: np.ndarray,
-    P0: np.ndarray,
+    prior: Prior,
     noise: NoiseSettings,
 ) -> tuple[KalmanResult, KalmanResult]:
     """Filter (12) forwards, then smoother (13) backwards: (filtered, smoothed)."""
-    filtered = ekf(model, env, t_grid, h, g0, omega0, params0, bias0, P0, noise)
+    filtered = ekf(model, env, t_grid, h, prior, noise)
     return filtered, smooth(model, env, filtered, noise)

@@ -13,7 +13,7 @@ from estimator.dynamics import models
 from estimator.dynamics.models import ModelKind
 from estimator.environment.grid import Environment
 from estimator.estimation import tuning
-from estimator.estimation.tuning import Prior
+from estimator.estimation.kalman import Prior
 
 #: Start of the generic model's noise search, decades above the flight model's tuned factor:
 #: generic carries the whole control acceleration in ε.

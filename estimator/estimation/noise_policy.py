@@ -16,8 +16,8 @@ from estimator.dynamics.models import ModelKind
 from estimator.environment.grid import Environment
 from estimator.estimation import augment, kalman, lsq, tuning
 from estimator.estimation.choices import EPS_FACTOR, FREE_AXIS_FACTOR, Options
+from estimator.estimation.kalman import Prior
 from estimator.estimation.model_choice import choice_text, choose_model, free_axis
-from estimator.estimation.tuning import Prior
 from estimator.spacecraft import Spacecraft
 
 #: Spread of the wheel momentum's random walk over the interval, × the predicted ramp

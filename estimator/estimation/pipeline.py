@@ -70,6 +70,7 @@ from estimator.estimation.choices import (
     NOISE_POLICIES,
     Options,
 )
+from estimator.estimation.kalman import Prior
 from estimator.estimation.layout import StateLayout
 from estimator.estimation.model_choice import free_axis
 from estimator.estimation.pseudo import PseudoMeasurements, pseudo_measurements
@@ -81,7 +82,6 @@ from estimator.estimation.tuning import (
     PRIOR_FREE_AXIS_SD,
     PRIOR_OMEGA_SD,
     PRIOR_TILT_SD,
-    Prior,
 )
 from estimator.spacecraft import Spacecraft
 
@@ -710,11 +710,8 @@ def _filter_and_smooth(
         noise = replace(noise, q_omega=noise.q_omega * GYRO_OMEGA_NOISE_FACTOR)
     tuned_filt = filt if gyro_grid is None else None  # the tuning's run: no μ, no gyro
     if filt is None or mounting_cov is not None or gyro_grid is not None:
-        filt = kalman.ekf(
-            model, env, t_grid, h, prior.g0, prior.omega0, prior.params0, prior.bias0,
-            prior.p0, noise, mounting_cov=mounting_cov, mounting_cross=mounting_cross,
-            gyro=gyro_grid,
-        )  # fmt: skip
+        with_mounting = replace(prior, mounting_cov=mounting_cov, mounting_cross=mounting_cross)
+        filt = kalman.ekf(model, env, t_grid, h, with_mounting, noise, gyro=gyro_grid)
     if mounting_cov is not None and init.lsq is None:  # the trial on controlled flight
         mounting_block = filt.layout.mounting
         ratio = np.sqrt(np.diag(filt.cov[-1])[mounting_block]) / spacecraft.mounting_sd
@@ -722,10 +719,7 @@ def _filter_and_smooth(
         if summary["mounting_treatment"] != "estimated":  # consider: the run with μ = 0
             filt = tuned_filt
             if filt is None:
-                filt = kalman.ekf(
-                    model, env, t_grid, h, prior.g0, prior.omega0, prior.params0,
-                    prior.bias0, prior.p0, noise, gyro=gyro_grid,
-                )  # fmt: skip
+                filt = kalman.ekf(model, env, t_grid, h, prior, noise, gyro=gyro_grid)
     smooth = kalman.smooth(model, env, filt, noise)
     _gyro_summary(summary, filt, smooth, model)
     return filt, smooth, noise, _filter_mounting(summary, smooth, init.lsq)
@@ -783,9 +777,7 @@ def _unscented(
     (:mod:`estimator.estimation.ukf`)."""
     from estimator.estimation import ukf  # filterpy and scipy.stats load only for the UKF
 
-    return ukf.ukf_smoother(
-        model, env, t_grid, h, prior.g0, prior.omega0, prior.params0, prior.bias0, prior.p0, noise
-    )
+    return ukf.ukf_smoother(model, env, t_grid, h, prior, noise)
 
 
 def _filter_summary(

@@ -32,7 +32,7 @@ import numpy as np
 from estimator.dynamics.models import ModelKind, MotionModel
 from estimator.environment.grid import Environment
 from estimator.estimation import kalman
-from estimator.estimation.kalman import KalmanResult, NoiseSettings
+from estimator.estimation.kalman import KalmanResult, NoiseSettings, Prior
 
 #: Step of the coarse search in log10 of the process-noise factor (one decade).
 FACTOR_STEP = 1.0
@@ -69,17 +69,6 @@ PRIOR_OMEGA_SD = 1e-4
 PRIOR_EPS_SD = 1e-6
 #: σ of the magnetometer biases Δ (nT): the population draws constant biases up to 500 nT.
 PRIOR_BIAS_SD = 500.0
-
-
-@dataclass(frozen=True)
-class Prior:
-    """x̂0 = (g0, ω0, params0, Δ0) and P0 (tangent state) of the filter at t_grid[0]."""
-
-    g0: np.ndarray
-    omega0: np.ndarray
-    params0: np.ndarray
-    bias0: np.ndarray
-    p0: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -210,21 +199,9 @@ class _Runner:
 
     def __call__(self, log_f: float, scale: float) -> KalmanResult:
         self.runs += 1
-        p = self.prior
         noise = scaled_noise(self.base, self.model.kind, 10.0**log_f, scale, l_mult=self.k)
         with np.errstate(over="ignore", invalid="ignore"):  # a candidate may diverge: ℓ says so
-            return kalman.ekf(
-                self.model,
-                self.env,
-                self.t,
-                self.h,
-                p.g0,
-                p.omega0,
-                p.params0,
-                p.bias0,
-                p.p0,
-                noise,
-            )
+            return kalman.ekf(self.model, self.env, self.t, self.h, self.prior, noise)
 
 
 def profile(runner: _Runner, log_f: float, scale: float) -> tuple[float, float]:
@@ -303,9 +280,8 @@ def tune_noise(
             c = float(np.exp(np.interp(log_f, x3, [np.log(evals[x][1]) for x in x3])))
             ell = float(np.polyval([a, b, _], log_f))
     noise = scaled_noise(base, model.kind, 10.0**log_f, c, r_mult=k, l_mult=k)
-    p = prior
     with np.errstate(over="ignore", invalid="ignore"):  # judged by Tuned.consistent
-        final = kalman.ekf(model, env, t_grid, h, p.g0, p.omega0, p.params0, p.bias0, p.p0, noise)
+        final = kalman.ekf(model, env, t_grid, h, prior, noise)
     return Tuned(
         model=model,
         base=base,

@@ -25,6 +25,7 @@ from estimator.environment.grid import Environment
 from estimator.estimation.kalman import (
     KalmanResult,
     NoiseSettings,
+    Prior,
     _check_inputs,
     _reset_jacobian,
     _residuals,
@@ -81,11 +82,7 @@ def ukf_smoother(
     env: Environment,
     t_grid: np.ndarray,
     h: np.ndarray,
-    g0: np.ndarray,
-    omega0: np.ndarray,
-    params0: np.ndarray,
-    bias0: np.ndarray,
-    P0: np.ndarray,
+    prior: Prior,
     noise: NoiseSettings,
     alpha: float = 1.0,
     beta: float = 2.0,
@@ -93,12 +90,13 @@ def ukf_smoother(
 ) -> tuple[KalmanResult, KalmanResult]:
     """UKF forwards and filterpy's unscented RTS smoother backwards: (filtered, smoothed).
 
-    Arguments as :func:`estimator.estimation.kalman.ekf`; ``alpha``, ``beta``, ``kappa`` are those
-    of
-    filterpy's ``MerweScaledSigmaPoints`` (the defaults keep every weight of the covariance
-    non-negative). Measurements with NIS above ``noise.nis_gate`` are rejected as in
+    Arguments as :func:`estimator.estimation.kalman.ekf` (the prior's mounting and gyro-bias
+    blocks are not used); ``alpha``, ``beta``, ``kappa`` are those of filterpy's
+    ``MerweScaledSigmaPoints`` (the defaults keep every weight of the covariance non-negative).
+    Measurements with NIS above ``noise.nis_gate`` are rejected as in
     :func:`estimator.estimation.kalman.ekf` (at most ``noise.max_rejected_run`` in a row).
     """
+    g0, omega0, params0, bias0, P0 = prior.g0, prior.omega0, prior.params0, prior.bias0, prior.p0
     t_grid, h = _check_inputs(model, t_grid, h, g0, omega0, params0, bias0, P0)
     field = field_at_grid(env, t_grid)
     p0 = 0.5 * (np.asarray(P0, dtype=float) + np.asarray(P0, dtype=float).T)
