@@ -1,8 +1,10 @@
 """Rotational-motion models (2), (3), (4), (5) and the general ε model, with their step maps.
 
-Right-hand sides (docs/method.md §4), all in body axes, SI units at the API:
+Right-hand sides (docs/method.md §4), all in body axes, SI units at the API; in the compiled
+kernels each term below is one helper that :func:`_rhs` sums (docs/models.md, *Equations and
+units*):
 
-* Euler part, common to every model (x = gᵀ r, ν = 3μe/|r|⁵)::
+* Euler part, common to every model (x = gᵀ r, ν = 3μe/|r|⁵, ``gg_factor`` in the code)::
 
       ω̇1 = μ(ω2ω3 − ν x2x3),  ω̇2 = (1−λ)/(1+λμ)(ω1ω3 − ν x1x3),
       ω̇3 = −(1 − λ + λμ)(ω1ω2 − ν x1x2)
@@ -68,6 +70,12 @@ if TYPE_CHECKING:
     from estimator.spacecraft import Spacecraft
 
 
+#: Model codes of the compiled kernels (:attr:`ModelKind.code`), one per :class:`ModelKind`.
+MODEL_GYROSTAT, MODEL_UNCONTROLLED, MODEL_ORBITAL, MODEL_SOLAR, MODEL_GENERIC, MODEL_ORBITAL_PD = (
+    range(6)
+)
+
+
 class ModelKind(StrEnum):
     """The rotational models (docs/method.md §4, §10.7): the one definition of their names.
 
@@ -83,8 +91,8 @@ class ModelKind(StrEnum):
 
     @property
     def code(self) -> int:
-        """Integer code used by the compiled kernels."""
-        return list(ModelKind).index(self)
+        """Integer code used by the compiled kernels (``MODEL_GYROSTAT`` ...)."""
+        return _MODEL_CODES[self]
 
     @property
     def controlled(self) -> bool:
@@ -97,6 +105,16 @@ class ModelKind(StrEnum):
         return self in (ModelKind.ORBITAL, ModelKind.ORBITAL_PD)
 
 
+_MODEL_CODES = {
+    ModelKind.GYROSTAT: MODEL_GYROSTAT,
+    ModelKind.UNCONTROLLED: MODEL_UNCONTROLLED,
+    ModelKind.ORBITAL: MODEL_ORBITAL,
+    ModelKind.SOLAR: MODEL_SOLAR,
+    ModelKind.GENERIC: MODEL_GENERIC,
+    ModelKind.ORBITAL_PD: MODEL_ORBITAL_PD,
+}
+
+
 @dataclass(frozen=True, eq=False)
 class MotionModel:
     """One of the rotational models: λ = I1/I3, μ = (I2 − I3)/I1, ξ (s⁻¹) for the controlled ones.
@@ -105,7 +123,7 @@ class MotionModel:
     orbital matrix a of the nominal orientation (:func:`estimator.astro.frames.nominal_matrix`,
     default the Foton nominal), used by (4) and orbital-pd. ``wheels``: the controlled models
     and generic carry the wheel momentum q0 (s⁻¹, inertial) after ε (``n_params`` 6);
-    ``wheel_rate`` (s⁻², the same axes): its known growth, q0 + τ·rate at τ s after env.t0.
+    ``wheel_rate`` (s⁻², the same axes): its known growth ṙ, q0 + τ ṙ at τ s after env.t0.
     ``aero`` (with ``wheels``): the aerodynamic moment κ (v_b × p) of (2), (3) too, p (m/kg)
     after q0 (``n_params`` 9).
     """
@@ -119,16 +137,17 @@ class MotionModel:
     wheel_rate: tuple[float, float, float] = (0.0, 0.0, 0.0)
     aero: bool = False
     #: the model's constants as the kernels take them (:func:`_control_args`), made once
-    _kernel: tuple[int, float, float, np.ndarray, np.ndarray, np.ndarray, np.ndarray] = field(
-        init=False, repr=False
+    _kernel: tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] = (
+        field(init=False, repr=False)
     )
 
     def __post_init__(self) -> None:
         try:
             object.__setattr__(self, "kind", ModelKind(self.kind))
         except ValueError:
+            choices = [kind.value for kind in ModelKind]
             raise ValueError(
-                f"MotionModel.kind = {self.kind!r}: expected one of {[k.value for k in ModelKind]}"
+                f"MotionModel.kind = {self.kind!r}: expected one of {choices}"
             ) from None
         if not (self.lam > 0 and np.isfinite(self.mu) and 1 + self.lam * self.mu > 0):
             raise ValueError(
@@ -148,24 +167,28 @@ class MotionModel:
             raise ValueError(f"MotionModel.wheels: the {self.kind} model has no wheel momentum")
         if self.aero and not self.wheels:
             raise ValueError("MotionModel.aero: needs wheels=True (p follows ε and q0)")
-        a = np.asarray(self.nominal, dtype=float)
-        if a.shape != (3, 3) or not np.allclose(a @ a.T, np.eye(3), atol=1e-12):
+        a_nom = np.asarray(self.nominal, dtype=float)
+        if a_nom.shape != (3, 3) or not np.allclose(a_nom @ a_nom.T, np.eye(3), atol=1e-12):
             raise ValueError("MotionModel.nominal: expected a 3x3 rotation matrix (body → orbital)")
-        object.__setattr__(self, "nominal", a)
-        rate = np.asarray(self.wheel_rate, dtype=float)
-        if rate.shape != (3,) or not np.all(np.isfinite(rate)):
+        object.__setattr__(self, "nominal", a_nom)
+        wheel_rate = np.asarray(self.wheel_rate, dtype=float)
+        if wheel_rate.shape != (3,) or not np.all(np.isfinite(wheel_rate)):
             raise ValueError(f"MotionModel.wheel_rate = {self.wheel_rate!r}: expected 3 finite s⁻²")
-        if np.any(rate) and not self.wheels:
+        if np.any(wheel_rate) and not self.wheels:
             raise ValueError("MotionModel.wheel_rate: needs wheels=True")
-        object.__setattr__(self, "wheel_rate", (float(rate[0]), float(rate[1]), float(rate[2])))
+        object.__setattr__(
+            self, "wheel_rate", (float(wheel_rate[0]), float(wheel_rate[1]), float(wheel_rate[2]))
+        )
+        lam, mu = float(self.lam), float(self.mu)
         kernel = (
             self.kind.code,
-            float(self.lam),
-            float(self.mu),
+            # the Euler coefficients of (2)–(5) and the weights I1/I_i of a torque/I1
+            np.array([mu, (1.0 - lam) / (1.0 + lam * mu), -(1.0 - lam + lam * mu)]),
+            np.array([1.0, lam / (1.0 + lam * mu), lam]),
             np.ascontiguousarray(self.gains),
-            np.ascontiguousarray(a[1]),
-            np.ascontiguousarray(a.T),
-            np.ascontiguousarray(rate),
+            np.ascontiguousarray(a_nom[1]),
+            np.ascontiguousarray(a_nom.T),
+            np.ascontiguousarray(wheel_rate),
         )
         object.__setattr__(self, "_kernel", kernel)
 
@@ -264,31 +287,31 @@ def _cross(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
 
 
 @_helper
-def _skew(a: np.ndarray, m: np.ndarray) -> None:
-    """m = [a]×."""
-    m[0, 0] = 0.0
-    m[0, 1] = -a[2]
-    m[0, 2] = a[1]
-    m[1, 0] = a[2]
-    m[1, 1] = 0.0
-    m[1, 2] = -a[0]
-    m[2, 0] = -a[1]
-    m[2, 1] = a[0]
-    m[2, 2] = 0.0
+def _skew(a: np.ndarray, out: np.ndarray) -> None:
+    """out = [a]×."""
+    out[0, 0] = 0.0
+    out[0, 1] = -a[2]
+    out[0, 2] = a[1]
+    out[1, 0] = a[2]
+    out[1, 1] = 0.0
+    out[1, 2] = -a[0]
+    out[2, 0] = -a[1]
+    out[2, 1] = a[0]
+    out[2, 2] = 0.0
 
 
 @_helper
-def _zero(m: np.ndarray) -> None:
-    for i in range(m.shape[0]):
-        for j in range(m.shape[1]):
-            m[i, j] = 0.0
+def _zero(out: np.ndarray) -> None:
+    for i in range(out.shape[0]):
+        for j in range(out.shape[1]):
+            out[i, j] = 0.0
 
 
 @_helper
-def _eye(m: np.ndarray) -> None:
-    for i in range(m.shape[0]):
-        for j in range(m.shape[1]):
-            m[i, j] = 1.0 if i == j else 0.0
+def _eye(out: np.ndarray) -> None:
+    for i in range(out.shape[0]):
+        for j in range(out.shape[1]):
+            out[i, j] = 1.0 if i == j else 0.0
 
 
 @_helper
@@ -302,15 +325,15 @@ def _copy(src: np.ndarray, dst: np.ndarray) -> None:
 @_helper
 def _mm(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
     """out = a b (out aliases neither)."""
-    n, k = a.shape
-    m = b.shape[1]
+    n_rows, n_inner = a.shape
+    n_cols = b.shape[1]
     _zero(out)
-    for i in range(n):
-        for p in range(k):
-            aip = a[i, p]
-            if aip != 0.0:
-                for j in range(m):
-                    out[i, j] += aip * b[p, j]
+    for i in range(n_rows):
+        for l in range(n_inner):
+            a_il = a[i, l]
+            if a_il != 0.0:
+                for j in range(n_cols):
+                    out[i, j] += a_il * b[l, j]
 
 
 @_helper
@@ -321,22 +344,35 @@ def _tv(a: np.ndarray, x: np.ndarray, out: np.ndarray) -> None:
 
 
 @_helper
+def _rz(tau: float, out: np.ndarray) -> None:
+    """out = Rz(ωe τ), the Earth rotation over τ seconds (inertial axes that are Greenwich at
+    the start → Greenwich)."""
+    cos_t, sin_t = np.cos(OMEGA_EARTH * tau), np.sin(OMEGA_EARTH * tau)
+    _zero(out)
+    out[0, 0] = cos_t
+    out[0, 1] = sin_t
+    out[1, 0] = -sin_t
+    out[1, 1] = cos_t
+    out[2, 2] = 1.0
+
+
+@_helper
 def _so3(
-    phi: np.ndarray, rot: np.ndarray, jr: np.ndarray, k: np.ndarray, k2: np.ndarray
+    phi: np.ndarray, rot: np.ndarray, jr: np.ndarray, phi_x: np.ndarray, phi_x2: np.ndarray
 ) -> tuple[float, float]:
-    """rot = exp([φ]×), jr = Jr(φ), k = [φ]×, k2 = k²; returns the coefficient c(s) and dc/ds
-    (s = |φ|²) of Jr⁻¹ = I + K/2 + c K²."""
+    """rot = exp([φ]×), jr = Jr(φ), phi_x = [φ]×, phi_x2 = [φ]×²; returns the coefficient
+    c(s) and dc/ds (s = |φ|²) of Jr⁻¹ = I + [φ]×/2 + c [φ]×²."""
     s = phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2]
     if s < 0.01:
-        a = 1.0 - s / 6.0 * (1.0 - s / 20.0 * (1.0 - s / 42.0 * (1.0 - s / 72.0)))
-        b = 0.5 * (1.0 - s / 12.0 * (1.0 - s / 30.0 * (1.0 - s / 56.0 * (1.0 - s / 90.0))))
-        cc = (1.0 - s / 20.0 * (1.0 - s / 42.0 * (1.0 - s / 72.0 * (1.0 - s / 110.0)))) / 6.0
+        sin_c = 1.0 - s / 6.0 * (1.0 - s / 20.0 * (1.0 - s / 42.0 * (1.0 - s / 72.0)))
+        cos_c = 0.5 * (1.0 - s / 12.0 * (1.0 - s / 30.0 * (1.0 - s / 56.0 * (1.0 - s / 90.0))))
+        jr_c = (1.0 - s / 20.0 * (1.0 - s / 42.0 * (1.0 - s / 72.0 * (1.0 - s / 110.0)))) / 6.0
     else:
         th = np.sqrt(s)
         sn, cs = np.sin(th), np.cos(th)
-        a = sn / th
-        b = (1.0 - cs) / s
-        cc = (th - sn) / (s * th)
+        sin_c = sn / th
+        cos_c = (1.0 - cs) / s
+        jr_c = (th - sn) / (s * th)
     if s < 0.25:
         c5 = 1382.0 / 2615348736000.0
         c = 1.0 / 12.0 + s * (
@@ -353,258 +389,454 @@ def _so3(
         csc2 = 1.0 / np.sin(half) ** 2
         c = 1.0 / s - cot / (2.0 * th)
         dc = (-2.0 / (s * th) + (th * csc2 + 2.0 * cot) / (4.0 * s)) / (2.0 * th)
-    _skew(phi, k)
-    _mm(k, k, k2)
+    _skew(phi, phi_x)
+    _mm(phi_x, phi_x, phi_x2)
     for i in range(3):
         for j in range(3):
             e = 1.0 if i == j else 0.0
-            rot[i, j] = e + a * k[i, j] + b * k2[i, j]
-            jr[i, j] = e - b * k[i, j] + cc * k2[i, j]
+            rot[i, j] = e + sin_c * phi_x[i, j] + cos_c * phi_x2[i, j]
+            jr[i, j] = e - cos_c * phi_x[i, j] + jr_c * phi_x2[i, j]
     return c, dc
 
 
 @_helper
-def _log(e: np.ndarray, out: np.ndarray) -> None:
+def _log(rot: np.ndarray, out: np.ndarray) -> None:
     """out = the rotation vector of a rotation matrix (angle < π)."""
-    v0 = 0.5 * (e[2, 1] - e[1, 2])
-    v1 = 0.5 * (e[0, 2] - e[2, 0])
-    v2 = 0.5 * (e[1, 0] - e[0, 1])
-    s = np.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
-    if s < 1e-300:
+    v0 = 0.5 * (rot[2, 1] - rot[1, 2])
+    v1 = 0.5 * (rot[0, 2] - rot[2, 0])
+    v2 = 0.5 * (rot[1, 0] - rot[0, 1])
+    sin_angle = np.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
+    if sin_angle < 1e-300:
         out[0] = out[1] = out[2] = 0.0
         return
-    cos_angle = 0.5 * (e[0, 0] + e[1, 1] + e[2, 2] - 1.0)
-    fac = np.arctan2(s, cos_angle) / s
+    cos_angle = 0.5 * (rot[0, 0] + rot[1, 1] + rot[2, 2] - 1.0)
+    fac = np.arctan2(sin_angle, cos_angle) / sin_angle
     out[0] = fac * v0
     out[1] = fac * v1
     out[2] = fac * v2
 
 
 @_helper
-def _orbit_rate(r: np.ndarray, v: np.ndarray, vi: np.ndarray, out: np.ndarray) -> None:
-    """out = Ω = r × v_inertial / |r|² (Greenwich components, rad/s): the angular velocity of
-    the orbital frame OX1X2X3 (v Earth-relative, v_inertial = v + ωe e3 × r; ``vi`` work)."""
-    vi[0] = v[0] - OMEGA_EARTH * r[1]
-    vi[1] = v[1] + OMEGA_EARTH * r[0]
-    vi[2] = v[2]
-    rn2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2]
-    _cross(r, vi, out)
+def _orbital_frame_rate(
+    r_G: np.ndarray, v_G: np.ndarray, v_I_G: np.ndarray, Omega_G: np.ndarray
+) -> None:
+    """Omega_G = Ω = r × v_inertial / |r|² (Greenwich components, rad/s): the angular velocity
+    of the orbital frame OX1X2X3 (v_G Earth-relative; ``v_I_G`` receives the inertial velocity
+    v_G + ωe e3 × r_G in Greenwich components)."""
+    v_I_G[0] = v_G[0] - OMEGA_EARTH * r_G[1]
+    v_I_G[1] = v_G[1] + OMEGA_EARTH * r_G[0]
+    v_I_G[2] = v_G[2]
+    r2 = r_G[0] * r_G[0] + r_G[1] * r_G[1] + r_G[2] * r_G[2]
+    _cross(r_G, v_I_G, Omega_G)
     for i in range(3):
-        out[i] /= rn2
+        Omega_G[i] /= r2
+
+
+# The right-hand side ω̇ = Euler part + the model's terms (docs/models.md, *Equations and
+# units*): :func:`_rhs` dispatches on the model code to one helper per physical term, each
+# adding its share of ω̇ into ``f`` and, if ``jac``, of ∂ω̇/∂ψ (body right perturbation),
+# ∂ω̇/∂ω and ∂ω̇/∂params into ``fpsi``, ``fw`` (3, 3) and ``fp`` (3, n_params). Their work is
+# two arrays passed whole, ``vec`` (RHS_VECTORS, 3) and ``mat`` (RHS_MATRICES, 3, 3), whose
+# rows and slabs are named below: each holds one quantity, written by the term named beside it.
+
+#: Column of p in the parameters of (2), (3); of the gyrostat's q in those of (2).
+PARAM_P_UNCONTROLLED, PARAM_Q_GYROSTAT = 0, 3
+#: Columns of ε, of the wheel momentum q0 and of p in the parameters of the controlled models
+#: and generic (``wheels`` adds q0, ``aero`` p).
+PARAM_EPSILON, PARAM_Q0, PARAM_P_AERO = 0, 3, 6
+#: n_params of a model with the wheel momentum, and with the aerodynamic moment too.
+N_PARAMS_WHEELS, N_PARAMS_AERO = 6, 9
+
+# rows of ``vec``: body position x = gᵀr (gravity gradient); v_b = gᵀv, v_b × p (aerodynamic
+# moment); q × ω (gyrostat); q0 + τṙ + S p (inertial), q_b, q_b × ω (wheel momentum);
+# a2 = gᵀX2, u × a2 (orbital control); s = gᵀ(Sun) (solar control); δθ, the inertial velocity
+# (Greenwich), Ω, gᵀΩ (reference-attitude control)
+(
+    _R_B, _V_B, _V_X_P, _Q_X_OMEGA, _Q_I, _Q_B, _Q_B_X_OMEGA, _X2_B, _U_X_X2, _SUN_B, _DTHETA,
+    _V_I_G, _OMEGA_ORB_G, _OMEGA_ORB_B,
+) = range(14)  # fmt: skip
+#: Rows of the vector work of :func:`_rhs`.
+RHS_VECTORS = _OMEGA_ORB_B + 1
+# slabs of ``mat``: ∂(Euler part)/∂x, [x]× (gravity gradient); [p]×, [v_b]×, [p]×[v_b]×
+# (aerodynamic moment); [q]×, [ω]× (gyrostat, wheel momentum); Rz(τ), gᵀRz, [q_b]×,
+# [ω]×[q_b]×, [ω]× gᵀRz (wheel momentum); [u]×, [a2]×, [u]×[a2]× (orbital control); [s]×
+# (solar control); O g, a_nomᵀ O g, exp([δθ]×), Jr(δθ), [δθ]×, [δθ]×², [gᵀΩ]× (reference)
+(
+    _DEULER_DR, _SKEW_R_B, _SKEW_P, _SKEW_V_B, _SKEW_P_SKEW_V, _SKEW_Q, _SKEW_OMEGA, _RZ_TAU,
+    _G_T_RZ, _SKEW_Q_B, _SKEW_OMEGA_SKEW_Q_B, _SKEW_OMEGA_G_T_RZ, _SKEW_U, _SKEW_X2_B,
+    _SKEW_U_SKEW_X2, _SKEW_SUN_B, _O_G, _A_ERROR, _EXP_DTHETA, _JR_DTHETA, _SKEW_DTHETA,
+    _SKEW_DTHETA2, _SKEW_OMEGA_ORB_B,
+) = range(23)  # fmt: skip
+#: Slabs of the matrix work of :func:`_rhs`.
+RHS_MATRICES = _SKEW_OMEGA_ORB_B + 1
 
 
 @_helper
-def _rhs(
-    ctl: tuple[Any, ...],
+def _gravity_euler(
+    euler: np.ndarray,
     g: np.ndarray,
-    w: np.ndarray,
-    prm: np.ndarray,
-    r: np.ndarray,
-    v: np.ndarray,
+    r_G: np.ndarray,
+    omega_B: np.ndarray,
+    jac: bool,
+    f: np.ndarray,
+    fpsi: np.ndarray,
+    fw: np.ndarray,
+    vec: np.ndarray,
+    mat: np.ndarray,
+) -> None:
+    """The Euler part with the gravity-gradient torque, common to (2)–(5) (docs/method.md §4):
+    ω̇_i = e_i (ω_j ω_k − ν x_j x_k), (i, j, k) = (1, 2, 3), (2, 1, 3), (3, 1, 2), x = gᵀr,
+    ν = 3μe/|r|⁵, e = ``euler`` = (μ, (1−λ)/(1+λμ), −(1 − λ + λμ)). Sets ``f`` and, if
+    ``jac``, ``fw`` and ``fpsi`` (∂x/∂ψ = [x]×); the other terms add to them."""
+    r_B, deuler_dr, skew_r = vec[_R_B], mat[_DEULER_DR], mat[_SKEW_R_B]
+    _tv(g, r_G, r_B)
+    r2 = r_G[0] * r_G[0] + r_G[1] * r_G[1] + r_G[2] * r_G[2]
+    gg_factor = 3.0 * MU_EARTH / (r2 * r2 * np.sqrt(r2))
+    e1, e2, e3 = euler[0], euler[1], euler[2]
+    f[0] = e1 * (omega_B[1] * omega_B[2] - gg_factor * r_B[1] * r_B[2])
+    f[1] = e2 * (omega_B[0] * omega_B[2] - gg_factor * r_B[0] * r_B[2])
+    f[2] = e3 * (omega_B[0] * omega_B[1] - gg_factor * r_B[0] * r_B[1])
+    if jac:
+        fw[0, 1] = e1 * omega_B[2]
+        fw[0, 2] = e1 * omega_B[1]
+        fw[1, 0] = e2 * omega_B[2]
+        fw[1, 2] = e2 * omega_B[0]
+        fw[2, 0] = e3 * omega_B[1]
+        fw[2, 1] = e3 * omega_B[0]
+        _zero(deuler_dr)
+        deuler_dr[0, 1] = -gg_factor * e1 * r_B[2]
+        deuler_dr[0, 2] = -gg_factor * e1 * r_B[1]
+        deuler_dr[1, 0] = -gg_factor * e2 * r_B[2]
+        deuler_dr[1, 2] = -gg_factor * e2 * r_B[0]
+        deuler_dr[2, 0] = -gg_factor * e3 * r_B[1]
+        deuler_dr[2, 1] = -gg_factor * e3 * r_B[0]
+        _skew(r_B, skew_r)
+        _mm(deuler_dr, skew_r, fpsi)
+
+
+@_helper
+def _aero_moment(
+    weights: np.ndarray,
+    g: np.ndarray,
+    v_G: np.ndarray,
     rho: float,
-    sun: np.ndarray,
-    orb: np.ndarray,
-    tau: float,
+    prm: np.ndarray,
+    col: int,
+    jac: bool,
+    f: np.ndarray,
+    fpsi: np.ndarray,
+    fp: np.ndarray,
+    vec: np.ndarray,
+    mat: np.ndarray,
+) -> None:
+    """The restoring aerodynamic moment of (2), (3) (docs/method.md §4; docs/models.md, [+ A]):
+    + w_i κ (v_b × p)_i, κ = ρ|v|, v_b = gᵀv, p = ``prm[col:col+3]`` (m/kg), w = ``weights`` =
+    (1, λ/(1+λμ), λ); ∂/∂ψ = −w κ [p]×[v_b]×, ∂/∂p = w κ [v_b]×."""
+    v_B, v_x_p = vec[_V_B], vec[_V_X_P]
+    skew_p, skew_v, skew_p_skew_v = mat[_SKEW_P], mat[_SKEW_V_B], mat[_SKEW_P_SKEW_V]
+    p = prm[col : col + 3]
+    _tv(g, v_G, v_B)
+    kappa = rho * np.sqrt(v_G[0] * v_G[0] + v_G[1] * v_G[1] + v_G[2] * v_G[2])
+    _cross(v_B, p, v_x_p)
+    for i in range(3):
+        f[i] += weights[i] * (kappa * v_x_p[i])
+    if jac:
+        _skew(p, skew_p)
+        _skew(v_B, skew_v)
+        _mm(skew_p, skew_v, skew_p_skew_v)
+        for i in range(3):
+            for j in range(3):
+                fpsi[i, j] -= weights[i] * (kappa * skew_p_skew_v[i, j])
+                fp[i, col + j] += weights[i] * kappa * skew_v[i, j]
+
+
+@_helper
+def _gyrostat_momentum(
+    weights: np.ndarray,
+    omega_B: np.ndarray,
+    prm: np.ndarray,
+    col: int,
+    jac: bool,
+    f: np.ndarray,
+    fw: np.ndarray,
+    fp: np.ndarray,
+    vec: np.ndarray,
+    mat: np.ndarray,
+) -> None:
+    """The gyrostatic moment of (2) (docs/method.md §4): + w_i (q × ω)_i, q = ``prm[col:col+3]``
+    (s⁻¹, body axes), w = ``weights``; ∂/∂ω = w [q]×, ∂/∂q = −w [ω]×."""
+    q_x_omega, skew_q, skew_omega = vec[_Q_X_OMEGA], mat[_SKEW_Q], mat[_SKEW_OMEGA]
+    q = prm[col : col + 3]
+    _cross(q, omega_B, q_x_omega)
+    for i in range(3):
+        f[i] += weights[i] * q_x_omega[i]
+    if jac:
+        _skew(q, skew_q)
+        _skew(omega_B, skew_omega)
+        for i in range(3):
+            for j in range(3):
+                fw[i, j] += weights[i] * skew_q[i, j]
+                fp[i, col + j] -= weights[i] * skew_omega[i, j]
+
+
+@_helper
+def _constant_torque(prm: np.ndarray, col: int, jac: bool, f: np.ndarray, fp: np.ndarray) -> None:
+    """The control model's error ε of (4), (5) and generic (docs/method.md §4): + ε,
+    ε = ``prm[col:col+3]`` (s⁻²); ∂/∂ε = I."""
+    for i in range(3):
+        f[i] += prm[col + i]
+        if jac:
+            fp[i, col + i] = 1.0
+
+
+@_helper
+def _wheel_momentum(
+    weights: np.ndarray,
+    node: int,
+    dt: float,
+    g: np.ndarray,
+    omega_B: np.ndarray,
+    prm: np.ndarray,
+    wheel_rate: np.ndarray,
+    store: np.ndarray,
+    stored: bool,
     jac: bool,
     f: np.ndarray,
     fpsi: np.ndarray,
     fw: np.ndarray,
     fp: np.ndarray,
-    s3: np.ndarray,
-    s33: np.ndarray,
+    vec: np.ndarray,
+    mat: np.ndarray,
 ) -> None:
-    """ω̇ of the model into ``f`` (3,) and, if ``jac``, ∂ω̇/∂ψ (body right perturbation),
-    ∂ω̇/∂ω, ∂ω̇/∂params into ``fpsi``, ``fw`` (3, 3), ``fp`` (3, n_params) (zero otherwise).
-
-    ``ctl`` = (code, λ, μ, ξ per axis (3,), ω0, u, a_nomᵀ, grid step, wheel rate (3,), the
-    stored aerodynamic momentum (M, 3, 3) or (1, 3, 3) zeros) of
-    :func:`_control_args`; ``r``, ``v``, ``rho``, ``sun``, ``orb`` the environment at the node
-    (orb rows: OX1..3), ``tau`` its time since env.t0 (s); ``s3`` (4, 3), ``s33`` (5, 3, 3)
-    work arrays."""
-    code, lam, mu, xi, w_orb, u, a_nom_t, dt, rate, store = ctl
-    npar = prm.shape[0]
-    stored = npar == 9 and store.shape[0] > 1
-    node = int(tau / dt + 0.5)
-    x = s3[0]
-    _tv(g, r, x)
-    rn2 = r[0] * r[0] + r[1] * r[1] + r[2] * r[2]
-    nu = 3.0 * MU_EARTH / (rn2 * rn2 * np.sqrt(rn2))
-    c1 = mu
-    c2 = (1.0 - lam) / (1.0 + lam * mu)
-    c3 = -(1.0 - lam + lam * mu)
-    f[0] = c1 * (w[1] * w[2] - nu * x[1] * x[2])
-    f[1] = c2 * (w[0] * w[2] - nu * x[0] * x[2])
-    f[2] = c3 * (w[0] * w[1] - nu * x[0] * x[1])
-    _zero(fpsi)
-    _zero(fw)
-    _zero(fp)
+    """The uncompensated wheel momentum (docs/method.md §10.13; docs/models.md, *Wheel
+    momentum*): + w_i (q_b × ω)_i, q_b = gᵀ Rz(ωe τ) q_I, fixed in the inertial frame that is
+    Greenwich at env.t0, τ = ``node`` · ``dt`` s after it: q_I = q0 + τ ṙ (+ S p, the stored
+    aerodynamic momentum, if ``stored``: S = ``store[node]`` of :func:`stored_aero`), q0 =
+    ``prm[PARAM_Q0:+3]`` (s⁻¹), ṙ = ``wheel_rate`` (s⁻²), p = ``prm[PARAM_P_AERO:+3]``;
+    ∂/∂ψ = −w [ω]×[q_b]×, ∂/∂ω = w [q_b]×, ∂/∂q0 = −w [ω]× gᵀRz, ∂/∂p = −w [ω]× gᵀRz S."""
+    q_I, q_B, q_B_x_omega = vec[_Q_I], vec[_Q_B], vec[_Q_B_X_OMEGA]
+    rz, g_t_rz = mat[_RZ_TAU], mat[_G_T_RZ]
+    skew_omega, skew_q_B = mat[_SKEW_OMEGA], mat[_SKEW_Q_B]
+    skew_omega_skew_q_B, skew_omega_g_t_rz = mat[_SKEW_OMEGA_SKEW_Q_B], mat[_SKEW_OMEGA_G_T_RZ]
+    tau = node * dt
+    _rz(tau, rz)
+    for i in range(3):
+        for j in range(3):
+            g_t_rz[i, j] = g[0, i] * rz[0, j] + g[1, i] * rz[1, j] + g[2, i] * rz[2, j]
+    for j in range(3):
+        q_I[j] = prm[PARAM_Q0 + j] + tau * wheel_rate[j]
+        if stored:
+            for m in range(3):
+                q_I[j] += store[node, j, m] * prm[PARAM_P_AERO + m]
+    for i in range(3):
+        q_B[i] = 0.0
+        for j in range(3):
+            q_B[i] += g_t_rz[i, j] * q_I[j]
+    _cross(q_B, omega_B, q_B_x_omega)
+    for i in range(3):
+        f[i] += weights[i] * q_B_x_omega[i]
     if jac:
-        fw[0, 1] = c1 * w[2]
-        fw[0, 2] = c1 * w[1]
-        fw[1, 0] = c2 * w[2]
-        fw[1, 2] = c2 * w[0]
-        fw[2, 0] = c3 * w[1]
-        fw[2, 1] = c3 * w[0]
-        fx, sx = s33[0], s33[1]
-        _zero(fx)
-        fx[0, 1] = -nu * c1 * x[2]
-        fx[0, 2] = -nu * c1 * x[1]
-        fx[1, 0] = -nu * c2 * x[2]
-        fx[1, 2] = -nu * c2 * x[0]
-        fx[2, 0] = -nu * c3 * x[1]
-        fx[2, 1] = -nu * c3 * x[0]
-        _skew(x, sx)
-        _mm(fx, sx, fpsi)
-    if code <= 1:
-        vb, k, kq = s3[1], s3[2], s3[3]
-        _tv(g, v, vb)
-        kappa = rho * np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
-        p = prm[0:3]
-        _cross(vb, p, k)
+        _skew(omega_B, skew_omega)
+        _skew(q_B, skew_q_B)
+        _mm(skew_omega, skew_q_B, skew_omega_skew_q_B)
+        _mm(skew_omega, g_t_rz, skew_omega_g_t_rz)
         for i in range(3):
-            k[i] = kappa * k[i]
-        if code == 0:
-            _cross(prm[3:6], w, kq)
-            for i in range(3):
-                k[i] += kq[i]
-        wt = (1.0, lam / (1.0 + lam * mu), lam)
-        for i in range(3):
-            f[i] += wt[i] * k[i]
-        if jac:
-            sp, svb, dvb, sq, sw = s33[0], s33[1], s33[2], s33[3], s33[4]
-            _skew(p, sp)
-            _skew(vb, svb)
-            _mm(sp, svb, dvb)
-            if code == 0:
-                _skew(prm[3:6], sq)
-            else:
-                _zero(sq)
-            _skew(w, sw)
-            for i in range(3):
-                for j in range(3):
-                    fpsi[i, j] += wt[i] * (-kappa * dvb[i, j])
-                    fp[i, j] = wt[i] * kappa * svb[i, j]
-                    if code == 0:
-                        fw[i, j] += wt[i] * sq[i, j]
-                        fp[i, 3 + j] = -wt[i] * sw[i, j]
-    else:
-        for i in range(3):
-            f[i] += prm[i]
-            if jac:
-                fp[i, i] = 1.0
-        if npar >= 6:
-            # wheel momentum fixed in inertial space, q0 = h/I1 in the inertial frame that is
-            # Greenwich at env.t0: q_b = gᵀ Rz(τ) (q0 + τ ṙ), torque/I1 = q_b × ω as in (2)
-            rz, mq, qb, kq = s33[0], s33[1], s3[1], s3[2]
-            _rz(tau, rz)
-            for i in range(3):
-                for j in range(3):
-                    mq[i, j] = g[0, i] * rz[0, j] + g[1, i] * rz[1, j] + g[2, i] * rz[2, j]
-            for i in range(3):
-                qb[i] = 0.0
-                for j in range(3):
-                    qj = prm[3 + j] + tau * rate[j]
-                    if stored:  # + the momentum taken up from the aerodynamic moment, S p
-                        for m in range(3):
-                            qj += store[node, j, m] * prm[6 + m]
-                    qb[i] += mq[i, j] * qj
-            _cross(qb, w, kq)
-            wt = (1.0, lam / (1.0 + lam * mu), lam)
-            for i in range(3):
-                f[i] += wt[i] * kq[i]
-            if jac:
-                sw, sqb, dpsi, dq = s33[2], s33[3], s33[4], s33[0]  # rz is no longer needed
-                _skew(w, sw)
-                _skew(qb, sqb)
-                _mm(sw, sqb, dpsi)
-                _mm(sw, mq, dq)
-                for i in range(3):
-                    for j in range(3):
-                        fpsi[i, j] -= wt[i] * dpsi[i, j]
-                        fw[i, j] += wt[i] * sqb[i, j]
-                        fp[i, 3 + j] = -wt[i] * dq[i, j]
-                        if stored:
-                            for m in range(3):
-                                fp[i, 6 + m] -= wt[i] * dq[i, j] * store[node, j, m]
-        if npar == 9:
-            # the restoring aerodynamic moment of (2), (3): κ (v_b × p), p = prm[6:9]
-            vb, k = s3[1], s3[2]
-            _tv(g, v, vb)
-            kappa = rho * np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
-            _cross(vb, prm[6:9], k)
-            wt = (1.0, lam / (1.0 + lam * mu), lam)
-            for i in range(3):
-                f[i] += wt[i] * kappa * k[i]
-            if jac:
-                sp, svb, dvb = s33[0], s33[1], s33[2]
-                _skew(prm[6:9], sp)
-                _skew(vb, svb)
-                _mm(sp, svb, dvb)
-                for i in range(3):
-                    for j in range(3):
-                        fpsi[i, j] -= wt[i] * kappa * dvb[i, j]
-                        fp[i, 6 + j] += wt[i] * kappa * svb[i, j]
-        if code == 2:
-            a2, ua = s3[1], s3[2]
-            _tv(g, orb[1], a2)
-            _cross(u, a2, ua)
-            for i in range(3):
-                f[i] += -2.0 * xi[i] * (w[i] - w_orb * u[i]) + xi[i] * xi[i] * ua[i]
-            if jac:
-                su, sa, d = s33[0], s33[1], s33[2]
-                _skew(u, su)
-                _skew(a2, sa)
-                _mm(su, sa, d)
-                for i in range(3):
-                    fw[i, i] -= 2.0 * xi[i]
-                    for j in range(3):
-                        fpsi[i, j] += xi[i] * xi[i] * d[i, j]
-        elif code == 3:
-            s = s3[1]
-            _tv(g, sun, s)
-            f[0] += -2.0 * xi[0] * w[0] + xi[0] * xi[0] * s[2]
-            f[1] += -2.0 * xi[1] * w[1]
-            f[2] += -2.0 * xi[2] * w[2] - xi[2] * xi[2] * s[0]
-            if jac:
-                ss = s33[0]
-                _skew(s, ss)
-                for i in range(3):
-                    fw[i, i] -= 2.0 * xi[i]
-                for j in range(3):
-                    fpsi[0, j] += xi[0] * xi[0] * ss[2, j]
-                    fpsi[2, j] -= xi[2] * xi[2] * ss[0, j]
-        elif code == 5:
-            # δθ = log(a_nomᵀ O g); ∂δθ/∂ψ = Jr⁻¹(δθ) for g → g exp([ψ]×); the reference
-            # rate is the orbital frame's, gᵀΩ, with ∂(gᵀΩ)/∂ψ = [gᵀΩ]×
-            og, e, dth, wr, rate = s33[0], s33[1], s3[1], s3[2], s3[3]
-            _mm(orb, g, og)
-            _mm(a_nom_t, og, e)
-            _log(e, dth)
-            _orbit_rate(r, v, s3[0], rate)  # x (s3[0]) is no longer needed
-            _tv(g, rate, wr)
-            for i in range(3):
-                f[i] += -xi[i] * xi[i] * dth[i] - 2.0 * xi[i] * (w[i] - wr[i])
-            if jac:
-                k, k2, swr = s33[2], s33[3], s33[4]
-                c, _ = _so3(dth, s33[0], s33[1], k, k2)
-                _skew(wr, swr)
-                for i in range(3):
-                    fw[i, i] -= 2.0 * xi[i]
-                    for j in range(3):
-                        jinv = (1.0 if i == j else 0.0) + 0.5 * k[i, j] + c * k2[i, j]
-                        fpsi[i, j] += -xi[i] * xi[i] * jinv + 2.0 * xi[i] * swr[i, j]
+            for j in range(3):
+                fpsi[i, j] -= weights[i] * skew_omega_skew_q_B[i, j]
+                fw[i, j] += weights[i] * skew_q_B[i, j]
+                fp[i, PARAM_Q0 + j] = -weights[i] * skew_omega_g_t_rz[i, j]
+                if stored:
+                    for m in range(3):
+                        fp[i, PARAM_P_AERO + m] -= (
+                            weights[i] * skew_omega_g_t_rz[i, j] * store[node, j, m]
+                        )
 
 
 @_helper
-def _rz(tau: float, m: np.ndarray) -> None:
-    """m = the Earth rotation over τ seconds."""
-    c, s = np.cos(OMEGA_EARTH * tau), np.sin(OMEGA_EARTH * tau)
-    _zero(m)
-    m[0, 0] = c
-    m[0, 1] = s
-    m[1, 0] = -s
-    m[1, 1] = c
-    m[2, 2] = 1.0
+def _orbital_control(
+    gains: np.ndarray,
+    omega_orbit: float,
+    u_B: np.ndarray,
+    g: np.ndarray,
+    orbital: np.ndarray,
+    omega_B: np.ndarray,
+    jac: bool,
+    f: np.ndarray,
+    fpsi: np.ndarray,
+    fw: np.ndarray,
+    vec: np.ndarray,
+    mat: np.ndarray,
+) -> None:
+    """The control law of orbital orientation (4), with a general nominal (docs/method.md
+    §10.4): + (−2ξ(ω − ω0 u) + ξ² (u × a2))_i, a2 = gᵀX2, u = ``u_B`` the body components of
+    +OX2 in the nominal attitude, ξ_i = ``gains``, ω0 = ``omega_orbit``; ∂/∂ψ = ξ² [u]×[a2]×,
+    ∂/∂ω = −2ξ."""
+    x2_B, u_x_x2 = vec[_X2_B], vec[_U_X_X2]
+    skew_u, skew_x2, skew_u_skew_x2 = mat[_SKEW_U], mat[_SKEW_X2_B], mat[_SKEW_U_SKEW_X2]
+    _tv(g, orbital[1], x2_B)
+    _cross(u_B, x2_B, u_x_x2)
+    for i in range(3):
+        xi = gains[i]
+        f[i] += -2.0 * xi * (omega_B[i] - omega_orbit * u_B[i]) + xi * xi * u_x_x2[i]
+    if jac:
+        _skew(u_B, skew_u)
+        _skew(x2_B, skew_x2)
+        _mm(skew_u, skew_x2, skew_u_skew_x2)
+        for i in range(3):
+            xi = gains[i]
+            fw[i, i] -= 2.0 * xi
+            for j in range(3):
+                fpsi[i, j] += xi * xi * skew_u_skew_x2[i, j]
+
+
+@_helper
+def _solar_control(
+    gains: np.ndarray,
+    g: np.ndarray,
+    sun_G: np.ndarray,
+    omega_B: np.ndarray,
+    jac: bool,
+    f: np.ndarray,
+    fpsi: np.ndarray,
+    fw: np.ndarray,
+    vec: np.ndarray,
+    mat: np.ndarray,
+) -> None:
+    """The control law of solar orientation (5) (docs/method.md §4): + (ξ1² s3 − 2ξ1ω1,
+    −2ξ2ω2, −ξ3² s1 − 2ξ3ω3), s = gᵀ(Sun), ξ_i = ``gains``; ∂s/∂ψ = [s]×, ∂/∂ω = −2ξ."""
+    sun_B, skew_sun = vec[_SUN_B], mat[_SKEW_SUN_B]
+    _tv(g, sun_G, sun_B)
+    f[0] += -2.0 * gains[0] * omega_B[0] + gains[0] * gains[0] * sun_B[2]
+    f[1] += -2.0 * gains[1] * omega_B[1]
+    f[2] += -2.0 * gains[2] * omega_B[2] - gains[2] * gains[2] * sun_B[0]
+    if jac:
+        _skew(sun_B, skew_sun)
+        for i in range(3):
+            fw[i, i] -= 2.0 * gains[i]
+        for j in range(3):
+            fpsi[0, j] += gains[0] * gains[0] * skew_sun[2, j]
+            fpsi[2, j] -= gains[2] * gains[2] * skew_sun[0, j]
+
+
+@_helper
+def _reference_control(
+    gains: np.ndarray,
+    a_nom_t: np.ndarray,
+    g: np.ndarray,
+    orbital: np.ndarray,
+    r_G: np.ndarray,
+    v_G: np.ndarray,
+    omega_B: np.ndarray,
+    jac: bool,
+    f: np.ndarray,
+    fpsi: np.ndarray,
+    fw: np.ndarray,
+    vec: np.ndarray,
+    mat: np.ndarray,
+) -> None:
+    """The three-axis PD law toward the nominal orbital attitude of ``orbital-pd``
+    (docs/method.md §10.7, §10.13): + (−ξ² δθ − 2ξ(ω − gᵀΩ))_i, δθ = log(a_nomᵀ O g) the
+    rotation vector from the nominal attitude to g (body frame), Ω the orbital frame's
+    angular velocity (:func:`_orbital_frame_rate`), ξ_i = ``gains``; ∂δθ/∂ψ = Jr⁻¹(δθ),
+    ∂(gᵀΩ)/∂ψ = [gᵀΩ]×, ∂/∂ω = −2ξ."""
+    dtheta, v_I_G = vec[_DTHETA], vec[_V_I_G]
+    Omega_G, Omega_B = vec[_OMEGA_ORB_G], vec[_OMEGA_ORB_B]
+    o_g, a_error = mat[_O_G], mat[_A_ERROR]
+    _mm(orbital, g, o_g)
+    _mm(a_nom_t, o_g, a_error)
+    _log(a_error, dtheta)
+    _orbital_frame_rate(r_G, v_G, v_I_G, Omega_G)
+    _tv(g, Omega_G, Omega_B)
+    for i in range(3):
+        xi = gains[i]
+        f[i] += -xi * xi * dtheta[i] - 2.0 * xi * (omega_B[i] - Omega_B[i])
+    if jac:
+        dtheta_x, dtheta_x2 = mat[_SKEW_DTHETA], mat[_SKEW_DTHETA2]
+        skew_Omega = mat[_SKEW_OMEGA_ORB_B]
+        c, _ = _so3(dtheta, mat[_EXP_DTHETA], mat[_JR_DTHETA], dtheta_x, dtheta_x2)
+        _skew(Omega_B, skew_Omega)
+        for i in range(3):
+            xi = gains[i]
+            fw[i, i] -= 2.0 * xi
+            for j in range(3):
+                jr_inv = (1.0 if i == j else 0.0) + 0.5 * dtheta_x[i, j] + c * dtheta_x2[i, j]
+                fpsi[i, j] += -xi * xi * jr_inv + 2.0 * xi * skew_Omega[i, j]
+
+
+@_helper
+def _rhs(
+    ctl: tuple[Any, ...],
+    envs: tuple[np.ndarray, ...],
+    node: int,
+    g: np.ndarray,
+    omega_B: np.ndarray,
+    prm: np.ndarray,
+    jac: bool,
+    f: np.ndarray,
+    fpsi: np.ndarray,
+    fw: np.ndarray,
+    fp: np.ndarray,
+    vec: np.ndarray,
+    mat: np.ndarray,
+) -> None:
+    """ω̇ of the model at environment node ``node`` into ``f`` (3,) and, if ``jac``, ∂ω̇/∂ψ
+    (body right perturbation), ∂ω̇/∂ω, ∂ω̇/∂params into ``fpsi``, ``fw`` (3, 3), ``fp``
+    (3, n_params) (zero otherwise): the sum of the model's terms (docs/models.md, *Equations
+    and units*).
+
+    ``ctl`` the model constants of :func:`_control_args`, ``envs`` the environment arrays of
+    :func:`_env_arrays`; ``vec`` (RHS_VECTORS, 3), ``mat`` (RHS_MATRICES, 3, 3) work."""
+    code, euler, weights, gains, omega_orbit, u_B, a_nom_t, dt, wheel_rate, store = ctl
+    r_G, v_G, rho, sun_G, orbital = (
+        envs[0][node], envs[1][node], envs[2][node], envs[3][node], envs[4][node],
+    )  # fmt: skip
+    npar = prm.shape[0]
+    _zero(fpsi)
+    _zero(fw)
+    _zero(fp)
+    _gravity_euler(euler, g, r_G, omega_B, jac, f, fpsi, fw, vec, mat)
+    if code == MODEL_GYROSTAT or code == MODEL_UNCONTROLLED:
+        _aero_moment(weights, g, v_G, rho, prm, PARAM_P_UNCONTROLLED, jac, f, fpsi, fp, vec, mat)
+        if code == MODEL_GYROSTAT:
+            _gyrostat_momentum(weights, omega_B, prm, PARAM_Q_GYROSTAT, jac, f, fw, fp, vec, mat)
+        return
+    _constant_torque(prm, PARAM_EPSILON, jac, f, fp)
+    if npar >= N_PARAMS_WHEELS:
+        stored = npar == N_PARAMS_AERO and store.shape[0] > 1
+        _wheel_momentum(
+            weights, node, dt, g, omega_B, prm, wheel_rate, store, stored, jac, f, fpsi, fw, fp,
+            vec, mat,
+        )  # fmt: skip
+    if npar == N_PARAMS_AERO:
+        _aero_moment(weights, g, v_G, rho, prm, PARAM_P_AERO, jac, f, fpsi, fp, vec, mat)
+    if code == MODEL_ORBITAL:
+        _orbital_control(gains, omega_orbit, u_B, g, orbital, omega_B, jac, f, fpsi, fw, vec, mat)
+    elif code == MODEL_SOLAR:
+        _solar_control(gains, g, sun_G, omega_B, jac, f, fpsi, fw, vec, mat)
+    elif code == MODEL_ORBITAL_PD:
+        _reference_control(
+            gains, a_nom_t, g, orbital, r_G, v_G, omega_B, jac, f, fpsi, fw, vec, mat
+        )
+
+
+# Work of :func:`_step`: rows of ``v3`` (STEP_VECTORS, 3): the stage's φ and ω, its ω̇, φ × ω,
+# φ × (φ × ω), the step's φ; slabs of ``m33`` (STEP_MATRICES, 3, 3): exp([φ]×), Jr(φ), [φ]×,
+# [φ]×², g0 exp([φ]×), the stage's g (Earth rotation applied), ∂ω̇/∂ψ, ∂ω̇/∂ω, ∂(dexp⁻¹ω)/∂φ,
+# Jr⁻¹(φ); slabs of ``m3n`` (STEP_DERIVATIVES, 3, n): ∂φ, ∂ω, ∂ψ of the stage, the products
+# ∂(dexp⁻¹ω)/∂φ ∂φ, Jr⁻¹ ∂ω, ∂ω̇/∂ψ ∂ψ, ∂ω̇/∂ω ∂ω, then ∂φ, ∂ω of the step and Jr ∂φ (all
+# with respect to (δθ0, ω0, params))
+_PHI, _OMEGA, _OMEGA_DOT, _PHI_X_OMEGA, _PHI_X_PHI_X_OMEGA, _PHI_STEP = range(6)
+#: Rows of the vector work of :func:`_step`.
+STEP_VECTORS = _PHI_STEP + 1
+_ROT, _JR, _PHI_SKEW, _PHI_SKEW2, _G0_ROT, _G_STAGE, _FPSI, _FW, _DDEXP, _JR_INV = range(10)
+#: Slabs of the matrix work of :func:`_step`.
+STEP_MATRICES = _JR_INV + 1
+(
+    _DPHI, _DOMEGA, _DPSI, _DDEXP_DPHI, _JR_INV_DOMEGA, _FPSI_DPSI, _FW_DOMEGA, _DPHI_STEP,
+    _DOMEGA_STEP, _JR_DPHI_STEP,
+) = range(10)  # fmt: skip
+#: Slabs of the derivative work (3, n) of :func:`_step`.
+STEP_DERIVATIVES = _JR_DPHI_STEP + 1
 
 
 @_helper
@@ -628,24 +860,31 @@ def _step(
     m33: np.ndarray,
     m3n: np.ndarray,
     fp: np.ndarray,
-    s3: np.ndarray,
-    s33: np.ndarray,
+    rhs_vec: np.ndarray,
+    rhs_mat: np.ndarray,
 ) -> None:
     """One RKMK4 step of length h from node j (nodes j, j+dirn, j+2·dirn) into g1, ω1 and
     (if ``jac``) Φ = ``big_phi``.
 
     ``ctl`` the model constants (:func:`_rhs`), ``envs`` = (r, v, ρ, sun, orbital) arrays;
     ``rzs`` (2, 3, 3) the Earth rotation over h/2 and h; work arrays ``kv`` (2, 4, 3) and
-    ``dk`` (2, 4, 3, n) (the stages of φ, ω and of their derivatives), ``v3`` (6, 3), ``m33``
-    (10, 3, 3), ``m3n`` (6, 3, n), ``fp`` (3, n_params), ``s3``, ``s33`` (:func:`_rhs`)."""
-    er, ev, erho, esun, eorb = envs
+    ``dk`` (2, 4, 3, n) (the stages of φ, ω and of their derivatives), ``v3``
+    (STEP_VECTORS, 3), ``m33`` (STEP_MATRICES, 3, 3), ``m3n`` (STEP_DERIVATIVES, 3, n), ``fp``
+    (3, n_params), ``rhs_vec``, ``rhs_mat`` (:func:`_rhs`)."""
     npar = prm.shape[0]
     n = 6 + npar
     kphi, kw, dkphi, dkw = kv[0], kv[1], dk[0], dk[1]
-    phi, w, f, pw, ppw, phi1 = v3[0], v3[1], v3[2], v3[3], v3[4], v3[5]
-    rot, jr, k, k2, gb, gs = m33[0], m33[1], m33[2], m33[3], m33[4], m33[5]
-    fpsi, fw, d, jinv = m33[6], m33[7], m33[8], m33[9]
-    dphi, dw, psi, t1, t2, top = m3n[0], m3n[1], m3n[2], m3n[3], m3n[4], m3n[5]
+    phi, w, f, pw, ppw, phi1 = (
+        v3[_PHI], v3[_OMEGA], v3[_OMEGA_DOT], v3[_PHI_X_OMEGA], v3[_PHI_X_PHI_X_OMEGA],
+        v3[_PHI_STEP],
+    )  # fmt: skip
+    rot, jr, phi_x, phi_x2 = m33[_ROT], m33[_JR], m33[_PHI_SKEW], m33[_PHI_SKEW2]
+    g0_rot, g_stage = m33[_G0_ROT], m33[_G_STAGE]
+    fpsi, fw, ddexp, jinv = m33[_FPSI], m33[_FW], m33[_DDEXP], m33[_JR_INV]
+    dphi, dw, psi = m3n[_DPHI], m3n[_DOMEGA], m3n[_DPSI]
+    ddexp_dphi, jinv_dw = m3n[_DDEXP_DPHI], m3n[_JR_INV_DOMEGA]
+    fpsi_psi, fw_dw = m3n[_FPSI_DPSI], m3n[_FW_DOMEGA]
+    dphi1, dw1, jr_dphi1 = m3n[_DPHI_STEP], m3n[_DOMEGA_STEP], m3n[_JR_DPHI_STEP]
     for i in range(4):
         ci = 0.0 if i == 0 else (0.5 if i < 3 else 1.0)
         cih = ci * h
@@ -657,17 +896,14 @@ def _step(
             else:
                 phi[m] = cih * kphi[i - 1, m]
                 w[m] = w0[m] + cih * kw[i - 1, m]
-        c, dc = _so3(phi, rot, jr, k, k2)
-        _mm(g0, rot, gb)
+        c, dc = _so3(phi, rot, jr, phi_x, phi_x2)
+        _mm(g0, rot, g0_rot)
         if i == 0:
-            src = gb
+            src = g0_rot
         else:
-            _mm(rzs[0] if i < 3 else rzs[1], gb, gs)
-            src = gs
-        _rhs(
-            ctl, src, w, prm, er[node], ev[node], erho[node], esun[node], eorb[node],
-            node * ctl[7], jac, f, fpsi, fw, fp, s3, s33,
-        )  # fmt: skip
+            _mm(rzs[0] if i < 3 else rzs[1], g0_rot, g_stage)
+            src = g_stage
+        _rhs(ctl, envs, node, src, w, prm, jac, f, fpsi, fw, fp, rhs_vec, rhs_mat)
         _cross(phi, w, pw)
         _cross(phi, pw, ppw)
         for m in range(3):
@@ -689,40 +925,39 @@ def _step(
                 for b in range(3):
                     psi[a, b] += rot[b, a]
             pdw = phi[0] * w[0] + phi[1] * w[1] + phi[2] * w[2]
-            _skew(w, d)
+            _skew(w, ddexp)
             for a in range(3):
                 for b in range(3):
-                    d[a, b] = -0.5 * d[a, b]
+                    ddexp[a, b] = -0.5 * ddexp[a, b]
             for a in range(3):
-                d[a, a] += c * pdw
+                ddexp[a, a] += c * pdw
                 for b in range(3):
-                    d[a, b] += c * (phi[a] * w[b] - 2.0 * w[a] * phi[b])
-                    d[a, b] += 2.0 * dc * ppw[a] * phi[b]
+                    ddexp[a, b] += c * (phi[a] * w[b] - 2.0 * w[a] * phi[b])
+                    ddexp[a, b] += 2.0 * dc * ppw[a] * phi[b]
             for a in range(3):
                 for b in range(3):
-                    jinv[a, b] = (1.0 if a == b else 0.0) + 0.5 * k[a, b] + c * k2[a, b]
-            _mm(d, dphi, t1)
-            _mm(jinv, dw, t2)
+                    jinv[a, b] = (1.0 if a == b else 0.0) + 0.5 * phi_x[a, b] + c * phi_x2[a, b]
+            _mm(ddexp, dphi, ddexp_dphi)
+            _mm(jinv, dw, jinv_dw)
             for a in range(3):
                 for b in range(n):
-                    dkphi[i, a, b] = t1[a, b] + t2[a, b]
-            _mm(fpsi, psi, t1)
-            _mm(fw, dw, t2)
+                    dkphi[i, a, b] = ddexp_dphi[a, b] + jinv_dw[a, b]
+            _mm(fpsi, psi, fpsi_psi)
+            _mm(fw, dw, fw_dw)
             for a in range(3):
                 for b in range(n):
-                    dkw[i, a, b] = t1[a, b] + t2[a, b]
+                    dkw[i, a, b] = fpsi_psi[a, b] + fw_dw[a, b]
                 for b in range(npar):
                     dkw[i, a, 6 + b] += fp[a, b]
     h6 = h / 6.0
     for m in range(3):
         phi1[m] = h6 * (kphi[0, m] + 2.0 * kphi[1, m] + 2.0 * kphi[2, m] + kphi[3, m])
         w1[m] = w0[m] + h6 * (kw[0, m] + 2.0 * kw[1, m] + 2.0 * kw[2, m] + kw[3, m])
-    _so3(phi1, rot, jr, k, k2)
-    _mm(g0, rot, gb)
-    _mm(rzs[1], gb, g1)
+    _so3(phi1, rot, jr, phi_x, phi_x2)
+    _mm(g0, rot, g0_rot)
+    _mm(rzs[1], g0_rot, g1)
     _eye(big_phi)
     if jac:
-        dphi1, dw1 = dphi, dw
         for a in range(3):
             for b in range(n):
                 dphi1[a, b] = h6 * (
@@ -731,10 +966,10 @@ def _step(
                 dw1[a, b] = h6 * (
                     dkw[0, a, b] + 2.0 * dkw[1, a, b] + 2.0 * dkw[2, a, b] + dkw[3, a, b]
                 )
-        _mm(jr, dphi1, top)
+        _mm(jr, dphi1, jr_dphi1)
         for a in range(3):
             for b in range(n):
-                big_phi[a, b] = top[a, b]
+                big_phi[a, b] = jr_dphi1[a, b]
                 big_phi[3 + a, b] = dw1[a, b]
             for b in range(3):
                 big_phi[a, b] += rot[b, a]
@@ -754,18 +989,20 @@ def _integrate(
     prm: np.ndarray,
     jac: bool,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Steps of length h from node j0; records state after each block of ``counts[k]`` steps."""
-    nk = counts.shape[0]
+    """Steps of length h from node j0; records the state after each block of ``counts[block]``
+    steps."""
+    n_blocks = counts.shape[0]
     n = 6 + prm.shape[0]
-    out_g = np.empty((nk + 1, 3, 3))
-    out_w = np.empty((nk + 1, 3))
-    out_phi = np.empty((nk, n, n)) if jac else np.empty((0, n, n))
+    out_g = np.empty((n_blocks + 1, 3, 3))
+    out_w = np.empty((n_blocks + 1, 3))
+    out_phi = np.empty((n_blocks, n, n)) if jac else np.empty((0, n, n))
     rzs = np.empty((2, 3, 3))
     _rz(0.5 * h, rzs[0])
     _rz(h, rzs[1])
     kv, dk = np.empty((2, 4, 3)), np.empty((2, 4, 3, n))
-    v3, m33, m3n = np.empty((6, 3)), np.empty((10, 3, 3)), np.empty((6, 3, n))
-    fp, s3, s33 = np.empty((3, n - 6)), np.empty((4, 3)), np.empty((5, 3, 3))
+    v3, m33 = np.empty((STEP_VECTORS, 3)), np.empty((STEP_MATRICES, 3, 3))
+    m3n, fp = np.empty((STEP_DERIVATIVES, 3, n)), np.empty((3, n - 6))
+    rhs_vec, rhs_mat = np.empty((RHS_VECTORS, 3)), np.empty((RHS_MATRICES, 3, 3))
     mats = np.empty((3, n, n))  # Φ of the step, the product so far, the next product
     gs, ws = np.empty((2, 3, 3)), np.empty((2, 3))  # the state before and after a step
     _copy(g0, gs[0])
@@ -774,23 +1011,23 @@ def _integrate(
         ws[0, a] = out_w[0, a] = w0[a]
     j = j0
     cur = 0
-    for kk in range(nk):
+    for block in range(n_blocks):
         _eye(mats[1])
-        for _ in range(counts[kk]):
+        for _ in range(counts[block]):
             _step(
                 ctl, envs, j, dirn, h, gs[cur], ws[cur], prm, jac, gs[1 - cur], ws[1 - cur],
-                mats[0], rzs, kv, dk, v3, m33, m3n, fp, s3, s33,
+                mats[0], rzs, kv, dk, v3, m33, m3n, fp, rhs_vec, rhs_mat,
             )  # fmt: skip
             cur = 1 - cur
             if jac:
                 _mm(mats[0], mats[1], mats[2])
                 _copy(mats[2], mats[1])
             j += 2 * dirn
-        _copy(gs[cur], out_g[kk + 1])
+        _copy(gs[cur], out_g[block + 1])
         for a in range(3):
-            out_w[kk + 1, a] = ws[cur, a]
+            out_w[block + 1, a] = ws[cur, a]
         if jac:
-            _copy(mats[1], out_phi[kk])
+            _copy(mats[1], out_phi[block])
     return out_g, out_w, out_phi
 
 
@@ -806,17 +1043,12 @@ def _accelerations(
 ) -> np.ndarray:
     """ω̇ at ``nodes``; ``jac`` is False, passed in so that :func:`_rhs` is the integrator's
     compiled specialization (a constant False would type as a literal and compile another)."""
-    er, ev, erho, esun, eorb = envs
     out = np.empty((nodes.shape[0], 3))
     npar = prm.shape[1]
     fpsi, fw, fp = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, npar))
-    s3, s33 = np.empty((4, 3)), np.empty((5, 3, 3))
+    rhs_vec, rhs_mat = np.empty((RHS_VECTORS, 3)), np.empty((RHS_MATRICES, 3, 3))
     for i in range(nodes.shape[0]):
-        jn = nodes[i]
-        _rhs(
-            ctl, g[i], w[i], prm[i], er[jn], ev[jn], erho[jn], esun[jn], eorb[jn],
-            jn * ctl[7], jac, out[i], fpsi, fw, fp, s3, s33,
-        )  # fmt: skip
+        _rhs(ctl, envs, nodes[i], g[i], w[i], prm[i], jac, out[i], fpsi, fw, fp, rhs_vec, rhs_mat)
     return out
 
 
@@ -835,12 +1067,12 @@ _integrate_kernel, _accelerations_kernel = ENTRY_KERNELS
 
 
 def _params(model: MotionModel, params: npt.ArrayLike) -> np.ndarray:
-    p = np.array(params, dtype=float, order="C")
-    if p.shape != (model.n_params,):
+    prm = np.array(params, dtype=float, order="C")
+    if prm.shape != (model.n_params,):
         raise ValueError(
-            f"params: shape {p.shape}, expected ({model.n_params},) for the {model.kind} model"
+            f"params: shape {prm.shape}, expected ({model.n_params},) for the {model.kind} model"
         )
-    return p
+    return prm
 
 
 #: The stored aerodynamic momentum S of :func:`stored_aero`, made once per (environment,
@@ -886,19 +1118,23 @@ def _make_stored_aero(a_nom: np.ndarray, env: Environment) -> np.ndarray:
     kappa = np.asarray(env.rho, dtype=float) * np.linalg.norm(v, axis=1)
     sv = frames.skew(v)
     g_nom = np.transpose(env.orbital, (0, 2, 1)) @ a_nom
-    rate = kappa[:, None, None] * np.transpose(rz, (0, 2, 1)) @ sv @ g_nom
-    out = np.zeros_like(rate)
-    out[1:] = np.cumsum(0.5 * env.dt * (rate[1:] + rate[:-1]), axis=0)
+    dstore_dt = kappa[:, None, None] * np.transpose(rz, (0, 2, 1)) @ sv @ g_nom
+    out = np.zeros_like(dstore_dt)
+    out[1:] = np.cumsum(0.5 * env.dt * (dstore_dt[1:] + dstore_dt[:-1]), axis=0)
     return np.ascontiguousarray(out)
 
 
 def _control_args(model: MotionModel, env: Environment) -> tuple:
-    """The model constants of the kernels: (code, λ, μ, ξ per axis, ω0, u = a_nom row 2,
-    a_nomᵀ, the environment's grid step, the wheel rate, the stored aerodynamic momentum
-    :func:`stored_aero`)."""
-    code, lam, mu, gains, u, a_nom_t, rate = model._kernel
+    """The model constants of the kernels (:func:`_rhs`): (code, the Euler coefficients
+    (μ, (1−λ)/(1+λμ), −(1 − λ + λμ)), the torque weights (1, λ/(1+λμ), λ), ξ per axis, ω0,
+    u = a_nom row 2, a_nomᵀ, the environment's grid step, the wheel rate ṙ, the stored
+    aerodynamic momentum :func:`stored_aero`)."""
+    code, euler, weights, gains, u_B, a_nom_t, wheel_rate = model._kernel
     store = stored_aero(model, env)
-    return code, lam, mu, gains, float(env.omega0), u, a_nom_t, float(env.dt), rate, store
+    return (
+        code, euler, weights, gains, float(env.omega0), u_B, a_nom_t, float(env.dt), wheel_rate,
+        store,
+    )  # fmt: skip
 
 
 def _env_arrays(env: Environment) -> tuple:
@@ -1055,8 +1291,8 @@ def phase_step(
     s0 = _angle_basis(x[0], x[1], x[2])
     s1 = _angle_basis(*ang1)
     m = 6 + npar
-    a = np.eye(n)
-    a[:m, :m] = phi
-    a[0:3, :m] = np.linalg.solve(s1, phi[0:3])
-    a[:m, 0:3] = a[:m, 0:3] @ s0
-    return x1, a
+    dx1_dx = np.eye(n)
+    dx1_dx[:m, :m] = phi
+    dx1_dx[0:3, :m] = np.linalg.solve(s1, phi[0:3])
+    dx1_dx[:m, 0:3] = dx1_dx[:m, 0:3] @ s0
+    return x1, dx1_dx

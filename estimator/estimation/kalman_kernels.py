@@ -395,12 +395,16 @@ def _make_ekf(stamp: int) -> Any:
         _rz(h2, rzs[1])
         wk3 = (
             np.empty((2, 4, 3)),
-            np.empty((6, 3)),
-            np.empty((10, 3, 3)),
-            np.empty((4, 3)),
-            np.empty((5, 3, 3)),
+            np.empty((models.STEP_VECTORS, 3)),
+            np.empty((models.STEP_MATRICES, 3, 3)),
+            np.empty((models.RHS_VECTORS, 3)),
+            np.empty((models.RHS_MATRICES, 3, 3)),
         )
-        wk4 = (np.empty((2, 4, 3, m)), np.empty((6, 3, m)), np.empty((3, npar)))
+        wk4 = (
+            np.empty((2, 4, 3, m)),
+            np.empty((models.STEP_DERIVATIVES, 3, m)),
+            np.empty((3, npar)),
+        )
         mats = np.empty((3, m, m))
         gs, ws = np.empty((2, 3, 3)), np.empty((2, 3))
         tmp = np.empty((n, n))
@@ -631,12 +635,16 @@ def _make_smooth(stamp: int) -> Any:
         _rz(-h2, rzs[1])
         wk3 = (
             np.empty((2, 4, 3)),
-            np.empty((6, 3)),
-            np.empty((10, 3, 3)),
-            np.empty((4, 3)),
-            np.empty((5, 3, 3)),
+            np.empty((models.STEP_VECTORS, 3)),
+            np.empty((models.STEP_MATRICES, 3, 3)),
+            np.empty((models.RHS_VECTORS, 3)),
+            np.empty((models.RHS_MATRICES, 3, 3)),
         )
-        wk4 = (np.empty((2, 4, 3, m)), np.empty((6, 3, m)), np.empty((3, npar)))
+        wk4 = (
+            np.empty((2, 4, 3, m)),
+            np.empty((models.STEP_DERIVATIVES, 3, m)),
+            np.empty((3, npar)),
+        )
         mats = np.empty((3, m, m))
         gs, ws = np.empty((2, 3, 3)), np.empty((2, 3))
         mm, dt_, d, lu = np.empty((n, n)), np.empty((n, n)), np.empty((n, n)), np.empty((n, n))
