@@ -337,6 +337,14 @@ def _mm(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
 
 
 @_helper
+def _mm3(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
+    """out = a b for 3x3 matrices (out aliases neither), each sum in the order of :func:`_mm`."""
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = a[i, 0] * b[0, j] + a[i, 1] * b[1, j] + a[i, 2] * b[2, j]
+
+
+@_helper
 def _tv(a: np.ndarray, x: np.ndarray, out: np.ndarray) -> None:
     """out = aᵀ x for a 3x3 matrix."""
     for i in range(3):
@@ -390,7 +398,7 @@ def _so3(
         c = 1.0 / s - cot / (2.0 * th)
         dc = (-2.0 / (s * th) + (th * csc2 + 2.0 * cot) / (4.0 * s)) / (2.0 * th)
     _skew(phi, phi_x)
-    _mm(phi_x, phi_x, phi_x2)
+    _mm3(phi_x, phi_x, phi_x2)
     for i in range(3):
         for j in range(3):
             e = 1.0 if i == j else 0.0
@@ -511,7 +519,7 @@ def _gravity_euler(
         deuler_dr[2, 0] = -gg_factor * e3 * r_B[1]
         deuler_dr[2, 1] = -gg_factor * e3 * r_B[0]
         _skew(r_B, skew_r)
-        _mm(deuler_dr, skew_r, fpsi)
+        _mm3(deuler_dr, skew_r, fpsi)
 
 
 @_helper
@@ -543,7 +551,7 @@ def _aero_moment(
     if jac:
         _skew(p, skew_p)
         _skew(v_B, skew_v)
-        _mm(skew_p, skew_v, skew_p_skew_v)
+        _mm3(skew_p, skew_v, skew_p_skew_v)
         for i in range(3):
             for j in range(3):
                 fpsi[i, j] -= weights[i] * (kappa * skew_p_skew_v[i, j])
@@ -638,8 +646,8 @@ def _wheel_momentum(
     if jac:
         _skew(omega_B, skew_omega)
         _skew(q_B, skew_q_B)
-        _mm(skew_omega, skew_q_B, skew_omega_skew_q_B)
-        _mm(skew_omega, g_t_rz, skew_omega_g_t_rz)
+        _mm3(skew_omega, skew_q_B, skew_omega_skew_q_B)
+        _mm3(skew_omega, g_t_rz, skew_omega_g_t_rz)
         for i in range(3):
             for j in range(3):
                 fpsi[i, j] -= weights[i] * skew_omega_skew_q_B[i, j]
@@ -681,7 +689,7 @@ def _orbital_control(
     if jac:
         _skew(u_B, skew_u)
         _skew(x2_B, skew_x2)
-        _mm(skew_u, skew_x2, skew_u_skew_x2)
+        _mm3(skew_u, skew_x2, skew_u_skew_x2)
         for i in range(3):
             xi = gains[i]
             fw[i, i] -= 2.0 * xi
@@ -742,8 +750,8 @@ def _reference_control(
     dtheta, v_I_G = vec[_DTHETA], vec[_V_I_G]
     Omega_G, Omega_B = vec[_OMEGA_ORB_G], vec[_OMEGA_ORB_B]
     o_g, a_error = mat[_O_G], mat[_A_ERROR]
-    _mm(orbital, g, o_g)
-    _mm(a_nom_t, o_g, a_error)
+    _mm3(orbital, g, o_g)
+    _mm3(a_nom_t, o_g, a_error)
     _log(a_error, dtheta)
     _orbital_frame_rate(r_G, v_G, v_I_G, Omega_G)
     _tv(g, Omega_G, Omega_B)
@@ -822,21 +830,65 @@ def _rhs(
 # Work of :func:`_step`: rows of ``v3`` (STEP_VECTORS, 3): the stage's φ and ω, its ω̇, φ × ω,
 # φ × (φ × ω), the step's φ; slabs of ``m33`` (STEP_MATRICES, 3, 3): exp([φ]×), Jr(φ), [φ]×,
 # [φ]×², g0 exp([φ]×), the stage's g (Earth rotation applied), ∂ω̇/∂ψ, ∂ω̇/∂ω, ∂(dexp⁻¹ω)/∂φ,
-# Jr⁻¹(φ); slabs of ``m3n`` (STEP_DERIVATIVES, 3, n): ∂φ, ∂ω, ∂ψ of the stage, the products
-# ∂(dexp⁻¹ω)/∂φ ∂φ, Jr⁻¹ ∂ω, ∂ω̇/∂ψ ∂ψ, ∂ω̇/∂ω ∂ω, then ∂φ, ∂ω of the step and Jr ∂φ (all
-# with respect to (δθ0, ω0, params))
+# Jr⁻¹(φ)
 _PHI, _OMEGA, _OMEGA_DOT, _PHI_X_OMEGA, _PHI_X_PHI_X_OMEGA, _PHI_STEP = range(6)
 #: Rows of the vector work of :func:`_step`.
 STEP_VECTORS = _PHI_STEP + 1
 _ROT, _JR, _PHI_SKEW, _PHI_SKEW2, _G0_ROT, _G_STAGE, _FPSI, _FW, _DDEXP, _JR_INV = range(10)
 #: Slabs of the matrix work of :func:`_step`.
 STEP_MATRICES = _JR_INV + 1
-(
-    _DPHI, _DOMEGA, _DPSI, _DDEXP_DPHI, _JR_INV_DOMEGA, _FPSI_DPSI, _FW_DOMEGA, _DPHI_STEP,
-    _DOMEGA_STEP, _JR_DPHI_STEP,
-) = range(10)  # fmt: skip
-#: Slabs of the derivative work (3, n) of :func:`_step`.
-STEP_DERIVATIVES = _JR_DPHI_STEP + 1
+
+
+@_helper
+def _stage_derivatives(
+    i: int,
+    cih: float,
+    n: int,
+    rot: np.ndarray,
+    jr: np.ndarray,
+    ddexp: np.ndarray,
+    jinv: np.ndarray,
+    fpsi: np.ndarray,
+    fw: np.ndarray,
+    fp: np.ndarray,
+    dkphi: np.ndarray,
+    dkw: np.ndarray,
+) -> None:
+    """The derivatives of RK stage i > 0 with respect to x0 = (δθ0, ω0, params), column by
+    column: with ∂φ = ci·h ∂kφ_(i−1), ∂ω = ∂ω0 + ci·h ∂kω_(i−1) and ∂ψ = Jr(φ) ∂φ + exp(φ)ᵀ ∂δθ0
+    (the stage's body perturbation), ∂kφ_i = ∂(dexp⁻¹ω)/∂φ ∂φ + Jr⁻¹(φ) ∂ω and ∂kω_i =
+    ∂ω̇/∂ψ ∂ψ + ∂ω̇/∂ω ∂ω + ∂ω̇/∂params (``cih`` = ci·h; the stage's matrices as in
+    :func:`_step`). Each sum runs in the order of a matrix product."""
+    for b in range(n):
+        p0 = cih * dkphi[i - 1, 0, b]
+        p1 = cih * dkphi[i - 1, 1, b]
+        p2 = cih * dkphi[i - 1, 2, b]
+        w0 = cih * dkw[i - 1, 0, b]
+        w1 = cih * dkw[i - 1, 1, b]
+        w2 = cih * dkw[i - 1, 2, b]
+        if b == 3:
+            w0 += 1.0
+        elif b == 4:
+            w1 += 1.0
+        elif b == 5:
+            w2 += 1.0
+        s0 = jr[0, 0] * p0 + jr[0, 1] * p1 + jr[0, 2] * p2
+        s1 = jr[1, 0] * p0 + jr[1, 1] * p1 + jr[1, 2] * p2
+        s2 = jr[2, 0] * p0 + jr[2, 1] * p1 + jr[2, 2] * p2
+        if b < 3:
+            s0 += rot[b, 0]
+            s1 += rot[b, 1]
+            s2 += rot[b, 2]
+        for a in range(3):
+            dkphi[i, a, b] = (ddexp[a, 0] * p0 + ddexp[a, 1] * p1 + ddexp[a, 2] * p2) + (
+                jinv[a, 0] * w0 + jinv[a, 1] * w1 + jinv[a, 2] * w2
+            )
+            dkw_ab = (fpsi[a, 0] * s0 + fpsi[a, 1] * s1 + fpsi[a, 2] * s2) + (
+                fw[a, 0] * w0 + fw[a, 1] * w1 + fw[a, 2] * w2
+            )
+            if b >= 6:
+                dkw_ab += fp[a, b - 6]
+            dkw[i, a, b] = dkw_ab
 
 
 @_helper
@@ -858,7 +910,6 @@ def _step(
     dk: np.ndarray,
     v3: np.ndarray,
     m33: np.ndarray,
-    m3n: np.ndarray,
     fp: np.ndarray,
     rhs_vec: np.ndarray,
     rhs_mat: np.ndarray,
@@ -869,8 +920,12 @@ def _step(
     ``ctl`` the model constants (:func:`_rhs`), ``envs`` = (r, v, ρ, sun, orbital) arrays;
     ``rzs`` (2, 3, 3) the Earth rotation over h/2 and h; work arrays ``kv`` (2, 4, 3) and
     ``dk`` (2, 4, 3, n) (the stages of φ, ω and of their derivatives), ``v3``
-    (STEP_VECTORS, 3), ``m33`` (STEP_MATRICES, 3, 3), ``m3n`` (STEP_DERIVATIVES, 3, n), ``fp``
-    (3, n_params), ``rhs_vec``, ``rhs_mat`` (:func:`_rhs`)."""
+    (STEP_VECTORS, 3), ``m33`` (STEP_MATRICES, 3, 3), ``fp`` (3, n_params), ``rhs_vec``,
+    ``rhs_mat`` (:func:`_rhs`).
+
+    Stage 0 starts at φ = 0, where exp([φ]×) = Jr(φ) = Jr⁻¹(φ) = I and dexp⁻¹ω = ω: its
+    attitude is g0, and its derivatives are ∂kφ_0 = ∂ω0 and ∂kω_0 = (∂ω̇/∂ψ, ∂ω̇/∂ω,
+    ∂ω̇/∂params), the values the general stage gives there."""
     npar = prm.shape[0]
     n = 6 + npar
     kphi, kw, dkphi, dkw = kv[0], kv[1], dk[0], dk[1]
@@ -881,49 +936,36 @@ def _step(
     rot, jr, phi_x, phi_x2 = m33[_ROT], m33[_JR], m33[_PHI_SKEW], m33[_PHI_SKEW2]
     g0_rot, g_stage = m33[_G0_ROT], m33[_G_STAGE]
     fpsi, fw, ddexp, jinv = m33[_FPSI], m33[_FW], m33[_DDEXP], m33[_JR_INV]
-    dphi, dw, psi = m3n[_DPHI], m3n[_DOMEGA], m3n[_DPSI]
-    ddexp_dphi, jinv_dw = m3n[_DDEXP_DPHI], m3n[_JR_INV_DOMEGA]
-    fpsi_psi, fw_dw = m3n[_FPSI_DPSI], m3n[_FW_DOMEGA]
-    dphi1, dw1, jr_dphi1 = m3n[_DPHI_STEP], m3n[_DOMEGA_STEP], m3n[_JR_DPHI_STEP]
-    for i in range(4):
-        ci = 0.0 if i == 0 else (0.5 if i < 3 else 1.0)
-        cih = ci * h
-        node = j if i == 0 else (j + dirn if i < 3 else j + 2 * dirn)
+    _rhs(ctl, envs, j, g0, w0, prm, jac, f, fpsi, fw, fp, rhs_vec, rhs_mat)
+    for m in range(3):
+        kphi[0, m] = w0[m]
+        kw[0, m] = f[m]
+    if jac:
+        for a in range(3):
+            for b in range(n):
+                dkphi[0, a, b] = 1.0 if b == 3 + a else 0.0
+                if b < 3:
+                    dkw[0, a, b] = fpsi[a, b]
+                elif b < 6:
+                    dkw[0, a, b] = fw[a, b - 3]
+                else:
+                    dkw[0, a, b] = fp[a, b - 6]
+    for i in range(1, 4):
+        cih = (0.5 if i < 3 else 1.0) * h
+        node = j + dirn if i < 3 else j + 2 * dirn
         for m in range(3):
-            if i == 0:
-                phi[m] = 0.0
-                w[m] = w0[m]
-            else:
-                phi[m] = cih * kphi[i - 1, m]
-                w[m] = w0[m] + cih * kw[i - 1, m]
+            phi[m] = cih * kphi[i - 1, m]
+            w[m] = w0[m] + cih * kw[i - 1, m]
         c, dc = _so3(phi, rot, jr, phi_x, phi_x2)
-        _mm(g0, rot, g0_rot)
-        if i == 0:
-            src = g0_rot
-        else:
-            _mm(rzs[0] if i < 3 else rzs[1], g0_rot, g_stage)
-            src = g_stage
-        _rhs(ctl, envs, node, src, w, prm, jac, f, fpsi, fw, fp, rhs_vec, rhs_mat)
+        _mm3(g0, rot, g0_rot)
+        _mm3(rzs[0] if i < 3 else rzs[1], g0_rot, g_stage)
+        _rhs(ctl, envs, node, g_stage, w, prm, jac, f, fpsi, fw, fp, rhs_vec, rhs_mat)
         _cross(phi, w, pw)
         _cross(phi, pw, ppw)
         for m in range(3):
             kphi[i, m] = w[m] + 0.5 * pw[m] + c * ppw[m]
             kw[i, m] = f[m]
         if jac:
-            for a in range(3):
-                for b in range(n):
-                    if i == 0:
-                        dphi[a, b] = 0.0
-                        dw[a, b] = 0.0
-                    else:
-                        dphi[a, b] = cih * dkphi[i - 1, a, b]
-                        dw[a, b] = cih * dkw[i - 1, a, b]
-            for m in range(3):
-                dw[m, 3 + m] += 1.0
-            _mm(jr, dphi, psi)
-            for a in range(3):
-                for b in range(3):
-                    psi[a, b] += rot[b, a]
             pdw = phi[0] * w[0] + phi[1] * w[1] + phi[2] * w[2]
             _skew(w, ddexp)
             for a in range(3):
@@ -937,43 +979,37 @@ def _step(
             for a in range(3):
                 for b in range(3):
                     jinv[a, b] = (1.0 if a == b else 0.0) + 0.5 * phi_x[a, b] + c * phi_x2[a, b]
-            _mm(ddexp, dphi, ddexp_dphi)
-            _mm(jinv, dw, jinv_dw)
-            for a in range(3):
-                for b in range(n):
-                    dkphi[i, a, b] = ddexp_dphi[a, b] + jinv_dw[a, b]
-            _mm(fpsi, psi, fpsi_psi)
-            _mm(fw, dw, fw_dw)
-            for a in range(3):
-                for b in range(n):
-                    dkw[i, a, b] = fpsi_psi[a, b] + fw_dw[a, b]
-                for b in range(npar):
-                    dkw[i, a, 6 + b] += fp[a, b]
+            _stage_derivatives(i, cih, n, rot, jr, ddexp, jinv, fpsi, fw, fp, dkphi, dkw)
     h6 = h / 6.0
     for m in range(3):
         phi1[m] = h6 * (kphi[0, m] + 2.0 * kphi[1, m] + 2.0 * kphi[2, m] + kphi[3, m])
         w1[m] = w0[m] + h6 * (kw[0, m] + 2.0 * kw[1, m] + 2.0 * kw[2, m] + kw[3, m])
     _so3(phi1, rot, jr, phi_x, phi_x2)
-    _mm(g0, rot, g0_rot)
-    _mm(rzs[1], g0_rot, g1)
-    _eye(big_phi)
+    _mm3(g0, rot, g0_rot)
+    _mm3(rzs[1], g0_rot, g1)
     if jac:
-        for a in range(3):
-            for b in range(n):
-                dphi1[a, b] = h6 * (
-                    dkphi[0, a, b] + 2.0 * dkphi[1, a, b] + 2.0 * dkphi[2, a, b] + dkphi[3, a, b]
-                )
-                dw1[a, b] = h6 * (
-                    dkw[0, a, b] + 2.0 * dkw[1, a, b] + 2.0 * dkw[2, a, b] + dkw[3, a, b]
-                )
-        _mm(jr, dphi1, jr_dphi1)
-        for a in range(3):
-            for b in range(n):
-                big_phi[a, b] = jr_dphi1[a, b]
-                big_phi[3 + a, b] = dw1[a, b]
-            for b in range(3):
-                big_phi[a, b] += rot[b, a]
-            big_phi[3 + a, 3 + a] += 1.0
+        # Φ = [[Jr(φ1) ∂φ1 + exp(φ1)ᵀ ∂δθ0], [∂ω1], [∂params = I]], ∂φ1, ∂ω1 the RK4 sums
+        for b in range(n):
+            d0 = h6 * (
+                dkphi[0, 0, b] + 2.0 * dkphi[1, 0, b] + 2.0 * dkphi[2, 0, b] + dkphi[3, 0, b]
+            )
+            d1 = h6 * (
+                dkphi[0, 1, b] + 2.0 * dkphi[1, 1, b] + 2.0 * dkphi[2, 1, b] + dkphi[3, 1, b]
+            )
+            d2 = h6 * (
+                dkphi[0, 2, b] + 2.0 * dkphi[1, 2, b] + 2.0 * dkphi[2, 2, b] + dkphi[3, 2, b]
+            )
+            for a in range(3):
+                top = jr[a, 0] * d0 + jr[a, 1] * d1 + jr[a, 2] * d2
+                if b < 3:
+                    top += rot[b, a]
+                big_phi[a, b] = top
+                dw1 = h6 * (dkw[0, a, b] + 2.0 * dkw[1, a, b] + 2.0 * dkw[2, a, b] + dkw[3, a, b])
+                if b == 3 + a:
+                    dw1 += 1.0
+                big_phi[3 + a, b] = dw1
+            for a in range(6, n):
+                big_phi[a, b] = 1.0 if a == b else 0.0
 
 
 @_entry
@@ -1001,7 +1037,7 @@ def _integrate(
     _rz(h, rzs[1])
     kv, dk = np.empty((2, 4, 3)), np.empty((2, 4, 3, n))
     v3, m33 = np.empty((STEP_VECTORS, 3)), np.empty((STEP_MATRICES, 3, 3))
-    m3n, fp = np.empty((STEP_DERIVATIVES, 3, n)), np.empty((3, n - 6))
+    fp = np.empty((3, n - 6))
     rhs_vec, rhs_mat = np.empty((RHS_VECTORS, 3)), np.empty((RHS_MATRICES, 3, 3))
     mats = np.empty((3, n, n))  # Φ of the step, the product so far, the next product
     gs, ws = np.empty((2, 3, 3)), np.empty((2, 3))  # the state before and after a step
@@ -1016,7 +1052,7 @@ def _integrate(
         for _ in range(counts[block]):
             _step(
                 ctl, envs, j, dirn, h, gs[cur], ws[cur], prm, jac, gs[1 - cur], ws[1 - cur],
-                mats[0], rzs, kv, dk, v3, m33, m3n, fp, rhs_vec, rhs_mat,
+                mats[0], rzs, kv, dk, v3, m33, fp, rhs_vec, rhs_mat,
             )  # fmt: skip
             cur = 1 - cur
             if jac:

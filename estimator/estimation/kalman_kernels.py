@@ -214,7 +214,7 @@ def _flow(
     """``count`` RKMK4 steps of length h from node j0 with the Jacobian, as models._integrate
     for one block: returns the index c with the result in gs[c], ws[c]; Φ in mats[1]."""
     kv, v3, m33, s3, s33 = wk3
-    dk, m3n, fp = wk4
+    dk, fp = wk4
     _copy(g0, gs[0])
     for a in range(3):
         ws[0, a] = w0[a]
@@ -225,7 +225,7 @@ def _flow(
     for _ in range(count):
         _step(
             ctl, envs, j, dirn, h, gs[cur], ws[cur], prm, jac, gs[1 - cur], ws[1 - cur],
-            mats[0], rzs, kv, dk, v3, m33, m3n, fp, s3, s33,
+            mats[0], rzs, kv, dk, v3, m33, fp, s3, s33,
         )  # fmt: skip
         cur = 1 - cur
         _mm(mats[0], mats[1], mats[2])
@@ -400,11 +400,7 @@ def _make_ekf(stamp: int) -> Any:
             np.empty((models.RHS_VECTORS, 3)),
             np.empty((models.RHS_MATRICES, 3, 3)),
         )
-        wk4 = (
-            np.empty((2, 4, 3, m)),
-            np.empty((models.STEP_DERIVATIVES, 3, m)),
-            np.empty((3, npar)),
-        )
+        wk4 = (np.empty((2, 4, 3, m)), np.empty((3, npar)))
         mats = np.empty((3, m, m))
         gs, ws = np.empty((2, 3, 3)), np.empty((2, 3))
         tmp = np.empty((n, n))
@@ -640,11 +636,7 @@ def _make_smooth(stamp: int) -> Any:
             np.empty((models.RHS_VECTORS, 3)),
             np.empty((models.RHS_MATRICES, 3, 3)),
         )
-        wk4 = (
-            np.empty((2, 4, 3, m)),
-            np.empty((models.STEP_DERIVATIVES, 3, m)),
-            np.empty((3, npar)),
-        )
+        wk4 = (np.empty((2, 4, 3, m)), np.empty((3, npar)))
         mats = np.empty((3, m, m))
         gs, ws = np.empty((2, 3, 3)), np.empty((2, 3))
         mm, dt_, d, lu = np.empty((n, n)), np.empty((n, n)), np.empty((n, n)), np.empty((n, n))
