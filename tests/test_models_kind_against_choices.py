@@ -20,3 +20,19 @@ def test_kind_from_string_and_unknown_name():
         assert "orbital-pd" in str(exc)
     else:
         raise AssertionError("an unknown model name must be refused")
+
+
+def test_kernel_codes_are_the_named_constants():
+    """Each kind dispatches to its own terms in the kernels: one distinct named code per kind."""
+    from estimator.dynamics import models
+
+    named = {
+        ModelKind.GYROSTAT: models.MODEL_GYROSTAT,
+        ModelKind.UNCONTROLLED: models.MODEL_UNCONTROLLED,
+        ModelKind.ORBITAL: models.MODEL_ORBITAL,
+        ModelKind.SOLAR: models.MODEL_SOLAR,
+        ModelKind.GENERIC: models.MODEL_GENERIC,
+        ModelKind.ORBITAL_PD: models.MODEL_ORBITAL_PD,
+    }
+    assert {kind: kind.code for kind in ModelKind} == named
+    assert len(set(named.values())) == len(ModelKind)

@@ -238,13 +238,13 @@ def model_for(spacecraft: Spacecraft, kind: ModelKind | str | None = None) -> Mo
 # Compiled kernels
 # ---------------------------------------------------------------------------------------------
 #
-# The kernels write into work arrays allocated once per call of :func:`_integrate` (a step
-# allocates nothing): a step is a few microseconds, and the fewer, simpler functions compile
-# faster on a cold cache. They keep the GIL: filter runs on two threads were slower, each
-# return from a kernel waiting for the GIL the other thread's Python held. Only the two entry
-# points (:func:`_integrate`, :func:`_accelerations`) are called from Python (and loaded from
-# the cache by a warm run); the helpers they call are compiled into them, without the Python
-# and C wrappers a callable function gets (code that would only lengthen a cold start).
+# The kernels write into work arrays allocated once per call of :func:`_integrate`: a step is
+# a few microseconds and allocates nothing. They keep the GIL: filter runs on two threads were
+# slower, each return from a kernel waiting for the GIL the other thread's Python held. Only
+# the two entry points (:func:`_integrate`, :func:`_accelerations`) are called from Python (and
+# loaded from the cache by a warm run); the helpers they call are compiled into them, without
+# the Python and C wrappers a callable function gets (code that would only lengthen a cold
+# start).
 
 #
 # Two ways to run them (docs/ARCHITECTURE.md, *Compiled kernels*): ahead of time, a CPython
