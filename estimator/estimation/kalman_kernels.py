@@ -214,7 +214,7 @@ def _flow(
     """``count`` RKMK4 steps of length h from node j0 with the Jacobian, as models._integrate
     for one block: returns the index c with the result in gs[c], ws[c]; Φ in mats[1]."""
     kv, v3, m33, s3, s33 = wk3
-    dk, m3n, fp = wk4
+    dk, fp = wk4
     _copy(g0, gs[0])
     for ax in range(3):
         ws[0, ax] = w0[ax]
@@ -225,7 +225,7 @@ def _flow(
     for _ in range(count):
         _step(
             ctl, envs, j, dirn, h, gs[cur], ws[cur], prm, jac, gs[1 - cur], ws[1 - cur],
-            mats[0], rzs, kv, dk, v3, m33, m3n, fp, s3, s33,
+            mats[0], rzs, kv, dk, v3, m33, fp, s3, s33,
         )  # fmt: skip
         cur = 1 - cur
         _mm(mats[0], mats[1], mats[2])
@@ -403,12 +403,12 @@ def _make_ekf(stamp: int) -> Any:
         _rz(h2, rzs[1])
         wk3 = (
             np.empty((2, 4, 3)),
-            np.empty((6, 3)),
-            np.empty((10, 3, 3)),
-            np.empty((4, 3)),
-            np.empty((5, 3, 3)),
+            np.empty((models.STEP_VECTORS, 3)),
+            np.empty((models.STEP_MATRICES, 3, 3)),
+            np.empty((models.RHS_VECTORS, 3)),
+            np.empty((models.RHS_MATRICES, 3, 3)),
         )
-        wk4 = (np.empty((2, 4, 3, m)), np.empty((6, 3, m)), np.empty((3, npar)))
+        wk4 = (np.empty((2, 4, 3, m)), np.empty((3, npar)))
         mats = np.empty((3, m, m))
         gs, ws = np.empty((2, 3, 3)), np.empty((2, 3))
         tmp = np.empty((n, n))
@@ -643,12 +643,12 @@ def _make_smooth(stamp: int) -> Any:
         _rz(-h2, rzs[1])
         wk3 = (
             np.empty((2, 4, 3)),
-            np.empty((6, 3)),
-            np.empty((10, 3, 3)),
-            np.empty((4, 3)),
-            np.empty((5, 3, 3)),
+            np.empty((models.STEP_VECTORS, 3)),
+            np.empty((models.STEP_MATRICES, 3, 3)),
+            np.empty((models.RHS_VECTORS, 3)),
+            np.empty((models.RHS_MATRICES, 3, 3)),
         )
-        wk4 = (np.empty((2, 4, 3, m)), np.empty((6, 3, m)), np.empty((3, npar)))
+        wk4 = (np.empty((2, 4, 3, m)), np.empty((3, npar)))
         mats = np.empty((3, m, m))
         gs, ws = np.empty((2, 3, 3)), np.empty((2, 3))
         mm, dt_, d, lu = np.empty((n, n)), np.empty((n, n)), np.empty((n, n)), np.empty((n, n))
