@@ -317,8 +317,9 @@ def run_export(
 
 
 def export_names(flight: Flight, tables: dict[str, Exported]) -> dict[str, bytes]:
-    """The attachments as {relative name under inputs/: bytes}, after checking every name
-    taken from the file: table stems one plain file name, attachment names ``ROLE/NAME`` or
+    """The attachments read with their bytes as {relative name under inputs/: bytes}, after
+    checking every name taken from the file (also of attachments checked but not kept):
+    table stems one plain file name, attachment names ``ROLE/NAME`` or
     ``NAME`` (:func:`replay.atomic.safe_relative_name`: no absolute path, ``..``, NUL,
     backslash), none twice (also not differing in case only). Raises :class:`McapFileError`
     naming the offending name, before anything is written."""
@@ -339,7 +340,8 @@ def export_names(flight: Flight, tables: dict[str, Exported]) -> dict[str, bytes
                 "replace the other in the export)"
             )
         seen.add(a.name.casefold())
-        inputs[a.name] = a.data
+        if a.data is not None:  # None: checked as read, not kept (read_flight "verify")
+            inputs[a.name] = a.data
     return inputs
 
 
@@ -347,7 +349,7 @@ def object_id(flight: Flight) -> str:
     """The international designator (``2007-029A``) from line 1 of a TLE input, else ''."""
     for a in flight.attachments:
         if a.name.lower().endswith(".tle"):
-            for line in a.data.decode(errors="replace").splitlines():
+            for line in a.content().decode(errors="replace").splitlines():
                 if line.startswith("1 ") and len(line) >= 17 and line[9:11].strip().isdigit():
                     yy, rest = int(line[9:11]), line[11:17].strip()
                     return f"{1900 + yy if yy >= 57 else 2000 + yy}-{rest}"

@@ -293,29 +293,53 @@ class RawMessages:
         return [] if self.fixed is None else [bytes(r) for r in self.fixed]
 
 
+def _fixed_view(schema: Schema, raw: RawMessages) -> np.ndarray | None:
+    """The fixed-layout payloads of an all-double message type as a structured view (one
+    field per double, no copy), None when they are not in this tool's fixed layout."""
+    fields = double_fields(schema.name, schema.data) or []
+    if raw.fixed is None or not len(raw):
+        return None
+    expected = b"".join(varint((num << 3) | 1) + b"\0" * 8 for num, _ in fields)
+    width = raw.fixed.shape[1]
+    if width < len(expected):
+        return None
+    prefix = width - len(expected)  # constant string fields (if any) before the doubles
+    dtype: list = [("prefix", f"V{prefix}")] if prefix else []
+    for num, name in fields:
+        dtype += [(f"tag{num}", f"S{len(varint((num << 3) | 1))}"), (name, "<f8")]
+    rec = raw.fixed.reshape(-1).view(np.dtype(dtype))
+    if all((rec[f"tag{num}"] == varint((num << 3) | 1)).all() for num, _ in fields):
+        return rec
+    return None
+
+
 def decode_doubles(schema: Schema, raw: RawMessages) -> dict[str, np.ndarray]:
     """Columns of an all-double message type; numpy on the fixed layout, else protobuf."""
     fields = double_fields(schema.name, schema.data) or []
-    n = len(raw)
-    if raw.fixed is not None and n:
-        expected = b"".join(varint((num << 3) | 1) + b"\0" * 8 for num, _ in fields)
-        width = raw.fixed.shape[1]
-        if width >= len(expected):  # constant string fields (if any) before the doubles
-            prefix = width - len(expected)
-            dtype: list = [("prefix", f"V{prefix}")] if prefix else []
-            for num, name in fields:
-                dtype += [(f"tag{num}", f"S{len(varint((num << 3) | 1))}"), (name, "<f8")]
-            rec = raw.fixed.reshape(-1).view(np.dtype(dtype))
-            if all((rec[f"tag{num}"] == varint((num << 3) | 1)).all() for num, _ in fields):
-                return {name: rec[name].astype(float) for _, name in fields}
+    rec = _fixed_view(schema, raw)
+    if rec is not None:
+        return {name: rec[name].astype(float) for _, name in fields}
     cls = message_class(schema.name, schema.data)
     payloads = raw.payload_list()
-    cols = {name: np.empty(n) for _, name in fields}
+    cols = {name: np.empty(len(raw)) for _, name in fields}
     for k, p in enumerate(payloads):
         msg = cls.FromString(p)
         for _, name in fields:
             cols[name][k] = getattr(msg, name)
     return cols
+
+
+def decode_vectors(schema: Schema, raw: RawMessages) -> np.ndarray:
+    """``foxglove.Vector3`` messages as one (N, 3) array (x, y, z), filled in place from the
+    fixed layout (no column copies), else by :func:`decode_doubles`."""
+    rec = _fixed_view(schema, raw)
+    if rec is None:
+        cols = decode_doubles(schema, raw)
+        return np.column_stack([cols["x"], cols["y"], cols["z"]])
+    xyz = np.empty((len(rec), 3))
+    for i, name in enumerate(("x", "y", "z")):
+        xyz[:, i] = rec[name]
+    return xyz
 
 
 def decode_transforms(schema: Schema, raw: RawMessages, first_only: bool = False) -> Transforms:

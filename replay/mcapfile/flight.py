@@ -91,13 +91,22 @@ class Poses:
 
 @dataclass
 class AttachmentData:
-    """An MCAP attachment (the original input files are kept this way)."""
+    """An MCAP attachment (the original input files are kept this way). ``data`` is None for
+    one checked as it was read but not kept (``read_flight(attachments="verify")``);
+    ``sha256`` is the hex digest of its bytes as read from a file ("" for one made here)."""
 
     name: str
     media_type: str
     log_time_ns: int
-    data: bytes
+    data: bytes | None
     crc_ok: bool = True  # False: the stored CRC does not match the bytes read
+    sha256: str = ""
+
+    def content(self) -> bytes:
+        """``data``; :class:`McapFileError` naming the attachment when it was not kept."""
+        if self.data is None:
+            raise McapFileError(f"attachment {self.name!r}: its bytes were checked, not kept")
+        return self.data
 
 
 @dataclass

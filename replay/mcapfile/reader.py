@@ -13,15 +13,15 @@ import stat
 import struct
 import zlib
 from collections.abc import Callable, Iterable, Iterator
+from dataclasses import replace
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import Any, BinaryIO, Literal
 
 import numpy as np
 import zstandard
 from google.protobuf.message import DecodeError
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
-from mcap.records import Attachment as McapAttachment
 from mcap.records import AttachmentIndex, Channel, ChunkIndex, Metadata, MetadataIndex, Schema
 
 from estimator.astro.timescale import NS, parse_iso
@@ -35,6 +35,7 @@ from replay.mcapfile.codec import (
     decode_doubles,
     decode_poses,
     decode_transforms,
+    decode_vectors,
     double_fields,
     orbit_samples,
 )
@@ -83,6 +84,11 @@ TRANSFORM_BYTES = 64 * 2**10
 SHARED_CACHE_BYTES = 256 * 2**20
 #: records of a chunk other than messages (schemas and channels written inline)
 INLINE_BYTES = 2**20
+#: bytes of a channel's split chunks gathered into one block while reading (a few large
+#: arrays the OS takes back when freed, instead of thousands the C heap keeps)
+MERGE_BYTES = 64 * 2**20
+#: bytes of an attachment read (CRC-32, sha256) at a time when it is checked, not kept
+ATTACHMENT_PIECE = 8 * 2**20
 
 
 def memory_budget() -> int:
@@ -217,6 +223,7 @@ class Source:
         if self._data is None:
             self._data = _read_input(self.path)
         mv = memoryview(self._data)
+        whole = io.BytesIO(self._data)  # the same bytes as a file (no copy), for attachments
         chunks: list[bytes] = []
         loose = bytearray()  # message records outside chunks (unchunked files)
         metadata: dict[str, dict[str, str]] = {}
@@ -241,7 +248,7 @@ class Source:
                 m = Metadata.read(stream)
                 metadata[m.name] = dict(m.metadata)
             elif op == OP_ATTACHMENT:
-                attachments.append(_attachment(bytes(body), self.path, start))
+                attachments.append(read_attachment(whole, self.path, start - 9, length + 9, True))
             elif op == OP_DATA_END:
                 break
         lost_bytes = len(self._data) - pos
@@ -285,7 +292,11 @@ class Source:
         reading its channels one call at a time (copying a file's topics) does not decompress
         and walk it once per channel."""
         wanted = set(channel_ids)
+        # each channel's chunks split, gathered into blocks of MERGE_BYTES as they come: a
+        # few large arrays, not thousands of chunk-sized ones that the C heap keeps
+        blocks: dict[int, list] = {cid: [] for cid in wanted}
         parts: dict[int, list] = {cid: [] for cid in wanted}
+        loose = dict.fromkeys(wanted, 0)  # bytes in parts
         if self._scan is not None:
             splits: Iterable[dict[int, Any]] = (
                 split_messages(data, wanted) for data in self._scan["chunks"]
@@ -298,12 +309,14 @@ class Source:
             else:
                 found = [c for c in split if c in wanted]
             for cid in found:
-                self._check_messages(cid, split[cid])
-                parts[cid].append(split[cid])
-        out = {}
-        for cid, items in parts.items():
-            out[cid] = _merge(items, start, end)
-        return out
+                item = split[cid]
+                self._check_messages(cid, item)
+                parts[cid].append(item)
+                loose[cid] += sum(a.nbytes for a in item[0]) + sum(a.nbytes for a in item[1] or ())
+                if loose[cid] >= MERGE_BYTES:
+                    blocks[cid].append(_concat(parts[cid]))
+                    loose[cid] = 0
+        return {cid: _merge(blocks.pop(cid) + parts.pop(cid), start, end) for cid in wanted}
 
     def _selected_splits(
         self, wanted: set[int], start: int | None, end: int | None
@@ -437,15 +450,18 @@ class Source:
                 out[m.name] = dict(m.metadata)
         return out
 
-    def attachments(self) -> list[AttachmentData]:
+    def attachments(self, keep: bool = True) -> list[AttachmentData]:
+        """Every attachment, its CRC and sha256 computed as it is read
+        (:func:`read_attachment`); ``keep=False`` reads each :data:`ATTACHMENT_PIECE` bytes at
+        a time and keeps none of them (``data`` None)."""
         if self._scan is not None:
-            return self._scan["attachments"]
-        out = []
-        with open(self.path, "rb") as f:
-            for ai in self.attachment_indexes:
-                f.seek(ai.offset + 9)
-                out.append(_attachment(f.read(ai.length - 9), self.path, ai.offset))
-        return out
+            found: list[AttachmentData] = self._scan["attachments"]
+            return found if keep else [replace(a, data=None) for a in found]
+        with _open_input(self.path) as f:
+            return [
+                read_attachment(f, self.path, ai.offset, ai.length, keep)
+                for ai in self.attachment_indexes
+            ]
 
 
 def _payload_limit(schema: Schema) -> int:
@@ -497,16 +513,65 @@ def _read_input(path: Path) -> bytes:
     return data
 
 
-def _attachment(body: bytes, path: Path, offset: int) -> AttachmentData:
-    """An attachment record's content; ``crc_ok`` False when its stored CRC (0: none) differs
-    from the CRC-32 of the fields before it (MCAP specification)."""
-    try:
-        a = McapAttachment.read(ReadDataStream(io.BytesIO(body)))
-    except (UnicodeDecodeError, struct.error, ValueError, EOFError) as exc:
-        raise McapFileError(f"{path}: corrupt attachment record at byte {offset}") from exc
-    (crc,) = struct.unpack_from("<I", body, len(body) - 4)
-    ok = crc == 0 or crc == zlib.crc32(body[:-4])
-    return AttachmentData(a.name, a.media_type, a.log_time, a.data, crc_ok=ok)
+def read_attachment(
+    f: BinaryIO, path: Path, offset: int, length: int, keep: bool
+) -> AttachmentData:
+    """The attachment record at byte ``offset`` of ``f`` (``length`` bytes with its opcode and
+    length), parsed as it is read: its fields, the CRC-32 of the fields before the stored CRC
+    (``crc_ok``: equal, or none stored; MCAP specification) and the sha256 of its data.
+    ``keep=False`` reads the data :data:`ATTACHMENT_PIECE` bytes at a time and keeps none of
+    it (``data`` None); else it is read once into ``data``."""
+    where = f"{path}: attachment record at byte {offset}"
+    f.seek(offset)
+    head = f.read(HDR.size + 16)
+    if len(head) < HDR.size + 16 or HDR.unpack_from(head) != (OP_ATTACHMENT, length - 9):
+        raise McapFileError(f"{where}: not an attachment record of its index's length")
+    left = length - 9 - 16  # the record's content after log_time, create_time
+    crc = zlib.crc32(head[HDR.size :])
+    (log_time,) = struct.unpack_from("<Q", head, HDR.size)
+    texts = []
+    for _ in range(2):  # name, media type: uint32 length + UTF-8
+        raw = f.read(4)
+        n = struct.unpack("<I", raw)[0] if len(raw) == 4 else left
+        if n + 4 > left:
+            raise McapFileError(f"{where}: corrupt (a string runs past the record)")
+        text = f.read(n)
+        if len(text) != n:
+            raise McapFileError(f"{where}: cut short (a truncated file)")
+        crc = zlib.crc32(raw + text, crc)
+        left -= 4 + n
+        try:
+            texts.append(text.decode())
+        except UnicodeDecodeError:
+            raise McapFileError(f"{where}: corrupt (a name that is not UTF-8)") from None
+    raw = f.read(8)
+    size = struct.unpack("<Q", raw)[0] if len(raw) == 8 else left
+    if size + 8 + 4 != left:
+        raise McapFileError(f"{where}: corrupt (its data length does not fit the record)")
+    crc = zlib.crc32(raw, crc)
+    sha = hashlib.sha256()
+    data: bytes | None = None
+    if keep:
+        data = f.read(size)
+        got = len(data)
+        crc = zlib.crc32(data, crc)
+        sha.update(data)
+    else:
+        got = 0
+        while got < size:
+            piece = f.read(min(ATTACHMENT_PIECE, size - got))
+            if not piece:
+                break
+            crc = zlib.crc32(piece, crc)
+            sha.update(piece)
+            got += len(piece)
+    stored = f.read(4)
+    if got != size or len(stored) != 4:
+        raise McapFileError(f"{where}: cut short (a truncated file)")
+    (stored_crc,) = struct.unpack("<I", stored)
+    ok = stored_crc in (0, crc)
+    name, media_type = texts
+    return AttachmentData(name, media_type, log_time, data, crc_ok=ok, sha256=sha.hexdigest())
 
 
 def check_attachments(flight: Flight, recover: bool) -> None:
@@ -521,7 +586,7 @@ def check_attachments(flight: Flight, recover: bool) -> None:
         problem = None
         if not a.crc_ok:
             problem = "CRC mismatch (its bytes are corrupt)"
-        elif digest and hashlib.sha256(a.data).hexdigest() != digest:
+        elif digest and a.sha256 != digest:
             problem = "sha256 differs from the one recorded at conversion (its bytes changed)"
         if problem is None:
             kept.append(a)
@@ -535,25 +600,42 @@ def check_attachments(flight: Flight, recover: bool) -> None:
     flight.attachments = kept
 
 
+def _concat(items: list) -> tuple:
+    """The parts ``items`` of one channel (``split_messages``, in order) as one part; each
+    is copied once and dropped from ``items`` (emptied), so the parts and the whole are not
+    held twice."""
+    n = sum(len(t) for item in items for t in item[0])
+    widths = {item[1][0].shape[1] for item in items if item[1] is not None}
+    uniform = all(item[1] is not None for item in items) and len(widths) == 1
+    times = np.empty(n, np.int64)
+    fixed = np.empty((n, widths.pop()), np.uint8) if uniform else None
+    payloads: list[bytes] | None = None if uniform else []
+    pos = 0
+    items.reverse()
+    while items:
+        part_times, part_fixed, part_payloads = items.pop()
+        for k, t in enumerate(part_times):
+            times[pos : pos + len(t)] = t
+            if fixed is not None:
+                fixed[pos : pos + len(t)] = part_fixed[k]
+            pos += len(t)
+        if payloads is not None:
+            if part_fixed is not None:
+                payloads += [bytes(row) for block in part_fixed for row in block]
+            else:
+                payloads += part_payloads
+    return [times], None if fixed is None else [fixed], payloads
+
+
 def _merge(items: list, start: int | None, end: int | None) -> RawMessages:
+    """One channel's messages from its parts (:func:`_concat`, ``items`` emptied), in time
+    order and within [start, end]."""
     if not items:
         return RawMessages(np.empty(0, np.int64), np.empty((0, 0), np.uint8), None)
-    times = np.concatenate([np.concatenate(i[0]) for i in items])
-    fixed_all = all(i[1] is not None for i in items)
-    widths = {i[1][0].shape[1] for i in items if i[1] is not None}
-    if fixed_all and len(widths) == 1:
-        fixed = np.concatenate([np.concatenate(i[1]) for i in items])
-        payloads = None
-    else:
-        fixed = None
-        payloads = []
-        for i in items:
-            if i[1] is not None:
-                payloads += [bytes(row) for block in i[1] for row in block]
-            else:
-                payloads += i[2]
-    order = np.argsort(times, kind="stable")
-    if np.any(order != np.arange(len(order))):
+    (times,), fixed_list, payloads = _concat(items)
+    fixed = None if fixed_list is None else fixed_list[0]
+    if np.any(times[1:] < times[:-1]):  # chunks out of order (another writer)
+        order = np.argsort(times, kind="stable")
         times = times[order]
         fixed = fixed[order] if fixed is not None else None
         payloads = [payloads[k] for k in order] if payloads is not None else None
@@ -602,7 +684,7 @@ def read_flight(
     end: TimeBound = None,
     recover: bool = False,
     parse_spacecraft: Callable[[str, str], Spacecraft] | None = None,
-    attachments: bool = True,
+    attachments: bool | Literal["verify"] = True,
 ) -> Flight:
     """Load a flight MCAP file into numpy arrays.
 
@@ -613,8 +695,11 @@ def read_flight(
     are kept, ``Flight.recovered`` holds their number and ``Flight.warnings`` says so.
     ``parse_spacecraft(text, source)`` turns the ``spacecraft.toml`` text kept in the metadata
     into ``Flight.spacecraft`` (``replay.formats.spacecraft_toml.spacecraft_from_toml``).
-    ``attachments=False`` leaves the attachments (the original input files) unread: a slice of
-    a long archive then costs only its chunks.
+    Each attachment's CRC and sha256 (against the provenance) are checked as it is read
+    (:func:`check_attachments`); ``attachments="verify"`` checks them a few MiB at a time
+    and keeps no bytes (``data`` None: an original input file of a GiB costs no memory);
+    ``attachments=False`` leaves the attachments (the original input files) unread: a slice
+    of a long archive then costs only its chunks.
     """
     path = Path(path)
     start_ns, end_ns = _time_ns(start), _time_ns(end)
@@ -622,37 +707,13 @@ def read_flight(
         src = Source(path, recover=recover)
         ids = src.topic_ids(topics)
         raws = src.channel_messages(ids.values(), start_ns, end_ns)
-        files = src.attachments() if attachments else []
+        files = src.attachments(keep=attachments is True) if attachments else []
         flight = Flight(path=path, metadata=src.metadata(), attachments=files)
         check_attachments(flight, recover)
         total = 0
         for topic, cid in ids.items():
-            raw = raws[cid]
-            total += len(raw)
-            schema = src.schemas.get(src.channels[cid].schema_id)
-            if schema is None:
-                continue
-            encoding = src.channels[cid].message_encoding
-            if schema.encoding != "protobuf" or encoding != "protobuf":
-                if topic in (mcap_schema.MAG, mcap_schema.GYRO, mcap_schema.ORBIT.topic):
-                    raise McapFileError(
-                        f"{path}: {topic} is encoded as {encoding!r} (schema {schema.name!r}, "
-                        f"{schema.encoding!r}); this tool reads {topic} as protobuf, as "
-                        "`replay convert` writes it"
-                    )
-                continue  # another writer's topic in another encoding: not read
-            t = raw.t_ns.view(NS)
-            if schema.name == VECTOR3:
-                cols = decode_doubles(schema, raw)
-                flight.vectors[topic] = Vectors(
-                    t, np.column_stack([cols["x"], cols["y"], cols["z"]])
-                )
-            elif schema.name == FRAME_TRANSFORM:
-                flight.transforms[topic] = decode_transforms(schema, raw)
-            elif schema.name == POSE_IN_FRAME:
-                flight.poses[topic] = decode_poses(schema, raw)
-            elif _double_fields(schema) is not None:
-                flight.tables[topic] = Table(t, decode_doubles(schema, raw))
+            total += len(raws[cid])
+            _decode(flight, src, topic, cid, raws.pop(cid))  # its payloads freed once decoded
         _check_finite(flight)
         flight.mag = flight.vectors.get(mcap_schema.MAG)
         flight.gyro = flight.vectors.get(mcap_schema.GYRO)
@@ -675,6 +736,32 @@ def read_flight(
             "written before the cut"
         )
     return flight
+
+
+def _decode(flight: Flight, src: Source, topic: str, cid: int, raw: RawMessages) -> None:
+    """Decode the messages ``raw`` of channel ``cid`` into ``flight`` by their schema:
+    vectors, transforms, poses or a table; another writer's other encodings are left out."""
+    schema = src.schemas.get(src.channels[cid].schema_id)
+    if schema is None:
+        return
+    encoding = src.channels[cid].message_encoding
+    if schema.encoding != "protobuf" or encoding != "protobuf":
+        if topic in (mcap_schema.MAG, mcap_schema.GYRO, mcap_schema.ORBIT.topic):
+            raise McapFileError(
+                f"{flight.path}: {topic} is encoded as {encoding!r} (schema {schema.name!r}, "
+                f"{schema.encoding!r}); this tool reads {topic} as protobuf, as "
+                "`replay convert` writes it"
+            )
+        return  # another writer's topic in another encoding: not read
+    t = raw.t_ns.view(NS)
+    if schema.name == VECTOR3:
+        flight.vectors[topic] = Vectors(t, decode_vectors(schema, raw))
+    elif schema.name == FRAME_TRANSFORM:
+        flight.transforms[topic] = decode_transforms(schema, raw)
+    elif schema.name == POSE_IN_FRAME:
+        flight.poses[topic] = decode_poses(schema, raw)
+    elif _double_fields(schema) is not None:
+        flight.tables[topic] = Table(t, decode_doubles(schema, raw))
 
 
 def _check_finite(flight: Flight) -> None:

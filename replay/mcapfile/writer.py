@@ -544,7 +544,7 @@ class FlightWriter:
             self._copy_attachment_records(src)
         elif attachments:  # a file without a summary: the attachments its scan found
             for a in src.attachments():
-                self.add_attachment(a.name, a.data, a.media_type, a.log_time_ns)
+                self.add_attachment(a.name, a.content(), a.media_type, a.log_time_ns)
 
     def _copy_attachment_records(self, src: Source) -> None:
         """The attachment records of ``src`` byte for byte (their CRCs included), read and
@@ -654,7 +654,7 @@ def write_flight(
         for name, data in (metadata or {}).items():
             w.add_metadata(name, data)
         for a in attachments:
-            w.add_attachment(a.name, a.data, a.media_type, a.log_time_ns)
+            w.add_attachment(a.name, a.content(), a.media_type, a.log_time_ns)
     return Path(path)
 
 
