@@ -94,10 +94,12 @@ def summary_from_metadata(record: Mapping[str, str], where: str) -> EstimateSumm
 
 
 def write_estimate(source: Path, output: Path, rec: Reconstruction, force: bool = False) -> None:
-    """Copy ``source`` (minus earlier /estimate/* results) and add the /estimate/* topics."""
+    """Copy ``source`` (minus earlier /estimate/* results) and add the /estimate/* topics.
+    ``source`` was read and checked whole before (:func:`_read_checked`): here only its
+    orbit is read again; its messages and attachments are copied record by record."""
     from estimator.environment.orbit import EphemerisOrbit
     from replay.mcapfile import schema as s
-    from replay.mcapfile.reader import read_flight
+    from replay.mcapfile.reader import Source, read_flight
     from replay.mcapfile.writer import FlightWriter
 
     results: dict[str, np.ndarray | dict[str, np.ndarray]] = {
@@ -113,8 +115,8 @@ def write_estimate(source: Path, output: Path, rec: Reconstruction, force: bool 
            for n, b in rec.microaccel_std.items()},
     }  # fmt: skip
     checks.finite_tables(str(output), results)
-    old = read_flight(source)
-    topics = {*old.tables, *old.vectors, *old.transforms}
+    old = read_flight(source, topics=s.ORBIT_TOPICS, attachments=False)
+    topics = {c.topic for c in Source(source).channels.values()}
     previous = sorted(t for t in topics if t.startswith(s.ESTIMATE_PREFIX))
     angles = {"orbital": rec.angles[:, 0:3], "delta_prime": rec.angles[:, 3:4]}
     angles["greenwich"] = rec.angles[:, 4:7]
@@ -232,13 +234,10 @@ def _read_checked(
     from replay.commands.export import export_names
     from replay.formats.spacecraft_toml import spacecraft_from_toml
     from replay.mcapfile.reader import read_flight
-    from replay.mcapfile.schema import ORBIT_TOPICS
 
-    flight = read_flight(
-        flight_path,
-        topics=["/mag", "/gyro", *ORBIT_TOPICS, "/torquer"],
-        parse_spacecraft=spacecraft_from_toml,
-    )
+    # every topic (all are copied to the output: none may hold NaN); the attachments checked
+    # a few MiB at a time, not kept
+    flight = read_flight(flight_path, parse_spacecraft=spacecraft_from_toml, attachments="verify")
     if flight.spacecraft is None or flight.mag is None or flight.orbit is None:
         raise ValueError(
             f"{flight_path}: needs /mag, /orbit and the spacecraft metadata "
