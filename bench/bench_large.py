@@ -9,8 +9,9 @@ a CSV with microsecond times. The CSV is written by a child process and each com
 its own process, started from this small one: Linux counts the parent's resident set at the
 fork in a child's ru_maxrss. Wall time and peak resident set size come from ``os.wait4``.
 
-Run: ``.venv/bin/python -m bench.bench_large`` (10⁶ rows, part of ``make bench``);
-``--rows 10000000`` for the target's size. Prints one line per stage.
+Run: ``.venv/bin/python -m bench.bench_large`` (10⁷ rows, the target's size; part of
+``make bench``, about 3 min and 3.5 GB of temporary files); ``--rows 1000000`` for a quick
+run (the limits are checked at any size). Prints one line per stage.
 """
 
 from __future__ import annotations
@@ -25,8 +26,7 @@ from pathlib import Path
 from bench.bench_memory import measure
 
 SAMPLE = Path(__file__).resolve().parent.parent / "samples" / "foton-uncontrolled"
-ROWS = 1_000_000
-TARGET_ROWS = 10_000_000
+ROWS = 10_000_000  # the target's size
 LIMIT_S = 120.0
 LIMIT_GIB = 2.0
 NOISE_NT = 10.0
@@ -115,7 +115,7 @@ def main(rows: int = ROWS) -> None:
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--rows", type=int, default=ROWS, help=f"target: {TARGET_ROWS:,}")
+    parser.add_argument("--rows", type=int, default=ROWS, help=f"default: {ROWS:,}")
     parser.add_argument("--csv", type=Path, help=argparse.SUPPRESS)  # the child's output
     options = parser.parse_args()
     if options.csv is not None:

@@ -38,6 +38,7 @@ from typing import Literal, cast
 
 import numpy as np
 import numpy.typing as npt
+from numpy.linalg import lapack_lite
 from threadpoolctl import threadpool_limits
 
 from estimator.astro.timescale import (
@@ -334,10 +335,13 @@ class _Bins:
         self.first = np.flatnonzero(np.r_[True, idx[1:] != idx[:-1]])
         self.count = np.diff(np.r_[self.first, tau.size])
 
-    def mean(self, columns: Callable[[slice], np.ndarray], width: int) -> np.ndarray:
+    def mean(
+        self, columns: Callable[[slice], np.ndarray], width: int, out: np.ndarray | None = None
+    ) -> np.ndarray:
         """Per-bin means of ``columns(samples)`` (a slice of the samples → their ``width``
-        columns), (bins, width)."""
-        out = np.empty((self.first.size, width))
+        columns), (bins, width), written into ``out`` when given."""
+        if out is None:
+            out = np.empty((self.first.size, width))
         rows = max(1, _BLOCK_CELLS // max(1, width))  # samples per block, ``width`` columns
         step = max(1, rows // max(1, int(np.max(self.count))))
         for b in range(0, self.first.size, step):
@@ -414,6 +418,22 @@ class _Reflectors:
         rows -= self.v @ (self.t.T @ (self.v.T @ rows))
 
 
+def _geqrf(a: np.ndarray) -> np.ndarray:
+    """The Householder QR of the Fortran-ordered ``a`` (M, N) in place: LAPACK's dgeqrf from
+    numpy's own LAPACK with its optimal workspace, as ``np.linalg.qr(a, mode="raw")`` calls
+    it (the same bits) without the two copies of ``a`` that makes; R above the diagonal, the
+    reflectors below. Returns τ (min(M, N),)."""
+    m, n = a.shape
+    tau, work = np.empty(min(m, n)), np.empty(1)
+    lda = max(m, 1)
+    lapack_lite.dgeqrf(m, n, a.T, lda, tau, work, -1, 0)  # a.T: the same bytes, C-ordered
+    work = np.empty(max(1, int(work[0])))
+    info = lapack_lite.dgeqrf(m, n, a.T, lda, tau, work, work.size, 0)["info"]
+    if info != 0:
+        raise np.linalg.LinAlgError(f"dgeqrf: argument {-info} illegal")
+    return tau
+
+
 def _solve_upper(r: np.ndarray, b: np.ndarray) -> np.ndarray:
     """x with R x = b, R upper triangular (its LU has L = I: the solve is back substitution)."""
     return np.linalg.solve(r, b)
@@ -427,7 +447,7 @@ class _Design:
 
     def __init__(self, tau: np.ndarray, y: np.ndarray, bins: _Bins | None = None):
         self.tau, self.y, self.bins = tau, y, bins
-        self.a = self._columns(lambda x: _basis(x, MAX_DEGREE, 0), N_TREND)
+        self.a = self._columns(lambda x: _basis(x, MAX_DEGREE, 0))
         self.keep: np.ndarray | None = None  # the samples of the factorization below
         self.blocks: list[_Reflectors] = []  # Q is the product of the blocks' reflectors
         self.r, self.z = np.zeros((0, 0)), np.zeros((0, 3))
@@ -436,17 +456,25 @@ class _Design:
         """Make sure the columns of the first ``harmonics`` harmonics are there."""
         have = (self.a.shape[1] - N_TREND) // 2
         if harmonics > have:
-            new = self._columns(
-                lambda x: _harmonics(x, have + 1, harmonics), 2 * (harmonics - have)
-            )
-            self.a = np.hstack([self.a, new])
+            width = self.a.shape[1]
+            a = np.empty((self.a.shape[0], width + 2 * (harmonics - have)))
+            a[:, :width] = self.a
+            self.a = a  # the new columns computed in place (no second copy of the design)
+            self._columns(lambda x: _harmonics(x, have + 1, harmonics), a[:, width:])
 
-    def _columns(self, columns: Callable[[np.ndarray], np.ndarray], width: int) -> np.ndarray:
-        """``columns(τ)`` at the rows: the samples, or the bin means of the binned samples."""
+    def _columns(
+        self, columns: Callable[[np.ndarray], np.ndarray], out: np.ndarray | None = None
+    ) -> np.ndarray:
+        """``columns(τ)`` at the rows: the samples, or the bin means of the binned samples;
+        written into ``out`` when given (its width: the number of columns)."""
         bins = self.bins
         if bins is None:
-            return columns(self.tau)
-        return bins.mean(lambda s: columns(bins.tau[s]), width)
+            if out is None:
+                return columns(self.tau)
+            out[...] = columns(self.tau)
+            return out
+        width = N_TREND if out is None else out.shape[1]
+        return bins.mean(lambda s: columns(bins.tau[s]), width, out)
 
     def factor(self, keep: np.ndarray, cap: int) -> tuple[np.ndarray, np.ndarray]:
         """(R, z): A = QR over the samples ``keep`` for the columns of harmonics 1..≥cap,
@@ -463,13 +491,13 @@ class _Design:
         done, p = self.r.shape[0], N_TREND + 2 * cap
         if p > done:
             w = p - done
-            new = np.empty((self.z.shape[0], w + 3), order="F")  # LAPACK's layout: qr copies it
+            new = np.empty((self.z.shape[0], w + 3), order="F")  # LAPACK's layout
             new[:, :w] = self.a[:, done:p] if keep.all() else self.a[keep, done:p]
             for block in self.blocks:  # apply the earlier reflectors, then factor
                 block.apply_transpose(new[:, :w])
             new[done:, w:] = self.z[done:]
-            h, tau = np.linalg.qr(new[done:], mode="raw")
-            factor = h.T  # numpy returns geqrf's array transposed: R above the diagonal
+            factor = new if done == 0 else np.asfortranarray(new[done:])
+            tau = _geqrf(factor)  # R above the diagonal, the reflectors below
             r = np.zeros((p, p))
             r[:done, :done], r[:done, done:] = self.r, new[:done, :w]
             r[done:, done:] = np.triu(factor[:w, :w])
