@@ -406,8 +406,13 @@ def _check_options(options: Options) -> Options:
 def _pseudo(
     spacecraft: Spacecraft, t_mag: npt.ArrayLike, mag_sensor: npt.ArrayLike, options: Options
 ) -> PseudoMeasurements:
-    """Step 1: samples to body axes, then the pseudo-measurements (6)."""
-    h_B = np.asarray(mag_sensor, dtype=float) @ sensor_rotation(spacecraft).T
+    """Step 1: samples to body axes, then the pseudo-measurements (6). A sensor along the
+    body axes (the identity rotation) takes the samples as they are, no rotated copy: x·I is
+    x to the bit."""
+    h_B = np.asarray(mag_sensor, dtype=float)
+    rotation = sensor_rotation(spacecraft)
+    if not np.array_equal(rotation, np.eye(3)):
+        h_B = h_B @ rotation.T
     return pseudo_measurements(
         np.asarray(t_mag, dtype=NS),
         h_B,
