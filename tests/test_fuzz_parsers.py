@@ -312,12 +312,14 @@ def written_mcaps(draw) -> bytes:
 
 
 @given(
-    mutated_bytes() | mutated_chunks() | written_mcaps() | st.binary(max_size=200), st.booleans()
+    mutated_bytes() | mutated_chunks() | written_mcaps() | st.binary(max_size=200),
+    st.booleans(),
+    st.sampled_from([True, "verify"]),  # attachments kept, or checked as read (estimate)
 )
-def test_mcap_reading(data, recover):
+def test_mcap_reading(data, recover, attachments):
     with _file(data, "flight.mcap") as path:
         try:
-            flight = read_flight(path, recover=recover)
+            flight = read_flight(path, recover=recover, attachments=attachments)
         except McapFileError as exc:
             assert str(path) in str(exc)
             return
