@@ -7,7 +7,9 @@ its magnetometer resampled to ``--rows`` uniform times over the same span (10⁷
 cubic spline through the sample's field plus white noise of 10 nT per axis (seed 0), written as
 a CSV with microsecond times. The CSV is written by a child process and each command runs in
 its own process, started from this small one: Linux counts the parent's resident set at the
-fork in a child's ru_maxrss. Wall time and peak resident set size come from ``os.wait4``.
+fork in a child's ru_maxrss. Wall time, CPU time (user + system) and peak resident set size
+come from ``os.wait4``; the load average before each stage is printed beside them (two cores
+shared with other jobs stretch the wall time, not the CPU time).
 
 Run: ``.venv/bin/python -m bench.bench_large`` (10⁷ rows, the target's size; part of
 ``make bench``, about 3 min and 3.5 GB of temporary files); ``--rows 1000000`` for a quick
@@ -17,6 +19,7 @@ run (the limits are checked at any size). Prints one line per stage.
 from __future__ import annotations
 
 import argparse
+import os
 import subprocess
 import sys
 import tempfile
@@ -99,11 +102,14 @@ def main(rows: int = ROWS) -> None:
         }
         failed = []
         for stage, args in stages.items():
-            wall, gib, code = measure(args, ok_codes=(0, 1))  # 1: unreliable, written
-            ok = code in (0, 1) and (stage != "estimate" or (wall <= LIMIT_S and gib <= LIMIT_GIB))
+            load = os.getloadavg()[0]
+            run = measure(args, ok_codes=(0, 1))  # 1: unreliable, written
+            ok = run.code in (0, 1) and (
+                stage != "estimate" or (run.wall_s <= LIMIT_S and run.peak_gib <= LIMIT_GIB)
+            )
             print(
-                f"{stage:9s} {wall:7.1f} s  peak RSS {gib:5.2f} GiB  exit {code}  "
-                f"{'ok' if ok else 'FAIL'}"
+                f"{stage:9s} {run.wall_s:7.1f} s (CPU {run.cpu_s:6.1f} s, load {load:4.1f})  "
+                f"peak RSS {run.peak_gib:5.2f} GiB  exit {run.code}  {'ok' if ok else 'FAIL'}"
                 + (f" (limit {LIMIT_S:g} s, {LIMIT_GIB:g} GiB)" if stage == "estimate" else ""),
                 flush=True,
             )

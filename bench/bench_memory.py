@@ -7,7 +7,7 @@ runs in its own process and its peak resident set size is read from ``os.wait4``
 ru_maxrss).
 
 Run: ``.venv/bin/python -m bench.bench_memory`` (or ``make bench``); ``--hours H`` for another
-length. Prints one line per stage: wall time and peak RSS.
+length. Prints one line per stage: wall time, CPU time and peak RSS.
 """
 
 from __future__ import annotations
@@ -42,10 +42,21 @@ def _flight(out: Path, hours: float) -> int:
     return files["mag.csv"].count("\n") - 1
 
 
-def measure(args: list[str], ok_codes: tuple[int, ...] = (0,)) -> tuple[float, float, int]:
-    """(wall s, peak RSS GiB, exit status) of one command in its own process (``os.wait4``:
-    its own peak, not the caller's); its stderr, drained while it runs, is printed when the
-    status is not in ``ok_codes``."""
+@dataclasses.dataclass(frozen=True)
+class Run:
+    """One command's wall time, CPU time (user + system, all its threads) and peak resident
+    set size, and its exit status."""
+
+    wall_s: float
+    cpu_s: float
+    peak_gib: float
+    code: int
+
+
+def measure(args: list[str], ok_codes: tuple[int, ...] = (0,)) -> Run:
+    """One command run in its own process (``os.wait4``: its own peak and CPU time, not the
+    caller's); its stderr, drained while it runs, is printed when the status is not in
+    ``ok_codes``."""
     t0 = time.perf_counter()
     proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     assert proc.stderr is not None
@@ -55,7 +66,8 @@ def measure(args: list[str], ok_codes: tuple[int, ...] = (0,)) -> tuple[float, f
     code = os.waitstatus_to_exitcode(status)
     if code not in ok_codes:
         print(stderr.strip()[-2000:])
-    return wall, usage.ru_maxrss / 2**20, code  # ru_maxrss is in KiB on Linux
+    # ru_maxrss is in KiB on Linux
+    return Run(wall, usage.ru_utime + usage.ru_stime, usage.ru_maxrss / 2**20, code)
 
 
 def main(hours: float = HOURS) -> None:
@@ -86,10 +98,11 @@ def main(hours: float = HOURS) -> None:
         }
         failed = []
         for stage, args in stages.items():
-            wall, gib, code = measure(args)
-            ok = code == 0 and gib <= LIMIT_GIB
+            run = measure(args)
+            ok = run.code == 0 and run.peak_gib <= LIMIT_GIB
             print(
-                f"{stage:9s} {wall:7.1f} s  peak RSS {gib:5.2f} GiB  exit {code}  "
+                f"{stage:9s} {run.wall_s:7.1f} s (CPU {run.cpu_s:6.1f} s)  "
+                f"peak RSS {run.peak_gib:5.2f} GiB  exit {run.code}  "
                 f"{'ok' if ok else 'FAIL'} (limit {LIMIT_GIB:g} GiB)",
                 flush=True,
             )
