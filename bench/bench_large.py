@@ -5,14 +5,14 @@ target for 10⁷ rows: the estimate within 2 min and 2 GiB of peak resident memo
 The flight is the bundled foton-uncontrolled sample (3 h, its TLE and spacecraft.toml) with
 its magnetometer resampled to ``--rows`` uniform times over the same span (10⁷ rows: 926 Hz): a
 cubic spline through the sample's field plus white noise of 10 nT per axis (seed 0), written as
-a CSV with microsecond times. The CSV is written by a child process and each command runs in
-its own process, started from this small one: Linux counts the parent's resident set at the
-fork in a child's ru_maxrss. Wall time, CPU time (user + system) and peak resident set size
-come from ``os.wait4``; the load average before each stage is printed beside them (two cores
-shared with other jobs stretch the wall time, not the CPU time).
+a CSV with microsecond times (by a child process). Each command runs in its own process,
+started by a small launcher (``bench.bench_memory.measure``: Linux counts the resident set of
+the process that forks in the child's ru_maxrss). Wall time, CPU time (user + system) and peak
+resident set size come from ``os.wait4``; the load average before each stage is printed beside
+them (two cores shared with other jobs stretch the wall time, not the CPU time).
 
 Run: ``.venv/bin/python -m bench.bench_large`` (10⁷ rows, the target's size; part of
-``make bench``, about 3 min and 3.5 GB of temporary files); ``--rows 1000000`` for a quick
+``make bench``, about 4 min and 3.5 GB of temporary files); ``--rows 1000000`` for a quick
 run (the limits are checked at any size). Prints one line per stage.
 """
 

@@ -3,8 +3,8 @@ at 10 Hz (≈ 2 million magnetometer samples); target: each within 4 GiB (docs/r
 
 The flight is the truth simulator's foton-uncontrolled scenario with the magnetometer sampled
 every 0.09–0.12 s (0.1 s on average; its noise, bias and gaps as in the scenario). Each command
-runs in its own process and its peak resident set size is read from ``os.wait4`` (the kernel's
-ru_maxrss).
+runs in its own process, started by a small launcher (:func:`measure`), and its peak resident
+set size is read from ``os.wait4`` (the kernel's ru_maxrss).
 
 Run: ``.venv/bin/python -m bench.bench_memory`` (or ``make bench``); ``--hours H`` for another
 length. Prints one line per stage: wall time, CPU time and peak RSS.
@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import os
+import json
 import subprocess
 import sys
 import tempfile
@@ -53,21 +53,34 @@ class Run:
     code: int
 
 
+#: The command's launcher: a small Python process (no imports beyond the standard library's
+#: few) that starts the command and reports its ``os.wait4`` figures as JSON. Linux counts
+#: the resident set of the process that forks in the child's ru_maxrss (kept through exec),
+#: so the command must not be forked from this benchmark's own, larger process.
+_LAUNCHER = """
+import json, os, subprocess, sys, time
+t0 = time.perf_counter()
+proc = subprocess.Popen(sys.argv[1:], stdout=subprocess.DEVNULL)
+_, status, usage = os.wait4(proc.pid, 0)
+wall = time.perf_counter() - t0
+cpu = usage.ru_utime + usage.ru_stime
+print(json.dumps([wall, cpu, usage.ru_maxrss, os.waitstatus_to_exitcode(status)]))
+"""
+
+
 def measure(args: list[str], ok_codes: tuple[int, ...] = (0,)) -> Run:
-    """One command run in its own process (``os.wait4``: its own peak and CPU time, not the
-    caller's); its stderr, drained while it runs, is printed when the status is not in
-    ``ok_codes``."""
-    t0 = time.perf_counter()
-    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    assert proc.stderr is not None
-    stderr = proc.stderr.read().decode(errors="replace")
-    _, status, usage = os.wait4(proc.pid, 0)
-    wall = time.perf_counter() - t0
-    code = os.waitstatus_to_exitcode(status)
+    """One command run by a small launcher process (:data:`_LAUNCHER`): its own peak and
+    CPU time, neither this process's nor the launcher's; its stderr is printed when the
+    status is not in ``ok_codes``."""
+    proc = subprocess.run(
+        [sys.executable, "-c", _LAUNCHER, *args], capture_output=True, text=True, check=False
+    )
+    if proc.returncode != 0:
+        raise RuntimeError(f"the launcher failed: {proc.stderr.strip()[-2000:]}")
+    wall, cpu, maxrss_kib, code = json.loads(proc.stdout)
     if code not in ok_codes:
-        print(stderr.strip()[-2000:])
-    # ru_maxrss is in KiB on Linux
-    return Run(wall, usage.ru_utime + usage.ru_stime, usage.ru_maxrss / 2**20, code)
+        print(proc.stderr.strip()[-2000:])
+    return Run(wall, cpu, maxrss_kib / 2**20, code)  # ru_maxrss is in KiB on Linux
 
 
 def main(hours: float = HOURS) -> None:
