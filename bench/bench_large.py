@@ -5,17 +5,21 @@ target for 10⁷ rows: the estimate within 2 min and 2 GiB of peak resident memo
 The flight is the bundled foton-uncontrolled sample (3 h, its TLE and spacecraft.toml) with
 its magnetometer resampled to ``--rows`` uniform times over the same span (10⁷ rows: 926 Hz): a
 cubic spline through the sample's field plus white noise of 10 nT per axis (seed 0), written as
-a CSV with microsecond times. The CSV is written by a child process and each command runs in
-its own process, started from this small one: Linux counts the parent's resident set at the
-fork in a child's ru_maxrss. Wall time and peak resident set size come from ``os.wait4``.
+a CSV with microsecond times (by a child process). Each command runs in its own process,
+started by a small launcher (``bench.bench_memory.measure``: Linux counts the resident set of
+the process that forks in the child's ru_maxrss). Wall time, CPU time (user + system) and peak
+resident set size come from ``os.wait4``; the load average before each stage is printed beside
+them (two cores shared with other jobs stretch the wall time, not the CPU time).
 
-Run: ``.venv/bin/python -m bench.bench_large`` (10⁶ rows, part of ``make bench``);
-``--rows 10000000`` for the target's size. Prints one line per stage.
+Run: ``.venv/bin/python -m bench.bench_large`` (10⁷ rows, the target's size; part of
+``make bench``, about 4 min and 3.5 GB of temporary files); ``--rows 1000000`` for a quick
+run (the limits are checked at any size). Prints one line per stage.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import subprocess
 import sys
 import tempfile
@@ -25,8 +29,7 @@ from pathlib import Path
 from bench.bench_memory import measure
 
 SAMPLE = Path(__file__).resolve().parent.parent / "samples" / "foton-uncontrolled"
-ROWS = 1_000_000
-TARGET_ROWS = 10_000_000
+ROWS = 10_000_000  # the target's size
 LIMIT_S = 120.0
 LIMIT_GIB = 2.0
 NOISE_NT = 10.0
@@ -99,11 +102,14 @@ def main(rows: int = ROWS) -> None:
         }
         failed = []
         for stage, args in stages.items():
-            wall, gib, code = measure(args, ok_codes=(0, 1))  # 1: unreliable, written
-            ok = code in (0, 1) and (stage != "estimate" or (wall <= LIMIT_S and gib <= LIMIT_GIB))
+            load = os.getloadavg()[0]
+            run = measure(args, ok_codes=(0, 1))  # 1: unreliable, written
+            ok = run.code in (0, 1) and (
+                stage != "estimate" or (run.wall_s <= LIMIT_S and run.peak_gib <= LIMIT_GIB)
+            )
             print(
-                f"{stage:9s} {wall:7.1f} s  peak RSS {gib:5.2f} GiB  exit {code}  "
-                f"{'ok' if ok else 'FAIL'}"
+                f"{stage:9s} {run.wall_s:7.1f} s (CPU {run.cpu_s:6.1f} s, load {load:4.1f})  "
+                f"peak RSS {run.peak_gib:5.2f} GiB  exit {run.code}  {'ok' if ok else 'FAIL'}"
                 + (f" (limit {LIMIT_S:g} s, {LIMIT_GIB:g} GiB)" if stage == "estimate" else ""),
                 flush=True,
             )
@@ -115,7 +121,7 @@ def main(rows: int = ROWS) -> None:
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--rows", type=int, default=ROWS, help=f"target: {TARGET_ROWS:,}")
+    parser.add_argument("--rows", type=int, default=ROWS, help=f"default: {ROWS:,}")
     parser.add_argument("--csv", type=Path, help=argparse.SUPPRESS)  # the child's output
     options = parser.parse_args()
     if options.csv is not None:
