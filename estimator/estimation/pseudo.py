@@ -435,7 +435,7 @@ def _geqrf(a: np.ndarray) -> np.ndarray:
 
 
 def _solve_upper(r: np.ndarray, rhs: np.ndarray) -> np.ndarray:
-    """x with R x = b, R upper triangular (its LU has L = I: the solve is back substitution)."""
+    """x with R x = rhs, R upper triangular (its LU has L = I: the solve is back substitution)."""
     return np.linalg.solve(r, rhs)
 
 
