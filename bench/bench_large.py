@@ -2,10 +2,13 @@
 target for 10⁷ rows: the estimate within 2 min and 2 GiB of peak resident memory
 (docs/reliability.md, *Scale*).
 
-The flight is the bundled foton-uncontrolled sample (3 h, its TLE and spacecraft.toml) with
-its magnetometer resampled to ``--rows`` uniform times over the same span (10⁷ rows: 926 Hz): a
-cubic spline through the sample's field plus white noise of 10 nT per axis (seed 0), written as
-a CSV with microsecond times (by a child process). Each command runs in its own process,
+The flight is the foton-uncontrolled scenario (3 h, seed 1: its TLE, spacecraft.toml and
+truth.csv) simulated with a noise-free magnetometer sampled every 0.9–1.1 s, resampled to
+``--rows`` uniform times over the same span (10⁷ rows: 926 Hz) by a cubic spline through that
+field, plus white noise of 10 nT per axis (seed 0), written as a CSV with microsecond times (by
+a child process). (A spline through a noisy field would put the noise's 5 s wiggles into the
+signal, which no magnetometer measures.) The estimate must be ``good`` (exit 0) and is scored
+against the truth (``replay score``). Each command runs in its own process,
 started by a small launcher (``bench.bench_memory.measure``: Linux counts the resident set of
 the process that forks in the child's ru_maxrss). Wall time, CPU time (user + system) and peak
 resident set size come from ``os.wait4``; the load average before each stage is printed beside
@@ -19,6 +22,7 @@ run (the limits are checked at any size). Prints one line per stage.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import subprocess
 import sys
@@ -28,7 +32,7 @@ from pathlib import Path
 
 from bench.bench_memory import measure
 
-SAMPLE = Path(__file__).resolve().parent.parent / "samples" / "foton-uncontrolled"
+SCENARIO, SEED, HOURS = "foton-uncontrolled", 1, 3.0
 ROWS = 10_000_000  # the target's size
 LIMIT_S = 120.0
 LIMIT_GIB = 2.0
@@ -36,15 +40,26 @@ NOISE_NT = 10.0
 
 
 def _mag_csv(out: Path, rows: int) -> None:
-    """Write the resampled magnetometer CSV to ``out``."""
+    """Write the resampled magnetometer CSV to ``out``, the simulation's other files beside it."""
+    import dataclasses
+
     import numpy as np
     import pyarrow as pa
     import pyarrow.csv as pacsv
     from scipy.interpolate import CubicSpline
 
     from estimator.astro.timescale import NS, format_iso, parse_iso, seconds_since
+    from replay.commands.simulate import simulation_files
+    from simulator import scenarios
 
-    table = pacsv.read_csv(SAMPLE / "mag.csv")
+    base = scenarios.get(SCENARIO)
+    clean = dataclasses.replace(
+        base.magnetometer, noise=0.0, gap_min=0.9, gap_max=1.1, gap_mean=1.0
+    )
+    files = simulation_files(dataclasses.replace(base, magnetometer=clean), SEED, HOURS)
+    for name, text in files.items():
+        (out.parent / ("clean-mag.csv" if name == "mag.csv" else name)).write_text(text)
+    table = pacsv.read_csv(out.parent / "clean-mag.csv")
     t = parse_iso(np.asarray(table["time"].to_pylist()))
     s = seconds_since(t, t[0])
     b = np.column_stack([table[c].to_numpy() for c in ("bx", "by", "bz")])
@@ -80,7 +95,7 @@ def main(rows: int = ROWS) -> None:
             cwd=here,
         )
         print(
-            f"{rows:,} magnetometer rows over the 3 h sample "
+            f"{rows:,} magnetometer rows over {HOURS:g} h of {SCENARIO} "
             f"({(d / 'mag.csv').stat().st_size / 2**20:.0f} MiB CSV, "
             f"{time.perf_counter() - t0:.0f} s)",
             flush=True,
@@ -92,9 +107,9 @@ def main(rows: int = ROWS) -> None:
                 "--mag",
                 str(d / "mag.csv"),
                 "--orbit",
-                str(SAMPLE / "orbit.tle"),
+                str(d / "orbit.tle"),
                 "--spacecraft",
-                str(SAMPLE / "spacecraft.toml"),
+                str(d / "spacecraft.toml"),
                 "-o",
                 str(d / "flight.mcap"),
             ],
@@ -103,8 +118,8 @@ def main(rows: int = ROWS) -> None:
         failed = []
         for stage, args in stages.items():
             load = os.getloadavg()[0]
-            run = measure(args, ok_codes=(0, 1))  # 1: unreliable, written
-            ok = run.code in (0, 1) and (
+            run = measure(args, ok_codes=(0,))  # the estimate must be good, not unreliable
+            ok = run.code == 0 and (
                 stage != "estimate" or (run.wall_s <= LIMIT_S and run.peak_gib <= LIMIT_GIB)
             )
             print(
@@ -115,6 +130,19 @@ def main(rows: int = ROWS) -> None:
             )
             if not ok:
                 failed.append(stage)
+        if "estimate" not in failed:
+            scored = subprocess.run(
+                [replay, "score", str(d / "est.mcap"), "--truth", str(d / "truth.csv"), "--json"],
+                capture_output=True,
+                text=True,
+                check=True,
+            )
+            figures = json.loads(scored.stdout)
+            print(
+                f"score     attitude error RMS {figures['attitude_error_rms_deg']:.3f}°, "
+                f"p90 {figures['attitude_error_p90_deg']:.3f}° against truth.csv",
+                flush=True,
+            )
         if failed:
             raise RuntimeError(f"over the limit or failed: {', '.join(failed)}")
 
