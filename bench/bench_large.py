@@ -31,6 +31,7 @@ import time
 from pathlib import Path
 
 from bench.bench_memory import measure
+from bench.record import record
 
 SCENARIO, SEED, HOURS = "foton-uncontrolled", 1, 3.0
 ROWS = 10_000_000  # the target's size
@@ -130,6 +131,16 @@ def main(rows: int = ROWS) -> None:
             )
             if not ok:
                 failed.append(stage)
+            if stage == "estimate":
+                record(
+                    "large.estimate_1e7" if rows == ROWS else f"large.estimate_{rows}",
+                    f"`replay estimate`, {rows:,} magnetometer rows over {HOURS:g} h, whole "
+                    "process",
+                    f"{run.wall_s:.0f} s wall ({run.cpu_s:.0f} s CPU), {run.peak_gib:.2f} GiB "
+                    "peak RSS",
+                    target=f"≤ {LIMIT_S:g} s, ≤ {LIMIT_GIB:g} GiB",
+                    met=ok,
+                )
         if "estimate" not in failed:
             scored = subprocess.run(
                 [replay, "score", str(d / "est.mcap"), "--truth", str(d / "truth.csv"), "--json"],
