@@ -386,7 +386,7 @@ def _fit_binned(
             [bins.mean(tau_kept[:, None].__getitem__, 1), bins.mean(h_kept.__getitem__, 3)]
         )
         del h_kept
-        design = _Design(means[:, 0], means[:, 1:], bins)
+        design = _Design(means[:, 0], means[:, 1:], bins, max_harmonics)
         degrees, harmonics, coefficients, _, cap = _fit_ic(
             design, np.ones(bins.first.size, dtype=bool), max_harmonics, criterion, cap
         )
@@ -394,8 +394,10 @@ def _fit_binned(
         resid = _evaluate(degrees, harmonics, coefficients, tau)
         np.abs(np.subtract(h, resid, out=resid), out=resid)
         m = degrees + 1 + 2 * harmonics
-        rms = np.sqrt(np.sum(resid[keep] ** 2, axis=0) / np.maximum(keep.sum() - m, 1))
+        kept = resid if keep.all() else resid[keep]  # a view while every sample is kept
+        rms = np.sqrt(np.sum(kept**2, axis=0) / np.maximum(keep.sum() - m, 1))
         new_keep = np.all(resid <= clip * np.maximum(rms, 1e-9), axis=1)
+        del resid, kept  # not held through the next round's design
         if np.array_equal(new_keep, keep) or round_ == 2 or new_keep.sum() < MIN_SAMPLES:
             break
         keep = new_keep
@@ -447,6 +449,20 @@ def _geqrf(a: np.ndarray) -> np.ndarray:
     return tau
 
 
+def _drop_top_rows(a: np.ndarray, rows: int) -> np.ndarray:
+    """``a[rows:]`` of the Fortran-ordered ``a`` as a Fortran-contiguous array in ``a``'s own
+    memory (each column moved up over the dropped rows, in order: no copy of the matrix);
+    ``a`` is overwritten."""
+    if rows == 0:
+        return a
+    m, n = a.shape
+    flat = a.reshape(-1, order="F")  # a view: a is F-contiguous
+    kept = m - rows
+    for j in range(n):  # column j's kept rows to their place (overlapping moves: numpy buffers)
+        flat[j * kept : (j + 1) * kept] = flat[j * m + rows : (j + 1) * m]
+    return flat[: kept * n].reshape((kept, n), order="F")
+
+
 def _solve_upper(r: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     """x with R x = rhs, R upper triangular (its LU has L = I: the solve is back substitution)."""
     return np.linalg.solve(r, rhs)
@@ -458,9 +474,22 @@ class _Design:
     extended block by block (no Q formed: each block's reflectors kept, ``_Reflectors``).
     Every model (degree d, K harmonics) uses the columns 0..d and the first 2K harmonic ones."""
 
-    def __init__(self, tau: np.ndarray, y: np.ndarray, bins: _Bins | None = None):
+    def __init__(
+        self,
+        tau: np.ndarray,
+        y: np.ndarray,
+        bins: _Bins | None = None,
+        max_harmonics: int | None = None,
+    ):
         self.tau, self.y, self.bins = tau, y, bins
-        self.a = self._columns(lambda x: _basis(x, MAX_DEGREE, 0))
+        # with ``max_harmonics``: one Fortran-ordered array for every column the fit may need,
+        # filled as the cap grows (pages never written take no memory; no copy on growth)
+        self.full: np.ndarray | None = None
+        if max_harmonics is not None:
+            self.full = np.empty((tau.size, N_TREND + 2 * max_harmonics), order="F")
+            self.a = self._columns(lambda x: _basis(x, MAX_DEGREE, 0), self.full[:, :N_TREND])
+        else:
+            self.a = self._columns(lambda x: _basis(x, MAX_DEGREE, 0))
         self.keep: np.ndarray | None = None  # the samples of the factorization below
         self.blocks: list[_Reflectors] = []  # Q is the product of the blocks' reflectors
         self.r, self.z = np.zeros((0, 0)), np.zeros((0, 3))
@@ -470,8 +499,11 @@ class _Design:
         have = (self.a.shape[1] - N_TREND) // 2
         if harmonics > have:
             width = self.a.shape[1]
-            a = np.empty((self.a.shape[0], width + 2 * (harmonics - have)))
-            a[:, :width] = self.a
+            if self.full is not None:
+                a = self.full[:, : width + 2 * (harmonics - have)]
+            else:
+                a = np.empty((self.a.shape[0], width + 2 * (harmonics - have)))
+                a[:, :width] = self.a
             self.a = a  # the new columns computed in place (no second copy of the design)
             self._columns(lambda x: _harmonics(x, have + 1, harmonics), a[:, width:])
 
@@ -509,10 +541,10 @@ class _Design:
             for block in self.blocks:  # apply the earlier reflectors, then factor
                 block.apply_transpose(new[:, :w])
             new[done:, w:] = self.z[done:]
-            factor = new if done == 0 else np.asfortranarray(new[done:])
-            tau = _geqrf(factor)  # R above the diagonal, the reflectors below
             r = np.zeros((n_cols, n_cols))
             r[:done, :done], r[:done, done:] = self.r, new[:done, :w]
+            factor = _drop_top_rows(new, done)  # rows done.. F-contiguous, in new's memory
+            tau = _geqrf(factor)  # R above the diagonal, the reflectors below
             r[done:, done:] = np.triu(factor[:w, :w])
             self.r = r
             self.z[done:] = np.triu(factor[:, w:], -w)  # [Q_newᵀ z; R of the z columns; 0]
@@ -588,7 +620,11 @@ def _content_above(
         kb = int(k_best[i])
         m = MIN_DEGREE + 1 + 2 * kb
         coef = _solve_upper(rd[:m, :m], c[:m, i])
-        resid = design.y[keep, i] - design.a[np.ix_(keep, _Design.columns(MIN_DEGREE, kb))] @ coef
+        cols = _Design.columns(MIN_DEGREE, kb)
+        kept_rows, block = np.flatnonzero(keep), max(1, _BLOCK_CELLS // cols.size)
+        resid = design.y[keep, i]
+        for a in range(0, kept_rows.size, block):  # in blocks: no copy of the whole design
+            resid[a : a + block] -= design.a[np.ix_(kept_rows[a : a + block], cols)] @ coef
         spectrum = np.fft.rfft(np.bincount(idx, weights=resid, minlength=bins))[k]
         rss_k = rss[cap, i] - np.cumsum(2.0 * np.abs(spectrum) ** 2 / n)
         gain = n * np.log(np.maximum(rss_k, 1e-300) / rss[kb, i]) + 2 * (k - kb) * penalty
