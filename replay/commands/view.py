@@ -66,7 +66,6 @@ def load_scene(mcap: Path, truth: Path | None = None, filtered: bool = False) ->
     with the truth overlay of ``truth`` (a truth CSV or a CCSDS AEM) if given, none otherwise."""
     from replay.formats.spacecraft_toml import spacecraft_from_toml
     from replay.mcapfile.reader import read_flight
-    from replay.scoring import read_reference
     from replay.viz.scene import has_estimate, scene_from_flight
 
     mcap = Path(mcap)
@@ -74,7 +73,11 @@ def load_scene(mcap: Path, truth: Path | None = None, filtered: bool = False) ->
     if truth is not None:
         _check_input(Path(truth), _TRUTH_FILE, "--truth")
     try:
-        reference = None if truth is None else read_reference(truth)
+        reference = None
+        if truth is not None:
+            from replay.scoring import read_reference  # scipy's rotations: only for a truth
+
+            reference = read_reference(truth)
     except ValueError as exc:
         raise UserError(str(exc), option="--truth") from None
     try:

@@ -14,7 +14,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy.interpolate import CubicSpline
 
 from estimator.astro.constants import MU_EARTH
 from estimator.astro.frames import (
@@ -48,6 +47,7 @@ from replay.mcapfile.schema import (
     microaccel_point,
     microaccel_table,
 )
+from replay.viz.spline import cubic_spline
 
 ESTIMATE_TOPICS = tuple(s.topic for s in (PSEUDO, SMOOTHED, MODEL_FIELD, RESIDUALS))
 
@@ -167,12 +167,13 @@ def has_estimate(flight: Flight) -> bool:
 
 
 def interpolate(t_from: np.ndarray, x: np.ndarray, t_to: np.ndarray) -> np.ndarray:
-    """Cubic-spline interpolation of samples x(t_from) at t_to (datetime64[ns])."""
+    """Cubic-spline interpolation of samples x(t_from) at t_to (datetime64[ns]): the not-a-knot
+    spline of scipy's ``CubicSpline`` (:func:`replay.viz.spline.cubic_spline`)."""
     s_from = seconds_since(t_from, t_from[0])
     s_to = seconds_since(t_to, t_from[0])
     if s_to[0] < s_from[0] - 1e-6 or s_to[-1] > s_from[-1] + 1e-6:
         raise ValueError("interpolation outside the span of the samples")
-    return CubicSpline(s_from, x, axis=0)(s_to)
+    return cubic_spline(s_from, x, s_to)
 
 
 def _vector(series: Vectors | None) -> tuple[np.ndarray, np.ndarray] | None:
