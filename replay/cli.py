@@ -108,6 +108,10 @@ COMMANDS: dict[str, _Entry] = {
 }
 
 CONTEXT = {"help_option_names": ["-h", "--help"]}
+#: OpenBLAS's thread count, 1 in a ``replay`` process unless the user set it (docs/cli.md): the
+#: estimator's matrices are small, and a second BLAS thread only spins (−13 % of the CPU of
+#: an estimate on the 3 h sample, the same numbers to 1e-9: bench/restructure_check.py).
+BLAS_THREADS_ENV = "OPENBLAS_NUM_THREADS"
 
 
 def _prepared(params: list[Any]) -> list[Any]:
@@ -138,6 +142,7 @@ class _Group(TyperGroup):
         windows_expand_args: bool = True,
         **extra: Any,
     ) -> Any:
+        os.environ.setdefault(BLAS_THREADS_ENV, "1")  # read when numpy loads OpenBLAS
         argv = list(sys.argv[1:] if args is None else args)
         console.set_argv(argv)
         run = functools.partial(
