@@ -131,8 +131,9 @@ def trajectory(
     dim = phis.shape[-1]
     jac = np.empty((len(t_grid), dim, dim))
     jac[0] = np.eye(dim)
-    for k in range(1, len(t_grid)):
-        jac[k] = phis[k - 1] @ jac[k - 1]
+    with np.errstate(over="ignore", invalid="ignore"):  # inf: judged by the caller (_finite)
+        for k in range(1, len(t_grid)):
+            jac[k] = phis[k - 1] @ jac[k - 1]
     return g, omega, jac
 
 
@@ -200,6 +201,15 @@ def _linearize_mounted(
     hb = np.asarray(h) @ rotvec_to_matrix(mu).T
     lin = _linearize(model, env, t_grid, hb, g0, omega0, params)
     return lin._replace(design=np.concatenate([lin.design, skew(hb)], axis=-1))
+
+
+class DivergedFitError(ValueError):
+    """The least squares (7) cannot start: the Jacobians of the motion from the start overflow."""
+
+
+def _finite(state: Linearization) -> bool:
+    """The linearization holds only finite residuals, Jacobians and design rows."""
+    return all(np.isfinite(x).all() for x in (state.residuals, state.jac, state.design))
 
 
 def _phi(r: np.ndarray) -> float:
@@ -284,6 +294,11 @@ def gauss_newton(
         return 0.0 if mu is None else w * float(mu @ mu)
 
     state = linearize(g0, omega0, params, mu)
+    if not _finite(state):
+        raise DivergedFitError(
+            f"least squares (7) over {t_grid[-1] - t_grid[0]:.0f} s: the motion from this start "
+            "has non-finite sensitivities ∂x_n/∂z (overflow)"
+        )
     phi = _phi(state.residuals)
     iterations = 0
     for iterations in range(1, max_iter + 1):
@@ -307,7 +322,9 @@ def gauss_newton(
             trial = linearize(*trial_z)
             trial_phi = _phi(trial.residuals)
             trial_cost = trial_phi + prior_cost(w, trial_z[3])
-            if np.isfinite(trial_cost) and trial_cost <= cost:
+            # a trial whose Jacobians overflow (a motion far from the data: fast, or driven by
+            # a huge p or q) is no descent, whatever its Φ: its normal matrix is not finite
+            if np.isfinite(trial_cost) and trial_cost <= cost and _finite(trial):
                 damping = max(damping / 5.0, 1e-9)
                 break
             damping *= 10.0
@@ -641,9 +658,24 @@ def _continuation(
             fit_params = True
         refined = []
         for cg, cw, cmu in starts:
-            res = fit(sub, cg, cw, cmu)
+            try:
+                res = fit(sub, cg, cw, cmu)
+            except DivergedFitError:  # this start, carried over the window, overflows
+                continue
             mu = cmu if res.mounting is None else res.mounting
             refined.append((res.sigma, res.g0, res.omega0, mu, res.params, res))
+        if not refined:
+            if done_window > 0 and growth > MIN_GROWTH:  # a shorter step from the last window
+                growth = float(np.sqrt(growth))
+                window = done_window * growth
+                continue
+            after = f" (after a fit over {done_window / 3600:.2f} h)" if done_window else ""
+            raise DivergedFitError(
+                f"least squares (7): the motion from every start has non-finite Jacobians "
+                f"(overflow) over {min(window, span) / 3600:.2f} h of the {span / 3600:.2f} h "
+                f"segment{after}: the model does not follow the data that long; choose a "
+                "shorter segment (--start/--end)"
+            )
         refined.sort(key=lambda c: c[0])
         if refined[0][0] > SIGMA_JUMP * done_sigma and growth > MIN_GROWTH:
             # the start, carried far beyond the fitted window, fell into another minimum
