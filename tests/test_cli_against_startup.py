@@ -72,6 +72,16 @@ def test_estimate_loads_only_what_it_uses(tmp_path, orbital_estimate, quiet):
     assert not loaded & unused, loaded & unused
 
 
+def test_rrd_loads_neither_scipy_nor_pymsis(tmp_path, orbital_estimate):
+    """``replay rrd`` without --truth: the orbit's spline is numpy's (replay.viz.spline) and no
+    air density is computed, so neither scipy nor pymsis loads."""
+    _, _, estimate = orbital_estimate
+    out = tmp_path / "e.rrd"
+    loaded = {m.split(".")[0] for m in _modules(["rrd", str(estimate), "-o", str(out), "-q"])}
+    assert out.is_file() and "rerun" in loaded
+    assert not loaded & {"scipy", "pymsis"}, loaded & {"scipy", "pymsis"}
+
+
 # the kernels an estimate compiles (the session's estimate fills their cache); the gravity
 # kernels are compiled only by orbit propagation, which an estimate from a TLE never runs
 COMPILE_PROBE = """

@@ -11,7 +11,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-from pymsis import msis
 
 from estimator.astro.geodesy import geodetic
 
@@ -38,6 +37,8 @@ def density(t: npt.ArrayLike, r_g: npt.ArrayLike, indices: AtmosphereIndices) ->
         times = np.full(n, times)
     elif times.shape != (n,):
         raise ValueError(f"density: {times.shape[0]} instants for {n} positions")
+    from pymsis import msis  # ~0.05 s of CPU to import: only where a density is computed
+
     lat, lon, alt = geodetic(r)
     out = msis.calculate(
         times,
