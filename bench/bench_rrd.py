@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
+from bench.record import record
 from replay.formats.spacecraft_toml import spacecraft_from_toml
 from replay.mcapfile.flight import OrbitSamples
 from replay.mcapfile.reader import read_flight
@@ -186,6 +187,16 @@ def main() -> dict[str, float]:
         f"({'met' if process_s <= PROCESS_TARGET_S else 'MISSED'}); its imports alone "
         f"{imports_s:.3f} s ({imports_s / process_s:.0%}); commit {_commit()}, "
         f"load {os.getloadavg()[0]:.1f}"
+    )
+    record(
+        "rrd.segment_24h_cli",
+        "`replay rrd` of a 24 h estimate, whole process",
+        f"{process_s:.2f} s wall (imports {imports_s:.2f} s)",
+        baseline=f"per-row `rr.log`, {baseline_full_s:.1f} s for the scene alone "
+        f"(columnar {columnar_s:.2f} s)",
+        ratio=f"×{figures['speedup']:.0f} (scene → .rrd)",
+        target=f"≤ {PROCESS_TARGET_S:g} s",
+        met=process_s <= PROCESS_TARGET_S,
     )
     return figures
 

@@ -31,6 +31,8 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from bench.record import record
+
 ROOT = Path(__file__).resolve().parent.parent
 SAMPLE = ROOT / "samples" / "solar-flywheel"
 #: models.JIT_ENV (not imported: the "before" tree may not have it; there it changes nothing).
@@ -192,6 +194,16 @@ def main(argv: list[str] | None = None) -> None:
             f"{name:<18} {b:9.2f} {a:9.2f} {b / a:6.1f}x {bc:11.2f} {ac:10.2f} {target:9.1f}  "
             f"{a <= target}, {ac <= target}"
         )
+        if name == "estimate (warm)":
+            record(
+                "startup.estimate_warm",
+                f"`replay estimate`, 3 h sample, warm, whole process (median of {args.runs})",
+                f"{a:.2f} s wall ({ac:.2f} s CPU)",
+                baseline=f"the code at {rev}, {b:.2f} s wall" if before else "",
+                ratio=f"×{b / a:.1f}" if before else "",
+                target=f"≤ {target:g} s",
+                met=a <= target,
+            )
     print(
         f"ahead-of-time build: {'used' if _ahead_of_time() else 'ABSENT'} by the estimate rows; "
         f"building it (at install) took {build_s:.1f} s"
