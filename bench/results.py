@@ -62,13 +62,11 @@ README = ROOT / "README.md"
 #: The rows of the README's speed table (keys of :func:`bench.record.record`), in order.
 README_BENCHMARKS = (
     "estimator.ekf_24h_10s.solar",
-    "estimator.ekf_3h_60s.solar",
     "estimator.filterpy_3h",
     "startup.estimate_warm",
     "rrd.segment_24h_cli",
-    "ingest.convert_1m",
     "large.estimate_1e7",
-    "batch.rerun",
+    "batch.month",
     "batch.year_16_workers",
 )
 
