@@ -214,10 +214,12 @@ def benchmarks_section(rows: dict[str, dict[str, Any]]) -> str:
 
 def update_readme(text: str, rows: dict[str, dict[str, Any]]) -> str:
     """``text`` (the README) with the table between its benchmarks markers replaced."""
-    pattern = re.compile(r"(<!-- benchmarks -->\n).*?(\n<!-- end: benchmarks -->)", re.S)
+    pattern = re.compile(r"(<!-- benchmarks -->\n)(?:.*?\n)?(<!-- end: benchmarks -->)", re.S)
     if not pattern.search(text):
         raise SystemExit(f"error: {README}: no <!-- benchmarks --> … <!-- end: benchmarks -->")
-    return pattern.sub(lambda m: m[1] + benchmark_table(rows, README_BENCHMARKS) + m[2], text)
+    return pattern.sub(
+        lambda m: m[1] + benchmark_table(rows, README_BENCHMARKS) + "\n" + m[2], text
+    )
 
 
 def _write(path: Path, text: str) -> None:

@@ -55,5 +55,8 @@ def test_readme_table_replaced_between_markers_only():
     assert new.startswith("intro\n<!-- benchmarks -->\n| what |")
     assert new.endswith("\n<!-- end: benchmarks -->\nafter\n")
     assert "old table" not in new and new.count("`c0ffee`") == 2
+    assert results.update_readme(new, rows) == new  # again: the same page
+    empty = results.update_readme("<!-- benchmarks -->\n<!-- end: benchmarks -->\n", rows)
+    assert empty.count("`c0ffee`") == 2
     with pytest.raises(SystemExit, match="benchmarks"):
         results.update_readme("no markers", rows)
