@@ -27,7 +27,7 @@ DIVERGING = np.array([0.0, 0.0, 0.0, 1.0, -1.0, 0.5])
 
 @pytest.fixture(scope="module")
 def env():
-    return circular_environment(T0, 3600.0, 10.0, rho=5e-12, sun_greenwich=(0, 1, 0))
+    return circular_environment(T0, 3600.0, 10.0, rho=5e-12, sun_G=(0, 1, 0))
 
 
 @pytest.fixture(scope="module")
