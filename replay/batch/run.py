@@ -24,10 +24,17 @@ from typing import TYPE_CHECKING, Any
 from replay.batch import catalogue
 from replay.batch.segments import Segment, archive_span, plan_segments, scan_runs
 from replay.batch.stitch import stitch
-from replay.batch.tasks import EstimateSettings, SegmentTask, reused_segment, run_segment
+from replay.batch.tasks import (
+    EstimateSettings,
+    SegmentTask,
+    read_archive,
+    reused_segment,
+    run_segment,
+)
 
 if TYPE_CHECKING:
     from estimator.estimation.summary import EstimateSummary
+    from replay.mcapfile.flight import Flight
 
 CATALOGUE = "segments.parquet"
 SEAMS = "seams.parquet"
@@ -313,10 +320,14 @@ def _reused_before_cluster(tasks: list[SegmentTask], previous: Path) -> dict[int
     except (OSError, ValueError, KeyError):
         return {}  # unreadable or foreign: the workers decide
     out: dict[int, dict[str, Any]] = {}
+    wholes: dict[str, Flight | None] = {}  # each archive read once for all its segments
     for task in tasks:
         output = f"{SEGMENT_DIR}/{Path(task.output).name}"
         if (output, task.settings.digest(task.segment)) in listed:
-            row = reused_segment(task)
+            archive = task.segment.archive
+            if archive not in wholes:
+                wholes[archive] = read_archive(archive)
+            row = reused_segment(task, wholes[archive])
             if row is not None:
                 out[task.segment.index] = row
     return out

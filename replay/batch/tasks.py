@@ -17,7 +17,7 @@ import resource
 import socket
 import sys
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -28,7 +28,7 @@ from replay.atomic import temp_prefix
 from replay.batch.segments import Segment
 from replay.commands.estimate import summary_from_metadata
 from replay.formats.spacecraft_toml import spacecraft_from_toml
-from replay.mcapfile.flight import Flight
+from replay.mcapfile.flight import Flight, OrbitSamples, Table, Vectors
 from replay.mcapfile.reader import read_flight
 from replay.mcapfile.schema import CALIBRATION_METADATA, ORBIT_TOPICS, SUMMARY_METADATA, TORQUER
 from replay.mcapfile.writer import FlightWriter
@@ -40,6 +40,9 @@ if TYPE_CHECKING:
 BATCH_RECORD = "batch_segment"
 #: /orbit is read this much beyond the segment's ends (the ephemeris is interpolated)
 ORBIT_MARGIN_S = 600.0
+#: Largest archive the driver reads whole, once, for its reuse checks (:func:`read_archive`);
+#: a larger one is read a segment's slice at a time.
+WHOLE_ARCHIVE_BYTES = 256 * 2**20
 _INPUT_TOPICS = ["/mag", "/gyro", *ORBIT_TOPICS, TORQUER]
 
 
@@ -197,6 +200,49 @@ def _read_slice(seg: Segment) -> Flight:
     return flight
 
 
+def read_archive(archive: str) -> Flight | None:
+    """The archive read once, whole (its input topics, not its attachments), for the reuse
+    checks of all its segments (:func:`cut_slice`); None when it is larger than
+    ``WHOLE_ARCHIVE_BYTES`` or does not read (each segment's slice is then read on its own)."""
+    try:
+        if os.path.getsize(archive) > WHOLE_ARCHIVE_BYTES:
+            return None
+        return read_flight(
+            archive,
+            topics=_INPUT_TOPICS,
+            parse_spacecraft=spacecraft_from_toml,
+            attachments=False,
+        )
+    except Exception:  # a damaged archive: the slices (and the tasks) say where
+        return None
+
+
+def cut_slice(whole: Flight, seg: Segment) -> Flight:
+    """The slice :func:`_read_slice` reads, cut from the archive read whole: /mag and /gyro on
+    the segment's span, /orbit and /torquer with ``ORBIT_MARGIN_S`` (the reader's bounds are
+    inclusive; the orbit is pointwise in time), so :func:`input_hash` is the same."""
+    margin = round(ORBIT_MARGIN_S * 1e9)
+
+    def inside(t: np.ndarray, lo: int, hi: int) -> np.ndarray:
+        ns = t.view("int64")
+        return (ns >= lo) & (ns <= hi)
+
+    out = replace(whole, tables=dict(whole.tables))
+    for name in ("mag", "gyro"):
+        series = getattr(whole, name)
+        if series is not None:
+            k = inside(series.t, seg.start, seg.end)
+            setattr(out, name, Vectors(series.t[k], series.xyz[k]))
+    if whole.orbit is not None:
+        k = inside(whole.orbit.t, seg.start - margin, seg.end + margin)
+        out.orbit = OrbitSamples(whole.orbit.t[k], whole.orbit.r[k], whole.orbit.v[k])
+    torquer = whole.tables.get(TORQUER)
+    if torquer is not None:
+        k = inside(torquer.t, seg.start - margin, seg.end + margin)
+        out.tables[TORQUER] = Table(torquer.t[k], {n: c[k] for n, c in torquer.columns.items()})
+    return out
+
+
 def _finish(row: dict[str, Any], cpu: float) -> dict[str, Any]:
     """The row's end time, peak memory, CPU time and grid times (int ns)."""
     row["finished_at"] = time.time()
@@ -219,17 +265,21 @@ def _start_row(task: SegmentTask) -> dict[str, Any]:
     }
 
 
-def reused_segment(task: SegmentTask) -> dict[str, Any] | None:
+def reused_segment(task: SegmentTask, whole: Flight | None = None) -> dict[str, Any] | None:
     """The catalogue row of a segment whose existing output can be reused (the same checks as
     :func:`run_segment`: the slice read and hashed, the output's record compared and the
     output read whole), else None (also on any error: the task then runs and reports it).
-    The driver calls it before it starts a cluster (docs/batch.md, "Reruns")."""
+    The driver calls it before it starts a cluster (docs/batch.md, "Reruns"), with the
+    archive read ``whole`` once (:func:`read_archive`) where it has it."""
     if task.force:
         return None
     cpu = time.process_time()
     row = _start_row(task)
     try:
-        digest = input_hash(_read_slice(task.segment))
+        if whole is not None and whole.mag is not None and whole.orbit is not None:
+            digest = input_hash(cut_slice(whole, task.segment))
+        else:
+            digest = input_hash(_read_slice(task.segment))
         reused = _reuse(task, digest, row["options_hash"])
     except Exception:  # the task reports it
         return None
