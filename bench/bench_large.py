@@ -30,7 +30,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from bench.bench_memory import measure
+from bench.bench_memory import measure, stage_commands
 from bench.record import record
 
 SCENARIO, SEED, HOURS = "foton-uncontrolled", 1, 3.0
@@ -101,21 +101,7 @@ def main(rows: int = ROWS) -> None:
             f"{time.perf_counter() - t0:.0f} s)",
             flush=True,
         )
-        stages = {
-            "convert": [
-                replay,
-                "convert",
-                "--mag",
-                str(d / "mag.csv"),
-                "--orbit",
-                str(d / "orbit.tle"),
-                "--spacecraft",
-                str(d / "spacecraft.toml"),
-                "-o",
-                str(d / "flight.mcap"),
-            ],
-            "estimate": [replay, "estimate", str(d / "flight.mcap"), "-o", str(d / "est.mcap")],
-        }
+        stages = stage_commands(replay, d)
         failed = []
         for stage, args in stages.items():
             load = os.getloadavg()[0]

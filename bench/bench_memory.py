@@ -83,6 +83,17 @@ def measure(args: list[str], ok_codes: tuple[int, ...] = (0,)) -> Run:
     return Run(wall, cpu, maxrss_kib / 2**20, code)  # ru_maxrss is in KiB on Linux
 
 
+def stage_commands(replay: str, d: Path) -> dict[str, list[str]]:
+    """The ``replay convert`` and ``replay estimate`` command lines on the files in ``d``
+    (mag.csv, orbit.tle, spacecraft.toml → flight.mcap → est.mcap)."""
+    convert = [replay, "convert", "--mag", str(d / "mag.csv"), "--orbit", str(d / "orbit.tle")]
+    convert += ["--spacecraft", str(d / "spacecraft.toml"), "-o", str(d / "flight.mcap")]
+    return {
+        "convert": convert,
+        "estimate": [replay, "estimate", str(d / "flight.mcap"), "-o", str(d / "est.mcap")],
+    }
+
+
 def main(hours: float = HOURS) -> None:
     replay = str(Path(sys.executable).with_name("replay"))
     with tempfile.TemporaryDirectory() as tmp:
@@ -94,21 +105,7 @@ def main(hours: float = HOURS) -> None:
             f"({time.perf_counter() - t0:.0f} s)",
             flush=True,
         )
-        stages = {
-            "convert": [
-                replay,
-                "convert",
-                "--mag",
-                str(d / "mag.csv"),
-                "--orbit",
-                str(d / "orbit.tle"),
-                "--spacecraft",
-                str(d / "spacecraft.toml"),
-                "-o",
-                str(d / "flight.mcap"),
-            ],
-            "estimate": [replay, "estimate", str(d / "flight.mcap"), "-o", str(d / "est.mcap")],
-        }
+        stages = stage_commands(replay, d)
         failed = []
         for stage, args in stages.items():
             run = measure(args)

@@ -24,7 +24,8 @@ ROOT = Path(__file__).resolve().parent.parent
 RECORDS = ROOT / "out" / "bench" / "records.json"
 
 
-def _git(*args: str) -> str:
+def git(*args: str) -> str:
+    """``git ARGS`` in the checkout, its stdout stripped ('' where git fails)."""
     try:
         return subprocess.run(
             ["git", *args], cwd=ROOT, capture_output=True, text=True, check=True
@@ -35,8 +36,8 @@ def _git(*args: str) -> str:
 
 def commit() -> str:
     """The checkout's short commit, with ``+dirty`` when tracked source outside docs/ differs."""
-    head = _git("rev-parse", "--short=10", "HEAD") or "unknown"
-    dirty = _git("status", "--porcelain", "--untracked-files=no", "--", ".", ":!docs", ":!*.md")
+    head = git("rev-parse", "--short=10", "HEAD") or "unknown"
+    dirty = git("status", "--porcelain", "--untracked-files=no", "--", ".", ":!docs", ":!*.md")
     return head + ("+dirty" if dirty else "")
 
 

@@ -29,7 +29,6 @@ import argparse
 import datetime as dt
 import os
 import re
-import subprocess
 import sys
 import tempfile
 import textwrap
@@ -71,18 +70,12 @@ README_BENCHMARKS = (
 )
 
 
-def _git(*args: str) -> str:
-    return subprocess.run(
-        ["git", *args], cwd=ROOT, capture_output=True, text=True, check=True
-    ).stdout.strip()
-
-
 def provenance() -> str:
     """``commit <hash> (<date>)`` of the checkout, with a note when its source differs from
     the commit, the UTC date and time now, and the machine (CPU model and cores)."""
-    commit = _git("rev-parse", "--short=10", "HEAD")
-    committed = _git("show", "-s", "--format=%cs", "HEAD")
-    dirty = _git("status", "--porcelain", "--untracked-files=no", "--", ".", ":!docs")
+    commit = record.git("rev-parse", "--short=10", "HEAD")
+    committed = record.git("show", "-s", "--format=%cs", "HEAD")
+    dirty = record.git("status", "--porcelain", "--untracked-files=no", "--", ".", ":!docs")
     now = dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
     note = " with uncommitted changes" if dirty else ""
     return f"Measured at commit `{commit}` ({committed}){note} on {now}; {record.machine()}."

@@ -55,3 +55,10 @@ def test_ukf_rejects_a_spike(case, ukf_run):
     ukf_f, ukf_s = run_ukf(spiked)
     assert ukf_f.n_rejected == 1 and ukf_f.rejected[30] and ukf_s.n_rejected == 1
     assert ukf_run[0].n_rejected == 0
+
+
+def test_ukf_refuses_a_prior_with_blocks_it_does_not_estimate():
+    case = synthetic_case(3, hours=0.5)
+    prior = Prior(*case.prior, mounting_cov=1e-4 * np.eye(3))
+    with pytest.raises(ValueError, match="no mounting"):
+        ukf_smoother(case.model, case.env, case.t, case.h, prior, case.noise)

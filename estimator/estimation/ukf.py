@@ -90,12 +90,14 @@ def ukf_smoother(
 ) -> tuple[KalmanResult, KalmanResult]:
     """UKF forwards and filterpy's unscented RTS smoother backwards: (filtered, smoothed).
 
-    Arguments as :func:`estimator.estimation.kalman.ekf` (the prior's mounting and gyro-bias
-    blocks are not used); ``alpha``, ``beta``, ``kappa`` are those of filterpy's
+    Arguments as :func:`estimator.estimation.kalman.ekf` (a prior with a mounting or gyro-bias
+    block is refused: ``ValueError``); ``alpha``, ``beta``, ``kappa`` are those of filterpy's
     ``MerweScaledSigmaPoints`` (the defaults keep every weight of the covariance non-negative).
     Measurements with NIS above ``noise.nis_gate`` are rejected as in
     :func:`estimator.estimation.kalman.ekf` (at most ``noise.max_rejected_run`` in a row).
     """
+    if prior.mounting_cov is not None or prior.gyro_bias_cov is not None:
+        raise ValueError("the UKF estimates no mounting and no gyro bias: use ekf for those")
     g0, omega0, params0, bias0, P0 = prior.g0, prior.omega0, prior.params0, prior.bias0, prior.p0
     t_grid, h = _check_inputs(model, t_grid, h, g0, omega0, params0, bias0, P0)
     field = field_at_grid(env, t_grid)
